@@ -1,0 +1,51 @@
+"""The ``agv-rl`` command line: one module per group of subcommands, each with ``register``.
+
+Bad input of any kind prints one line on stderr and exits 2; no traceback reaches the user.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from agv_rl.errors import AgvRlError
+
+# Each module defines register(subparsers); a subcommand's parser sets `handler`.
+COMMAND_MODULES = (
+    "agv_rl.cli.core",
+)
+
+EXIT_BAD_INPUT = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="agv-rl",
+        description="RL-assisted hybrid scheduling of automated guided vehicles (AGVs).",
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args) or 0)
+    except AgvRlError as error:
+        print(f"agv-rl: error: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as error:
+        print(f"agv-rl: error: {error.filename or ''}: {error.strerror or error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("agv-rl: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
