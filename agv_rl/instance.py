@@ -168,9 +168,7 @@ class Instance:
 
     def objective_of(self, last_leave: Mapping[AgvId, float]) -> float:
         """``sum_j weight_j * leave(j, last zone) / d_max_j`` (MODEL.md)."""
-        return sum(
-            agv.weight * last_leave[agv.id] / self.window(agv) for agv in self.agvs
-        )
+        return sum(agv.weight * last_leave[agv.id] / self.window(agv) for agv in self.agvs)
 
     # ----- JSON ------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

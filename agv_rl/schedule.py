@@ -55,7 +55,9 @@ class Schedule:
             extra = set(times) - expected
             if extra:
                 agv_id, zone = sorted(extra, key=str)[0]
-                raise ScheduleError(f"agvs[{agv_id}].zones", zone, "zone is not on this AGV's route")
+                raise ScheduleError(
+                    f"agvs[{agv_id}].zones", zone, "zone is not on this AGV's route"
+                )
         if self.status not in STATUSES:
             raise ScheduleError("status", self.status, f"must be one of {', '.join(STATUSES)}")
 
@@ -110,7 +112,9 @@ class Schedule:
                     time = times[(agv.id, zone)]
                     if not low <= time <= high:
                         yield Violation(
-                            "window", (agv.id,), zone,
+                            "window",
+                            (agv.id,),
+                            zone,
                             f"AGV {agv.id} {what} {zone} at {time}, outside its window [{low}, {high}]",
                         )
 
@@ -121,7 +125,9 @@ class Schedule:
                 stay = self.leave[(agv.id, zone)] - self.enter[(agv.id, zone)]
                 if stay < need:
                     yield Violation(
-                        "zone_time", (agv.id,), zone,
+                        "zone_time",
+                        (agv.id,),
+                        zone,
                         f"AGV {agv.id} stays {stay} in {zone}, less than the zone time {need}",
                     )
 
@@ -133,7 +139,9 @@ class Schedule:
                 arrived = self.enter[(agv.id, to_zone)]
                 if arrived < left + length:
                     yield Violation(
-                        "passing", (agv.id,), to_zone,
+                        "passing",
+                        (agv.id,),
+                        to_zone,
                         f"AGV {agv.id} leaves {from_zone} at {left} and enters {to_zone} at "
                         f"{arrived}, sooner than the lane length {length}",
                     )
@@ -145,7 +153,9 @@ class Schedule:
                     # sorted by enter time, so `second` may not enter before `first` leaves
                     if self.enter[(second, zone)] < self.leave[(first, zone)]:
                         yield Violation(
-                            "zone_exclusivity", (first, second), zone,
+                            "zone_exclusivity",
+                            (first, second),
+                            zone,
                             f"AGVs {first} [{self.enter[(first, zone)]}, {self.leave[(first, zone)]}]"
                             f" and {second} [{self.enter[(second, zone)]}, "
                             f"{self.leave[(second, zone)]}] are in {zone} at the same time",
@@ -165,7 +175,9 @@ class Schedule:
             gap = self.leave[(second, from_zone)] - self.leave[(first, from_zone)]
             if gap < headway:
                 yield Violation(
-                    "headway", (first, second), from_zone,
+                    "headway",
+                    (first, second),
+                    from_zone,
                     f"AGVs {first} and {second} leave {from_zone} towards {to_zone} {gap} apart, "
                     f"less than the headway {headway}",
                 )
@@ -177,7 +189,9 @@ class Schedule:
             if before != after:
                 first, second = (one.id, other.id) if before else (other.id, one.id)
                 yield Violation(
-                    "no_overtaking", (first, second), to_zone,
+                    "no_overtaking",
+                    (first, second),
+                    to_zone,
                     f"AGV {second} overtakes {first} on the lane {from_zone}->{to_zone}",
                 )
 
@@ -190,20 +204,26 @@ class Schedule:
             track = f"{from_zone}-{to_zone}"
             if at_from != at_to:
                 yield Violation(
-                    "single_track", (a, b), to_zone,
+                    "single_track",
+                    (a, b),
+                    to_zone,
                     f"AGVs {a} and {b} pass {from_zone} and {to_zone} in different orders, "
                     f"so they meet head-on on the single track {track}",
                 )
             elif at_from and self.leave[(b, to_zone)] < self.enter[(a, to_zone)]:
                 yield Violation(
-                    "single_track", (a, b), to_zone,
+                    "single_track",
+                    (a, b),
+                    to_zone,
                     f"AGV {b} leaves {to_zone} onto the single track {track} at "
                     f"{self.leave[(b, to_zone)]}, before AGV {a} has come off it at "
                     f"{self.enter[(a, to_zone)]}",
                 )
             elif not at_from and self.leave[(a, from_zone)] < self.enter[(b, from_zone)]:
                 yield Violation(
-                    "single_track", (b, a), from_zone,
+                    "single_track",
+                    (b, a),
+                    from_zone,
                     f"AGV {a} leaves {from_zone} onto the single track {track} at "
                     f"{self.leave[(a, from_zone)]}, before AGV {b} has come off it at "
                     f"{self.enter[(b, from_zone)]}",

@@ -9,6 +9,7 @@ the graph, or an earliest time past its window, proves the orders infeasible.
 
 from __future__ import annotations
 
+import itertools
 from collections import deque
 from collections.abc import Mapping, Sequence
 
@@ -76,7 +77,7 @@ def _difference_edges(
             length = instance.lane(from_zone, to_zone).length
             add((agv.id, from_zone, True), (agv.id, to_zone, False), length)
     for zone, order in zone_orders.items():
-        for first, second in zip(order, order[1:], strict=False):
+        for first, second in itertools.pairwise(order):
             add((first, zone, True), (second, zone, False), 0)
     _add_headway_edges(instance, zone_orders, rank, add)
     _add_single_track_edges(instance, rank, add)
@@ -98,7 +99,7 @@ def _add_headway_edges(instance, zone_orders, rank, add) -> None:  # type: ignor
                     f"overtaking on lane {from_zone}->{to_zone}: AGVs leave {from_zone} in order "
                     f"{travellers} but reach {to_zone} in order {arrivals}"
                 )
-            for first, second in zip(travellers, travellers[1:], strict=False):
+            for first, second in itertools.pairwise(travellers):
                 add((first, from_zone, True), (second, from_zone, True), lane.headway)
 
 

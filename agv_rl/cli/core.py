@@ -63,7 +63,8 @@ def write_json(path: Path, data: Any) -> None:
 # ----- instances ---------------------------------------------------------------------------
 def _register_instances(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "instances", help="list the bundled instances",
+        "instances",
+        help="list the bundled instances",
         description="List the bundled instances; any command taking INSTANCE accepts these names.",
     )
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
@@ -74,13 +75,15 @@ def _instances(args: argparse.Namespace) -> int:
     rows = []
     for name in bundled_names():
         instance = load_instance(name)
-        rows.append({
-            "name": name,
-            "agvs": len(instance.agvs),
-            "zones": len(instance.zones),
-            "d_max": instance.d_max,
-            "cplex_objective": reference(name).get("cplex_objective"),
-        })
+        rows.append(
+            {
+                "name": name,
+                "agvs": len(instance.agvs),
+                "zones": len(instance.zones),
+                "d_max": instance.d_max,
+                "cplex_objective": reference(name).get("cplex_objective"),
+            }
+        )
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
@@ -94,27 +97,43 @@ def _instances(args: argparse.Namespace) -> int:
 # ----- solve -------------------------------------------------------------------------------
 def _register_solve(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "solve", help="solve an instance and print the timetable",
+        "solve",
+        help="solve an instance and print the timetable",
         description="Solve INSTANCE (a bundled name or an agv-instance/1 file). A summary goes "
         "to stdout; --out writes the validated agv-schedule/1 JSON.",
     )
     parser.add_argument("instance", metavar="INSTANCE", help="bundled name or path")
     parser.add_argument(
-        "--solver", default="cpsat",
+        "--solver",
+        default="cpsat",
         help="cpsat (default), rule:NAME (a dispatching rule), or another registered solver",
     )
     parser.add_argument(
-        "--formulation", choices=FORMULATIONS, default=None,
+        "--formulation",
+        choices=FORMULATIONS,
+        default=None,
         help="CP-SAT model: tight (default; no big-M, strengthened) or paper (exactly MODEL.md)",
     )
-    parser.add_argument("--time-limit", type=positive_float, default=None, metavar="S",
-                        help="wall-clock limit in seconds (default 10)")
-    parser.add_argument("--workers", type=positive_int, default=None, metavar="N",
-                        help="CP-SAT search workers (default 2)")
-    parser.add_argument("--seed", type=non_negative_int, default=None, metavar="N",
-                        help="random seed (default 0)")
-    parser.add_argument("--log", action="store_true", default=None,
-                        help="print the solver's search log to stderr")
+    parser.add_argument(
+        "--time-limit",
+        type=positive_float,
+        default=None,
+        metavar="S",
+        help="wall-clock limit in seconds (default 10)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="CP-SAT search workers (default 2)",
+    )
+    parser.add_argument(
+        "--seed", type=non_negative_int, default=None, metavar="N", help="random seed (default 0)"
+    )
+    parser.add_argument(
+        "--log", action="store_true", default=None, help="print the solver's search log to stderr"
+    )
     parser.add_argument("--out", type=Path, metavar="FILE", help="write agv-schedule/1 JSON here")
     parser.add_argument("--json", action="store_true", help="print the result JSON to stdout")
     parser.set_defaults(handler=_solve)
@@ -163,8 +182,10 @@ def compare_with_cplex(name: str, objective: float) -> str:
     if published is None:
         return "no published CPLEX objective for this instance"
     if objective < published - 1e-9:
-        return (f"BETTER than the paper's published CPLEX objective {published:g} "
-                f"(by {published - objective:.6g})")
+        return (
+            f"BETTER than the paper's published CPLEX objective {published:g} "
+            f"(by {published - objective:.6g})"
+        )
     if abs(objective - published) <= 1e-9:
         return f"equals the paper's published CPLEX objective {published:g}"
     return f"worse than the paper's published CPLEX objective {published:g}"
@@ -184,7 +205,8 @@ def timetable_text(schedule: Schedule) -> str:
 # ----- validate ----------------------------------------------------------------------------
 def _register_validate(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "validate", help="check timetables against an instance",
+        "validate",
+        help="check timetables against an instance",
         description="Check each agv-schedule/1 file against INSTANCE with agv-rl's own "
         "validator; one line per file. Exit 0 only if every timetable is feasible.",
     )
@@ -220,7 +242,8 @@ def _validate(args: argparse.Namespace) -> int:
 # ----- stats -------------------------------------------------------------------------------
 def _register_stats(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "stats", help="model sizes of an instance",
+        "stats",
+        help="model sizes of an instance",
         description="Count variables and constraints of a formulation. For --formulation paper "
         "the counts follow the paper's Table 2 (int, bin, eq, ineq).",
     )

@@ -70,26 +70,34 @@ class PaperFormulation:
 
     def _track_variables(self) -> None:
         for forward, backward, from_zone, to_zone in self.instance.opposite_single_track_pairs():
-            self.model.add_variable(track_var(forward.id, backward.id, from_zone, to_zone), "bin", 0, 1)
-            self.model.add_variable(track_var(backward.id, forward.id, to_zone, from_zone), "bin", 0, 1)
+            self.model.add_variable(
+                track_var(forward.id, backward.id, from_zone, to_zone), "bin", 0, 1
+            )
+            self.model.add_variable(
+                track_var(backward.id, forward.id, to_zone, from_zone), "bin", 0, 1
+            )
 
     # ----- constraint families ---------------------------------------------------------
     def _zone_time(self) -> None:
         for agv in self.instance.agvs:
             for zone in agv.route:
                 self.model.add_constraint(
-                    f"zone_time[{agv.id},{zone}]", "zone_time",
+                    f"zone_time[{agv.id},{zone}]",
+                    "zone_time",
                     {leave_var(agv.id, zone): 1, enter_var(agv.id, zone): -1},
-                    ">=", self.instance.zone_time,
+                    ">=",
+                    self.instance.zone_time,
                 )
 
     def _passing_time(self) -> None:
         for agv in self.instance.agvs:
             for from_zone, to_zone in agv.legs:
                 self.model.add_constraint(
-                    f"passing[{agv.id},{from_zone},{to_zone}]", "passing",
+                    f"passing[{agv.id},{from_zone},{to_zone}]",
+                    "passing",
                     {enter_var(agv.id, to_zone): 1, leave_var(agv.id, from_zone): -1},
-                    ">=", self.instance.lane(from_zone, to_zone).length,
+                    ">=",
+                    self.instance.lane(from_zone, to_zone).length,
                 )
 
     def _order_pairs(self) -> None:
@@ -97,9 +105,11 @@ class PaperFormulation:
             for i, first in enumerate(ids):
                 for second in ids[i + 1 :]:
                     self.model.add_constraint(
-                        f"order_pair[{first},{second},{zone}]", "order_pair",
+                        f"order_pair[{first},{second},{zone}]",
+                        "order_pair",
                         {before_var(first, second, zone): 1, before_var(second, first, zone): 1},
-                        "==", 1,
+                        "==",
+                        1,
                     )
 
     def _zone_exclusivity(self) -> None:
@@ -107,13 +117,15 @@ class PaperFormulation:
         for zone, ids in self.instance.agvs_at.items():
             for first, second in permutations(ids, 2):
                 self.model.add_constraint(
-                    f"exclusive[{first},{second},{zone}]", "zone_exclusivity",
+                    f"exclusive[{first},{second},{zone}]",
+                    "zone_exclusivity",
                     {
                         enter_var(second, zone): 1,
                         before_var(second, first, zone): self.big_m,
                         leave_var(first, zone): -1,
                     },
-                    ">=", 0,
+                    ">=",
+                    0,
                 )
 
     def _same_direction_ordered(self) -> list[tuple[Agv, Agv, str, str]]:
@@ -126,24 +138,28 @@ class PaperFormulation:
     def _headway(self) -> None:
         for first, second, from_zone, to_zone in self._same_direction_ordered():
             self.model.add_constraint(
-                f"headway[{first.id},{second.id},{from_zone},{to_zone}]", "headway",
+                f"headway[{first.id},{second.id},{from_zone},{to_zone}]",
+                "headway",
                 {
                     leave_var(second.id, from_zone): 1,
                     before_var(second.id, first.id, from_zone): self.big_m,
                     leave_var(first.id, from_zone): -1,
                 },
-                ">=", self.instance.lane(from_zone, to_zone).headway,
+                ">=",
+                self.instance.lane(from_zone, to_zone).headway,
             )
 
     def _no_overtaking(self) -> None:
         for first, second, from_zone, to_zone in self._same_direction_ordered():
             self.model.add_constraint(
-                f"no_overtaking[{first.id},{second.id},{from_zone},{to_zone}]", "no_overtaking",
+                f"no_overtaking[{first.id},{second.id},{from_zone},{to_zone}]",
+                "no_overtaking",
                 {
                     before_var(first.id, second.id, from_zone): 1,
                     before_var(first.id, second.id, to_zone): -1,
                 },
-                "==", 0,
+                "==",
+                0,
             )
 
     def _single_track(self) -> None:
@@ -152,26 +168,36 @@ class PaperFormulation:
             a_first = track_var(a, b, from_zone, to_zone)
             b_first = track_var(b, a, to_zone, from_zone)
             self.model.add_constraint(
-                f"track_pair[{a},{b},{from_zone},{to_zone}]", "single_track",
-                {a_first: 1, b_first: 1}, "==", 1,
+                f"track_pair[{a},{b},{from_zone},{to_zone}]",
+                "single_track",
+                {a_first: 1, b_first: 1},
+                "==",
+                1,
             )
             # z(j,j',s,s') = y(j,j',s) = y(j,j',s'): the track order is the order at both ends
             for flag, first, second in ((a_first, a, b), (b_first, b, a)):
                 for zone in (from_zone, to_zone):
                     self.model.add_constraint(
-                        f"track_order[{first},{second},{zone}]", "single_track",
-                        {flag: 1, before_var(first, second, zone): -1}, "==", 0,
+                        f"track_order[{first},{second},{zone}]",
+                        "single_track",
+                        {flag: 1, before_var(first, second, zone): -1},
+                        "==",
+                        0,
                     )
             # t_in(j,s') <= t_out(j',s') + M*z(j',j,s',s): the later one waits for the track
             self.model.add_constraint(
-                f"track_wait[{a},{b},{from_zone},{to_zone}]", "single_track",
+                f"track_wait[{a},{b},{from_zone},{to_zone}]",
+                "single_track",
                 {leave_var(b, to_zone): 1, enter_var(a, to_zone): -1, b_first: self.big_m},
-                ">=", 0,
+                ">=",
+                0,
             )
             self.model.add_constraint(
-                f"track_wait[{b},{a},{to_zone},{from_zone}]", "single_track",
+                f"track_wait[{b},{a},{to_zone},{from_zone}]",
+                "single_track",
                 {leave_var(a, from_zone): 1, enter_var(b, from_zone): -1, a_first: self.big_m},
-                ">=", 0,
+                ">=",
+                0,
             )
 
     def _objective(self) -> None:
