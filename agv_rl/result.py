@@ -59,8 +59,7 @@ class Result:
         if problems:
             listed = "; ".join(str(p) for p in problems[:3])
             raise InvalidSolverOutput(
-                f"solver {self.solver} returned an invalid timetable ({len(problems)} "
-                f"violations: {listed})"
+                f"solver {self.solver} returned an invalid timetable ({len(problems)} violations: {listed})"
             )
         return self
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -37,12 +38,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     except AgvRlError as error:
         print(f"agv-rl: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BrokenPipeError:  # output piped into `head` and the like: not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except OSError as error:
         print(f"agv-rl: error: {error.filename or ''}: {error.strerror or error}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("agv-rl: interrupted", file=sys.stderr)
         return 130
+    except Exception as error:  # a bug: one line for users, the traceback on request
+        if os.environ.get("AGV_RL_DEBUG"):
+            raise
+        print(
+            f"agv-rl: internal error: {type(error).__name__}: {error} "
+            "(set AGV_RL_DEBUG=1 for the traceback, and please report it)",
+            file=sys.stderr,
+        )
+        return 1
 
 
 if __name__ == "__main__":

@@ -195,8 +195,7 @@ def timetable_text(schedule: Schedule) -> str:
     lines = ["  timetable (zone enter-leave):"]
     for agv in schedule.instance.agvs:
         visits = "  ".join(
-            f"{zone} {schedule.enter[(agv.id, zone)]}-{schedule.leave[(agv.id, zone)]}"
-            for zone in agv.route
+            f"{zone} {schedule.enter[(agv.id, zone)]}-{schedule.leave[(agv.id, zone)]}" for zone in agv.route
         )
         lines.append(f"    AGV {agv.id!s:>3}: {visits}")
     return "\n".join(lines)

@@ -47,9 +47,7 @@ class LinearModel:
         self.variables[name] = Variable(name, kind, lower, upper)
         return name
 
-    def add_constraint(
-        self, name: str, family: str, terms: dict[str, int], sense: Sense, rhs: int
-    ) -> None:
+    def add_constraint(self, name: str, family: str, terms: dict[str, int], sense: Sense, rhs: int) -> None:
         missing = [var for var in terms if var not in self.variables]
         if missing:
             raise ValueError(f"constraint {name} uses undefined variables {missing}")

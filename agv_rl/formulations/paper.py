@@ -70,12 +70,8 @@ class PaperFormulation:
 
     def _track_variables(self) -> None:
         for forward, backward, from_zone, to_zone in self.instance.opposite_single_track_pairs():
-            self.model.add_variable(
-                track_var(forward.id, backward.id, from_zone, to_zone), "bin", 0, 1
-            )
-            self.model.add_variable(
-                track_var(backward.id, forward.id, to_zone, from_zone), "bin", 0, 1
-            )
+            self.model.add_variable(track_var(forward.id, backward.id, from_zone, to_zone), "bin", 0, 1)
+            self.model.add_variable(track_var(backward.id, forward.id, to_zone, from_zone), "bin", 0, 1)
 
     # ----- constraint families ---------------------------------------------------------
     def _zone_time(self) -> None:

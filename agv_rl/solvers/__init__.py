@@ -38,9 +38,7 @@ def _resolve(solver: str) -> tuple[Callable[..., Result], dict[str, Any]]:
     elif argument and prefix in PREFIXED:
         target, extra = PREFIXED[prefix], {"name": argument}
     else:
-        raise InputError(
-            "solver", solver, f"unknown solver; choose from {', '.join(solver_names())}"
-        )
+        raise InputError("solver", solver, f"unknown solver; choose from {', '.join(solver_names())}")
     module_name, _, function_name = target.partition(":")
     module = importlib.import_module(module_name)
     return getattr(module, function_name), extra

@@ -1,0 +1,278 @@
+"""OR-Tools CP-SAT backend for both formulations, with hints and fixed orders.
+
+``paper`` translates the paper's sparse :class:`LinearModel` row by row (big-M included);
+``tight`` builds :class:`TightFormulation`. Both expose the same time variables and an order
+literal per (first, second, zone), which is all that hints, fixings and decoding need.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from fractions import Fraction
+from itertools import combinations
+from typing import Any
+
+from ortools.sat.python import cp_model
+
+from agv_rl.errors import InputError
+from agv_rl.formulations.paper import before_var, build_paper_model, enter_var, leave_var, track_var
+from agv_rl.formulations.tight import TightFormulation
+from agv_rl.instance import AgvId, Instance
+from agv_rl.result import Result
+from agv_rl.schedule import Schedule
+
+FORMULATIONS = ("tight", "paper")
+_STATUS = {
+    cp_model.OPTIMAL: "optimal",
+    cp_model.FEASIBLE: "feasible",
+    cp_model.INFEASIBLE: "infeasible",
+    cp_model.UNKNOWN: "unknown",
+    cp_model.MODEL_INVALID: "unknown",
+}
+# Above this common denominator the objective is left to CP-SAT's floating-point scaling.
+_MAX_SCALE = 10**9
+
+OrderPair = tuple[AgvId, AgvId, str]  # (first, second, zone): first passes zone before second
+
+
+class _PaperModel:
+    """The paper's LinearModel on CP-SAT: variables by label, rows as linear constraints."""
+
+    def __init__(self, instance: Instance, model: cp_model.CpModel) -> None:
+        self.instance = instance
+        self.linear = build_paper_model(instance)
+        self.vars = {
+            name: model.new_int_var(v.lower, v.upper, name) for name, v in self.linear.variables.items()
+        }
+        for row in self.linear.constraints:
+            expression = sum(coef * self.vars[name] for name, coef in row.terms)
+            if row.sense == "==":
+                model.add(expression == row.rhs)
+            elif row.sense == ">=":
+                model.add(expression >= row.rhs)
+            else:
+                model.add(expression <= row.rhs)
+        self.enter = {(a.id, z): self.vars[enter_var(a.id, z)] for a in instance.agvs for z in a.route}
+        self.leave = {(a.id, z): self.vars[leave_var(a.id, z)] for a in instance.agvs for z in a.route}
+
+    def before(self, first: AgvId, second: AgvId, zone: str) -> Any:
+        return self.vars[before_var(first, second, zone)]
+
+    def extra_hints(self, orders: Mapping[str, Sequence[AgvId]], hint: Schedule) -> Iterable[tuple[Any, int]]:
+        """Hints for the variables beyond times and orders: the single-track flags z."""
+        rank = {zone: {a: i for i, a in enumerate(order)} for zone, order in orders.items()}
+        for forward, backward, from_zone, to_zone in self.instance.opposite_single_track_pairs():
+            forward_first = int(rank[from_zone][forward.id] < rank[from_zone][backward.id])
+            yield self.vars[track_var(forward.id, backward.id, from_zone, to_zone)], forward_first
+            yield self.vars[track_var(backward.id, forward.id, to_zone, from_zone)], 1 - forward_first
+
+
+class _TightModel:
+    def __init__(self, instance: Instance, model: cp_model.CpModel) -> None:
+        self.formulation = TightFormulation(instance, model).build()
+        self.enter = self.formulation.enter
+        self.leave = self.formulation.leave
+
+    def before(self, first: AgvId, second: AgvId, zone: str) -> Any:
+        return self.formulation.before(first, second, zone)
+
+    def extra_hints(self, orders: Mapping[str, Sequence[AgvId]], hint: Schedule) -> Iterable[tuple[Any, int]]:
+        """Hints for the stay variables of the no-overlap intervals."""
+        for key, variable in self.formulation.stay.items():
+            yield variable, hint.leave[key] - hint.enter[key]
+
+
+class _History(cp_model.CpSolverSolutionCallback):
+    """Records every improving solution as (seconds since start, objective)."""
+
+    def __init__(self, scale: int, start: float) -> None:
+        super().__init__()
+        self.scale = scale
+        self.start = start
+        self.points: list[tuple[float, float]] = []
+
+    def on_solution_callback(self) -> None:
+        self.points.append((time.perf_counter() - self.start, self.objective_value / self.scale))
+
+
+def objective_weights(instance: Instance) -> tuple[dict[AgvId, int], int]:
+    """Integer objective weights and their common scale: ``weight/d_max = coef/scale``.
+
+    Integer coefficients let CP-SAT prove optimality exactly; weights like 0.1 are read as the
+    decimals they were written as.
+    """
+    exact = {agv.id: Fraction(str(agv.weight)) / instance.window(agv) for agv in instance.agvs}
+    scale = math.lcm(*(value.denominator for value in exact.values()))
+    if scale > _MAX_SCALE:
+        raise InputError(
+            "agvs[].weight",
+            [a.weight for a in instance.agvs][:5],
+            "weights/d_max need too fine a common denominator for an exact objective",
+        )
+    return {agv_id: int(value * scale) for agv_id, value in exact.items()}, scale
+
+
+def pairs_of_orders(orders: Mapping[str, Sequence[AgvId]]) -> list[OrderPair]:
+    """Every (first, second, zone) implied by (possibly partial) zone orders."""
+    return [
+        (first, second, zone) for zone, order in orders.items() for first, second in combinations(order, 2)
+    ]
+
+
+def solve_cpsat(
+    instance: Instance,
+    *,
+    formulation: str = "tight",
+    time_limit: float = 10.0,
+    workers: int = 2,
+    seed: int = 0,
+    log: bool = False,
+    hint: Schedule | None = None,
+    fixed_orders: Mapping[str, Sequence[AgvId]] | None = None,
+    fixed_pairs: Iterable[OrderPair] = (),
+    fixed_times: Mapping[tuple[AgvId, str, str], int] | None = None,
+) -> Result:
+    """Solve with CP-SAT.
+
+    ``hint``: a complete timetable whose times and orders hint every model variable.
+    ``fixed_orders`` (zone -> AGVs in order, possibly only some of them) and ``fixed_pairs``
+    force orders. ``fixed_times`` maps (AGV, zone, "enter"|"leave") to a time that must hold,
+    for re-planning with a frozen past.
+    """
+    if formulation not in FORMULATIONS:
+        raise InputError("formulation", formulation, f"must be one of {', '.join(FORMULATIONS)}")
+    start = time.perf_counter()
+    model = cp_model.CpModel()
+    built: _PaperModel | _TightModel = (
+        _PaperModel(instance, model) if formulation == "paper" else _TightModel(instance, model)
+    )
+    weights, scale = objective_weights(instance)
+    model.minimize(sum(weights[agv.id] * built.leave[(agv.id, agv.route[-1])] for agv in instance.agvs))
+    fixed = _fix_orders(instance, built, model, fixed_orders, fixed_pairs)
+    _fix_times(instance, built, model, fixed_times or {})
+    if hint is not None:
+        _add_hint(built, model, hint)
+    solver = _configured_solver(time_limit, workers, seed, log)
+    history = _History(scale, start)
+    status = solver.solve(model, history)
+    runtime = time.perf_counter() - start
+    return _result(instance, built, solver, status, history, scale, runtime, formulation, fixed, hint)
+
+
+def _configured_solver(time_limit: float, workers: int, seed: int, log: bool) -> cp_model.CpSolver:
+    if not time_limit > 0:
+        raise InputError("time_limit", time_limit, "must be a positive number of seconds")
+    if workers < 1:
+        raise InputError("workers", workers, "must be at least 1")
+    solver = cp_model.CpSolver()
+    solver.parameters.max_time_in_seconds = float(time_limit)
+    solver.parameters.num_workers = int(workers)
+    solver.parameters.random_seed = int(seed)
+    if log:
+        solver.parameters.log_search_progress = True
+        solver.parameters.log_to_stdout = False
+        solver.log_callback = lambda line: print(line, file=sys.stderr)
+    return solver
+
+
+def _fix_orders(
+    instance: Instance,
+    built: _PaperModel | _TightModel,
+    model: cp_model.CpModel,
+    fixed_orders: Mapping[str, Sequence[AgvId]] | None,
+    fixed_pairs: Iterable[OrderPair],
+) -> int:
+    pairs = pairs_of_orders(fixed_orders or {}) + list(fixed_pairs)
+    for first, second, zone in pairs:
+        at_zone = instance.agvs_at.get(zone)
+        if at_zone is None:
+            raise InputError("fixed_orders", zone, "unknown zone")
+        for agv_id in (first, second):
+            if agv_id not in at_zone:
+                raise InputError("fixed_orders", agv_id, f"this AGV does not pass zone {zone}")
+        model.add(built.before(first, second, zone) == 1)
+    return len(pairs)
+
+
+def _fix_times(
+    instance: Instance,
+    built: _PaperModel | _TightModel,
+    model: cp_model.CpModel,
+    fixed_times: Mapping[tuple[AgvId, str, str], int],
+) -> None:
+    for (agv_id, zone, which), value in fixed_times.items():
+        table = {"enter": built.enter, "leave": built.leave}.get(which)
+        if table is None or (agv_id, zone) not in table:
+            raise InputError("fixed_times", (agv_id, zone, which), "no such time variable")
+        model.add(table[(agv_id, zone)] == int(value))
+
+
+def _add_hint(built: _PaperModel | _TightModel, model: cp_model.CpModel, hint: Schedule) -> None:
+    """Hint every variable: the times, each order literal once, and the model's extras."""
+    for key, variable in built.enter.items():
+        model.add_hint(variable, hint.enter[key])
+    for key, variable in built.leave.items():
+        model.add_hint(variable, hint.leave[key])
+    orders = hint.zone_orders
+    hinted: set[int] = set()
+    for zone, order in orders.items():
+        for first, second in combinations(order, 2):
+            literal = built.before(first, second, zone)
+            variable, value = _plain_literal(literal, 1)
+            if variable.index not in hinted:
+                hinted.add(variable.index)
+                model.add_hint(variable, value)
+    for variable, value in built.extra_hints(orders, hint):
+        model.add_hint(variable, value)
+
+
+def _plain_literal(literal: Any, value: int) -> tuple[Any, int]:
+    """A negated literal hints its variable with the opposite value."""
+    if isinstance(literal, cp_model.IntVar):
+        return literal, value
+    return literal.negated(), 1 - value
+
+
+def _result(
+    instance: Instance,
+    built: _PaperModel | _TightModel,
+    solver: cp_model.CpSolver,
+    status: int,
+    history: _History,
+    scale: int,
+    runtime: float,
+    formulation: str,
+    fixed: int,
+    hint: Schedule | None,
+) -> Result:
+    name = _STATUS.get(status, "unknown")
+    info: dict[str, Any] = {
+        "formulation": formulation,
+        "fixed_order_pairs": fixed,
+        "hinted": hint is not None,
+        "conflicts": solver.num_conflicts,
+        "branches": solver.num_branches,
+    }
+    if history.points:
+        info["first_solution"] = {"seconds": history.points[0][0], "objective": history.points[0][1]}
+    if name not in ("optimal", "feasible"):
+        bound = solver.best_objective_bound / scale if name == "unknown" and history.points else None
+        return Result(name, f"cpsat/{formulation}", runtime, bound=bound, info=info)
+    enter = {key: solver.value(var) for key, var in built.enter.items()}
+    leave = {key: solver.value(var) for key, var in built.leave.items()}
+    schedule = Schedule(instance, enter, leave, name, {"solver": f"cpsat/{formulation}"})
+    objective = solver.objective_value / scale
+    bound = objective if name == "optimal" else solver.best_objective_bound / scale
+    return Result(
+        status=name,
+        solver=f"cpsat/{formulation}",
+        runtime=runtime,
+        objective=schedule.objective,
+        bound=min(bound, schedule.objective),
+        schedule=schedule,
+        history=tuple(history.points),
+        info={**info, "solver_objective": objective},
+    )
