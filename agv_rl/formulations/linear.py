@@ -65,6 +65,20 @@ class LinearModel:
             "ineq": len(self.constraints) - equalities,
         }
 
+    def violated(self, values: dict[str, int]) -> list[Constraint]:
+        """The rows (and variable bounds, as pseudo-rows) that ``values`` break."""
+        broken = [
+            Constraint(f"bounds[{v.name}]", "bounds", ((v.name, 1),), "==", values[v.name])
+            for v in self.variables.values()
+            if not v.lower <= values[v.name] <= v.upper
+        ]
+        for row in self.constraints:
+            total = sum(coef * values[name] for name, coef in row.terms)
+            holds = {"<=": total <= row.rhs, ">=": total >= row.rhs, "==": total == row.rhs}
+            if not holds[row.sense]:
+                broken.append(row)
+        return broken
+
     def family_counts(self) -> dict[str, int]:
         counts: dict[str, int] = {}
         for constraint in self.constraints:

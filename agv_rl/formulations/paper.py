@@ -12,6 +12,7 @@ from itertools import permutations
 
 from agv_rl.formulations.linear import LinearModel
 from agv_rl.instance import Agv, AgvId, Instance
+from agv_rl.schedule import Schedule
 
 
 def enter_var(agv: AgvId, zone: str) -> str:
@@ -204,3 +205,21 @@ class PaperFormulation:
 
 def build_paper_model(instance: Instance) -> LinearModel:
     return PaperFormulation(instance).build()
+
+
+def paper_values(instance: Instance, schedule: Schedule) -> dict[str, int]:
+    """Every variable of the paper model, set from a timetable (its times and zone orders)."""
+    values: dict[str, int] = {}
+    for agv in instance.agvs:
+        for zone in agv.route:
+            values[enter_var(agv.id, zone)] = schedule.enter[(agv.id, zone)]
+            values[leave_var(agv.id, zone)] = schedule.leave[(agv.id, zone)]
+    rank = {zone: {a: i for i, a in enumerate(order)} for zone, order in schedule.zone_orders.items()}
+    for zone, ids in instance.agvs_at.items():
+        for first, second in permutations(ids, 2):
+            values[before_var(first, second, zone)] = int(rank[zone][first] < rank[zone][second])
+    for forward, backward, from_zone, to_zone in instance.opposite_single_track_pairs():
+        forward_first = values[before_var(forward.id, backward.id, from_zone)]
+        values[track_var(forward.id, backward.id, from_zone, to_zone)] = forward_first
+        values[track_var(backward.id, forward.id, to_zone, from_zone)] = 1 - forward_first
+    return values

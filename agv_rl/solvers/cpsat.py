@@ -18,7 +18,7 @@ from typing import Any
 from ortools.sat.python import cp_model
 
 from agv_rl.errors import InputError
-from agv_rl.formulations.paper import before_var, build_paper_model, enter_var, leave_var, track_var
+from agv_rl.formulations.paper import before_var, build_paper_model, enter_var, leave_var, paper_values
 from agv_rl.formulations.tight import TightFormulation
 from agv_rl.instance import AgvId, Instance
 from agv_rl.result import Result
@@ -61,13 +61,10 @@ class _PaperModel:
     def before(self, first: AgvId, second: AgvId, zone: str) -> Any:
         return self.vars[before_var(first, second, zone)]
 
-    def extra_hints(self, orders: Mapping[str, Sequence[AgvId]], hint: Schedule) -> Iterable[tuple[Any, int]]:
-        """Hints for the variables beyond times and orders: the single-track flags z."""
-        rank = {zone: {a: i for i, a in enumerate(order)} for zone, order in orders.items()}
-        for forward, backward, from_zone, to_zone in self.instance.opposite_single_track_pairs():
-            forward_first = int(rank[from_zone][forward.id] < rank[from_zone][backward.id])
-            yield self.vars[track_var(forward.id, backward.id, from_zone, to_zone)], forward_first
-            yield self.vars[track_var(backward.id, forward.id, to_zone, from_zone)], 1 - forward_first
+    def hints(self, hint: Schedule) -> Iterable[tuple[Any, int]]:
+        """Every variable of the model, valued from the timetable."""
+        values = paper_values(self.instance, hint)
+        return ((variable, values[name]) for name, variable in self.vars.items())
 
 
 class _TightModel:
@@ -79,10 +76,21 @@ class _TightModel:
     def before(self, first: AgvId, second: AgvId, zone: str) -> Any:
         return self.formulation.before(first, second, zone)
 
-    def extra_hints(self, orders: Mapping[str, Sequence[AgvId]], hint: Schedule) -> Iterable[tuple[Any, int]]:
-        """Hints for the stay variables of the no-overlap intervals."""
+    def hints(self, hint: Schedule) -> Iterable[tuple[Any, int]]:
+        """Every variable of the model: times, stays, and each merged order literal once."""
+        for key, variable in self.enter.items():
+            yield variable, hint.enter[key]
+        for key, variable in self.leave.items():
+            yield variable, hint.leave[key]
         for key, variable in self.formulation.stay.items():
             yield variable, hint.leave[key] - hint.enter[key]
+        seen: set[int] = set()
+        for zone, order in hint.zone_orders.items():
+            for first, second in combinations(order, 2):
+                variable, value = _plain_literal(self.before(first, second, zone), 1)
+                if variable.index not in seen:
+                    seen.add(variable.index)
+                    yield variable, value
 
 
 class _History(cp_model.CpSolverSolutionCallback):
@@ -211,21 +219,7 @@ def _fix_times(
 
 
 def _add_hint(built: _PaperModel | _TightModel, model: cp_model.CpModel, hint: Schedule) -> None:
-    """Hint every variable: the times, each order literal once, and the model's extras."""
-    for key, variable in built.enter.items():
-        model.add_hint(variable, hint.enter[key])
-    for key, variable in built.leave.items():
-        model.add_hint(variable, hint.leave[key])
-    orders = hint.zone_orders
-    hinted: set[int] = set()
-    for zone, order in orders.items():
-        for first, second in combinations(order, 2):
-            literal = built.before(first, second, zone)
-            variable, value = _plain_literal(literal, 1)
-            if variable.index not in hinted:
-                hinted.add(variable.index)
-                model.add_hint(variable, value)
-    for variable, value in built.extra_hints(orders, hint):
+    for variable, value in built.hints(hint):
         model.add_hint(variable, value)
 
 

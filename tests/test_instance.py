@@ -1,0 +1,115 @@
+import json
+
+import pytest
+
+from agv_rl.catalog import bundled_names, load_instance, reference
+from agv_rl.errors import InstanceError
+from agv_rl.instance import Instance
+from tests.conftest import agv, lane, make_instance
+
+PAPER = ["paper-tiny", "paper-2agv", "paper-4agv", "paper-6agv", "paper-7agv",
+         "paper-12agv", "paper-15agv", "paper-21agv"]
+
+
+def test_all_paper_instances_are_bundled_and_named():
+    assert sorted(bundled_names()) == sorted(PAPER)
+    assert len(load_instance("paper-21agv").agvs) == 21
+    assert reference("paper-21agv")["cplex_objective"] == 17.625
+
+
+@pytest.mark.parametrize("name", PAPER)
+def test_instance_json_round_trip(name):
+    instance = load_instance(name)
+    again = Instance.from_json(instance.to_json())
+    assert again == instance
+    assert again.to_dict() == instance.to_dict()
+
+
+def test_instance_loads_from_path_and_by_name(paper_instance_json):
+    assert load_instance(paper_instance_json("paper-6agv")) == load_instance("paper-6agv")
+
+
+def test_earliest_enter_follows_release_and_travel():
+    instance = load_instance("paper-2agv")
+    # AGV 1: s0 at release 0, s1 at 0 + zone_time 2 + length 6, s2 at 8 + 2 + 6
+    assert [instance.earliest_enter[(1, z)] for z in ("s0", "s1", "s2")] == [0, 8, 16]
+    assert instance.enter_bounds(instance.agv_by_id[1], "s2") == (16, 26)
+
+
+def _paper_dict():
+    return json.loads(load_instance("paper-4agv").to_json())
+
+
+def _mutated(path, value):
+    data = _paper_dict()
+    target = data
+    for key in path[:-1]:
+        target = target[key]
+    if value is _DELETE:
+        del target[path[-1]]
+    else:
+        target[path[-1]] = value
+    return data
+
+
+_DELETE = object()
+
+BAD = [
+    (("agvs", 0, "route", 1), "s9", "agvs[0].route[1]", "unknown zone"),
+    (("agvs", 0, "route"), ["s0", "s2"], "agvs[0].route[1]", "no lane joins 's0' to it (got 's2')"),
+    (("agvs", 1, "id"), 0, "agvs[1].id", "duplicate AGV id"),
+    (("agvs", 0, "route"), [], "agvs[0].route", "must not be empty"),
+    (("lanes", 0, "length"), -1, "lanes[0].length", "integer >= 0"),
+    (("lanes", 0, "length"), 2.5, "lanes[0].length", "integer >= 0"),
+    (("agvs", 2, "release"), -3, "agvs[2].release", "integer >= 0"),
+    (("agvs", 2, "release"), "8", "agvs[2].release", "integer >= 0"),
+    (("d_max",), -1, "d_max", "integer >= 1"),
+    (("d_max",), 1.5, "d_max", "integer >= 1"),
+    (("lanes", 1, "headway"), -2, "lanes[1].headway", "integer >= 0"),
+    (("lanes", 1, "headway"), 0.5, "lanes[1].headway", "integer >= 0"),
+    (("agvs", 0, "weight"), 0, "agvs[0].weight", "> 0"),
+    (("agvs", 0, "weight"), -1.5, "agvs[0].weight", "> 0"),
+    (("format",), "agv-instance/9", "format", "must be 'agv-instance/1'"),
+    (("agvs", 0, "route"), ["s0", "s1", "s0"], "agvs[0].route", "visits a zone twice"),
+    (("lanes", 0, "single_track"), "yes", "lanes[0].single_track", "true or false"),
+    (("zone_time",), 0, "zone_time", "integer >= 1"),
+    (("agvs",), _DELETE, "agvs", "is missing"),
+]
+
+
+@pytest.mark.parametrize(("path", "value", "field", "problem"), BAD)
+def test_bad_instances_name_field_and_value(path, value, field, problem):
+    with pytest.raises(InstanceError) as caught:
+        Instance.from_dict(_mutated(path, value))
+    message = str(caught.value)
+    assert caught.value.field == field
+    assert message.startswith(field + ":")
+    assert problem in message
+    if value is not _DELETE and field != "agvs[0].route[1]":
+        assert repr(value)[:20] in message
+    assert "\n" not in message
+
+
+def test_malformed_json_is_an_instance_error():
+    with pytest.raises(InstanceError, match="malformed JSON at line 1"):
+        Instance.from_json('{"format": "agv-instance/1", ')
+
+
+def test_duplicate_lane_is_refused():
+    with pytest.raises(InstanceError, match="duplicate lane"):
+        make_instance([lane("a", "b"), lane("b", "a")], [agv(0, ["a", "b"])])
+
+
+def test_instances_are_immutable():
+    instance = load_instance("paper-2agv")
+    with pytest.raises(AttributeError):
+        instance.d_max = 3  # type: ignore[misc]
+
+
+def test_per_agv_window_overrides_instance_window():
+    instance = make_instance(
+        [lane("a", "b")], [{"id": 0, "route": ["a", "b"], "release": 1, "weight": 2, "d_max": 7}]
+    )
+    assert instance.window(instance.agvs[0]) == 7
+    assert instance.leave_bounds(instance.agvs[0], "b") == (1 + 2 + 3 + 2, 1 + 2 + 3 + 2 + 7)
+    assert Instance.from_json(instance.to_json()) == instance
