@@ -10,6 +10,7 @@ import json
 import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from fractions import Fraction
 from functools import cached_property
 from typing import Any
 
@@ -167,8 +168,16 @@ class Instance:
                         yield first, second, to_zone, from_zone
 
     def objective_of(self, last_leave: Mapping[AgvId, float]) -> float:
-        """``sum_j weight_j * leave(j, last zone) / d_max_j`` (MODEL.md)."""
-        return sum(agv.weight * last_leave[agv.id] / self.window(agv) for agv in self.agvs)
+        """``sum_j weight_j * leave(j, last zone) / d_max_j`` (MODEL.md).
+
+        Summed exactly (weights read as the decimals they were written as), so that equal
+        timetables give equal floats whatever produced them.
+        """
+        total = sum(
+            Fraction(str(agv.weight)) * Fraction(str(last_leave[agv.id])) / self.window(agv)
+            for agv in self.agvs
+        )
+        return float(total)
 
     # ----- JSON ------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

@@ -1,0 +1,106 @@
+"""CP-SAT solves: objectives against the paper's CPLEX figures, hints, fixings."""
+
+import pytest
+
+from agv_rl.catalog import load_instance, reference
+from agv_rl.errors import InputError
+from agv_rl.formulations.paper import build_paper_model, paper_values
+from agv_rl.solvers import solve
+from agv_rl.solvers.cpsat import objective_weights
+from agv_rl.timetable import earliest_timetable
+
+
+@pytest.mark.parametrize("name", ["paper-2agv", "paper-4agv", "paper-6agv", "paper-7agv", "paper-12agv"])
+def test_tight_proves_the_published_cplex_objective(name):
+    result = solve(name, time_limit=60, workers=2)
+    assert result.status == "optimal"
+    assert result.objective == pytest.approx(reference(name)["cplex_objective"])
+    assert result.bound == pytest.approx(result.objective)
+    assert result.gap == 0
+    assert result.schedule.violations() == []
+    assert result.history and result.history[-1][1] == pytest.approx(result.objective)
+
+
+@pytest.mark.slow
+def test_tight_proves_fifteen_agvs():
+    result = solve("paper-15agv", time_limit=120, workers=2)
+    assert result.status == "optimal"
+    assert result.objective == pytest.approx(reference("paper-15agv")["cplex_objective"])
+
+
+@pytest.mark.slow
+def test_twenty_one_agvs_reach_the_published_objective_and_beat_it():
+    paper = solve("paper-21agv", formulation="paper", time_limit=30, workers=2)
+    tight = solve("paper-21agv", formulation="tight", time_limit=30, workers=2)
+    published = reference("paper-21agv")["cplex_objective"]
+    assert paper.objective <= published + 1e-9
+    assert tight.objective <= paper.objective + 1e-9
+    assert paper.schedule.violations() == [] and tight.schedule.violations() == []
+    if tight.objective < published - 1e-9:
+        # Below CPLEX's value: the paper's M = 50 must cut this timetable off.
+        instance = load_instance("paper-21agv")
+        broken = build_paper_model(instance).violated(paper_values(instance, tight.schedule))
+        assert broken, "a better timetable that the paper model admits would contradict CPLEX"
+
+
+def test_complete_hint_is_the_first_solution():
+    optimal = solve("paper-12agv", time_limit=60, workers=2)
+    hinted = solve("paper-12agv", time_limit=5, workers=1, hint=optimal.schedule)
+    assert hinted.info["first_solution"]["objective"] == pytest.approx(optimal.objective)
+    assert hinted.objective == pytest.approx(optimal.objective)
+
+
+def test_hint_from_orders_on_paper_formulation_is_used():
+    instance = load_instance("paper-7agv")
+    optimal = solve(instance, time_limit=20, workers=1)
+    hint = earliest_timetable(instance, optimal.schedule.zone_orders)
+    hinted = solve(instance, formulation="paper", time_limit=5, workers=1, hint=hint)
+    assert hinted.info["first_solution"]["objective"] == pytest.approx(4.25)
+
+
+def test_fixed_orders_constrain_the_solve():
+    instance = load_instance("paper-4agv")
+    free = solve(instance, time_limit=10, workers=1)
+    order = list(reversed(free.schedule.zone_orders["s2"]))
+    fixed = solve(instance, time_limit=10, workers=1, fixed_orders={"s2": order})
+    assert fixed.schedule is None or fixed.schedule.zone_orders["s2"] == order
+    if fixed.schedule is not None:
+        assert fixed.objective >= free.objective
+    assert fixed.info["fixed_order_pairs"] == len(order) * (len(order) - 1) // 2
+
+
+def test_fixed_times_hold():
+    result = solve("paper-4agv", time_limit=10, workers=1, fixed_times={(0, "s1", "enter"): 12})
+    assert result.schedule.enter[(0, "s1")] == 12
+
+
+def test_bad_fixings_and_options_are_input_errors():
+    with pytest.raises(InputError, match="fixed_orders"):
+        solve("paper-4agv", time_limit=5, fixed_orders={"s9": [0, 1]})
+    with pytest.raises(InputError, match="does not pass zone s0"):
+        solve("paper-4agv", time_limit=5, fixed_pairs=[(0, 2, "s0")])
+    with pytest.raises(InputError, match="formulation"):
+        solve("paper-4agv", formulation="dense")
+    with pytest.raises(InputError, match="unknown solver"):
+        solve("paper-4agv", solver="cplex")
+    with pytest.raises(InputError, match="not an option of solver cpsat"):
+        solve("paper-4agv", beta=3)
+
+
+def test_infeasible_windows_are_reported_without_a_timetable():
+    from tests.conftest import agv, lane, make_instance
+
+    crowded = make_instance([lane("a", "b")], [agv(i, ["a"]) for i in range(4)], d_max=3)
+    result = solve(crowded, time_limit=5, workers=1)
+    assert result.status == "infeasible" and result.schedule is None and result.objective is None
+
+
+def test_objective_weights_are_exact_integers():
+    from tests.conftest import agv, lane, make_instance
+
+    instance = make_instance(
+        [lane("a", "b")], [agv(0, ["a"], weight=0.1), agv(1, ["b"], weight=3)], d_max=40
+    )
+    weights, scale = objective_weights(instance)
+    assert weights[0] / scale == pytest.approx(0.1 / 40) and weights[1] / scale == pytest.approx(3 / 40)
+    assert all(isinstance(w, int) for w in weights.values())
