@@ -1,0 +1,197 @@
+"""Warm starts: a proposed ordering (from a rule or a policy) helps CP-SAT.
+
+* ``hint`` mode: the proposal's earliest timetable becomes a complete hint (every variable,
+  times and orders). Times past a window are clipped into it, so the hint is an honest
+  starting point that CP-SAT repairs rather than one it silently ignores.
+* ``fix`` mode: the order pairs the proposer is most confident about (a fraction of them)
+  are fixed and CP-SAT searches the rest for part of the time; then the fixings are released
+  and the search goes on from the best timetable so far, so the final answer is the best
+  valid timetable of the whole search, never one that only the fixings made look optimal.
+
+An ordering that breaks the time windows is never returned: the solver's timetable is, and it
+passes our validator like every other.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from itertools import combinations
+from typing import Any
+
+from agv_rl.errors import InputError, OrdersInfeasible
+from agv_rl.instance import AgvId, Instance
+from agv_rl.result import Result
+from agv_rl.schedule import Schedule
+from agv_rl.solvers.cpsat import OrderPair, solve_cpsat
+from agv_rl.timetable import earliest_timetable
+
+MODES = ("hint", "fix")
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """Zone orders proposed by a rule or policy, with optional confidence per order pair."""
+
+    source: str
+    zone_orders: Mapping[str, Sequence[AgvId]]
+    confidence: Mapping[OrderPair, float] = field(default_factory=dict)
+    seconds: float = 0.0  # how long proposing took
+
+
+@dataclass(frozen=True)
+class Evaluated:
+    """A proposal's earliest timetable: within the windows, or how far it breaks them."""
+
+    schedule: Schedule
+    window_violations: int
+
+    @property
+    def objective(self) -> float | None:
+        """The proposal's own objective, if its timetable is feasible."""
+        return self.schedule.objective if self.window_violations == 0 else None
+
+
+def evaluate_proposal(instance: Instance, proposal: Proposal) -> Evaluated:
+    """The earliest timetable of the proposed orders (windows not enforced) and its violations."""
+    schedule = earliest_timetable(instance, proposal.zone_orders, check_windows=False)
+    problems = schedule.violations()
+    if any(p.family != "window" for p in problems):  # orders-to-timetable keeps all but windows
+        raise OrdersInfeasible(f"proposal from {proposal.source} breaks {problems[0]}")
+    return Evaluated(schedule, len(problems))
+
+
+def clipped_to_windows(schedule: Schedule) -> Schedule:
+    """The same timetable with every time moved into its window (a hint CP-SAT can repair)."""
+    instance = schedule.instance
+    enter, leave = {}, {}
+    for agv in instance.agvs:
+        for zone in agv.route:
+            low, high = instance.enter_bounds(agv, zone)
+            enter[(agv.id, zone)] = min(max(schedule.enter[(agv.id, zone)], low), high)
+            low, high = instance.leave_bounds(agv, zone)
+            leave[(agv.id, zone)] = min(max(schedule.leave[(agv.id, zone)], low), high)
+    return Schedule(instance, enter, leave, "unknown")
+
+
+def confident_pairs(instance: Instance, proposal: Proposal, fraction: float) -> list[OrderPair]:
+    """The ``fraction`` of the proposal's order pairs with the highest confidence.
+
+    Pairs without a stated confidence count as 0.5; ties keep the zone order, earliest first.
+    """
+    pairs = [
+        (first, second, zone)
+        for zone, order in proposal.zone_orders.items()
+        for first, second in combinations(order, 2)
+    ]
+    ranked = sorted(pairs, key=lambda pair: -proposal.confidence.get(pair, 0.5))
+    return ranked[: round(fraction * len(pairs))]
+
+
+def solve_warm(
+    instance: Instance,
+    proposal: Proposal,
+    *,
+    mode: str = "hint",
+    fix_fraction: float = 0.5,
+    fix_share_of_time: float = 0.5,
+    time_limit: float = 10.0,
+    workers: int = 2,
+    seed: int = 0,
+    formulation: str = "tight",
+    log: bool = False,
+) -> Result:
+    """CP-SAT warm-started by ``proposal``; ``info["warm_start"]`` says what it contributed."""
+    if mode not in MODES:
+        raise InputError("mode", mode, f"must be one of {', '.join(MODES)}")
+    if not 0 <= fix_fraction <= 1:
+        raise InputError("fix_fraction", fix_fraction, "must lie between 0 and 1")
+    start = time.perf_counter()
+    common = {"workers": workers, "seed": seed, "formulation": formulation, "log": log}
+    try:
+        evaluated = evaluate_proposal(instance, proposal)
+    except OrdersInfeasible as reason:  # unusable orders: say so and search cold
+        cold = solve_cpsat(instance, time_limit=time_limit, **common)
+        return cold.with_info(warm_start={"source": proposal.source, "mode": mode, "unusable": str(reason)})
+    hint = clipped_to_windows(evaluated.schedule)
+    if mode == "hint":
+        phases = [solve_cpsat(instance, time_limit=time_limit, hint=hint, **common)]
+        fixed: list[OrderPair] = []
+    else:
+        fixed = confident_pairs(instance, proposal, fix_fraction)
+        phases = _fix_then_release(instance, hint, fixed, time_limit, fix_share_of_time, common)
+    return _combined(instance, proposal, evaluated, phases, mode, fixed, start)
+
+
+def _fix_then_release(
+    instance: Instance,
+    hint: Schedule,
+    fixed: list[OrderPair],
+    time_limit: float,
+    share: float,
+    common: dict[str, Any],
+) -> list[Result]:
+    began = time.perf_counter()
+    fixed_run = solve_cpsat(
+        instance, time_limit=max(0.05, share * time_limit), hint=hint, fixed_pairs=fixed, **common
+    )
+    left = time_limit - (time.perf_counter() - began)
+    if left <= 0.05:
+        return [fixed_run]
+    # Released: the best timetable under the fixings (if any) is the new hint.
+    release_hint = fixed_run.schedule if fixed_run.schedule is not None else hint
+    return [fixed_run, solve_cpsat(instance, time_limit=left, hint=release_hint, **common)]
+
+
+def _combined(
+    instance: Instance,
+    proposal: Proposal,
+    evaluated: Evaluated,
+    phases: list[Result],
+    mode: str,
+    fixed: list[OrderPair],
+    start: float,
+) -> Result:
+    """One result over all phases: the best valid timetable, and the history in one clock."""
+    history: list[tuple[float, float]] = []
+    offset = proposal.seconds
+    best_objective = float("inf")
+    for phase in phases:
+        for seconds, objective in phase.history:
+            if objective < best_objective - 1e-12:
+                best_objective = objective
+                history.append((offset + seconds, objective))
+        offset += phase.runtime
+    candidates = [p for p in phases if p.schedule is not None]
+    best = min(candidates, key=lambda p: p.objective or float("inf")) if candidates else phases[-1]
+    last = phases[-1]
+    status = last.status
+    bound = best.objective if status == "optimal" else last.bound
+    if mode == "fix" and len(phases) == 1:  # never released: status and bound hold under fixings only
+        status = "feasible" if best.schedule is not None else "unknown"
+        bound = None
+    warm = {
+        "source": proposal.source,
+        "mode": mode,
+        "objective": evaluated.objective,
+        "window_violations": evaluated.window_violations,
+        "propose_s": proposal.seconds,
+        "fixed_pairs": len(fixed),
+        "phases": [{"status": p.status, "objective": p.objective, "runtime_s": p.runtime} for p in phases],
+        "first_objective": history[0][1] if history else None,
+        "first_s": history[0][0] if history else None,
+        "final_objective": best.objective,
+        "final_s": history[-1][0] if history else None,
+    }
+    schedule = best.schedule.with_status(status) if best.schedule is not None else None
+    return Result(
+        status=status if schedule is not None or status == "infeasible" else "unknown",
+        solver=f"cpsat/{last.info.get('formulation', 'tight')}+{proposal.source}:{mode}",
+        runtime=proposal.seconds + (time.perf_counter() - start),
+        objective=best.objective,
+        bound=bound,
+        schedule=schedule,
+        history=tuple(history),
+        info={"warm_start": warm},
+    )

@@ -1,0 +1,60 @@
+"""Warm starts always end in validated timetables, whatever the proposal."""
+
+import pytest
+
+from agv_rl.catalog import load_instance
+from agv_rl.solvers import solve
+from agv_rl.warmstart import Proposal, confident_pairs, evaluate_proposal, solve_warm
+from tests.conftest import agv, lane, make_instance
+
+
+@pytest.fixture(scope="module")
+def optimal_12():
+    return solve("paper-12agv", time_limit=60, workers=2)
+
+
+def test_hint_from_the_optimal_orders_starts_at_the_optimum(optimal_12):
+    instance = load_instance("paper-12agv")
+    proposal = Proposal("test", optimal_12.schedule.zone_orders)
+    result = solve_warm(instance, proposal, mode="hint", time_limit=5, workers=1).checked()
+    warm = result.info["warm_start"]
+    assert warm["objective"] == pytest.approx(9.175) and warm["window_violations"] == 0
+    assert warm["first_objective"] == pytest.approx(9.175)
+    assert result.objective == pytest.approx(9.175)
+
+
+def _reversed_orders(instance):
+    return {zone: list(reversed(ids)) for zone, ids in instance.agvs_at.items() if ids}
+
+
+@pytest.mark.parametrize("mode", ["hint", "fix"])
+def test_a_deliberately_bad_ordering_still_gives_a_valid_timetable(mode):
+    instance = load_instance("paper-7agv")
+    proposal = Proposal("reversed", _reversed_orders(instance))
+    result = solve_warm(instance, proposal, mode=mode, time_limit=4, workers=1).checked()
+    assert result.schedule is not None and result.schedule.violations() == []
+    assert result.objective >= 4.25 - 1e-9
+
+
+def test_window_breaking_orders_are_repaired_not_returned():
+    instance = make_instance([lane("a", "b")], [agv(0, ["a"]), agv(1, ["a"]), agv(2, ["a"], 10)], d_max=3)
+    late_first = Proposal("late-first", {"a": [2, 0, 1]})  # consistent, but 0 and 1 wait too long
+    evaluated = evaluate_proposal(instance, late_first)
+    assert evaluated.window_violations > 0 and evaluated.objective is None
+    for mode in ("hint", "fix"):
+        result = solve_warm(instance, late_first, mode=mode, time_limit=4, workers=1).checked()
+        assert result.schedule.zone_orders == {"a": [0, 1, 2]}
+        assert result.objective == pytest.approx((2 + 4 + 12) / 3)
+
+
+def test_fix_mode_fixes_the_most_confident_pairs_then_releases(optimal_12):
+    instance = load_instance("paper-12agv")
+    orders = optimal_12.schedule.zone_orders
+    confidence = {pair: 0.9 for pair in confident_pairs(instance, Proposal("x", orders), 1.0)[:10]}
+    proposal = Proposal("test", orders, confidence)
+    chosen = confident_pairs(instance, proposal, 0.1)
+    assert set(chosen[:10]) == set(confidence)
+    result = solve_warm(instance, proposal, mode="fix", fix_fraction=0.5, time_limit=6, workers=1)
+    warm = result.checked().info["warm_start"]
+    assert warm["fixed_pairs"] > 0 and len(warm["phases"]) == 2
+    assert result.objective == pytest.approx(9.175)
