@@ -21,6 +21,10 @@ from agv_rl.result import Result
 # alias -> "module:function"; each function takes (instance, **options) and returns a Result
 SOLVERS: dict[str, str] = {
     "cpsat": "agv_rl.solvers.cpsat:solve_cpsat",
+    "dwave-cqm": "agv_rl.quantum.leap:solve_dwave_cqm",
+    "dimod-exact": "agv_rl.quantum.exact:solve_dimod_exact",
+    "qubo-sa": "agv_rl.quantum.annealing:solve_qubo_sa",
+    "qubo-tabu": "agv_rl.quantum.annealing:solve_qubo_tabu",
 }
 PREFIXED: dict[str, str] = {
     "rule": "agv_rl.policies.rules:solve_with_rule",
