@@ -71,9 +71,11 @@ class TightCounts:
 class TightFormulation:
     """Builds the tight model into ``model``; exposes the time variables and order literals."""
 
-    def __init__(self, instance: Instance, model: cp_model.CpModel) -> None:
+    def __init__(self, instance: Instance, model: cp_model.CpModel, dominance: bool = True) -> None:
         self.instance = instance
         self.model = model
+        # fixed times make identical AGVs distinguishable, so the dominance argument no longer holds
+        self.dominance = dominance
         self.index = {agv.id: i for i, agv in enumerate(instance.agvs)}
         self.enter: dict[tuple[Any, str], cp_model.IntVar] = {}
         self.leave: dict[tuple[Any, str], cp_model.IntVar] = {}
@@ -92,7 +94,8 @@ class TightFormulation:
         self._headway()
         self._single_track()
         self._window_forced_orders()
-        self._dominance()
+        if self.dominance:
+            self._dominance()
         return self
 
     def before(self, first: Any, second: Any, zone: str) -> cp_model.LinearExprT:

@@ -68,8 +68,8 @@ class _PaperModel:
 
 
 class _TightModel:
-    def __init__(self, instance: Instance, model: cp_model.CpModel) -> None:
-        self.formulation = TightFormulation(instance, model).build()
+    def __init__(self, instance: Instance, model: cp_model.CpModel, dominance: bool = True) -> None:
+        self.formulation = TightFormulation(instance, model, dominance).build()
         self.enter = self.formulation.enter
         self.leave = self.formulation.leave
 
@@ -155,7 +155,9 @@ def solve_cpsat(
     start = time.perf_counter()
     model = cp_model.CpModel()
     built: _PaperModel | _TightModel = (
-        _PaperModel(instance, model) if formulation == "paper" else _TightModel(instance, model)
+        _PaperModel(instance, model)
+        if formulation == "paper"
+        else _TightModel(instance, model, dominance=not fixed_times)
     )
     weights, scale = objective_weights(instance)
     model.minimize(sum(weights[agv.id] * built.leave[(agv.id, agv.route[-1])] for agv in instance.agvs))
