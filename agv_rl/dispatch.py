@@ -1,0 +1,489 @@
+"""The dispatch process: zone orders decided one passage at a time, in event order.
+
+Rules, PPO rollouts and the Gymnasium environment all drive this one process, so they cannot
+disagree about what a decision is, what is allowed, or what timetable results.
+
+How it works. Every AGV has a *next passage*: the next zone of its route. A passage is
+*ready* when the AGV has passed its previous zone, it is at the head of the queue on the lane
+into the zone (no overtaking), and, when the AGV is about to enter a single-track corridor,
+no AGV holds that corridor in the other direction. Dispatching a passage appends the AGV to
+the zone's order and fixes its enter and leave times: every constraint of the model points
+from an earlier dispatched passage to a later one, so the times are final at once and equal
+those of :func:`agv_rl.timetable.earliest_timetable` for the finished orders.
+
+The process repeatedly takes the zone whose ready passages could start earliest. Its ready
+AGVs are the *candidates*; the choice among them is a *decision*. One more option, *wait*,
+keeps the zone free for an AGV still on its way (or for one that will use the single track
+the other way); the zone is then skipped until a new candidate arrives there. A passage that
+has no rival (one candidate, nobody to wait for) is dispatched automatically.
+
+Why no choice can end in a conflict or a deadlock:
+
+* the dispatch sequence is a topological order of the timetable's constraint graph (each
+  AGV passes its zones in route order, each zone order is the dispatch order), so the graph
+  has no cycle;
+* lane queues are first in, first out, so AGVs keep their order along every lane;
+* an AGV entering a *corridor* (a maximal run of consecutive single tracks on its route)
+  claims every track of it at once, in its direction, until it comes off each track. Two
+  AGVs meeting head-on on a track therefore pass both ends in the same order, and an AGV on
+  a corridor never needs a track another AGV holds, so the AGVs holding tracks can always
+  move on: some passage is always ready, and the process always ends.
+
+Claiming whole corridors is the one restriction against the model: it excludes orders in
+which an AGV enters a corridor of two or more tracks while an AGV going the other way still
+has to use a later track of it. Corridors of one track (all of the paper's instances) lose
+nothing, so every conflict-free ordering of them can be dispatched.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import cached_property
+
+from agv_rl.errors import AgvRlError
+from agv_rl.instance import AgvId, Instance
+from agv_rl.schedule import Schedule
+from agv_rl.timetable import earliest_timetable
+
+Track = tuple[str, str]  # a single track, its zones sorted
+Claim = tuple[Track, int]  # a track and the direction it is used in (+1: sorted order)
+Leg = tuple[str, str]  # (from zone, to zone) in travel direction
+
+
+class IllegalAction(AgvRlError, ValueError):
+    """A choice the current decision does not allow (masked out)."""
+
+
+# ----- what never changes during an episode ------------------------------------------------
+@dataclass(frozen=True)
+class AgvPlan:
+    """One AGV's route with everything the process looks up per passage."""
+
+    index: int
+    id: AgvId
+    route: tuple[str, ...]
+    release: int
+    weight: float
+    window: int
+    enter_low: tuple[int, ...]  # earliest enter per route position (MODEL.md lower bounds)
+    lane_in: tuple[int, ...]  # lane length into each position (0 at the first zone)
+    headway_out: tuple[int, ...]  # headway of the lane out of each position (0 at the last)
+    claims: tuple[tuple[Claim, ...], ...]  # tracks claimed when passing each position
+    releases: tuple[Track | None, ...]  # track come off when passing each position
+    remaining: tuple[int, ...]  # undisturbed time from entering each position to the end
+
+    @property
+    def cost(self) -> float:
+        """The AGV's coefficient in the objective."""
+        return self.weight / self.window
+
+    @property
+    def finish_low(self) -> int:
+        return self.enter_low[-1] + self.remaining[-1]
+
+
+@dataclass(frozen=True)
+class Rival:
+    """An AGV that will claim a track in one direction when it passes route position ``at``."""
+
+    index: int
+    at: int
+
+
+@dataclass(frozen=True)
+class DispatchPlan:
+    """The static part of the process for one instance (built once, shared by episodes)."""
+
+    instance: Instance
+    agvs: tuple[AgvPlan, ...]
+    zone_rank: Mapping[str, int]
+    rivals: Mapping[Claim, tuple[Rival, ...]]  # who claims each track in each direction
+    legs_into: Mapping[str, tuple[Leg, ...]]  # the lanes (in travel direction) AGVs take into a zone
+    time_scale: int  # a typical duration, to normalise times in features
+
+    @classmethod
+    def of(cls, instance: Instance) -> DispatchPlan:
+        agvs = tuple(_agv_plan(instance, index) for index in range(len(instance.agvs)))
+        rivals: dict[Claim, list[Rival]] = {}
+        for plan in agvs:
+            for position, claims in enumerate(plan.claims):
+                for claim in claims:
+                    rivals.setdefault(claim, []).append(Rival(plan.index, position))
+        legs_into: dict[str, dict[Leg, None]] = {}
+        for agv in instance.agvs:
+            for leg in agv.legs:
+                legs_into.setdefault(leg[1], {})[leg] = None
+        longest = max(plan.remaining[0] for plan in agvs)
+        return cls(
+            instance=instance,
+            agvs=agvs,
+            zone_rank={zone: rank for rank, zone in enumerate(instance.zones)},
+            rivals={claim: tuple(found) for claim, found in rivals.items()},
+            legs_into={zone: tuple(legs) for zone, legs in legs_into.items()},
+            time_scale=max(instance.d_max, longest, 1),
+        )
+
+    @cached_property
+    def total_passages(self) -> int:
+        return sum(len(plan.route) for plan in self.agvs)
+
+    @cached_property
+    def max_weight(self) -> float:
+        return max(plan.weight for plan in self.agvs)
+
+    @cached_property
+    def max_cost(self) -> float:
+        return max(plan.cost for plan in self.agvs)
+
+    @cached_property
+    def initial_bound(self) -> float:
+        """The objective if no AGV ever waited: the lower bound before any decision."""
+        return sum(plan.cost * plan.finish_low for plan in self.agvs)
+
+
+def _agv_plan(instance: Instance, index: int) -> AgvPlan:
+    agv = instance.agvs[index]
+    legs = agv.legs
+    lanes = [instance.lane(a, b) for a, b in legs]
+    single = [lane.single_track for lane in lanes]
+    claims: list[tuple[Claim, ...]] = []
+    for position in range(len(agv.route)):
+        starts_corridor = position < len(legs) and single[position]
+        starts_corridor = starts_corridor and (position == 0 or not single[position - 1])
+        corridor: list[Claim] = []
+        leg = position
+        while starts_corridor and leg < len(legs) and single[leg]:
+            corridor.append(_claim(legs[leg]))
+            leg += 1
+        claims.append(tuple(corridor))
+    releases = [None] + [_claim(leg)[0] if single[k] else None for k, leg in enumerate(legs)]
+    enter_low = tuple(instance.earliest_enter[(agv.id, zone)] for zone in agv.route)
+    finish = enter_low[-1] + instance.zone_time
+    return AgvPlan(
+        index=index,
+        id=agv.id,
+        route=agv.route,
+        release=agv.release,
+        weight=agv.weight,
+        window=instance.window(agv),
+        enter_low=enter_low,
+        lane_in=(0, *(lane.length for lane in lanes)),
+        headway_out=(*(lane.headway for lane in lanes), 0),
+        claims=tuple(claims),
+        releases=tuple(releases),
+        remaining=tuple(finish - low for low in enter_low),
+    )
+
+
+def _claim(leg: Leg) -> Claim:
+    first, second = leg
+    return ((first, second), 1) if first < second else ((second, first), -1)
+
+
+# ----- what a decision looks like ------------------------------------------------------------
+@dataclass(frozen=True)
+class Candidate:
+    """An AGV ready to pass the contested zone, and what passing it now would mean."""
+
+    index: int  # position of the AGV in the instance
+    agv: AgvId
+    zone: str
+    position: int  # index of the zone in the AGV's route
+    arrival: int  # when it can be at the zone: release, or left the previous zone + lane
+    enter: int  # earliest enter if it goes next
+    leave: int  # earliest leave if it goes next (zone time, headway)
+    claims: tuple[Claim, ...]  # single tracks it claims by going
+
+
+@dataclass(frozen=True)
+class Decision:
+    """Who passes ``zone`` next: one of ``candidates`` (sorted by arrival), or wait."""
+
+    zone: str
+    candidates: tuple[Candidate, ...]
+    waitable: tuple[int, ...]  # AGVs (instance positions) worth keeping the zone free for
+    can_wait: bool
+
+    @property
+    def time(self) -> int:
+        """The decision's moment: the earliest a candidate could enter the zone."""
+        return min(candidate.enter for candidate in self.candidates)
+
+    @property
+    def options(self) -> int:
+        return len(self.candidates) + int(self.can_wait)
+
+
+@dataclass(frozen=True)
+class Step:
+    """One entry of the dispatch log: an AGV passed ``zone``, or the zone was kept waiting."""
+
+    zone: str
+    agv: AgvId | None  # None: wait
+    decided: bool  # False when it had no rival and went automatically
+
+
+# ----- the process ---------------------------------------------------------------------------
+class DispatchProcess:
+    """One episode of dispatching an instance; see the module docstring."""
+
+    def __init__(self, instance: Instance | DispatchPlan) -> None:
+        self.plan = instance if isinstance(instance, DispatchPlan) else DispatchPlan.of(instance)
+        self.instance = self.plan.instance
+        self._zone_time = self.instance.zone_time
+        agvs = self.plan.agvs
+        self.position = [0] * len(agvs)  # next route position of each AGV
+        self.enter: list[list[int]] = [[] for _ in agvs]
+        self.leave: list[list[int]] = [[] for _ in agvs]
+        self.arrival = [plan.release for plan in agvs]  # when each can reach its next zone
+        self.orders: dict[str, list[AgvId]] = {zone: [] for zone in self.instance.zones}
+        self._zone_free: dict[str, int] = {}  # leave time of the last AGV through each zone
+        self._lane_free: dict[Leg, int] = {}  # leave time of the last AGV onto each lane
+        self._lane_queue: dict[Leg, deque[int]] = {}  # AGVs on each lane, front first
+        self._track_use: dict[Track, tuple[int, int]] = {}  # track -> (direction, holders)
+        self._remaining_at: dict[str, set[int]] = {zone: set() for zone in self.instance.zones}
+        for plan in agvs:
+            for zone in plan.route:
+                self._remaining_at[zone].add(plan.index)
+        self._deferred: dict[str, frozenset[int]] = {}  # waiting zone -> candidates it passed up
+        self._finish_bound = [float(plan.finish_low) for plan in agvs]
+        self._overrun = [0.0] * len(agvs)  # latest window excess per AGV, in windows
+        self.log: list[Step] = []
+        self.decision: Decision | None = None
+        self._advance()
+
+    # ----- public view ---------------------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        return self.decision is None
+
+    @property
+    def passed(self) -> int:
+        """How many passages have been dispatched."""
+        return sum(self.position)
+
+    @property
+    def decisions(self) -> int:
+        return sum(1 for step in self.log if step.decided)
+
+    def lower_bound(self) -> float:
+        """A lower bound on the objective of any completion; the objective once done."""
+        agvs = self.plan.agvs
+        return sum(agvs[i].cost * bound for i, bound in enumerate(self._finish_bound))
+
+    def finish_bound(self, index: int) -> float:
+        """Lower bound on when AGV ``index`` leaves its last zone (exact once it has)."""
+        return self._finish_bound[index]
+
+    def overrun(self, index: int) -> float:
+        """AGV ``index``'s largest time past a window so far, in units of its window."""
+        return self._overrun[index]
+
+    def followers(self, index: int) -> int:
+        """How many AGVs are queued behind AGV ``index`` on the lane it is on."""
+        plan = self.plan.agvs[index]
+        position = self.position[index]
+        if not 0 < position < len(plan.route):
+            return 0
+        queue = self._lane_queue[(plan.route[position - 1], plan.route[position])]
+        return len(queue) - 1 - queue.index(index)
+
+    @property
+    def window_excess(self) -> float:
+        """Sum over AGVs of their largest time past a window so far, in units of the window."""
+        return sum(self._overrun)
+
+    def remaining_at(self, zone: str) -> frozenset[int]:
+        """AGVs (instance positions) that have yet to pass ``zone``."""
+        return frozenset(self._remaining_at[zone])
+
+    def holds_track(self, index: int) -> bool:
+        """Whether AGV ``index`` is on a single track: it left the zone before it, not the one after."""
+        plan = self.plan.agvs[index]
+        position = self.position[index]
+        return 0 < position < len(plan.route) and plan.releases[position] is not None
+
+    def zone_orders(self) -> dict[str, list[AgvId]]:
+        """The orders decided so far (complete once done), zones nobody passes left out."""
+        return {zone: list(order) for zone, order in self.orders.items() if order}
+
+    def schedule(self) -> Schedule:
+        """The earliest timetable of the decided orders (windows reported, not enforced)."""
+        if not self.done:
+            raise IllegalAction("the process is not finished: some passages are undecided")
+        return earliest_timetable(self.instance, self.zone_orders(), check_windows=False)
+
+    # ----- choices -------------------------------------------------------------------------
+    def dispatch(self, rank: int) -> None:
+        """Let the ``rank``-th candidate of the current decision pass its zone next."""
+        decision = self._require_decision()
+        if not 0 <= rank < len(decision.candidates):
+            raise IllegalAction(
+                f"candidate {rank} does not exist at zone {decision.zone}: the candidates are "
+                f"AGVs {[c.agv for c in decision.candidates]} (ranks 0..{len(decision.candidates) - 1})"
+            )
+        self._pass(decision.candidates[rank], decided=True)
+        self._advance()
+
+    def wait(self) -> None:
+        """Keep the contested zone free for an AGV still on its way."""
+        decision = self._require_decision()
+        if not decision.can_wait:
+            reason = (
+                "no other AGV could pass it first"
+                if not decision.waitable
+                else "no other zone has a ready passage, so waiting would stall"
+            )
+            raise IllegalAction(f"waiting at zone {decision.zone} is not allowed: {reason}")
+        self._deferred[decision.zone] = frozenset(c.index for c in decision.candidates)
+        self.log.append(Step(decision.zone, None, decided=True))
+        self._advance()
+
+    def _require_decision(self) -> Decision:
+        if self.decision is None:
+            raise IllegalAction("the process is finished: every AGV has left its last zone")
+        return self.decision
+
+    # ----- the event loop ------------------------------------------------------------------
+    def _advance(self) -> None:
+        """Dispatch every passage without a rival, up to the next real decision or the end."""
+        while True:
+            decision = self._next_decision()
+            if decision is None or decision.options > 1:
+                self.decision = decision
+                return
+            self._pass(decision.candidates[0], decided=False)
+
+    def _next_decision(self) -> Decision | None:
+        ready = self._ready_by_zone()
+        if not ready:
+            return None
+        for zone, passed_up in list(self._deferred.items()):
+            if not {c.index for c in ready.get(zone, ())} <= passed_up:
+                del self._deferred[zone]  # a new candidate arrived: decide again
+        open_zones = [zone for zone in ready if zone not in self._deferred]
+        if not open_zones:  # everyone left is waiting: look again at every zone
+            self._deferred.clear()
+            open_zones = list(ready)
+        rank = self.plan.zone_rank
+        zone = min(open_zones, key=lambda z: (min(c.enter for c in ready[z]), rank[z]))
+        candidates = tuple(sorted(ready[zone], key=lambda c: (c.arrival, c.index)))
+        waitable = self._waitable(zone, candidates)
+        return Decision(zone, candidates, waitable, can_wait=bool(waitable) and len(open_zones) > 1)
+
+    def _ready_by_zone(self) -> dict[str, list[Candidate]]:
+        ready: dict[str, list[Candidate]] = {}
+        for plan in self.plan.agvs:
+            position = self.position[plan.index]
+            if position == len(plan.route):
+                continue
+            candidate = self._candidate(plan.index, position)
+            if candidate is not None:
+                ready.setdefault(candidate.zone, []).append(candidate)
+        return ready
+
+    def _candidate(self, index: int, position: int) -> Candidate | None:
+        """The AGV's next passage if it is ready, with its times; None if it is not."""
+        plan = self.plan.agvs[index]
+        zone = plan.route[position]
+        if position > 0:
+            queue = self._lane_queue[(plan.route[position - 1], zone)]
+            if queue[0] != index:
+                return None  # an AGV ahead on the same lane must pass first
+        claims = plan.claims[position]
+        for track, direction in claims:
+            used = self._track_use.get(track)
+            if used is not None and used[0] != direction:
+                return None  # the corridor is held the other way
+        arrival = self.arrival[index]
+        enter = max(arrival, self._zone_free.get(zone, arrival))
+        leave = enter + self._zone_time
+        if position + 1 < len(plan.route):
+            lane_free = self._lane_free.get((zone, plan.route[position + 1]))
+            if lane_free is not None:
+                leave = max(leave, lane_free + plan.headway_out[position])
+        return Candidate(index, plan.id, zone, position, arrival, enter, leave, claims)
+
+    def _waitable(self, zone: str, candidates: tuple[Candidate, ...]) -> tuple[int, ...]:
+        """AGVs that could pass ``zone`` before every candidate, or win a track they claim."""
+        ready = {c.index for c in candidates}
+        behind: set[int] = set()  # queued behind another AGV on a lane into the zone
+        for leg in self.plan.legs_into.get(zone, ()):
+            queue = self._lane_queue.get(leg)
+            if queue:
+                behind.update(list(queue)[1:])
+        found = self._remaining_at[zone] - behind
+        for candidate in candidates:
+            for track, direction in candidate.claims:
+                for rival in self.plan.rivals.get((track, -direction), ()):
+                    if self.position[rival.index] <= rival.at:
+                        found.add(rival.index)
+        return tuple(sorted(found - ready))
+
+    # ----- passing a zone ------------------------------------------------------------------
+    def _pass(self, candidate: Candidate, decided: bool) -> None:
+        index, zone, position = candidate.index, candidate.zone, candidate.position
+        plan = self.plan.agvs[index]
+        self.enter[index].append(candidate.enter)
+        self.leave[index].append(candidate.leave)
+        self.orders[zone].append(plan.id)
+        self._zone_free[zone] = candidate.leave
+        self._remaining_at[zone].discard(index)
+        if position > 0:
+            self._lane_queue[(plan.route[position - 1], zone)].popleft()
+        self._update_tracks(plan, position)
+        if position + 1 < len(plan.route):
+            leg = (zone, plan.route[position + 1])
+            self._lane_free[leg] = candidate.leave
+            self._lane_queue.setdefault(leg, deque()).append(index)
+            self.arrival[index] = candidate.leave + plan.lane_in[position + 1]
+        self.position[index] = position + 1
+        self._note_overrun(plan, candidate, position)
+        self._refresh_bounds(zone, index)
+        self.log.append(Step(zone, plan.id, decided))
+
+    def _update_tracks(self, plan: AgvPlan, position: int) -> None:
+        released = plan.releases[position]
+        if released is not None:
+            direction, holders = self._track_use[released]
+            if holders == 1:
+                del self._track_use[released]
+            else:
+                self._track_use[released] = (direction, holders - 1)
+        for track, direction in plan.claims[position]:
+            _, holders = self._track_use.get(track, (direction, 0))
+            self._track_use[track] = (direction, holders + 1)
+
+    def _note_overrun(self, plan: AgvPlan, candidate: Candidate, position: int) -> None:
+        latest_enter = plan.enter_low[position] + plan.window
+        late = max(candidate.enter - latest_enter, candidate.leave - latest_enter - self._zone_time)
+        if late > 0:
+            self._overrun[plan.index] = max(self._overrun[plan.index], late / plan.window)
+
+    def _refresh_bounds(self, zone: str, moved: int) -> None:
+        """Recompute the finish bounds the last passage can have raised."""
+        self._finish_bound[moved] = self._bound_finish(moved)
+        for index in self._remaining_at[zone]:
+            self._finish_bound[index] = self._bound_finish(index)
+
+    def _bound_finish(self, index: int) -> float:
+        """Earliest finish of AGV ``index`` behind everything already dispatched."""
+        plan = self.plan.agvs[index]
+        position = self.position[index]
+        if position == len(plan.route):
+            return float(self.leave[index][-1])
+        enter = self.arrival[index]
+        route = plan.route
+        last = len(route) - 1
+        for k in range(position, len(route)):
+            zone = route[k]
+            enter = max(enter, self._zone_free.get(zone, enter))
+            leave = enter + self._zone_time
+            if k < last:
+                lane_free = self._lane_free.get((zone, route[k + 1]))
+                if lane_free is not None:
+                    leave = max(leave, lane_free + plan.headway_out[k])
+                enter = leave + plan.lane_in[k + 1]
+        return float(leave)

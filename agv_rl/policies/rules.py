@@ -1,0 +1,148 @@
+"""Dispatching rules: classic priority rules behind the same ``predict`` as learned policies.
+
+Each rule ranks the candidates of a decision by one column of the observation's candidate
+features (:data:`agv_rl.encoding.CANDIDATE_FEATURES`) and lets the best one pass; ties go to
+the candidate that arrived first. Rules never wait.
+
+=====================  ==========================================================
+``fcfs``               first come, first served: earliest arrival at the zone
+``earliest_release``   the AGV released first
+``highest_weight``     the AGV with the largest weight
+``least_slack``        the AGV closest to the end of its window
+``shortest_remaining`` the AGV with the least undisturbed time left on its route
+=====================  ==========================================================
+
+``random`` (uniform among all legal actions, waiting included; ``seed`` option) is there for
+tests and as a floor, not as a rule.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from agv_rl.encoding import CANDIDATE_FEATURES
+from agv_rl.errors import InputError
+from agv_rl.instance import Instance
+from agv_rl.policies.base import Policy, rollout
+from agv_rl.result import Result
+
+
+@dataclass(frozen=True)
+class RulePolicy:
+    """Let the candidate with the lowest (or highest) value of one feature pass first."""
+
+    name: str
+    feature: str
+    highest_first: bool = False
+
+    def predict(
+        self,
+        observation: Mapping[str, np.ndarray],
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+        action_masks: np.ndarray | None = None,
+    ) -> tuple[Any, Any]:
+        candidates = np.asarray(observation["candidates"])
+        mask = np.asarray(observation["action_mask"] if action_masks is None else action_masks)
+        column = candidates[..., CANDIDATE_FEATURES.index(self.feature)].astype(np.float64)
+        if self.highest_first:
+            column = -column
+        legal = mask[..., : column.shape[-1]].astype(bool)  # the wait action is never taken
+        choice = np.argmin(np.where(legal, column, np.inf), axis=-1)  # first of equals
+        return (int(choice) if choice.ndim == 0 else choice), state
+
+
+@dataclass(frozen=True)
+class RandomPolicy:
+    """Uniform among the legal actions, waiting included (a floor and a test driver)."""
+
+    seed: int = 0
+    _rng: np.random.Generator = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_rng", np.random.default_rng(self.seed))
+
+    def predict(
+        self,
+        observation: Mapping[str, np.ndarray],
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+        action_masks: np.ndarray | None = None,
+    ) -> tuple[Any, Any]:
+        mask = np.asarray(observation["action_mask"] if action_masks is None else action_masks)
+        if mask.ndim == 1:
+            return int(self._rng.choice(np.flatnonzero(mask))), state
+        return np.array([self._rng.choice(np.flatnonzero(row)) for row in mask]), state
+
+
+def _rules() -> dict[str, RulePolicy]:
+    return {
+        rule.name: rule
+        for rule in (
+            RulePolicy("fcfs", "arrival"),
+            RulePolicy("earliest_release", "release"),
+            RulePolicy("highest_weight", "weight", highest_first=True),
+            RulePolicy("least_slack", "slack"),
+            RulePolicy("shortest_remaining", "remaining_time"),
+        )
+    }
+
+
+def rule_names() -> list[str]:
+    """The dispatching rules, in the order of the table above."""
+    return list(_rules())
+
+
+def make_policy(name: str, *, seed: int = 0) -> Policy:
+    """A rule by name (``least-slack`` and ``least_slack`` alike), or ``random``."""
+    key = name.strip().lower().replace("-", "_")
+    if key == "random":
+        return RandomPolicy(seed)
+    rules = _rules()
+    if key not in rules:
+        choices = ", ".join(f"rule:{rule}" for rule in [*rules, "random"])
+        raise InputError("solver", f"rule:{name}", f"unknown rule; choose from {choices}")
+    return rules[key]
+
+
+def solve_with_rule(instance: Instance, name: str, *, seed: int = 0) -> Result:
+    """Dispatch ``instance`` with a rule; a timetable is returned only if it is feasible.
+
+    The rule's orders are always conflict-free; when they push an AGV past its window the
+    result is ``infeasible`` with no timetable and ``info["reason"]`` says which window.
+    """
+    policy = make_policy(name, seed=seed)
+    solver = f"rule:{name}"
+    start = time.perf_counter()
+    outcome = rollout(policy, instance)
+    problems = outcome.schedule.violations()
+    runtime = time.perf_counter() - start
+    info: dict[str, Any] = {"decisions": outcome.decisions}
+    if problems:
+        listed = "; ".join(str(p) for p in problems[:3])
+        return Result(
+            status="infeasible",
+            solver=solver,
+            runtime=runtime,
+            info={
+                **info,
+                "reason": f"{len(problems)} violations: {listed}",
+                "objective_ignoring_windows": outcome.objective,
+                "window_excess": outcome.window_excess,
+            },
+        )
+    return Result(
+        status="feasible",
+        solver=solver,
+        runtime=runtime,
+        objective=outcome.objective,
+        schedule=outcome.schedule,
+        info=info,
+    )

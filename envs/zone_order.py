@@ -1,0 +1,219 @@
+"""``agv_rl/ZoneOrder-v0``: decide zone orders, one contested passage at a time.
+
+A thin adapter over :class:`agv_rl.dispatch.DispatchProcess` (dynamics, candidates, masks) and
+:class:`agv_rl.encoding.Encoder` (observations, action indices). This module only adds the
+Gymnasium plumbing and the reward.
+
+Reward. After each step the process's lower bound on the objective (the weighted finish times
+of all AGVs behind everything dispatched so far) has grown; the step's reward is minus that
+growth, and the first step also pays the bound as it stood at reset. The rewards of an episode
+therefore sum to minus the objective of the final timetable, ``info["objective"]``.
+
+Windows. A poor order can push an AGV past its window ``d_max``; the timetable is still
+conflict-free but infeasible. Each step also pays ``-window_penalty`` times the growth of the
+window excess (per AGV, its largest time past a window, in units of that window; the same unit
+as the objective). The two parts are reported apart, ``info["objective_reward"]`` and
+``info["window_reward"]``; the return is ``-(objective + window_penalty * window_excess)``,
+which is minus the objective for every timetable inside its windows.
+
+Instances. ``instance`` is a bundled name, a path to ``agv-instance/1`` JSON, an
+:class:`~agv_rl.instance.Instance`, or a generator: a callable taking an integer seed and
+returning an instance, called at every reset with a seed drawn from ``self.np_random`` (see
+:mod:`agv_rl.generators`). ``reset(options={"instance": ...})`` overrides it for one episode.
+
+An episode with nothing to decide (say, a single AGV) still takes one step: action 0, which
+finishes it, is then the only legal action.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from agv_rl.catalog import load_instance
+from agv_rl.dispatch import DispatchPlan, DispatchProcess, IllegalAction
+from agv_rl.encoding import (
+    AGV_FEATURES,
+    CANDIDATE_FEATURES,
+    DEFAULT_MAX_AGVS,
+    FEATURE_LIMIT,
+    GLOBAL_FEATURES,
+    Encoder,
+)
+from agv_rl.errors import InputError
+from agv_rl.instance import Instance
+
+InstanceSource = str | Path | Instance | Callable[[int], Instance]
+_SEED_RANGE = 2**31 - 1
+
+
+class CandidateActions(spaces.Discrete):
+    """``Discrete(max_agvs + 1)`` whose maskless ``sample()`` is always legal.
+
+    Which actions are legal changes with every decision, and a space cannot know the current
+    one. Without a mask, ``sample()`` therefore returns 0 (the candidate that arrived first),
+    the one action legal at every decision; ``sample(mask=env.action_masks().astype(np.int8))``
+    draws uniformly among the legal ones, as for any Gymnasium ``Discrete``.
+    """
+
+    def sample(self, mask: Any = None, probability: Any = None) -> np.int64:
+        if mask is None and probability is None:
+            return self.start
+        return super().sample(mask=mask, probability=probability)
+
+
+class ZoneOrderEnv(gym.Env):
+    """Choose which AGV passes each contested zone next; see the module docstring."""
+
+    metadata = {"render_modes": []}  # noqa: RUF012  (Gymnasium's convention)
+
+    def __init__(
+        self,
+        instance: InstanceSource = "paper-21agv",
+        max_agvs: int = DEFAULT_MAX_AGVS,
+        window_penalty: float = 1.0,
+        render_mode: str | None = None,
+    ) -> None:
+        if render_mode is not None:
+            raise InputError("render_mode", render_mode, "this environment does not render")
+        if not (isinstance(window_penalty, int | float) and window_penalty >= 0):
+            raise InputError("window_penalty", window_penalty, "must be a number >= 0")
+        self.encoder = Encoder(max_agvs)
+        self.window_penalty = float(window_penalty)
+        self._source = instance
+        self._fixed_plan = None if callable(instance) else self._plan_of(instance)
+        self.action_space = CandidateActions(self.encoder.actions)
+        self.observation_space = _observation_space(max_agvs)
+        self._process: DispatchProcess | None = None
+        self._finish_pending = False  # nothing to decide: one step that only finishes
+
+    # ----- Gymnasium API -------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        plan, instance_seed = self._episode_plan(options or {})
+        self._process = DispatchProcess(plan)
+        self._finish_pending = self._process.done
+        self._paid_bound = 0.0
+        self._paid_excess = 0.0
+        info: dict[str, Any] = {"instance": plan.instance.name, **self._progress_info()}
+        if instance_seed is not None:
+            info["instance_seed"] = instance_seed
+        return self._observation(), info
+
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        process = self._require_process()
+        if self._finish_pending:
+            if int(np.asarray(action).reshape(-1)[0]) != 0:
+                raise IllegalAction("nothing is left to decide: only action 0 (finish) is legal")
+            self._finish_pending = False
+        else:
+            self.encoder.apply(process, action)
+        objective_reward, window_reward = self._rewards()
+        terminated = process.done
+        info = {"objective_reward": objective_reward, "window_reward": window_reward}
+        info.update(self._progress_info())
+        if terminated:
+            info.update(self._final_info())
+        return self._observation(), objective_reward + window_reward, terminated, False, info
+
+    def action_masks(self) -> np.ndarray:
+        """Legal actions of the current decision, for sb3-contrib's MaskablePPO."""
+        return self._mask().astype(bool)
+
+    # ----- read-only views -----------------------------------------------------------------
+    @property
+    def process(self) -> DispatchProcess:
+        """The dispatch process of the current episode (do not drive it directly)."""
+        return self._require_process()
+
+    @property
+    def instance(self) -> Instance:
+        return self._require_process().instance
+
+    # ----- helpers -------------------------------------------------------------------------
+    def _plan_of(self, source: str | Path | Instance) -> DispatchPlan:
+        instance = load_instance(source)
+        self.encoder.check_fits(instance)
+        return DispatchPlan.of(instance)
+
+    def _episode_plan(self, options: dict[str, Any]) -> tuple[DispatchPlan, int | None]:
+        source = options.get("instance", self._source)
+        if source is self._source and self._fixed_plan is not None:
+            return self._fixed_plan, None
+        if callable(source) and not isinstance(source, Instance):
+            instance_seed = int(self.np_random.integers(_SEED_RANGE))
+            instance = source(instance_seed)
+            if not isinstance(instance, Instance):
+                raise InputError("instance", instance, "the generator must return an Instance")
+            return self._plan_of(instance), instance_seed
+        return self._plan_of(source), None
+
+    def _require_process(self) -> DispatchProcess:
+        if self._process is None:
+            raise IllegalAction("call reset() before step()")
+        return self._process
+
+    def _mask(self) -> np.ndarray:
+        mask = self.encoder.mask(self._require_process())
+        if self._finish_pending:
+            mask[0] = 1
+        return mask
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        observation = self.encoder.encode(self._require_process())
+        observation["action_mask"] = self._mask()
+        return observation
+
+    def _rewards(self) -> tuple[float, float]:
+        """Minus the growth of the lower bound and of the penalised window excess."""
+        process = self._require_process()
+        bound, excess = process.lower_bound(), process.window_excess
+        objective_reward = -(bound - self._paid_bound)
+        window_reward = -self.window_penalty * (excess - self._paid_excess)
+        self._paid_bound, self._paid_excess = bound, excess
+        return objective_reward, window_reward
+
+    def _progress_info(self) -> dict[str, Any]:
+        process = self._require_process()
+        decision = process.decision
+        return {
+            "lower_bound": process.lower_bound(),
+            "window_excess": process.window_excess,
+            "zone": None if decision is None else decision.zone,
+            "decisions": process.decisions,
+        }
+
+    def _final_info(self) -> dict[str, Any]:
+        schedule = self._require_process().schedule()
+        violations = schedule.violations()  # only windows can be broken (dispatch.py)
+        window_violations = sum(1 for v in violations if v.family == "window")
+        status = "feasible" if not violations else "infeasible"
+        document = schedule.with_status(status).to_dict(include_violations=False)
+        document["violations"] = [str(v) for v in violations]
+        return {
+            "schedule": document,
+            "objective": schedule.objective,
+            "window_violations": window_violations,
+            "feasible": window_violations == 0,
+        }
+
+
+def _observation_space(max_agvs: int) -> spaces.Dict:
+    def box(*shape: int) -> spaces.Box:
+        return spaces.Box(-FEATURE_LIMIT, FEATURE_LIMIT, shape=shape, dtype=np.float32)
+
+    return spaces.Dict(
+        {
+            "agvs": box(max_agvs, len(AGV_FEATURES)),
+            "candidates": box(max_agvs, len(CANDIDATE_FEATURES)),
+            "globals": box(len(GLOBAL_FEATURES)),
+            "action_mask": spaces.MultiBinary(max_agvs + 1),
+        }
+    )
