@@ -248,6 +248,9 @@ def _register_stats(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("instance", metavar="INSTANCE", help="bundled name or path")
     parser.add_argument("--formulation", choices=FORMULATIONS, default="paper")
+    parser.add_argument(
+        "--qubo", action="store_true", help="add the paper QUBO's size (its Table 1; needs dimod)"
+    )
     parser.add_argument("--json", action="store_true", help="print JSON")
     parser.set_defaults(handler=_stats)
 
@@ -263,17 +266,25 @@ def _stats(args: argparse.Namespace) -> int:
         from agv_rl.formulations.tight import tight_stats
 
         stats = tight_stats(instance)
+    if args.qubo:  # always the paper model's QUBO, whichever formulation is counted above
+        from agv_rl.cli.quantum import qubo_figures
+
+        stats["qubo"] = qubo_figures(instance)
     published = reference(instance.name).get("ilp")
     if args.json:
         print(json.dumps(stats, indent=2))
         return 0
     print(f"{instance.name}, {args.formulation} formulation:")
     for key, value in stats.items():
-        if key != "families":
+        if key not in ("families", "qubo"):
             print(f"  {key:<12}{value}")
     for family, count in stats.get("families", {}).items():
         print(f"  rows {family:<20}{count}")
     if published and args.formulation == "paper":
         same = all(stats[key] == published[key] for key in published)
         print(f"  paper's Table 2: {published} ({'identical' if same else 'DIFFERENT'})")
+    if "qubo" in stats:
+        from agv_rl.cli.quantum import qubo_text
+
+        print(qubo_text(stats["qubo"]))
     return 0
