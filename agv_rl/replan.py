@@ -1,0 +1,434 @@
+"""Re-planning at time ``now``: freeze the past, apply the changes, warm-start from the old plan.
+
+How the past is frozen, and why this way:
+
+* **One instance, every AGV kept.** A visit that is over still constrains the future (a headway
+  behind an AGV that left a zone, the order on a lane it is driving along, a single track it
+  occupies), so no AGV is cut out of the model: the re-plan instance keeps each AGV's whole
+  route and ``fixed_times`` pins every time of the previous timetable that lies before ``now``.
+* **Times that have not happened lie at or after ``now``.** The model bounds times from below
+  only through an AGV's release (its windows move together), so:
+
+  - an AGV that has not started gets ``release = max(release, now, delay)``; its window moves
+    with it and keeps its ``d_max`` of slack. This is exact.
+  - an AGV under way keeps its release, since moving its windows would push its frozen past out
+    of them. Its only time whose bound is not implied by the frozen past is its *next event*
+    (leaving the zone it is in, or entering the zone it drives to). When that bound is not
+    already implied, the next event is **committed**: fixed at its earliest time under the
+    previous zone orders adjusted for the changes. Everything after it stays free.
+* **Windows that must grow** (a delayed AGV under way, or a commitment past its window end)
+  grow upwards only, so the frozen past stays inside them; ``d_max`` is raised and the weight
+  scaled with it so that ``weight / d_max``, and hence the objective, does not change.
+* **Warm start.** The previous zone orders, with removed AGVs dropped and new visits appended,
+  give the earliest timetable that respects the frozen past and the commitments; clipped into
+  the windows it is a complete hint.
+
+A solver only sees equalities for the past (``fixed_times``), which is why commitments exist: a
+per-time lower bound (``t >= now``) is not expressible otherwise. :meth:`Replan.check` verifies a
+re-planned timetable against all of this, independently of the solver.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from fractions import Fraction
+from typing import Any
+
+from agv_rl.changes import AddAgv, Change, ChangeRoute, Delay, RemoveAgv
+from agv_rl.errors import InputError, InstanceError, OrdersInfeasible
+from agv_rl.instance import Agv, AgvId, Instance
+from agv_rl.schedule import Schedule
+from agv_rl.timetable import _difference_edges, earliest_timetable  # edges: see _earliest_with_bounds
+from agv_rl.warmstart import clipped_to_windows
+
+Node = tuple[AgvId, str, bool]  # (AGV, zone, is_leave), as in agv_rl.timetable
+TimeKey = tuple[AgvId, str, str]  # (AGV, zone, "enter" | "leave"), as fixed_times wants
+
+
+@dataclass(frozen=True)
+class Replan:
+    """The re-planning problem: its instance, what is fixed, and a warm start."""
+
+    instance: Instance
+    now: int
+    frozen: Mapping[TimeKey, int]  # every previous time before now, of AGVs still planned
+    committed: Mapping[TimeKey, int]  # next events of AGVs under way (see the module text)
+    earliest: Mapping[TimeKey, int]  # lower bounds the re-plan must respect (now, delays)
+    hint: Schedule | None
+    hint_feasible: bool = False
+    changed: frozenset[AgvId] = frozenset()  # AGVs a change named
+    notes: tuple[str, ...] = ()
+    widened: Mapping[AgvId, int] = field(default_factory=dict)  # AGV -> its new d_max
+
+    @property
+    def fixed_times(self) -> dict[TimeKey, int]:
+        return {**self.frozen, **self.committed}
+
+    def check(self, schedule: Schedule) -> list[str]:
+        """What ``schedule`` gets wrong about the frozen past, ``now`` and the delays."""
+        problems = []
+        for (agv_id, zone, which), value in self.fixed_times.items():
+            got = _time_of(schedule, (agv_id, zone, which == "leave"))
+            if got != value:
+                problems.append(f"AGV {agv_id} {which} {zone} moved from fixed {value} to {got}")
+        for agv in schedule.instance.agvs:
+            for node in route_nodes(agv):
+                key = time_key(node)
+                got = _time_of(schedule, node)
+                if key not in self.frozen and got < self.now:
+                    problems.append(f"AGV {agv.id} {key[2]} {node[1]} at {got}, before now={self.now}")
+                if key in self.earliest and got < self.earliest[key]:
+                    problems.append(f"AGV {agv.id} {key[2]} {node[1]} at {got}, before {self.earliest[key]}")
+        return problems
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready figures for ``Result.info``."""
+        return {
+            "now": self.now,
+            "frozen_times": len(self.frozen),
+            "committed": [[a, z, w, t] for (a, z, w), t in self.committed.items()],
+            "widened_d_max": {str(a): d for a, d in self.widened.items()},
+            "hint_feasible": self.hint_feasible,
+            "hint_objective": self.hint.objective if self.hint is not None and self.hint_feasible else None,
+            "notes": list(self.notes),
+        }
+
+
+# ----- nodes and keys ----------------------------------------------------------------------
+def route_nodes(agv: Agv) -> list[Node]:
+    """The AGV's times in the order they happen: enter, leave, enter, leave, ..."""
+    return [(agv.id, zone, is_leave) for zone in agv.route for is_leave in (False, True)]
+
+
+def time_key(node: Node) -> TimeKey:
+    agv_id, zone, is_leave = node
+    return (agv_id, zone, "leave" if is_leave else "enter")
+
+
+def _time_of(schedule: Schedule, node: Node) -> int:
+    agv_id, zone, is_leave = node
+    return (schedule.leave if is_leave else schedule.enter)[(agv_id, zone)]
+
+
+def _offsets(instance: Instance, agv: Agv) -> dict[Node, int]:
+    """Undisturbed time from entering the first zone to each of the AGV's times."""
+    offsets: dict[Node, int] = {}
+    time = 0
+    for index, zone in enumerate(agv.route):
+        if index:
+            time += instance.lane(agv.route[index - 1], zone).length
+        offsets[(agv.id, zone, False)] = time
+        time += instance.zone_time
+        offsets[(agv.id, zone, True)] = time
+    return offsets
+
+
+def _window_low(instance: Instance, node: Node) -> int:
+    agv_id, zone, is_leave = node
+    low = instance.earliest_enter[(agv_id, zone)]
+    return low + instance.zone_time if is_leave else low
+
+
+def _step(instance: Instance, agv: Agv, before: Node, node: Node) -> int:
+    """The model's least gap between two consecutive times of one AGV."""
+    if node[2]:
+        return instance.zone_time
+    return instance.lane(before[1], node[1]).length
+
+
+# ----- building the re-plan ----------------------------------------------------------------
+def build_replan(previous: Schedule, now: int, changes: Sequence[Change] = ()) -> Replan:
+    """The re-planning problem at ``now`` after ``changes``; raises InputError on bad changes."""
+    if isinstance(now, bool) or not isinstance(now, int) or now < 0:
+        raise InputError("now", now, "must be an integer time >= 0")
+    base = previous.instance
+    past = _past(previous, now)
+    agvs, delays, fresh, changed = _apply_changes(base, past, list(changes))
+    past = {node: t for node, t in past.items() if node[0] in agvs and node[0] not in fresh}
+    started = {node[0] for node in past}
+    instance = _with_agvs(
+        base, [_released(base, agv, now, delays) if agv.id not in started else agv for agv in agvs.values()]
+    )
+    bounds = _commitment_bounds(instance, past, now, delays)
+    earliest = _delay_bounds(instance, delays)
+    earliest.update({time_key(node): bound for node, (bound, _) in bounds.items()})
+    orders = _adjusted_orders(previous, instance, fresh)
+    notes: list[str] = []
+    try:
+        repaired = _earliest_with_bounds(instance, orders, {**past, **{n: b for n, (b, _) in bounds.items()}})
+        _check_past_kept(repaired, past)
+    except OrdersInfeasible as reason:
+        notes.append(f"no warm start: the previous orders do not fit the changes ({reason})")
+        repaired = None
+    pins = {
+        node: (repaired[node] if repaired else max(bound, _time_of(previous, node)))
+        for node, (bound, _) in bounds.items()
+    }
+    instance, widened = _widen_windows(instance, pins, bounds)
+    hint, feasible = _hint(instance, repaired)
+    return Replan(
+        instance=instance,
+        now=now,
+        frozen={time_key(node): t for node, t in past.items()},
+        committed={time_key(node): t for node, t in pins.items()},
+        earliest=earliest,
+        hint=hint,
+        hint_feasible=feasible,
+        changed=frozenset(changed),
+        notes=tuple(notes),
+        widened=widened,
+    )
+
+
+def _past(previous: Schedule, now: int) -> dict[Node, int]:
+    past: dict[Node, int] = {}
+    for agv in previous.instance.agvs:
+        for node in route_nodes(agv):
+            value = _time_of(previous, node)
+            if value < now:
+                past[node] = value
+    return past
+
+
+def _apply_changes(
+    base: Instance, past: Mapping[Node, int], changes: list[Change]
+) -> tuple[dict[AgvId, Agv], list[tuple[str, Delay]], set[AgvId], set[AgvId]]:
+    """The AGVs after the structural changes (in order), the delays, new ids, named ids."""
+    agvs: dict[AgvId, Agv] = {agv.id: agv for agv in base.agvs}
+    delays: list[tuple[str, Delay]] = []
+    fresh: set[AgvId] = set()  # ids whose past (if any) is not theirs: added in this batch
+    changed: set[AgvId] = set()
+    for index, change in enumerate(changes):
+        where = f"changes[{index}]"
+        if isinstance(change, Delay):
+            delays.append((where, change))
+        elif isinstance(change, RemoveAgv):
+            _known(agvs, change.agv, f"{where}.agv")
+            del agvs[change.agv]
+        elif isinstance(change, AddAgv):
+            agv = _parse_agv(base, change.agv, f"{where}.agv")
+            if agv.id in agvs:
+                raise InputError(f"{where}.agv.id", agv.id, "an AGV with this id is already planned")
+            agvs[agv.id] = agv
+            fresh.add(agv.id)
+        elif isinstance(change, ChangeRoute):
+            _known(agvs, change.agv, f"{where}.agv")
+            old = agvs[change.agv]
+            if old.id not in fresh:
+                _check_prefix(old, change.route, past, f"{where}.route")
+            agvs[old.id] = _parse_agv(base, {**old.to_dict(), "route": list(change.route)}, where)
+        else:
+            raise InputError(where, change, "is not a Delay, AddAgv, RemoveAgv or ChangeRoute")
+        changed.add(_named_agv(change))
+    if not agvs:
+        raise InputError("changes", len(changes), "would remove every AGV from the plan")
+    for where, delay in delays:
+        _check_delay(agvs, fresh, past, delay, where)
+    return agvs, delays, fresh, changed
+
+
+def _named_agv(change: Change) -> AgvId:
+    if isinstance(change, AddAgv):
+        return change.agv.id if isinstance(change.agv, Agv) else change.agv["id"]
+    return change.agv
+
+
+def _known(agvs: Mapping[AgvId, Agv], agv_id: AgvId, where: str) -> None:
+    if agv_id not in agvs:
+        raise InputError(where, agv_id, "no such AGV in the plan")
+
+
+def _parse_agv(base: Instance, data: Agv | Mapping[str, Any], where: str) -> Agv:
+    """Validate one AGV against the base topology; errors name the change's field."""
+    if isinstance(data, Agv):
+        data = data.to_dict()
+    document = {**base.to_dict(), "agvs": [data]}
+    try:
+        return Instance.from_dict(document).agvs[0]
+    except InstanceError as error:
+        field_name = error.field.replace("agvs[0]", where, 1) if error.field.startswith("agvs[0]") else where
+        raise InputError(field_name, error.value, error.problem) from None
+
+
+def _entered_prefix(agv: Agv, past: Mapping[Node, int]) -> list[str]:
+    """The zones the AGV has reached: entered before now, plus the one it drives to."""
+    entered = [zone for zone in agv.route if (agv.id, zone, False) in past]
+    if entered and (agv.id, entered[-1], True) in past and len(entered) < len(agv.route):
+        entered.append(agv.route[len(entered)])  # it left its zone and is on the lane: no U-turn
+    return entered
+
+
+def _check_prefix(agv: Agv, route: Sequence[str], past: Mapping[Node, int], where: str) -> None:
+    prefix = _entered_prefix(agv, past)
+    if list(route[: len(prefix)]) != prefix:
+        raise InputError(
+            where, list(route), f"must start with {prefix}, the zones AGV {agv.id} has already reached"
+        )
+
+
+def _check_delay(
+    agvs: Mapping[AgvId, Agv], fresh: set[AgvId], past: Mapping[Node, int], delay: Delay, where: str
+) -> None:
+    _known(agvs, delay.agv, f"{where}.agv")
+    agv = agvs[delay.agv]
+    if delay.zone not in agv.route:
+        raise InputError(f"{where}.zone", delay.zone, f"is not on the route of AGV {agv.id}")
+    if agv.id not in fresh and (agv.id, delay.zone, False) in past:
+        raise InputError(
+            f"{where}.zone",
+            delay.zone,
+            f"AGV {agv.id} entered it at {past[(agv.id, delay.zone, False)]}, "
+            "before now: only zones still ahead can be delayed",
+        )
+
+
+def _pace_bound(instance: Instance, agv: Agv, delays: list[tuple[str, Delay]], node: Node) -> int | None:
+    """The latest bound the delays put on ``node`` (undisturbed pace back from each delay)."""
+    offsets = _offsets(instance, agv)
+    bounds = [
+        delay.earliest_enter - offsets[(agv.id, delay.zone, False)] + offsets[node]
+        for _, delay in delays
+        if delay.agv == agv.id
+    ]
+    return max(bounds) if bounds else None
+
+
+def _released(base: Instance, agv: Agv, now: int, delays: list[tuple[str, Delay]]) -> Agv:
+    """An AGV that has not started: it cannot start before now, nor outrun its delays."""
+    start = max(agv.release, now)
+    paced = _pace_bound(base, agv, delays, (agv.id, agv.route[0], False))
+    return replace(agv, release=start if paced is None else max(start, paced))
+
+
+def _with_agvs(base: Instance, agvs: list[Agv]) -> Instance:
+    return replace(base, agvs=tuple(agvs))
+
+
+def _commitment_bounds(
+    instance: Instance, past: Mapping[Node, int], now: int, delays: list[tuple[str, Delay]]
+) -> dict[Node, tuple[int, bool]]:
+    """Next events of AGVs under way whose lower bound is not implied: node -> (bound, delayed)."""
+    bounds: dict[Node, tuple[int, bool]] = {}
+    for agv in instance.agvs:
+        nodes = route_nodes(agv)
+        if nodes[0] not in past:
+            continue  # not started: its release carries the bound
+        future = [index for index, node in enumerate(nodes) if node not in past]
+        if not future:
+            continue  # finished
+        node, before = nodes[future[0]], nodes[future[0] - 1]
+        implied = max(_window_low(instance, node), past[before] + _step(instance, agv, before, node))
+        paced = _pace_bound(instance, agv, delays, node)
+        bound = now if paced is None else max(now, paced)
+        if implied < bound:
+            bounds[node] = (bound, paced is not None and paced > now)
+    return bounds
+
+
+def _delay_bounds(instance: Instance, delays: list[tuple[str, Delay]]) -> dict[TimeKey, int]:
+    bounds: dict[TimeKey, int] = {}
+    for _, delay in delays:
+        key = (delay.agv, delay.zone, "enter")
+        bounds[key] = max(bounds.get(key, 0), delay.earliest_enter)
+    return bounds
+
+
+def _adjusted_orders(previous: Schedule, instance: Instance, fresh: set[AgvId]) -> dict[str, list[AgvId]]:
+    """Previous zone orders without the AGVs that no longer pass, new visits appended last."""
+    orders: dict[str, list[AgvId]] = {}
+    for zone, ids in instance.agvs_at.items():
+        if not ids:
+            continue
+        wanted = set(ids) - fresh
+        kept = [a for a in previous.zone_orders.get(zone, []) if a in wanted]
+        orders[zone] = kept + [a for a in ids if a not in kept]
+    return orders
+
+
+def _earliest_with_bounds(
+    instance: Instance, orders: Mapping[str, Sequence[AgvId]], lower: Mapping[Node, int]
+) -> dict[Node, int]:
+    """Longest paths through the orders' difference constraints, from per-time lower bounds.
+
+    ``earliest_timetable`` starts every time at its window's lower bound; a re-plan needs other
+    starts (the frozen past, ``now``), so this reuses its edges with its checks done first.
+    """
+    earliest_timetable(instance, orders, check_windows=False)  # raises OrdersInfeasible with the reason
+    edges = _difference_edges(instance, orders)
+    times = {
+        node: max(_window_low(instance, node), lower.get(node, 0))
+        for agv in instance.agvs
+        for node in route_nodes(agv)
+    }
+    indegree = dict.fromkeys(times, 0)
+    for targets in edges.values():
+        for target, _ in targets:
+            indegree[target] += 1
+    ready = deque(node for node, degree in indegree.items() if degree == 0)
+    while ready:
+        node = ready.popleft()
+        for target, weight in edges.get(node, ()):
+            times[target] = max(times[target], times[node] + weight)
+            indegree[target] -= 1
+            if indegree[target] == 0:
+                ready.append(target)
+    return times
+
+
+def _check_past_kept(repaired: Mapping[Node, int], past: Mapping[Node, int]) -> None:
+    for node, value in past.items():
+        if repaired[node] != value:
+            agv_id, zone, which = time_key(node)
+            raise OrdersInfeasible(f"they would move AGV {agv_id}'s past {which} of {zone}")
+
+
+def _widen_windows(
+    instance: Instance, pins: Mapping[Node, int], bounds: Mapping[Node, tuple[int, bool]]
+) -> tuple[Instance, dict[AgvId, int]]:
+    """Grow windows upwards where a commitment needs it; a delayed AGV keeps d_max of slack."""
+    widened: dict[AgvId, int] = {}
+    agvs = list(instance.agvs)
+    for index, agv in enumerate(agvs):
+        d_max = instance.window(agv)
+        need = d_max
+        for node, pinned in pins.items():
+            if node[0] == agv.id:
+                low = _window_low(instance, node)
+                need = max(need, pinned - low)
+                bound, delayed = bounds[node]
+                if delayed:
+                    need = max(need, d_max + bound - low)
+        if need > d_max:
+            agvs[index] = _with_window(agv, d_max, need)
+            widened[agv.id] = instance.window(agvs[index])
+    return (_with_agvs(instance, agvs), widened) if widened else (instance, widened)
+
+
+def _with_window(agv: Agv, d_max: int, need: int) -> Agv:
+    """A wider window with the weight scaled alike, so weight/d_max (the objective) is unchanged.
+
+    The scaled weight must stay an exactly readable decimal (CP-SAT's objective is exact); when
+    ``need`` does not give one, the window grows to the next multiple of d_max instead.
+    """
+    weight = Fraction(str(agv.weight))
+    scaled = weight * need / d_max
+    if Fraction(str(float(scaled))) != scaled:
+        need = d_max * math.ceil(need / d_max)
+        scaled = weight * need / d_max
+    value: float = int(scaled) if scaled.denominator == 1 else float(scaled)
+    return replace(agv, d_max=need, weight=value)
+
+
+def _hint(instance: Instance, repaired: Mapping[Node, int] | None) -> tuple[Schedule | None, bool]:
+    """The repaired timetable as a complete hint, clipped into the windows; and if it is valid."""
+    if repaired is None:
+        return None, False
+    enter = {(a, z): t for (a, z, is_leave), t in repaired.items() if not is_leave}
+    leave = {(a, z): t for (a, z, is_leave), t in repaired.items() if is_leave}
+    schedule = Schedule(instance, enter, leave, "feasible")
+    if schedule.is_feasible():
+        return schedule, True
+    return clipped_to_windows(schedule), False

@@ -1,0 +1,268 @@
+"""The Python API: ``Scheduler(...).schedule(instance)`` and ``.reschedule(result, now, changes)``.
+
+A :class:`Scheduler` bundles the choices a caller makes once (solver, time limit, workers, a
+policy and how it warm-starts the solver) and applies them to every plan and re-plan:
+
+* ``schedule(instance)``: a solve, warm-started by the policy's zone orders when there is a
+  policy (``warm_start="hint"`` or ``"fix"``, see :mod:`agv_rl.warmstart`); ``solver=None``
+  with a policy returns the policy's own earliest timetable, no solver involved.
+* ``reschedule(result, now=T, changes=[...])``: the past before ``T`` is frozen, the changes
+  applied and the previous timetable, repaired, warm-starts the solve (see :mod:`agv_rl.replan`).
+
+Every timetable returned has passed our validator, and a re-plan also :meth:`Replan.check`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+from agv_rl.catalog import load_instance
+from agv_rl.changes import Change
+from agv_rl.errors import AgvRlError, InputError, OrdersInfeasible
+from agv_rl.instance import AgvId, Instance
+from agv_rl.replan import Replan, build_replan
+from agv_rl.result import InvalidSolverOutput, Result
+from agv_rl.schedule import Schedule
+from agv_rl.solvers import _resolve, solve
+from agv_rl.solvers.cpsat import pairs_of_orders
+from agv_rl.timetable import earliest_timetable
+
+WARM_STARTS = ("hint", "fix", None)
+
+
+class PolicyUnavailable(AgvRlError):
+    """A policy named by ``"bundled"`` or a path that cannot be loaded (yet)."""
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """Anything that proposes zone orders for an instance (a rule, a trained PPO policy)."""
+
+    def zone_orders(self, instance: Instance) -> Mapping[str, Sequence[AgvId]]: ...
+
+
+def resolve_policy(spec: Any) -> Policy | None:
+    """``None``, a policy object, or ``"bundled"``/a path handed to ``agv_rl.policies.load_policy``."""
+    if spec is None or isinstance(spec, Policy):
+        return spec
+    if not isinstance(spec, str | Path):
+        raise InputError("policy", spec, "must be None, 'bundled', a path, or an object with zone_orders()")
+    try:
+        loader = importlib.import_module("agv_rl.policies").load_policy
+    except (ImportError, AttributeError):
+        raise PolicyUnavailable(
+            f"policy {str(spec)!r}: the bundled policy is not available yet "
+            "(agv_rl.policies.load_policy does not exist); pass an object with zone_orders() instead"
+        ) from None
+    policy = loader(spec)
+    if not isinstance(policy, Policy):
+        raise PolicyUnavailable(f"policy {str(spec)!r}: the loaded object has no zone_orders() method")
+    return policy
+
+
+class Scheduler:
+    """Plans and re-plans with one configuration; see the module docstring."""
+
+    def __init__(
+        self,
+        policy: Any = None,
+        solver: str | None = "cpsat",
+        time_limit: float = 10.0,
+        workers: int = 2,
+        warm_start: str | None = "hint",
+        **solver_options: Any,
+    ) -> None:
+        if warm_start not in WARM_STARTS:
+            raise InputError("warm_start", warm_start, "must be 'hint', 'fix' or None")
+        if isinstance(time_limit, bool) or not isinstance(time_limit, int | float) or not time_limit > 0:
+            raise InputError("time_limit", time_limit, "must be a positive number of seconds")
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise InputError("workers", workers, "must be an integer >= 1")
+        self.policy = resolve_policy(policy)
+        if solver is None and self.policy is None:
+            raise InputError("solver", None, "without a solver a policy must propose the timetable")
+        if solver is not None:
+            _loadable(solver)  # an unknown solver fails here, not at the first request
+        self.solver = solver
+        self.time_limit = float(time_limit)
+        self.workers = workers
+        self.warm_start = warm_start
+        self.solver_options = dict(solver_options)
+
+    def __repr__(self) -> str:
+        policy = type(self.policy).__name__ if self.policy is not None else None
+        return (
+            f"Scheduler(policy={policy}, solver={self.solver!r}, time_limit={self.time_limit}, "
+            f"workers={self.workers}, warm_start={self.warm_start!r})"
+        )
+
+    # ----- planning --------------------------------------------------------------------
+    def schedule(self, instance: Instance | str | Path) -> Result:
+        """A validated timetable for ``instance`` (an Instance, bundled name or path)."""
+        data = load_instance(instance)
+        if self.policy is None:
+            return self._solve(data)
+        began = time.perf_counter()
+        orders = self.policy.zone_orders(data)
+        proposed = time.perf_counter() - began
+        if self.solver is None:
+            return _policy_result(data, orders, self._policy_name(), proposed)
+        if self.warm_start is None:
+            return self._solve(data)
+        return self._solve_warm(data, orders, proposed)
+
+    def _solve(self, instance: Instance, **extra: Any) -> Result:
+        options = {**self.solver_options, **extra}
+        return solve(instance, self.solver, time_limit=self.time_limit, workers=self.workers, **options)
+
+    def _solve_warm(
+        self, instance: Instance, orders: Mapping[str, Sequence[AgvId]], proposed: float
+    ) -> Result:
+        if self.solver != "cpsat":
+            raise InputError("warm_start", self.warm_start, "policy warm starts need solver='cpsat'")
+        from agv_rl.warmstart import Proposal, solve_warm
+
+        proposal = Proposal(self._policy_name(), orders, seconds=proposed)
+        return solve_warm(
+            instance,
+            proposal,
+            mode=self.warm_start or "hint",
+            time_limit=self.time_limit,
+            workers=self.workers,
+            **self.solver_options,
+        ).checked()
+
+    def _policy_name(self) -> str:
+        return str(getattr(self.policy, "name", type(self.policy).__name__))
+
+    # ----- re-planning -----------------------------------------------------------------
+    def reschedule(self, result: Result | Schedule, now: int, changes: Sequence[Change] = ()) -> Result:
+        """Re-plan from ``result`` at time ``now`` after ``changes``; the past is kept as it was."""
+        began = time.perf_counter()
+        previous = result.schedule if isinstance(result, Result) else result
+        if not isinstance(previous, Schedule):
+            raise InputError("result", getattr(result, "status", result), "has no timetable to re-plan from")
+        self._check_replan_solver()
+        replan = build_replan(previous, now, changes)
+        prepared = time.perf_counter() - began
+        solved = self._solve_replan(replan)
+        return _replanned(replan, solved, prepared, time.perf_counter() - began)
+
+    def _check_replan_solver(self) -> None:
+        if self.solver is None:
+            raise InputError("solver", None, "re-planning needs a solver that keeps the past fixed")
+        function = _loadable(self.solver)
+        parameters = inspect.signature(function).parameters
+        if "fixed_times" not in parameters:
+            raise InputError(
+                "solver", self.solver, "cannot re-plan: it takes no fixed_times to keep the past (use cpsat)"
+            )
+
+    def _solve_replan(self, replan: Replan) -> Result:
+        fixed = replan.fixed_times
+        if self.warm_start is None or replan.hint is None:
+            return self._solve(replan.instance, fixed_times=fixed)
+        if self.warm_start == "hint":
+            return self._solve(replan.instance, fixed_times=fixed, hint=replan.hint)
+        return self._fix_then_release(replan)
+
+    def _fix_then_release(self, replan: Replan) -> Result:
+        """Half the time with the untouched AGVs' previous orders fixed, then all free again."""
+        began = time.perf_counter()
+        kept = [
+            pair
+            for pair in pairs_of_orders(replan.hint.zone_orders if replan.hint else {})
+            if pair[0] not in replan.changed and pair[1] not in replan.changed
+        ]
+        half = max(0.05, self.time_limit / 2)
+        first = solve(
+            replan.instance,
+            self.solver,
+            time_limit=half,
+            workers=self.workers,
+            fixed_times=replan.fixed_times,
+            hint=replan.hint,
+            fixed_pairs=kept,
+            **self.solver_options,
+        )
+        left = self.time_limit - (time.perf_counter() - began)
+        if left <= 0.05:
+            return first.with_info(fixed_pairs=len(kept), released=False)
+        hint = first.schedule if first.schedule is not None else replan.hint
+        second = solve(
+            replan.instance,
+            self.solver,
+            time_limit=left,
+            workers=self.workers,
+            fixed_times=replan.fixed_times,
+            hint=hint,
+            **self.solver_options,
+        )
+        best = second if second.schedule is not None or first.schedule is None else first
+        history = first.history + tuple((first.runtime + s, v) for s, v in second.history)
+        return replace(best, history=history, info={**best.info, "fixed_pairs": len(kept), "released": True})
+
+
+def _loadable(solver: str) -> Any:
+    """The solver's function; a backend that cannot be imported is the caller's input error."""
+    try:
+        function, _ = _resolve(solver)
+    except ImportError as error:
+        raise InputError("solver", solver, f"its backend cannot be loaded ({error})") from None
+    return function
+
+
+def _policy_result(
+    instance: Instance, orders: Mapping[str, Sequence[AgvId]], source: str, seconds: float
+) -> Result:
+    """The policy's orders as a timetable, or ``infeasible`` when they break the windows."""
+    try:
+        schedule = earliest_timetable(instance, orders)
+    except OrdersInfeasible as reason:
+        return Result("unknown", f"policy:{source}", seconds, info={"policy_infeasible": str(reason)})
+    schedule = schedule.with_status("feasible", solver=f"policy:{source}")
+    history = ((seconds, schedule.objective),)
+    return Result(
+        "feasible", f"policy:{source}", seconds, schedule.objective, None, schedule, history
+    ).checked()
+
+
+def _replanned(replan: Replan, solved: Result, prepared: float, total: float) -> Result:
+    """The solve's result, or the repaired hint if the solve found nothing, with re-plan figures."""
+    result = solved
+    if (
+        replan.hint_feasible
+        and replan.hint is not None
+        and (solved.objective is None or replan.hint.objective < solved.objective - 1e-9)
+    ):
+        # The repaired old plan is valid and better than what the solver found in its time (or
+        # the solver found nothing): it is the answer, and the solver's bound still applies.
+        hint = replan.hint.with_status("feasible", solver="replan-hint")
+        status = "feasible" if solved.status != "infeasible" else "unknown"
+        result = replace(solved, status=status, objective=hint.objective, schedule=hint)
+    if result.schedule is not None:
+        problems = replan.check(result.schedule)
+        if problems:
+            raise InvalidSolverOutput(f"re-plan broke its frozen past: {'; '.join(problems[:3])}")
+    history = tuple((prepared + seconds, value) for seconds, value in result.history)
+    first_valid = _first_valid(replan, prepared, history)
+    timings = {
+        "prepare_s": round(prepared, 4),
+        "first_valid_s": None if first_valid is None else round(first_valid, 4),
+        "total_s": round(total, 4),
+    }
+    info = {**result.info, "replan": replan.summary(), "timings": timings}
+    return replace(result, runtime=total, history=history, info=info)
+
+
+def _first_valid(replan: Replan, prepared: float, history: tuple[tuple[float, float], ...]) -> float | None:
+    """When the first validated timetable existed: the repaired hint, or the solver's first."""
+    if replan.hint_feasible:
+        return prepared
+    return history[0][0] if history else None

@@ -1,0 +1,284 @@
+"""The Python API: planning, re-planning after each kind of change, and the frozen past."""
+
+from __future__ import annotations
+
+import random
+import types
+from fractions import Fraction
+
+import pytest
+
+from agv_rl import scheduler as scheduler_module
+from agv_rl.catalog import load_instance
+from agv_rl.changes import AddAgv, ChangeRoute, Delay, RemoveAgv, change_from_dict
+from agv_rl.errors import InputError
+from agv_rl.replan import build_replan
+from agv_rl.result import Result
+from agv_rl.schedule import Schedule
+from agv_rl.scheduler import PolicyUnavailable, Scheduler, resolve_policy
+from agv_rl.solvers import solve
+from agv_rl.timetable import earliest_timetable
+
+QUICK = {"time_limit": 1.0, "workers": 1}
+
+
+@pytest.fixture(scope="module")
+def plan7() -> Result:
+    """paper-7agv solved to optimality (objective 4.25); its timetable is deterministic enough."""
+    result = Scheduler(**QUICK).schedule("paper-7agv")
+    assert result.status == "optimal"
+    return result
+
+
+def assert_replanned(previous: Schedule, result: Result, now: int) -> Schedule:
+    """Valid, and the past before ``now`` exactly as it happened; nothing new before ``now``."""
+    schedule = result.schedule
+    assert schedule is not None, result
+    assert schedule.violations() == []
+    old_ids = {agv.id for agv in previous.instance.agvs}
+    for agv in schedule.instance.agvs:
+        for zone in agv.route:
+            for times, old in ((schedule.enter, previous.enter), (schedule.leave, previous.leave)):
+                key = (agv.id, zone)
+                was = old.get(key) if agv.id in old_ids else None
+                if was is not None and was < now:
+                    assert times[key] == was, f"past of AGV {agv.id} at {zone} moved"
+                else:
+                    assert times[key] >= now, f"AGV {agv.id} at {zone} scheduled before now"
+    return schedule
+
+
+def test_schedule_returns_a_validated_timetable(plan7):
+    assert plan7.objective == pytest.approx(4.25)
+    assert plan7.schedule.violations() == []
+
+
+def test_reschedule_without_changes_keeps_a_valid_plan(plan7):
+    result = Scheduler(**QUICK).reschedule(plan7, now=16)
+    assert_replanned(plan7.schedule, result, 16)
+    assert result.objective <= plan7.objective + 1e-9  # the old plan is still possible
+    assert result.info["replan"]["hint_feasible"]
+
+
+def test_delay_of_an_agv_on_a_lane_commits_its_next_event(plan7):
+    # at 16 AGV 0 has left s1 (12) and drives to s2; it will not get there before 30
+    result = Scheduler(**QUICK).reschedule(plan7, now=16, changes=[Delay(0, "s2", 30)])
+    schedule = assert_replanned(plan7.schedule, result, 16)
+    assert schedule.enter[(0, "s2")] >= 30
+    committed = {(a, z, w) for a, z, w, _ in result.info["replan"]["committed"]}
+    assert (0, "s2", "enter") in committed
+
+
+def test_delay_of_an_agv_inside_a_zone_holds_it_there(plan7):
+    # AGV 2 is in s3 (15-17); the lane s3-s2 has length 0, so entering s2 at 25 means leaving at 25
+    result = Scheduler(**QUICK).reschedule(plan7, now=16, changes=[Delay(2, "s2", 25)])
+    schedule = assert_replanned(plan7.schedule, result, 16)
+    assert schedule.enter[(2, "s3")] == 15
+    assert schedule.leave[(2, "s3")] >= 25 and schedule.enter[(2, "s2")] >= 25
+
+
+def test_delay_of_an_agv_not_started_moves_its_release(plan7):
+    # at 9 AGV 3 has not entered s4 (10); reaching s3 at 30 means starting at 30 - (2 + 5)
+    result = Scheduler(**QUICK).reschedule(plan7, now=9, changes=[Delay(3, "s3", 30)])
+    schedule = assert_replanned(plan7.schedule, result, 9)
+    assert schedule.instance.agv_by_id[3].release == 23
+    assert schedule.enter[(3, "s3")] >= 30
+
+
+def test_delay_past_the_window_widens_it_without_moving_the_past(plan7):
+    """The frozen past of AGV 0 lies at the start of its window; a delay to 70 lies past its end
+    (56). The window grows upwards only, and the objective's weight/d_max stays the same."""
+    previous = plan7.schedule
+    result = Scheduler(**QUICK).reschedule(plan7, now=16, changes=[Delay(0, "s2", 70)])
+    schedule = assert_replanned(previous, result, 16)
+    new = schedule.instance
+    agv0 = new.agv_by_id[0]
+    assert new.window(agv0) > previous.instance.d_max
+    assert new.enter_bounds(agv0, "s0")[0] == 0  # the past's window did not move
+    assert schedule.enter[(0, "s2")] >= 70
+    for agv in new.agvs:
+        old = previous.instance.agv_by_id[agv.id]
+        ratio_new = Fraction(str(agv.weight)) / new.window(agv)
+        assert ratio_new == Fraction(str(old.weight)) / previous.instance.window(old)
+
+
+def test_remove_agv_under_way(plan7):
+    result = Scheduler(**QUICK).reschedule(plan7, now=16, changes=[RemoveAgv(3)])
+    schedule = assert_replanned(plan7.schedule, result, 16)
+    assert 3 not in schedule.instance.agv_by_id
+    assert result.objective < plan7.objective
+
+
+def test_add_agv_starts_no_sooner_than_now(plan7):
+    new_agv = {"id": 7, "route": ["s0", "s1", "s2"], "release": 0, "weight": 1}
+    result = Scheduler(**QUICK).reschedule(plan7, now=16, changes=[AddAgv(new_agv)])
+    schedule = assert_replanned(plan7.schedule, result, 16)
+    assert schedule.instance.agv_by_id[7].release == 16
+    assert schedule.enter[(7, "s0")] >= 16
+
+
+def test_change_route_keeps_the_reached_prefix(plan7):
+    # AGV 3 left s4 at 12 and drives to s3: it may stop at s2 instead of going on to s0
+    result = Scheduler(**QUICK).reschedule(plan7, now=16, changes=[ChangeRoute(3, ["s4", "s3", "s2"])])
+    schedule = assert_replanned(plan7.schedule, result, 16)
+    assert schedule.instance.agv_by_id[3].route == ("s4", "s3", "s2")
+    assert (3, "s0") not in schedule.enter
+
+
+def test_several_changes_at_once(plan7):
+    changes = [
+        RemoveAgv(4),
+        AddAgv({"id": "late", "route": ["s6", "s5"], "release": 20, "weight": 2}),
+        Delay(5, "s4", 26),
+    ]
+    result = Scheduler(**QUICK).reschedule(plan7, now=16, changes=changes)
+    schedule = assert_replanned(plan7.schedule, result, 16)
+    assert schedule.enter[(5, "s4")] >= 26 and schedule.enter[("late", "s6")] >= 20
+
+
+def test_chained_reschedules_keep_every_past(plan7):
+    scheduler = Scheduler(**QUICK)
+    first = scheduler.reschedule(plan7, now=12, changes=[Delay(3, "s3", 24)])
+    assert_replanned(plan7.schedule, first, 12)
+    assert first.schedule.instance.window(first.schedule.instance.agv_by_id[3]) > 40  # widened
+    later = Delay(3, "s0", first.schedule.enter[(3, "s0")] + 3)
+    second = scheduler.reschedule(first, now=20, changes=[later])
+    assert_replanned(first.schedule, second, 20)
+    assert second.schedule.enter[(3, "s0")] >= later.earliest_enter
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        (Delay(0, "s1", 30), "changes[0].zone"),  # AGV 0 entered s1 at 10
+        (Delay(0, "s6", 30), "changes[0].zone"),  # not on its route
+        (Delay(42, "s1", 30), "changes[0].agv"),
+        (RemoveAgv(42), "changes[0].agv"),
+        (AddAgv({"id": 1, "route": ["s0"], "release": 0, "weight": 1}), "changes[0].agv.id"),
+        (AddAgv({"id": 8, "route": ["s0", "s2"], "release": 0, "weight": 1}), "changes[0].agv.route[1]"),
+        (ChangeRoute(3, ["s4", "s5"]), "changes[0].route"),  # it is already on the lane to s3
+        (ChangeRoute(3, ["s4", "s3", "s9"]), "changes[0].route[2]"),
+    ],
+)
+def test_bad_changes_name_the_field(plan7, change, field):
+    with pytest.raises(InputError) as caught:
+        build_replan(plan7.schedule, 16, [change])
+    assert caught.value.field == field
+
+
+def test_bad_now_is_an_input_error(plan7):
+    with pytest.raises(InputError, match="now"):
+        Scheduler(**QUICK).reschedule(plan7, now=-1)
+
+
+def test_changes_read_from_json():
+    assert change_from_dict({"kind": "delay", "agv": 3, "zone": "s2", "earliest_enter": 30}) == Delay(
+        3, "s2", 30
+    )
+    assert change_from_dict({"kind": "change_route", "agv": 1, "route": ["a", "b"]}) == ChangeRoute(
+        1, ("a", "b")
+    )
+    with pytest.raises(InputError, match=r"changes\[2\]\.kind"):
+        change_from_dict({"kind": "explode"}, "changes[2]")
+    with pytest.raises(InputError, match="earliest_enter"):
+        change_from_dict({"kind": "delay", "agv": 3, "zone": "s2", "earliest_enter": 1.5})
+
+
+def test_frozen_identical_agvs_out_of_release_order_stay_feasible():
+    """AGVs 7 and 8 of paper-21agv are identical; a past where 8 went first must not be declared
+    infeasible by the tight formulation's symmetry breaking (fixed in solvers/cpsat.py)."""
+    instance = load_instance("paper-21agv")
+    orders = {
+        zone: list(order)
+        for zone, order in solve(instance, time_limit=1, workers=1).schedule.zone_orders.items()
+    }
+    for order in orders.values():
+        if 7 in order and 8 in order:
+            i, j = order.index(7), order.index(8)
+            order[i], order[j] = order[j], order[i]
+    swapped = earliest_timetable(instance, orders)
+    fixed = {(a, "s4", "enter"): swapped.enter[(a, "s4")] for a in (7, 8)}
+    assert solve(instance, time_limit=2, workers=1, fixed_times=fixed).status in ("optimal", "feasible")
+
+
+# ----- policies ----------------------------------------------------------------------------
+class OrdersOf:
+    """A stand-in policy: proposes the zone orders of a known timetable."""
+
+    name = "known-orders"
+
+    def __init__(self, schedule: Schedule) -> None:
+        self.schedule = schedule
+
+    def zone_orders(self, instance):
+        return self.schedule.zone_orders
+
+
+def test_policy_object_warm_starts_the_solver(plan7):
+    result = Scheduler(policy=OrdersOf(plan7.schedule), **QUICK).schedule("paper-7agv")
+    assert result.objective == pytest.approx(4.25)
+    assert result.info["warm_start"]["source"] == "known-orders"
+
+
+def test_policy_without_solver_returns_its_own_timetable(plan7):
+    result = Scheduler(policy=OrdersOf(plan7.schedule), solver=None).schedule("paper-7agv")
+    assert result.solver == "policy:known-orders"
+    assert result.objective == pytest.approx(4.25) and result.schedule.violations() == []
+
+
+def test_bundled_policy_absent_is_a_clear_error(monkeypatch):
+    def missing(name):
+        raise ImportError(name)
+
+    monkeypatch.setattr(scheduler_module.importlib, "import_module", missing)
+    with pytest.raises(PolicyUnavailable, match="not available yet"):
+        Scheduler(policy="bundled")
+
+
+def test_bundled_policy_comes_from_load_policy(monkeypatch, plan7):
+    module = types.SimpleNamespace(load_policy=lambda spec: OrdersOf(plan7.schedule))
+    monkeypatch.setattr(scheduler_module.importlib, "import_module", lambda name: module)
+    assert isinstance(resolve_policy("bundled"), OrdersOf)
+
+
+def test_bad_configuration_is_rejected():
+    with pytest.raises(InputError, match="warm_start"):
+        Scheduler(warm_start="maybe")
+    with pytest.raises(InputError, match="solver"):
+        Scheduler(solver="no-such-solver")
+    with pytest.raises(InputError, match="policy"):
+        Scheduler(policy=42)
+
+
+def test_reschedule_needs_a_solver_that_fixes_times(monkeypatch, plan7):
+    monkeypatch.setitem(scheduler_module.__dict__, "_resolve", lambda name: (lambda instance: None, {}))
+    with pytest.raises(InputError, match="fixed_times"):
+        Scheduler(**QUICK).reschedule(plan7, now=5)
+
+
+def test_fix_mode_reschedules_too(plan7):
+    result = Scheduler(warm_start="fix", **QUICK).reschedule(plan7, now=16, changes=[Delay(0, "s2", 30)])
+    assert_replanned(plan7.schedule, result, 16)
+
+
+@pytest.mark.slow
+def test_random_disturbances_on_21_agvs_keep_the_past():
+    """Many re-plans of paper-21agv: random now, a random delay of an AGV still to move."""
+    rng = random.Random(7)
+    scheduler = Scheduler(time_limit=0.4, workers=1)
+    plan = Scheduler(time_limit=1.0, workers=1).schedule("paper-21agv")
+    for _ in range(12):
+        now = rng.randrange(0, 40)
+        ahead = [
+            (agv.id, zone)
+            for agv in plan.schedule.instance.agvs
+            for zone in agv.route
+            if plan.schedule.enter[(agv.id, zone)] >= now
+        ]
+        if not ahead:
+            continue
+        agv_id, zone = rng.choice(ahead)
+        delay = Delay(agv_id, zone, plan.schedule.enter[(agv_id, zone)] + rng.randrange(1, 15))
+        result = scheduler.reschedule(plan, now=now, changes=[delay])
+        schedule = assert_replanned(plan.schedule, result, now)
+        assert schedule.enter[(agv_id, zone)] >= delay.earliest_enter
