@@ -148,9 +148,21 @@ def test_a_low_temperature_anneal_keeps_a_warm_start_that_nothing_fixes():
 
 def test_warm_beta_range_spans_penalty_to_objective_scale():
     qubo = paper_qubo(load_instance("paper-2agv"))
-    hot, cold = warm_beta_range(qubo)
-    assert np.exp(-hot * qubo.penalty) == pytest.approx(1e-3)
+    hot, cold = warm_beta_range(qubo, num_sweeps=1000)
+    # over 122 bits * 1000 sweeps, fewer than 0.01 flips over a penalty wall are expected
+    assert 122 * 1000 * np.exp(-hot * qubo.penalty) == pytest.approx(1e-2)
     assert np.exp(-cold * 0.1) == pytest.approx(1e-2)  # the objective's step: weight 1 / d_max 10
+
+
+def test_every_feasible_state_is_a_strict_local_minimum():
+    # why a warm start is either kept or lost: no single flip leads to another feasible state
+    instance = load_instance("paper-2agv")
+    qubo = paper_qubo(instance)
+    state = warm_state(qubo, prepare_warm_start(instance, ORDERS_2AGV, fix_share=0.0).values)
+    sample = dict(enumerate(state.tolist()))
+    energy = qubo.bqm.energy(sample)
+    gaps = [qubo.bqm.energy({**sample, i: 1 - bit}) - energy for i, bit in sample.items()]
+    assert min(gaps) >= qubo.penalty - 1.0  # penalty minus at most the objective's change
 
 
 def test_simulated_annealing_time_limit_runs_more_batches():

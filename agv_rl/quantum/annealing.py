@@ -37,17 +37,21 @@ DEFAULT_SWEEPS = 1000
 DEFAULT_TABU_TIME_LIMIT = 4.0  # seconds over all reads
 
 
-def warm_beta_range(qubo: Qubo) -> tuple[float, float]:
-    """A low-temperature beta range for a warm start, from the QUBO's two energy scales.
+def warm_beta_range(qubo: Qubo, num_sweeps: int = DEFAULT_SWEEPS) -> tuple[float, float]:
+    """A low-temperature beta range that keeps a warm start, from the QUBO's energy scales.
 
-    It starts cold enough that breaking a row (at least ``penalty``) is accepted with
-    probability 1e-3, and ends where worsening the objective by its smallest step (the least
-    ``weight / d_max``) is accepted with probability 1e-2. dwave-samplers' default range starts
-    hot enough to cross any penalty wall, which melts the warm timetable.
+    From a feasible state every single flip breaks some row (each bit sits in one), which costs
+    at least about ``penalty``: a feasible state is a strict local minimum, and annealing can
+    only leave it over a penalty wall. The range starts cold enough that over the whole anneal
+    (``variables * num_sweeps`` flip attempts) fewer than 0.01 such flips are expected to be
+    accepted, and ends where worsening the objective by its smallest step (the least
+    ``weight / d_max``) is accepted with probability 0.01. dwave-samplers' default range starts
+    hot enough to cross any wall, which melts the warm timetable.
     """
+    attempts = max(1, qubo.bqm.num_variables) * max(1, num_sweeps)
     steps = [abs(c) for c in qubo.view.model.objective.values() if c] or [1.0]
-    start = math.log(1e3) / qubo.penalty
-    return (start, max(start, math.log(1e2) / min(steps)))
+    start = math.log(100 * attempts) / qubo.penalty
+    return (start, max(start, math.log(100) / min(steps)))
 
 
 def _prepare(
@@ -121,7 +125,7 @@ def solve_qubo_sa(
     started = time.perf_counter()
     qubo, warm, state = _prepare(instance, penalty, warm_start, fix_share, seed)
     if beta_range is None and state is not None:
-        beta_range = warm_beta_range(qubo)
+        beta_range = warm_beta_range(qubo, num_sweeps)
     sampler = samplers.SimulatedAnnealingSampler()
 
     def batch(batch_seed: int | None) -> Any:
