@@ -152,7 +152,8 @@ class Scheduler:
         replan = build_replan(previous, now, changes)
         prepared = time.perf_counter() - began
         solved = self._solve_replan(replan)
-        return _replanned(replan, solved, prepared, time.perf_counter() - began)
+        use_hint = self.warm_start is not None  # warm_start=None: the solver's answer alone
+        return _replanned(replan, solved, prepared, time.perf_counter() - began, use_hint)
 
     def _check_replan_solver(self) -> None:
         if self.solver is None:
@@ -233,11 +234,12 @@ def _policy_result(
     ).checked()
 
 
-def _replanned(replan: Replan, solved: Result, prepared: float, total: float) -> Result:
-    """The solve's result, or the repaired hint if the solve found nothing, with re-plan figures."""
+def _replanned(replan: Replan, solved: Result, prepared: float, total: float, use_hint: bool) -> Result:
+    """The solve's result, or the repaired hint if it is valid and better, with re-plan figures."""
     result = solved
     if (
-        replan.hint_feasible
+        use_hint
+        and replan.hint_feasible
         and replan.hint is not None
         and (solved.objective is None or replan.hint.objective < solved.objective - 1e-9)
     ):
@@ -251,7 +253,7 @@ def _replanned(replan: Replan, solved: Result, prepared: float, total: float) ->
         if problems:
             raise InvalidSolverOutput(f"re-plan broke its frozen past: {'; '.join(problems[:3])}")
     history = tuple((prepared + seconds, value) for seconds, value in result.history)
-    first_valid = _first_valid(replan, prepared, history)
+    first_valid = _first_valid(replan, prepared, history, use_hint)
     timings = {
         "prepare_s": round(prepared, 4),
         "first_valid_s": None if first_valid is None else round(first_valid, 4),
@@ -261,8 +263,10 @@ def _replanned(replan: Replan, solved: Result, prepared: float, total: float) ->
     return replace(result, runtime=total, history=history, info=info)
 
 
-def _first_valid(replan: Replan, prepared: float, history: tuple[tuple[float, float], ...]) -> float | None:
+def _first_valid(
+    replan: Replan, prepared: float, history: tuple[tuple[float, float], ...], use_hint: bool
+) -> float | None:
     """When the first validated timetable existed: the repaired hint, or the solver's first."""
-    if replan.hint_feasible:
+    if use_hint and replan.hint_feasible:
         return prepared
     return history[0][0] if history else None
