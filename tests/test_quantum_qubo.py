@@ -201,3 +201,32 @@ def test_polish_ends_every_read_in_a_local_minimum():
 def test_unknown_options_are_refused():
     with pytest.raises(InputError, match="not an option of solver qubo-sa"):
         solve("paper-2agv", "qubo-sa", workers=2)
+
+
+def test_fixed_orders_switch_their_big_m_rows_off():
+    # M = 4 is too small: AGV 1 passing b first (leaving at 2, AGV 0 arriving at 5) breaks
+    # exclusive[0,1,b] = enter[1,b] + 4*before[1,0,b] - leave[0,b] >= 0, a valid timetable cut
+    from tests.conftest import agv, lane, make_instance
+
+    instance = make_instance(
+        [lane("a", "b", length=3)], [agv(0, ["a", "b"]), agv(1, ["b"])], d_max=3, big_m=4
+    )
+    orders = {"a": [0], "b": [1, 0]}
+    warm = prepare_warm_start(instance, orders)
+    assert warm.describe()["rows_cut_by_big_m"] == 1 and warm.schedule.violations() == []
+    fixed = solve(instance, "qubo-sa", num_reads=8, seed=0, warm_start=orders)
+    assert fixed.info["feasible_share"] == 1.0 and fixed.objective == pytest.approx(warm.schedule.objective)
+    exact = solve(instance, "dimod-exact", warm_start=orders)
+    assert exact.objective == pytest.approx(warm.schedule.objective)
+    # with the orders left free the big-M row stays in the QUBO, and the start pays for it
+    free = prepare_warm_start(instance, orders, fix_share=0.0)
+    qubo = paper_qubo(instance)
+    state = warm_state(qubo, free.values)
+    assert qubo.bqm.energy((state, range(len(state)))) > warm.schedule.objective + 1
+
+    # with M = 2 that row can hold for no times at all: a one-line error, not dimod's ValueError
+    hopeless = make_instance(
+        [lane("a", "b", length=3)], [agv(0, ["a", "b"]), agv(1, ["b"])], d_max=3, big_m=2
+    )
+    with pytest.raises(InputError, match=r"row exclusive\[0,1,b\] of the paper model can never hold"):
+        paper_qubo(hopeless)

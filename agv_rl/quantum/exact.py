@@ -51,7 +51,7 @@ def solve_dimod_exact(
     info: dict[str, Any] = {"formulation": "paper"}
     if warm_start is not None:
         warm = prepare_warm_start(instance, warm_start, fix_share, seed)
-        view = view.fixed_at(warm.fixed)
+        view = view.fixed_at(warm.fixed, switch_off_big_m=instance.big_m)
         info["warm_start"] = warm.describe()
     count = assignment_count(view.model)
     if count > max_assignments:

@@ -115,7 +115,7 @@ def solve_dwave_cqm(
     info: dict[str, Any] = {"formulation": "paper", "warm_start": None}
     if warm_start is not None:
         warm = prepare_warm_start(instance, warm_start, fix_share, seed)
-        view = view.fixed_at(warm.fixed)
+        view = view.fixed_at(warm.fixed, switch_off_big_m=instance.big_m)
         info["warm_start"] = warm.describe()
     cqm = build_cqm(view.model, view.objective_offset)
     token = None

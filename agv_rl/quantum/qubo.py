@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from agv_rl.errors import InputError
 from agv_rl.formulations.paper import build_paper_model
 from agv_rl.instance import Instance
 from agv_rl.quantum import require_dimod
@@ -56,6 +57,15 @@ class Qubo:
 def build_qubo(instance: Instance, view: ModelView, penalty: float = DEFAULT_PENALTY) -> Qubo:
     """The QUBO of a (possibly order-fixed) view of the paper model."""
     dimod = require_dimod()
+    impossible = view.rows_that_never_hold()
+    if impossible:
+        # dimod would stop with "infeasible with any value": say which row, and the likely cause
+        raise InputError(
+            "instance",
+            instance.name,
+            f"row {impossible[0]} of the paper model can never hold within the time windows "
+            f"(big_m={instance.big_m} too small?), so its QUBO has no feasible state",
+        )
     view = view.shifted().small_integers_as_binary().without_redundant_rows()
     cqm = build_cqm(view.model, view.objective_offset)
     with warnings.catch_warnings():
@@ -72,7 +82,7 @@ def paper_qubo(
 ) -> Qubo:
     view = ModelView.of(build_paper_model(instance))
     if fixed:
-        view = view.fixed_at(fixed)
+        view = view.fixed_at(fixed, switch_off_big_m=instance.big_m)
     return build_qubo(instance, view, penalty)
 
 

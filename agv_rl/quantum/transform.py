@@ -39,12 +39,18 @@ class ModelView:
         """Original values (all variables) in this view's coordinates (its variables only)."""
         return {name: values[name] - self.offsets.get(name, 0) for name in self.model.variables}
 
-    def fixed_at(self, values: Mapping[str, int]) -> ModelView:
+    def fixed_at(self, values: Mapping[str, int], switch_off_big_m: int | None = None) -> ModelView:
         """Remove the variables in ``values`` by substituting them into every row.
 
         A row left without variables is checked and dropped; if it fails, the values admit no
         solution and :class:`OrdersInfeasible` says which row. Call this before :meth:`shifted`
         (``values`` are in original coordinates).
+
+        ``switch_off_big_m``: the model's M. A ``>=`` row in which a variable fixed to 1 carries
+        the coefficient +M is a big-M row switched off by that order (``t' + M*y >= t`` with
+        ``y = 1``): it is dropped instead of kept as ``t' - t >= -M``, which is M's artefact,
+        not the problem's, and cuts valid timetables when M is small (paper-21agv's M = 50
+        cuts the FCFS timetable).
         """
         if self.offsets:
             raise ValueError("fix variables before shifting them")
@@ -54,6 +60,8 @@ class ModelView:
             if name not in values:
                 reduced.add_variable(name, variable.kind, variable.lower, variable.upper)
         for constraint in self.model.constraints:
+            if switch_off_big_m is not None and _switched_off(constraint, values, switch_off_big_m):
+                continue
             terms = {var: coef for var, coef in constraint.terms if var not in values}
             rhs = constraint.rhs - sum(coef * values[var] for var, coef in constraint.terms if var in values)
             if terms:
@@ -103,6 +111,10 @@ class ModelView:
         converted.objective.update(self.model.objective)
         return ModelView(converted, self.offsets, self.fixed, self.objective_offset)
 
+    def rows_that_never_hold(self) -> list[str]:
+        """The rows no values within the variable bounds satisfy (the model is infeasible)."""
+        return [c.name for c in self.model.constraints if _never_holds(self.model, c)]
+
     def without_redundant_rows(self) -> ModelView:
         """Drop the rows that every value within the variable bounds satisfies.
 
@@ -124,6 +136,12 @@ class ModelView:
                 )
         kept.objective.update(self.model.objective)
         return ModelView(kept, self.offsets, self.fixed, self.objective_offset)
+
+
+def _switched_off(constraint: Constraint, values: Mapping[str, int], big_m: int) -> bool:
+    return constraint.sense == ">=" and any(
+        coef == big_m and values.get(name) == 1 for name, coef in constraint.terms
+    )
 
 
 def _holds(lhs: float, sense: str, rhs: float) -> bool:
@@ -149,6 +167,15 @@ def _always_holds(model: LinearModel, constraint: Constraint) -> bool:
     if constraint.sense == "<=":
         return high <= constraint.rhs
     return low == high == constraint.rhs
+
+
+def _never_holds(model: LinearModel, constraint: Constraint) -> bool:
+    low, high = _row_range(model, constraint)
+    if constraint.sense == ">=":
+        return high < constraint.rhs
+    if constraint.sense == "<=":
+        return low > constraint.rhs
+    return not low <= constraint.rhs <= high
 
 
 def _check_values_in_bounds(model: LinearModel, values: Mapping[str, int]) -> None:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from agv_rl.errors import InputError, OrdersInfeasible
-from agv_rl.formulations.paper import before_var, paper_values, track_var
+from agv_rl.formulations.paper import before_var, build_paper_model, paper_values, track_var
 from agv_rl.instance import AgvId, Instance
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
@@ -37,12 +37,15 @@ class WarmStart:
     schedule: Schedule
     values: dict[str, int]  # every variable of the paper model
     fixed: dict[str, int]  # the order variables to fix (a subset of ``values``)
+    cut_by_big_m: tuple[str, ...] = ()  # paper-model rows this valid timetable breaks
 
     def describe(self) -> dict[str, Any]:
         return {
             "source": self.source,
             "objective": self.schedule.objective,
             "fixed_order_variables": len(self.fixed),
+            # a valid timetable that breaks big-M rows is outside the paper model (M too small)
+            "rows_cut_by_big_m": len(self.cut_by_big_m),
         }
 
 
@@ -120,4 +123,5 @@ def prepare_warm_start(
     orders = {zone: list(order) for zone, order in schedule.zone_orders.items()}
     values = paper_values(instance, schedule)
     fixed = choose_fixed(instance, values, fix_share, seed)
-    return WarmStart(description, orders, schedule, values, fixed)
+    cut = tuple(row.name for row in build_paper_model(instance).violated(values))
+    return WarmStart(description, orders, schedule, values, fixed, cut)
