@@ -359,6 +359,8 @@ class DispatchProcess:
     def _next_decision(self) -> Decision | None:
         ready = self._ready_by_zone()
         if not ready:
+            if self.passed < self.plan.total_passages:  # the module docstring proves otherwise
+                raise RuntimeError(f"dispatch deadlock with AGVs at positions {self.position}")
             return None
         for zone, passed_up in list(self._deferred.items()):
             if not {c.index for c in ready.get(zone, ())} <= passed_up:

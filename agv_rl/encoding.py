@@ -174,9 +174,7 @@ class Encoder:
             )
         return _clipped(rows)
 
-    def _candidate_rows(
-        self, process: DispatchProcess, decision: Decision | None, now: int
-    ) -> np.ndarray:
+    def _candidate_rows(self, process: DispatchProcess, decision: Decision | None, now: int) -> np.ndarray:
         rows = np.zeros((self.max_agvs, len(CANDIDATE_FEATURES)), dtype=np.float64)
         if decision is None:
             return _clipped(rows)

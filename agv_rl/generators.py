@@ -161,9 +161,7 @@ def factory_instance(agvs: int, seed: int, layout: FactoryLayout | None = None) 
     return feasible(draft)
 
 
-def _factory_lanes(
-    rng: np.random.Generator, layout: FactoryLayout, zones: Sequence[str]
-) -> list[Lane]:
+def _factory_lanes(rng: np.random.Generator, layout: FactoryLayout, zones: Sequence[str]) -> list[Lane]:
     """A random spanning tree of the grid plus a share of its other edges, as lanes."""
     edges = _grid_edges(layout.rows, layout.columns)
     order = [edges[int(k)] for k in rng.permutation(len(edges))]
@@ -277,4 +275,3 @@ def _check_feasible(instance: Instance, zone_orders: Mapping[str, Sequence[AgvId
     problems = earliest_timetable(instance, zone_orders).violations()
     if problems:  # cannot happen: the FCFS times do not depend on d_max
         raise RuntimeError(f"generated instance {instance.name} is infeasible: {problems[0]}")
-

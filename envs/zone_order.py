@@ -79,8 +79,9 @@ class ZoneOrderEnv(gym.Env):
         window_penalty: float = 1.0,
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None:
-            raise InputError("render_mode", render_mode, "this environment does not render")
+        # Nothing to render; the argument is accepted (and ignored) because vector-env helpers
+        # such as SB3's make_vec_env pass one.
+        del render_mode
         if not (isinstance(window_penalty, int | float) and window_penalty >= 0):
             raise InputError("window_penalty", window_penalty, "must be a number >= 0")
         self.encoder = Encoder(max_agvs)

@@ -73,9 +73,7 @@ def rollout(policy: Policy, instance: Instance, *, max_agvs: int | None = None) 
     while not process.done:
         observation = encoder.encode(process)
         mask = observation["action_mask"].astype(bool)
-        action, state = policy.predict(
-            observation, state=state, deterministic=True, action_masks=mask
-        )
+        action, state = policy.predict(observation, state=state, deterministic=True, action_masks=mask)
         index = int(np.asarray(action).reshape(-1)[0])
         encoder.apply(process, index)
         actions.append(index)

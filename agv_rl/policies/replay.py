@@ -9,9 +9,7 @@ from agv_rl.errors import OrdersInfeasible
 from agv_rl.instance import AgvId, Instance
 
 
-def choice_for_orders(
-    process: DispatchProcess, zone_orders: Mapping[str, Sequence[AgvId]]
-) -> int | None:
+def choice_for_orders(process: DispatchProcess, zone_orders: Mapping[str, Sequence[AgvId]]) -> int | None:
     """The candidate rank that follows ``zone_orders`` at the current decision; None: wait.
 
     Raises :class:`OrdersInfeasible` when the orders cannot be followed: the AGV they put next

@@ -1,0 +1,130 @@
+"""Dispatching rules: what each one picks, their timetables, and ``--solver rule:NAME``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agv_rl.catalog import load_instance
+from agv_rl.cli import main
+from agv_rl.dispatch import DispatchProcess
+from agv_rl.encoding import Encoder
+from agv_rl.errors import InputError
+from agv_rl.policies import RandomPolicy, make_policy, rollout, rule_names
+from agv_rl.solvers import solve
+from tests.conftest import lane, make_instance
+
+
+def merge_instance():
+    """Five AGVs meet at m; each rule prefers a different one (see the comments)."""
+
+    def agv(agv_id, source, release, weight=1, tail=("q",), d_max=None):
+        data = {"id": agv_id, "route": [source, "m", *tail], "release": release, "weight": weight}
+        return data if d_max is None else {**data, "d_max": d_max}
+
+    return make_instance(
+        [
+            lane("p0", "m", length=1),
+            lane("p1", "m", length=1),
+            lane("p2", "m", length=1),
+            lane("p3", "m", length=10),
+            lane("p4", "m", length=1),
+            lane("m", "q", length=2),
+        ],
+        [
+            agv(0, "p0", release=1),  # reaches m first, at 4: fcfs
+            agv(1, "p1", release=2, weight=5),  # highest_weight
+            agv(2, "p2", release=3, d_max=5),  # a window of 5 instead of 100: least_slack
+            agv(3, "p3", release=0, tail=()),  # released first (but arrives at 12): earliest_release
+            agv(4, "p4", release=3, tail=()),  # ends at m and arrives before 3: shortest_remaining
+        ],
+    )
+
+
+@pytest.mark.parametrize(
+    ("rule", "chosen"),
+    [
+        ("fcfs", 0),
+        ("highest_weight", 1),
+        ("least_slack", 2),
+        ("earliest_release", 3),
+        ("shortest_remaining", 4),
+    ],
+)
+def test_each_rule_picks_its_candidate(rule, chosen):
+    process = DispatchProcess(merge_instance())
+    decision = process.decision
+    assert decision.zone == "m" and [c.agv for c in decision.candidates] == [0, 1, 2, 4, 3]
+    observation = Encoder().encode(process)
+    action, _ = make_policy(rule).predict(observation, action_masks=observation["action_mask"])
+    assert decision.candidates[action].agv == chosen
+
+
+def test_rules_accept_batched_observations():
+    encoder = Encoder()
+    single = encoder.encode(DispatchProcess(merge_instance()))
+    batch = {key: np.stack([value, value]) for key, value in single.items()}
+    actions, _ = make_policy("highest_weight").predict(batch)
+    assert actions.tolist() == [1, 1]
+
+
+def test_rule_names_and_aliases():
+    assert rule_names() == ["fcfs", "earliest_release", "highest_weight", "least_slack", "shortest_remaining"]
+    assert make_policy("Least-Slack") == make_policy("least_slack")
+    with pytest.raises(InputError) as error:
+        make_policy("nearest")
+    assert error.value.field == "solver" and "rule:fcfs" in str(error.value)
+
+
+# Objectives on paper-21agv (CP-SAT reaches 17.55, the paper's CPLEX 17.625). All weights are 1,
+# so highest_weight breaks every tie the fcfs way and gives the same timetable.
+@pytest.mark.parametrize(
+    ("rule", "objective"),
+    [("fcfs", 18.325), ("highest_weight", 18.325), ("least_slack", 18.025), ("shortest_remaining", 21.125)],
+)
+def test_rules_on_paper_21agv(rule, objective):
+    result = solve("paper-21agv", f"rule:{rule}")
+    assert result.status == "feasible" and result.solver == f"rule:{rule}"
+    assert result.objective == pytest.approx(objective)
+    assert result.schedule.violations() == [] and result.schedule.objective == result.objective
+
+
+def test_a_rule_that_breaks_a_window_returns_no_timetable():
+    result = solve("paper-21agv", "rule:earliest_release")
+    assert result.status == "infeasible" and result.schedule is None and result.objective is None
+    assert result.info["reason"].split(": ", 2)[1] == "window"
+    assert result.info["objective_ignoring_windows"] > 17.55 and result.info["window_excess"] > 0
+
+
+def test_solver_options_of_rules():
+    with pytest.raises(InputError, match="time_limit: is not an option of solver rule:fcfs"):
+        solve("paper-4agv", "rule:fcfs", time_limit=1)
+    with pytest.raises(InputError, match="unknown rule"):
+        solve("paper-4agv", "rule:nearest")
+    assert (
+        solve("paper-4agv", "rule:random", seed=3).objective
+        == solve("paper-4agv", "rule:random", seed=3).objective
+    )
+
+
+def test_rollout_records_actions_that_replay_to_the_same_orders():
+    instance = load_instance("paper-15agv")
+    first = rollout(RandomPolicy(seed=5), instance)
+    again = rollout(RandomPolicy(seed=5), instance)
+    assert first.actions == again.actions and first.zone_orders == again.zone_orders
+    encoder = Encoder()
+    process = DispatchProcess(instance)
+    for action in first.actions:
+        encoder.apply(process, action)
+    assert process.done and process.zone_orders() == first.zone_orders
+    assert 64 in first.actions  # the random policy also waits
+
+
+def test_solve_command_with_a_rule(capsys):
+    assert main(["solve", "paper-6agv", "--solver", "rule:least_slack"]) == 0
+    out = capsys.readouterr().out
+    assert "paper-6agv: feasible with solver rule:least_slack" in out and "objective 3.225" in out
+    assert main(["solve", "paper-21agv", "--solver", "rule:earliest_release"]) == 1
+    assert "no timetable found" in capsys.readouterr().out
+    assert main(["solve", "paper-6agv", "--solver", "rule:nearest"]) == 2
+    assert "agv-rl: error: solver: unknown rule" in capsys.readouterr().err
