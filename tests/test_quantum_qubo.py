@@ -127,6 +127,7 @@ def test_warm_simulated_annealing_reaches_the_published_objective():
     assert warm.objective == pytest.approx(reference("paper-2agv")["dwave_cqm"]["min_best_objective"])
     assert warm.info["feasible_share"] == 1.0
     assert warm.info["warm_start"]["source"] == "result of qubo-sa"
+    assert warm.info["objective_spread"]["histogram"] == {"edges": [4.0, 4.0], "counts": [16]}
 
 
 def test_a_low_temperature_anneal_keeps_a_warm_start_that_nothing_fixes():

@@ -137,7 +137,10 @@ def objective_spread(objectives: Sequence[float], weights: Sequence[int]) -> dic
         return None
     expanded = [value for value, weight in zip(objectives, weights, strict=True) for _ in range(weight)]
     distinct = len(set(objectives))
-    counts, edges = np.histogram(objectives, bins=max(1, min(10, distinct)), weights=weights)
+    if distinct == 1:  # numpy would invent a range of +-0.5 around the single value
+        counts, edges = np.array([sum(weights)]), np.array([objectives[0], objectives[0]])
+    else:
+        counts, edges = np.histogram(objectives, bins=min(10, distinct), weights=weights)
     return {
         "min": min(objectives),
         "median": statistics.median(expanded),

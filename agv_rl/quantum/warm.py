@@ -11,6 +11,7 @@ complete sample of the model, from which the annealers start.
 from __future__ import annotations
 
 import random
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -38,6 +39,7 @@ class WarmStart:
     values: dict[str, int]  # every variable of the paper model
     fixed: dict[str, int]  # the order variables to fix (a subset of ``values``)
     cut_by_big_m: tuple[str, ...] = ()  # paper-model rows this valid timetable breaks
+    seconds: float = 0.0  # to resolve the source (run a rule, a solver) and build the timetable
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -46,6 +48,7 @@ class WarmStart:
             "fixed_order_variables": len(self.fixed),
             # a valid timetable that breaks big-M rows is outside the paper model (M too small)
             "rows_cut_by_big_m": len(self.cut_by_big_m),
+            "prepare_s": round(self.seconds, 4),
         }
 
 
@@ -115,6 +118,7 @@ def prepare_warm_start(
 
     Raises :class:`OrdersInfeasible` when the orders admit no timetable within the windows.
     """
+    started = time.perf_counter()
     description, orders = resolve_orders(instance, source)
     try:
         schedule = earliest_timetable(instance, orders)
@@ -124,4 +128,4 @@ def prepare_warm_start(
     values = paper_values(instance, schedule)
     fixed = choose_fixed(instance, values, fix_share, seed)
     cut = tuple(row.name for row in build_paper_model(instance).violated(values))
-    return WarmStart(description, orders, schedule, values, fixed, cut)
+    return WarmStart(description, orders, schedule, values, fixed, cut, time.perf_counter() - started)
