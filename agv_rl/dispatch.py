@@ -73,15 +73,8 @@ class AgvPlan:
     claims: tuple[tuple[Claim, ...], ...]  # tracks claimed when passing each position
     releases: tuple[Track | None, ...]  # track come off when passing each position
     remaining: tuple[int, ...]  # undisturbed time from entering each position to the end
-
-    @property
-    def cost(self) -> float:
-        """The AGV's coefficient in the objective."""
-        return self.weight / self.window
-
-    @property
-    def finish_low(self) -> int:
-        return self.enter_low[-1] + self.remaining[-1]
+    cost: float  # the AGV's coefficient in the objective, weight / window
+    finish_low: int  # undisturbed leave time of the last zone
 
 
 @dataclass(frozen=True)
@@ -174,6 +167,8 @@ def _agv_plan(instance: Instance, index: int) -> AgvPlan:
         claims=tuple(claims),
         releases=tuple(releases),
         remaining=tuple(finish - low for low in enter_low),
+        cost=agv.weight / instance.window(agv),
+        finish_low=finish,
     )
 
 
@@ -249,6 +244,7 @@ class DispatchProcess:
                 self._remaining_at[zone].add(plan.index)
         self._deferred: dict[str, frozenset[int]] = {}  # waiting zone -> candidates it passed up
         self._finish_bound = [float(plan.finish_low) for plan in agvs]
+        self._bound_cache: float | None = None  # lower_bound(), until the next passage
         self._overrun = [0.0] * len(agvs)  # latest window excess per AGV, in windows
         self.log: list[Step] = []
         self.decision: Decision | None = None
@@ -270,8 +266,10 @@ class DispatchProcess:
 
     def lower_bound(self) -> float:
         """A lower bound on the objective of any completion; the objective once done."""
-        agvs = self.plan.agvs
-        return sum(agvs[i].cost * bound for i, bound in enumerate(self._finish_bound))
+        if self._bound_cache is None:
+            agvs = self.plan.agvs
+            self._bound_cache = sum(agvs[i].cost * bound for i, bound in enumerate(self._finish_bound))
+        return self._bound_cache
 
     def finish_bound(self, index: int) -> float:
         """Lower bound on when AGV ``index`` leaves its last zone (exact once it has)."""
@@ -298,6 +296,10 @@ class DispatchProcess:
     def remaining_at(self, zone: str) -> frozenset[int]:
         """AGVs (instance positions) that have yet to pass ``zone``."""
         return frozenset(self._remaining_at[zone])
+
+    def remaining_count(self, zone: str) -> int:
+        """How many AGVs have yet to pass ``zone``."""
+        return len(self._remaining_at[zone])
 
     def holds_track(self, index: int) -> bool:
         """Whether AGV ``index`` is on a single track: it left the zone before it, not the one after."""
@@ -466,6 +468,7 @@ class DispatchProcess:
 
     def _refresh_bounds(self, zone: str, moved: int) -> None:
         """Recompute the finish bounds the last passage can have raised."""
+        self._bound_cache = None
         self._finish_bound[moved] = self._bound_finish(moved)
         for index in self._remaining_at[zone]:
             self._finish_bound[index] = self._bound_finish(index)

@@ -143,35 +143,39 @@ class Encoder:
     def _agv_rows(self, process: DispatchProcess, decision: Decision | None, now: int) -> np.ndarray:
         plan = process.plan
         scale = plan.time_scale
-        rows = np.zeros((self.max_agvs, len(AGV_FEATURES)), dtype=np.float64)
         at_zone = process.remaining_at(decision.zone) if decision else frozenset()
         candidates = {c.index for c in decision.candidates} if decision else set()
         waitable = set(decision.waitable) if decision else set()
+        values = []
         for agv in plan.agvs:
             i = agv.index
             position = process.position[i]
             length = len(agv.route)
             done = position == length
             bound = process.finish_bound(i)
-            rows[i] = (
-                1.0,
-                float(done),
-                position / length,
-                (length - position) / ROUTE_SCALE,
-                0.0 if done else agv.remaining[position] / scale,
-                0.0 if done else (process.arrival[i] - now) / scale,
-                (bound - now) / scale,
-                (bound - agv.finish_low) / scale,
-                (agv.finish_low + agv.window - bound) / scale,
-                agv.weight / plan.max_weight,
-                agv.cost / plan.max_cost,
-                float(i in at_zone),
-                float(i in candidates),
-                float(i in waitable),
-                0.0 if done else (len(process.remaining_at(agv.route[position])) - 1) / self.max_agvs,
-                float(process.holds_track(i)),
-                process.overrun(i),
+            values.append(
+                (
+                    1.0,
+                    float(done),
+                    position / length,
+                    (length - position) / ROUTE_SCALE,
+                    0.0 if done else agv.remaining[position] / scale,
+                    0.0 if done else (process.arrival[i] - now) / scale,
+                    (bound - now) / scale,
+                    (bound - agv.finish_low) / scale,
+                    (agv.finish_low + agv.window - bound) / scale,
+                    agv.weight / plan.max_weight,
+                    agv.cost / plan.max_cost,
+                    float(i in at_zone),
+                    float(i in candidates),
+                    float(i in waitable),
+                    0.0 if done else (process.remaining_count(agv.route[position]) - 1) / self.max_agvs,
+                    float(process.holds_track(i)),
+                    process.overrun(i),
+                )
             )
+        rows = np.zeros((self.max_agvs, len(AGV_FEATURES)), dtype=np.float64)
+        rows[: len(values)] = values
         return _clipped(rows)
 
     def _candidate_rows(self, process: DispatchProcess, decision: Decision | None, now: int) -> np.ndarray:
@@ -212,7 +216,7 @@ class Encoder:
                 len(decision.candidates) / self.max_agvs if decision else 0.0,
                 float(decision.can_wait) if decision else 0.0,
                 len(decision.waitable) / self.max_agvs if decision else 0.0,
-                len(process.remaining_at(decision.zone)) / self.max_agvs if decision else 0.0,
+                process.remaining_count(decision.zone) / self.max_agvs if decision else 0.0,
                 (now - first_release) / plan.time_scale,
                 process.lower_bound() / initial - 1.0 if initial > 0 else 0.0,
                 process.window_excess / len(plan.agvs),
