@@ -14,7 +14,13 @@ from collections.abc import Sequence
 from agv_rl.errors import AgvRlError
 
 # Each module defines register(subparsers); a subcommand's parser sets `handler`.
-COMMAND_MODULES = ("agv_rl.cli.core", "agv_rl.cli.quantum", "agv_rl.cli.generate")
+COMMAND_MODULES = (
+    "agv_rl.cli.core",
+    "agv_rl.cli.quantum",
+    "agv_rl.cli.generate",
+    "agv_rl.cli.plot",
+    "agv_rl.cli.serve",
+)
 
 EXIT_BAD_INPUT = 2
 

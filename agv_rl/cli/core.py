@@ -135,6 +135,7 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "--log", action="store_true", default=None, help="print the solver's search log to stderr"
     )
     parser.add_argument("--out", type=Path, metavar="FILE", help="write agv-schedule/1 JSON here")
+    parser.add_argument("--plot", type=Path, metavar="FILE", help="draw the space-time diagram (.png/.svg)")
     parser.add_argument("--json", action="store_true", help="print the result JSON to stdout")
     parser.set_defaults(handler=_solve)
 
@@ -151,9 +152,17 @@ def _solve(args: argparse.Namespace) -> int:
     options = solver_options(args, ("formulation", "time_limit", "workers", "seed", "log"))
     if args.out is not None and not args.out.parent.exists():
         raise InputError("--out", str(args.out), "its folder does not exist")
+    if args.plot is not None:
+        from agv_rl.cli.plot import check_target
+
+        check_target(args.plot, "--plot")
     result = solve(instance, solver=args.solver, **options)
     if args.out is not None:
         write_json(args.out, result.to_dict())
+    if args.plot is not None and result.schedule is not None:
+        from agv_rl.plot import save
+
+        save(result.schedule, args.plot)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
     else:

@@ -1,0 +1,468 @@
+"""The HTTP service: ``POST /schedule``, ``POST /reschedule``, ``POST /plot``, ``GET /health``.
+
+FastAPI on uvicorn (``agv-rl serve``). Design choices, and why:
+
+* **Bodies are read by hand, not by pydantic models.** An instance is validated by
+  :meth:`Instance.from_dict`, whose errors already name the field and value; answering 422 with
+  that one line keeps the service and the CLI saying the same thing. The OpenAPI schema still
+  documents each body (``openapi_extra``).
+* **Caps before work.** The body is streamed and cut off past ``max_body_bytes`` (413); the AGV
+  count and the time limit are checked before any solve (422). All caps come from
+  :class:`Settings` (CLI flags or ``AGV_RL_*`` environment variables).
+* **Solves run in a bounded thread pool.** OR-Tools releases the GIL while it searches, so a
+  thread pool keeps the event loop free (``/health`` answers during solves) without the start-up
+  and pickling costs of processes. At most ``pool_size`` solves run at once; at most
+  ``max_pending`` requests wait or run, beyond that the answer is 503 rather than an ever longer
+  queue.
+* **Errors are one JSON line.** ``{"detail": message, "field": field}``: 422 for bad input, 500
+  when a solve fails (the server goes on), never a traceback.
+"""
+
+# No `from __future__ import annotations` here: FastAPI reads the endpoint annotations at
+# runtime, and fastapi itself is imported lazily inside create_app.
+import asyncio
+import json
+import math
+import os
+import threading
+import time
+from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import asynccontextmanager
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+from agv_rl.changes import Change, change_from_dict
+from agv_rl.errors import AgvRlError, InputError, MissingDependency
+from agv_rl.instance import Instance
+from agv_rl.result import Result
+from agv_rl.schedule import Schedule
+
+VERSION = "1"
+ENV_PREFIX = "AGV_RL_"
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Caps and pool sizes; each field can be set by ``AGV_RL_<FIELD>`` (e.g. AGV_RL_MAX_AGVS)."""
+
+    max_agvs: int = 64
+    max_body_bytes: int = 1_000_000
+    max_time_limit: float = 30.0
+    default_time_limit: float = 5.0
+    pool_size: int = 2  # solves running at once
+    solver_workers: int = 1  # CP-SAT workers per solve unless the request asks for more
+    max_solver_workers: int = 4
+    max_pending: int = 64  # requests running or waiting for the pool
+
+    def __post_init__(self) -> None:
+        for item in fields(self):
+            value = getattr(self, item.name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
+                raise InputError(item.name, value, "must be a positive number")
+        if self.default_time_limit > self.max_time_limit:
+            # lowering the cap alone must not leave requests without time_limit above it
+            object.__setattr__(self, "default_time_limit", self.max_time_limit)
+
+    @classmethod
+    def from_env(cls, environ: Mapping[str, str] | None = None, **overrides: Any) -> "Settings":
+        """Defaults, then ``AGV_RL_*`` variables, then the given overrides (None is ignored)."""
+        environ = os.environ if environ is None else environ
+        values: dict[str, Any] = {}
+        for item in fields(cls):
+            text = environ.get(ENV_PREFIX + item.name.upper())
+            if text is not None:
+                values[item.name] = _number(text, ENV_PREFIX + item.name.upper(), item.type in (int, "int"))
+        values.update({key: value for key, value in overrides.items() if value is not None})
+        return cls(**values)
+
+
+def _number(text: str, where: str, integral: bool) -> float | int:
+    try:
+        return int(text) if integral else float(text)
+    except ValueError:
+        raise InputError(where, text, "must be a number") from None
+
+
+class HttpError(Exception):
+    """An answer other than 200, with the field it concerns."""
+
+    def __init__(self, status: int, message: str, field: str | None = None) -> None:
+        super().__init__(message)
+        self.status = status
+        self.message = message
+        self.field = field
+
+
+# ----- request parsing ---------------------------------------------------------------------
+async def read_json(request: Any, limit: int) -> Any:
+    """The body as JSON, streamed so that an oversized body is refused before it is all read."""
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit:
+        raise HttpError(413, f"body of {declared} bytes exceeds the limit of {limit} bytes", "body")
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit:
+            raise HttpError(413, f"body exceeds the limit of {limit} bytes", "body")
+        chunks.append(chunk)
+    try:
+        return json.loads(b"".join(chunks))
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise HttpError(422, f"body: malformed JSON ({error})", "body") from None
+
+
+def _prefixed(error: InputError, prefix: str) -> HttpError:
+    field_name = f"{prefix}.{error.field}" if prefix else error.field
+    text = str(error)
+    return HttpError(422, f"{prefix}.{text}" if prefix else text, field_name)
+
+
+def parse_instance(data: Any, settings: Settings, prefix: str = "") -> Instance:
+    """An instance within the AGV cap; 422 naming the field otherwise."""
+    agvs = data.get("agvs") if isinstance(data, Mapping) else None
+    if isinstance(agvs, list) and len(agvs) > settings.max_agvs:
+        where = f"{prefix}.agvs" if prefix else "agvs"
+        raise HttpError(422, f"{where}: {len(agvs)} AGVs exceed the limit of {settings.max_agvs}", where)
+    try:
+        return Instance.from_dict(data)
+    except InputError as error:
+        raise _prefixed(error, prefix) from None
+
+
+def parse_replan_body(data: Any, settings: Settings) -> tuple[Schedule, int, list[Change]]:
+    """The previous plan (its schedule carries its instance), ``now`` and the changes."""
+    if not isinstance(data, Mapping):
+        raise HttpError(422, "body: must be a JSON object with instance, schedule, now, changes", "body")
+    for key in ("instance", "schedule", "now"):
+        if key not in data:
+            raise HttpError(422, f"{key}: is missing", key)
+    instance = parse_instance(data["instance"], settings, "instance")
+    try:
+        schedule = Schedule.from_dict(data["schedule"], instance)
+    except InputError as error:
+        raise _prefixed(error, "schedule") from None
+    now = data["now"]
+    if isinstance(now, bool) or not isinstance(now, int) or now < 0:
+        raise HttpError(422, f"now: must be an integer time >= 0 (got {now!r})", "now")
+    changes = data.get("changes", [])
+    if not isinstance(changes, list):
+        raise HttpError(422, "changes: must be a list", "changes")
+    try:
+        parsed = [change_from_dict(item, f"changes[{i}]") for i, item in enumerate(changes)]
+    except InputError as error:
+        raise _prefixed(error, "") from None
+    return schedule, now, parsed
+
+
+@dataclass(frozen=True)
+class SolveOptions:
+    """The query options of /schedule and /reschedule, checked against the caps."""
+
+    solver: str = "cpsat"
+    time_limit: float | None = None
+    workers: int | None = None
+    formulation: str | None = None
+    seed: int | None = None
+
+    def checked(self, settings: Settings) -> "SolveOptions":
+        limit = settings.default_time_limit if self.time_limit is None else self.time_limit
+        if not (math.isfinite(limit) and limit > 0):
+            raise HttpError(
+                422, f"time_limit: must be a positive number of seconds (got {limit})", "time_limit"
+            )
+        if limit > settings.max_time_limit:
+            raise HttpError(
+                422, f"time_limit: {limit} s exceeds the limit of {settings.max_time_limit} s", "time_limit"
+            )
+        workers = settings.solver_workers if self.workers is None else self.workers
+        if not 1 <= workers <= settings.max_solver_workers:
+            raise HttpError(
+                422,
+                f"workers: must lie between 1 and {settings.max_solver_workers} (got {workers})",
+                "workers",
+            )
+        return replace(self, time_limit=limit, workers=workers)
+
+    def scheduler(self) -> Any:
+        from agv_rl.scheduler import Scheduler
+
+        extra = {k: v for k, v in (("formulation", self.formulation), ("seed", self.seed)) if v is not None}
+        return Scheduler(solver=self.solver, time_limit=self.time_limit, workers=self.workers, **extra)
+
+
+# ----- the pool ----------------------------------------------------------------------------
+class SolvePool:
+    """A bounded thread pool for solves, with a cap on requests running or waiting."""
+
+    def __init__(self, size: int, max_pending: int) -> None:
+        self.size = size
+        self.max_pending = max_pending
+        self.executor = ThreadPoolExecutor(max_workers=size, thread_name_prefix="agv-rl-solve")
+        self.pending = 0
+        self.running = 0
+        self._lock = threading.Lock()
+
+    async def run(self, work: Callable[[], Any]) -> tuple[Any, float]:
+        """``work()`` in the pool; returns its value and the seconds it waited for a slot."""
+        if self.pending >= self.max_pending:
+            raise HttpError(503, f"{self.pending} requests already running or waiting; try again later")
+        self.pending += 1  # only touched on the event loop, so no lock is needed
+        queued = time.perf_counter()
+        try:
+            return await asyncio.get_running_loop().run_in_executor(self.executor, self._timed, work, queued)
+        finally:
+            self.pending -= 1
+
+    def _timed(self, work: Callable[[], Any], queued: float) -> tuple[Any, float]:
+        waited = time.perf_counter() - queued
+        with self._lock:
+            self.running += 1
+        try:
+            return work(), waited
+        finally:
+            with self._lock:
+                self.running -= 1
+
+    def shutdown(self) -> None:
+        self.executor.shutdown(wait=False, cancel_futures=True)
+
+
+def _guarded(work: Callable[[], Result]) -> Callable[[], Result]:
+    """Turn failures inside a solve into HTTP answers: bad input 422, anything else 500."""
+
+    def run() -> Result:
+        try:
+            return work()
+        except InputError as error:
+            raise HttpError(422, str(error), error.field) from None
+        except AgvRlError as error:
+            raise HttpError(500, f"solve failed: {error}") from None
+        except Exception as error:  # a bug in a backend: report it, keep serving
+            raise HttpError(500, f"solve failed: {type(error).__name__}: {error}") from None
+
+    return run
+
+
+# ----- responses ---------------------------------------------------------------------------
+def _finite(value: Any) -> Any:
+    """JSON has no inf/NaN: they become null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Mapping):
+        return {str(k) if not isinstance(k, str | int) else k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def result_document(result: Result, waited: float, began: float) -> dict[str, Any]:
+    """``agv-schedule/1`` with status, figures and the request's timings."""
+    data = result.to_dict()
+    data["timings"] = {
+        "queue_s": round(waited, 4),
+        "solve_s": round(result.runtime, 4),
+        "total_s": round(time.perf_counter() - began, 4),
+    }
+    return _finite(data)
+
+
+# ----- the app -----------------------------------------------------------------------------
+def _fastapi() -> Any:
+    try:
+        import fastapi
+    except ImportError:
+        raise MissingDependency("fastapi", "serve") from None
+    return fastapi
+
+
+INSTANCE_BODY = {
+    "required": True,
+    "content": {
+        "application/json": {
+            "schema": {
+                "type": "object",
+                "description": "An agv-instance/1 document (see MODEL.md)",
+                "required": ["format", "name", "d_max", "zone_time", "lanes", "agvs"],
+                "properties": {
+                    "format": {"const": "agv-instance/1"},
+                    "name": {"type": "string"},
+                    "d_max": {"type": "integer", "minimum": 1},
+                    "zone_time": {"type": "integer", "minimum": 1},
+                    "big_m": {"type": "integer"},
+                    "lanes": {"type": "array", "items": {"type": "object"}},
+                    "agvs": {"type": "array", "items": {"type": "object"}},
+                },
+            }
+        }
+    },
+}
+REPLAN_BODY = {
+    "required": True,
+    "content": {
+        "application/json": {
+            "schema": {
+                "type": "object",
+                "required": ["instance", "schedule", "now"],
+                "properties": {
+                    "instance": {"type": "object", "description": "agv-instance/1 of the previous plan"},
+                    "schedule": {"type": "object", "description": "agv-schedule/1, the previous plan"},
+                    "now": {"type": "integer", "minimum": 0, "description": "times before now are frozen"},
+                    "changes": {
+                        "type": "array",
+                        "description": 'e.g. {"kind": "delay", "agv": 3, "zone": "s2", '
+                        '"earliest_enter": 30}; '
+                        "kinds: delay, add_agv (agv), remove_agv (agv), change_route (agv, route)",
+                        "items": {"type": "object"},
+                    },
+                },
+            }
+        }
+    },
+}
+PLOT_BODY = {
+    "required": True,
+    "content": {
+        "application/json": {
+            "schema": {
+                "type": "object",
+                "required": ["instance", "schedule"],
+                "properties": {
+                    "instance": {"type": "object"},
+                    "schedule": {"type": "object"},
+                    "now": {"type": "integer"},
+                },
+            }
+        }
+    },
+}
+IMAGE_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
+
+
+def create_app(settings: Settings | None = None) -> Any:
+    """The FastAPI application; ``settings`` defaults to :meth:`Settings.from_env`."""
+    fastapi = _fastapi()
+    from fastapi.exceptions import RequestValidationError
+    from fastapi.responses import JSONResponse, Response
+
+    settings = settings or Settings.from_env()
+
+    @asynccontextmanager
+    async def lifespan(app: Any) -> Any:
+        app.state.pool = SolvePool(settings.pool_size, settings.max_pending)
+        try:
+            yield
+        finally:
+            app.state.pool.shutdown()
+
+    app = fastapi.FastAPI(
+        title="agv-rl",
+        version=VERSION,
+        description="Timetables for automated guided vehicles: plan, re-plan after disturbances, draw.",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+
+    def error_response(error: HttpError) -> Any:
+        return JSONResponse({"detail": error.message, "field": error.field}, status_code=error.status)
+
+    @app.exception_handler(HttpError)
+    async def _http_error(request: Any, error: HttpError) -> Any:
+        return error_response(error)
+
+    @app.exception_handler(RequestValidationError)
+    async def _query_error(request: Any, error: Any) -> Any:
+        first = error.errors()[0] if error.errors() else {}
+        where = ".".join(str(part) for part in first.get("loc", ()) if part != "query") or "request"
+        return error_response(HttpError(422, f"{where}: {first.get('msg', 'invalid')}", where))
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Any, error: Exception) -> Any:  # no traceback reaches a client
+        return error_response(HttpError(500, f"internal error: {type(error).__name__}: {error}"))
+
+    def solve_options(
+        solver: str = "cpsat",
+        time_limit: float | None = None,
+        workers: int | None = None,
+        formulation: str | None = None,
+        seed: int | None = None,
+    ) -> SolveOptions:
+        return SolveOptions(solver, time_limit, workers, formulation, seed).checked(settings)
+
+    Options = fastapi.Depends(solve_options)
+    ImageFormat = fastapi.Query(None, pattern="^(png|svg)$", description="answer with the diagram instead")
+
+    async def solved(request: Any, work: Callable[[], Result]) -> tuple[Result, float]:
+        return await request.app.state.pool.run(_guarded(work))
+
+    def image(schedule: Schedule | None, image_format: str, now: int | None = None) -> Any:
+        if schedule is None:
+            raise HttpError(422, "no timetable to draw: the solve found none", "plot")
+        from agv_rl.plot import render
+
+        return Response(render(schedule, image_format, now=now), media_type=IMAGE_TYPES[image_format])
+
+    @app.get("/health", summary="Liveness, pool load and limits")
+    async def health(request: fastapi.Request) -> dict[str, Any]:
+        pool: SolvePool = request.app.state.pool
+        return {
+            "status": "ok",
+            "running": pool.running,
+            "pending": pool.pending,
+            "pool_size": pool.size,
+            "limits": asdict(settings),
+        }
+
+    @app.post(
+        "/schedule", summary="Solve an agv-instance/1 document", openapi_extra={"requestBody": INSTANCE_BODY}
+    )
+    async def schedule(
+        request: fastapi.Request, options: SolveOptions = Options, plot: str | None = ImageFormat
+    ):
+        began = time.perf_counter()
+        instance = parse_instance(await read_json(request, settings.max_body_bytes), settings)
+        scheduler = _guarded(options.scheduler)()
+        result, waited = await solved(request, lambda: scheduler.schedule(instance))
+        if plot:
+            return await asyncio.get_running_loop().run_in_executor(None, image, result.schedule, plot)
+        return result_document(result, waited, began)
+
+    @app.post("/reschedule", summary="Re-plan after disturbances", openapi_extra={"requestBody": REPLAN_BODY})
+    async def reschedule(
+        request: fastapi.Request, options: SolveOptions = Options, plot: str | None = ImageFormat
+    ):
+        began = time.perf_counter()
+        previous, now, changes = parse_replan_body(
+            await read_json(request, settings.max_body_bytes), settings
+        )
+        scheduler = _guarded(options.scheduler)()
+        result, waited = await solved(request, lambda: scheduler.reschedule(previous, now, changes))
+        if plot:
+            return await asyncio.get_running_loop().run_in_executor(None, image, result.schedule, plot, now)
+        document = result_document(result, waited, began)
+        if result.schedule is not None:  # what the next /reschedule of this plan needs
+            document["replan_instance"] = result.schedule.instance.to_dict()
+        return document
+
+    @app.post(
+        "/plot",
+        summary="Draw a timetable's space-time diagram",
+        openapi_extra={"requestBody": PLOT_BODY},
+        response_class=Response,
+    )
+    async def plot_endpoint(
+        request: fastapi.Request,
+        image_format: str = fastapi.Query("png", alias="format", pattern="^(png|svg)$"),
+    ):
+        data = await read_json(request, settings.max_body_bytes)
+        if not isinstance(data, Mapping) or "instance" not in data or "schedule" not in data:
+            raise HttpError(422, "body: must be a JSON object with instance and schedule", "body")
+        instance = parse_instance(data["instance"], settings, "instance")
+        try:
+            drawn = Schedule.from_dict(data["schedule"], instance)
+        except InputError as error:
+            raise _prefixed(error, "schedule") from None
+        now = data.get("now")
+        return await asyncio.get_running_loop().run_in_executor(None, image, drawn, image_format, now)
+
+    return app
