@@ -127,7 +127,16 @@ def test_warm_simulated_annealing_reaches_the_published_objective():
     assert warm.objective == pytest.approx(reference("paper-2agv")["dwave_cqm"]["min_best_objective"])
     assert warm.info["feasible_share"] == 1.0
     assert warm.info["warm_start"]["source"] == "result of qubo-sa"
-    assert warm.info["objective_spread"]["histogram"] == {"edges": [4.0, 4.0], "counts": [16]}
+    spread = warm.info["objective_spread"]
+    assert spread["median"] == pytest.approx(4.0) and sum(spread["histogram"]["counts"]) == 16
+
+
+def test_a_single_objective_keeps_its_value_as_histogram_edges():
+    from agv_rl.quantum.decode import objective_spread
+
+    assert objective_spread([4.0], [16])["histogram"] == {"edges": [4.0, 4.0], "counts": [16]}
+    spread = objective_spread([4.0, 4.1], [15, 1])  # weights follow their objectives
+    assert spread["histogram"]["counts"] == [15, 1] and spread["median"] == 4.0
 
 
 def test_a_low_temperature_anneal_keeps_a_warm_start_that_nothing_fixes():

@@ -230,7 +230,8 @@ def decode_bqm_sampleset(qubo: Qubo, sampleset: Any) -> list[DecodedSample]:
     labels = time_labels(instance)
     times = np.zeros((len(aggregated), len(labels)))
     flags = np.zeros(len(aggregated), dtype=bool)
-    for row, sample in enumerate(aggregated.samples()):
+    # in record order: SampleSet.samples() sorts by energy, the occurrence counts do not
+    for row, sample in enumerate(aggregated.samples(sorted_by=None)):
         shifted = cqm_values(qubo, sample)
         flags[row] = qubo.cqm.check_feasible(shifted)
         original = qubo.view.original(shifted)
