@@ -240,3 +240,15 @@ def test_fixed_orders_switch_their_big_m_rows_off():
     )
     with pytest.raises(InputError, match=r"row exclusive\[0,1,b\] of the paper model can never hold"):
         paper_qubo(hopeless)
+
+
+def test_repeated_samples_keep_their_own_counts():
+    # aggregation must not pair counts with energy-sorted samples (SampleSet.samples() sorts)
+    instance = load_instance("paper-2agv")
+    qubo = paper_qubo(instance)
+    good = warm_state(qubo, prepare_warm_start(instance, ORDERS_2AGV, fix_share=0.0).values)
+    bad = np.zeros_like(good)
+    rows = np.stack([bad, good, good, good])
+    sampleset = dimod.SampleSet.from_samples_bqm((rows, range(len(good))), qubo.bqm)
+    decoded = decode_bqm_sampleset(qubo, sampleset)
+    assert sorted((d.valid, d.occurrences) for d in decoded) == [(False, 1), (True, 3)]
