@@ -8,8 +8,9 @@ module:
   first (and a window of length 1 becomes a plain bit: ``binary_encoding`` refuses bound 1);
 - its slack bits get random labels (``slack_v<uuid>_k``), so they are only ever found by label
   or by the structure of the BQM, never by position;
-- dwave-samplers' TabuSampler scrambles ``initial_states`` over non-integer labels, so the BQM
-  handed to any sampler is relabelled ``0..n-1`` and :attr:`Qubo.labels` maps back.
+- dwave-samplers' TabuSampler is known to scramble ``initial_states`` over non-integer labels
+  (not reproduced with dwave-samplers 1.8, but relabelling costs nothing), so the BQM handed to
+  any sampler is relabelled ``0..n-1`` and :attr:`Qubo.labels` maps back.
 """
 
 from __future__ import annotations
