@@ -349,6 +349,8 @@ def create_app(settings: Settings | None = None) -> Any:
 
     @asynccontextmanager
     async def lifespan(app: Any) -> Any:
+        import agv_rl.scheduler  # noqa: F401  (imports OR-Tools now, not during the first request)
+
         app.state.pool = SolvePool(settings.pool_size, settings.max_pending)
         try:
             yield
