@@ -29,10 +29,13 @@ Why no choice can end in a conflict or a deadlock:
   a corridor never needs a track another AGV holds, so the AGVs holding tracks can always
   move on: some passage is always ready, and the process always ends.
 
-Claiming whole corridors is the one restriction against the model: it excludes orders in
-which an AGV enters a corridor of two or more tracks while an AGV going the other way still
-has to use a later track of it. Corridors of one track (all of the paper's instances) lose
-nothing, so every conflict-free ordering of them can be dispatched.
+Claiming whole corridors is the one restriction against the model. Orders are out of reach
+when they let an AGV through a later track of a corridor (of two or more tracks) before an AGV
+going the other way, yet no dispatch sequence can put the first AGV onto that track before the
+second enters the corridor (for instance because the first passes the second's entry zone
+after it). Corridors of one track (all of the paper's instances) lose nothing: every
+conflict-free ordering of them can be dispatched, and
+:func:`agv_rl.policies.follow_orders` does so.
 """
 
 from __future__ import annotations

@@ -120,7 +120,7 @@ class Encoder:
 
     def apply(self, process: DispatchProcess, action: Any) -> None:
         """Carry out action index ``action``; raises :class:`IllegalAction` if masked out."""
-        index = _action_index(action)
+        index = action_index(action)
         if index == self.wait_action:
             process.wait()
         elif 0 <= index < self.max_agvs:
@@ -243,7 +243,7 @@ def _clipped(values: np.ndarray) -> np.ndarray:
     return np.clip(values, -FEATURE_LIMIT, FEATURE_LIMIT).astype(np.float32)
 
 
-def _action_index(action: Any) -> int:
+def action_index(action: Any) -> int:
     """An int from an int, a numpy integer or a one-element array (as policies return)."""
     array = np.asarray(action)
     if array.size != 1 or not np.issubdtype(array.dtype, np.integer):

@@ -44,6 +44,7 @@ from agv_rl.encoding import (
     FEATURE_LIMIT,
     GLOBAL_FEATURES,
     Encoder,
+    action_index,
 )
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
@@ -111,7 +112,7 @@ class ZoneOrderEnv(gym.Env):
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         process = self._require_process()
         if self._finish_pending:
-            if int(np.asarray(action).reshape(-1)[0]) != 0:
+            if action_index(action) != 0:
                 raise IllegalAction("nothing is left to decide: only action 0 (finish) is legal")
             self._finish_pending = False
         else:

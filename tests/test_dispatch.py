@@ -10,8 +10,10 @@ from hypothesis import strategies as st
 
 from agv_rl.catalog import bundled_names, load_instance
 from agv_rl.dispatch import DispatchProcess, IllegalAction
+from agv_rl.errors import OrdersInfeasible
 from agv_rl.generators import FactoryLayout, factory_instance, line_instance
 from agv_rl.instance import Instance
+from agv_rl.policies import follow_orders
 from agv_rl.timetable import earliest_timetable
 from tests.conftest import agv, lane, make_instance
 
@@ -102,6 +104,42 @@ def test_every_choice_sequence_on_small_paper_instances_ends_conflict_free(name)
     best = min(process.schedule().objective for process in finished)
     optimum = {"paper-tiny": 28.0, "paper-2agv": 4.0, "paper-4agv": 8.2}[name]
     assert best == pytest.approx(optimum)  # CP-SAT's proven optimum is among them
+
+
+def corridor_crossing() -> Instance:
+    """0 enters the corridor u-v-w at 0; 1 enters it from w at 20 and leaves it at v for y."""
+    return make_instance(
+        [
+            lane("u", "v", length=2, single_track=True),
+            lane("v", "w", length=2, single_track=True),
+            lane("v", "y", length=2),
+        ],
+        [agv(0, ["u", "v", "w"]), agv(1, ["w", "v", "y"], release=20)],
+    )
+
+
+def test_orders_that_let_the_later_agv_through_first_are_followed_by_waiting():
+    # conflict-free: 1 passes w and v while 0 waits on u-v; the replay waits at u so that 1 is
+    # dispatched into the corridor before 0 claims all of it
+    orders = {"u": [0], "v": [1, 0], "w": [1, 0], "y": [1]}
+    assert earliest_timetable(corridor_crossing(), orders).violations() == []
+    process = follow_orders(corridor_crossing(), orders)
+    assert process.zone_orders() == orders and process.log[0].agv is None
+    assert process.enter[0][1] == 20 + 2 + 2 + 2  # 0 enters v once 1 has left it
+
+
+def test_orders_the_process_cannot_produce_are_reported():
+    inst = make_instance([lane("a", "b")], [agv(0, ["a", "b"]), agv(1, ["a", "b"])])
+    with pytest.raises(OrdersInfeasible, match="could not follow the order at zone b: it gave \\[0, 1\\]"):
+        follow_orders(inst, {"a": [0, 1], "b": [1, 0]})
+
+
+def test_paper_orders_from_random_rollouts_replay_exactly():
+    rng = random.Random(3)
+    inst = load_instance("paper-21agv")
+    for _ in range(10):
+        orders = random_rollout(inst, rng).zone_orders()
+        assert follow_orders(inst, orders).zone_orders() == orders
 
 
 # ----- lanes, zones and waiting --------------------------------------------------------------

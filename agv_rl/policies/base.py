@@ -17,7 +17,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from agv_rl.dispatch import DispatchProcess
-from agv_rl.encoding import DEFAULT_MAX_AGVS, Encoder
+from agv_rl.encoding import DEFAULT_MAX_AGVS, Encoder, action_index
 from agv_rl.instance import AgvId, Instance
 from agv_rl.schedule import Schedule
 
@@ -74,7 +74,7 @@ def rollout(policy: Policy, instance: Instance, *, max_agvs: int | None = None) 
         observation = encoder.encode(process)
         mask = observation["action_mask"].astype(bool)
         action, state = policy.predict(observation, state=state, deterministic=True, action_masks=mask)
-        index = int(np.asarray(action).reshape(-1)[0])
+        index = action_index(action)
         encoder.apply(process, index)
         actions.append(index)
     schedule = process.schedule()
