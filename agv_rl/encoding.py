@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
 from agv_rl.dispatch import Candidate, Decision, DispatchProcess, IllegalAction
 from agv_rl.errors import InputError
@@ -99,6 +100,21 @@ class Encoder:
     @property
     def actions(self) -> int:
         return self.max_agvs + 1
+
+    def observation_space(self) -> spaces.Dict:
+        """The Gymnasium space of :meth:`encode`'s observations (shared by env and policies)."""
+
+        def box(*shape: int) -> spaces.Box:
+            return spaces.Box(-FEATURE_LIMIT, FEATURE_LIMIT, shape=shape, dtype=np.float32)
+
+        return spaces.Dict(
+            {
+                "agvs": box(self.max_agvs, len(AGV_FEATURES)),
+                "candidates": box(self.max_agvs, len(CANDIDATE_FEATURES)),
+                "globals": box(len(GLOBAL_FEATURES)),
+                "action_mask": spaces.MultiBinary(self.actions),
+            }
+        )
 
     def check_fits(self, instance: Instance) -> None:
         if len(instance.agvs) > self.max_agvs:

@@ -38,11 +38,7 @@ from gymnasium import spaces
 from agv_rl.catalog import load_instance
 from agv_rl.dispatch import DispatchPlan, DispatchProcess, IllegalAction
 from agv_rl.encoding import (
-    AGV_FEATURES,
-    CANDIDATE_FEATURES,
     DEFAULT_MAX_AGVS,
-    FEATURE_LIMIT,
-    GLOBAL_FEATURES,
     Encoder,
     action_index,
 )
@@ -90,7 +86,7 @@ class ZoneOrderEnv(gym.Env):
         self._source = instance
         self._fixed_plan = None if callable(instance) else self._plan_of(instance)
         self.action_space = CandidateActions(self.encoder.actions)
-        self.observation_space = _observation_space(max_agvs)
+        self.observation_space = self.encoder.observation_space()
         self._process: DispatchProcess | None = None
         self._finish_pending = False  # nothing to decide: one step that only finishes
 
@@ -205,17 +201,3 @@ class ZoneOrderEnv(gym.Env):
             "window_violations": window_violations,
             "feasible": window_violations == 0,
         }
-
-
-def _observation_space(max_agvs: int) -> spaces.Dict:
-    def box(*shape: int) -> spaces.Box:
-        return spaces.Box(-FEATURE_LIMIT, FEATURE_LIMIT, shape=shape, dtype=np.float32)
-
-    return spaces.Dict(
-        {
-            "agvs": box(max_agvs, len(AGV_FEATURES)),
-            "candidates": box(max_agvs, len(CANDIDATE_FEATURES)),
-            "globals": box(len(GLOBAL_FEATURES)),
-            "action_mask": spaces.MultiBinary(max_agvs + 1),
-        }
-    )

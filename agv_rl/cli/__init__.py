@@ -20,6 +20,8 @@ COMMAND_MODULES = (
     "agv_rl.cli.generate",
     "agv_rl.cli.plot",
     "agv_rl.cli.serve",
+    "agv_rl.cli.train",
+    "agv_rl.cli.evaluate",
 )
 
 EXIT_BAD_INPUT = 2

@@ -1,0 +1,182 @@
+"""PPO policy bundles: weights plus the metadata that says what they were trained for.
+
+A bundle is one ``.safetensors`` file (no pickles): the tensors of the policy network and, in
+the file's metadata, the bundle format, the environment id, the observation spec (array
+shapes and feature names), ``max_agvs``, the network settings, the training config, the
+number of training steps and the evaluation scores. Loading refuses a bundle whose
+observation spec differs from the current environment's, with a message saying what differs.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agv_rl.encoding import AGV_FEATURES, CANDIDATE_FEATURES, GLOBAL_FEATURES, Encoder
+from agv_rl.errors import AgvRlError, InputError, MissingDependency
+
+BUNDLE_FORMAT = "agv-rl-policy/1"
+ENV_ID = "agv_rl/ZoneOrder-v0"
+BUNDLED_NAME = "zone-order-ppo.safetensors"
+
+
+class IncompatibleBundle(AgvRlError):
+    """A policy bundle made for another environment or observation spec."""
+
+
+def observation_spec(max_agvs: int) -> dict[str, Any]:
+    """What a policy's inputs mean: shapes and feature names, in order."""
+    return {
+        "agvs": [max_agvs, len(AGV_FEATURES)],
+        "candidates": [max_agvs, len(CANDIDATE_FEATURES)],
+        "globals": [len(GLOBAL_FEATURES)],
+        "actions": max_agvs + 1,
+        "agv_features": list(AGV_FEATURES),
+        "candidate_features": list(CANDIDATE_FEATURES),
+        "global_features": list(GLOBAL_FEATURES),
+    }
+
+
+def bundled_policy_path() -> Path:
+    return Path(str(resources.files("agv_rl").joinpath("data", "policies", BUNDLED_NAME)))
+
+
+def _torch() -> Any:
+    try:
+        import torch
+    except ImportError:
+        raise MissingDependency("torch", "rl") from None
+    return torch
+
+
+def save_bundle(
+    policy: Any,
+    path: str | Path,
+    *,
+    max_agvs: int,
+    network: Mapping[str, Any],
+    config: Mapping[str, Any],
+    training_steps: int,
+    evaluation: Mapping[str, Any],
+) -> Path:
+    """Write ``policy`` (an SB3 policy module) and its metadata to ``path``."""
+    from safetensors.torch import save_model
+
+    metadata = {
+        "format": BUNDLE_FORMAT,
+        "env_id": ENV_ID,
+        "observation_spec": json.dumps(observation_spec(max_agvs)),
+        "max_agvs": str(max_agvs),
+        "network": json.dumps(dict(network)),
+        "config": json.dumps(dict(config)),
+        "training_steps": str(training_steps),
+        "evaluation": json.dumps(dict(evaluation)),
+    }
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    save_model(policy, str(target), metadata=metadata)
+    return target
+
+
+def read_metadata(path: str | Path) -> dict[str, Any]:
+    """The bundle's metadata, decoded; raises IncompatibleBundle for a non-bundle file."""
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(path), framework="pt") as handle:
+            raw = handle.metadata() or {}
+    except FileNotFoundError:
+        raise InputError("policy", str(path), "no such policy bundle") from None
+    except Exception as error:  # safetensors raises its own error types for a broken file
+        raise IncompatibleBundle(f"{path}: not a policy bundle ({error})") from None
+    if raw.get("format") != BUNDLE_FORMAT:
+        raise IncompatibleBundle(f"{path}: format {raw.get('format')!r}, expected {BUNDLE_FORMAT!r}")
+    decoded: dict[str, Any] = dict(raw)
+    for key in ("observation_spec", "network", "config", "evaluation"):
+        decoded[key] = json.loads(raw.get(key, "{}"))
+    decoded["max_agvs"] = int(raw["max_agvs"])
+    decoded["training_steps"] = int(raw.get("training_steps", 0))
+    return decoded
+
+
+def check_compatible(metadata: Mapping[str, Any], path: str | Path) -> None:
+    if metadata.get("env_id") != ENV_ID:
+        raise IncompatibleBundle(f"{path}: trained on {metadata.get('env_id')!r}, not {ENV_ID!r}")
+    expected = observation_spec(metadata["max_agvs"])
+    found = metadata["observation_spec"]
+    for key, value in expected.items():
+        if found.get(key) != value:
+            raise IncompatibleBundle(
+                f"{path}: its observation '{key}' is {found.get(key)!r} but this agv-rl's is "
+                f"{value!r}; retrain it with 'agv-rl train'"
+            )
+
+
+@dataclass
+class PpoPolicy:
+    """A loaded bundle: SB3's ``predict`` plus the action probabilities of a decision."""
+
+    network: Any  # CandidateScoringPolicy
+    metadata: Mapping[str, Any]
+    path: str
+
+    @property
+    def max_agvs(self) -> int:
+        return int(self.metadata["max_agvs"])
+
+    def predict(
+        self,
+        observation: Mapping[str, np.ndarray],
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+        action_masks: np.ndarray | None = None,
+    ) -> tuple[Any, Any]:
+        return self.network.predict(
+            observation, state, episode_start, deterministic, action_masks=action_masks
+        )
+
+    def probabilities(self, observation: Mapping[str, np.ndarray], mask: np.ndarray) -> np.ndarray:
+        """The policy's distribution over the legal actions of one observation."""
+        torch = _torch()
+        with torch.no_grad():
+            tensors, _ = self.network.obs_to_tensor(dict(observation))
+            distribution = self.network.get_distribution(tensors, action_masks=mask.reshape(1, -1))
+            probs = distribution.distribution.probs.cpu().numpy().reshape(-1)
+        probs = np.where(mask.astype(bool), probs, 0.0)
+        return probs / probs.sum()
+
+
+def load_bundle(path: str | Path | None = None) -> PpoPolicy:
+    """Load a bundle (the shipped one when ``path`` is None) after checking compatibility."""
+    torch = _torch()
+    from safetensors.torch import load_model
+
+    from agv_rl.policies.network import CandidateScoringPolicy
+
+    target = Path(path) if path is not None else bundled_policy_path()
+    if not target.is_file():
+        raise InputError("policy", str(target), "no such policy bundle")
+    metadata = read_metadata(target)
+    check_compatible(metadata, target)
+    max_agvs = metadata["max_agvs"]
+    network_settings = metadata["network"]
+    from gymnasium import spaces
+
+    network = CandidateScoringPolicy(
+        Encoder(max_agvs).observation_space(),
+        spaces.Discrete(Encoder(max_agvs).actions),
+        lambda _: 0.0,
+        hidden=int(network_settings.get("hidden", 64)),
+        value_hidden=int(network_settings.get("value_hidden", 64)),
+    )
+    load_model(network, str(target))
+    network.set_training_mode(False)
+    torch.set_num_threads(1)  # tiny networks: more threads only add contention
+    return PpoPolicy(network, metadata, str(target))

@@ -1,0 +1,150 @@
+"""Typed experiment configs, read from TOML (``training/configs/*.toml``).
+
+Every field has a documented default; unknown keys and wrong types are refused with the
+field's dotted name, so a typo never silently trains something else.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+from agv_rl.errors import InputError
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One curriculum stage: generated instances of one family and size range."""
+
+    family: str = "line"  # "line" (the paper's 7-zone line) or "factory" (random layouts)
+    min_agvs: int = 2
+    max_agvs: int = 8
+    share: float = 1.0  # share of the training steps spent in this stage
+
+
+@dataclass(frozen=True)
+class PpoSettings:
+    learning_rate: float = 3e-4
+    n_steps: int = 512  # rollout length per env between updates
+    batch_size: int = 256
+    n_epochs: int = 5
+    gamma: float = 1.0  # episodic and undiscounted: the return is minus the objective
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    hidden: int = 64  # width of the candidate scorer (see agv_rl/policies/network.py)
+    value_hidden: int = 64
+
+
+@dataclass(frozen=True)
+class EvaluationSettings:
+    every_steps: int = 20_000
+    instances: tuple[str, ...] = ("paper-7agv", "paper-12agv", "paper-15agv", "paper-21agv")
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    name: str = "zone-order-ppo"
+    seed: int = 0
+    total_timesteps: int = 100_000
+    n_envs: int = 2  # one per core
+    max_agvs: int = 64
+    output_dir: str = "runs/zone-order-ppo"
+    checkpoint_every_steps: int = 20_000
+    curriculum: tuple[Stage, ...] = (Stage(),)
+    ppo: PpoSettings = field(default_factory=PpoSettings)
+    evaluation: EvaluationSettings = field(default_factory=EvaluationSettings)
+
+    def to_dict(self) -> dict[str, Any]:
+        return _to_plain(self)
+
+
+def load_config(path: str | Path) -> TrainingConfig:
+    """Read and check a TOML config; raises InputError naming the offending field."""
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("--config", str(path), "no such file") from None
+    except tomllib.TOMLDecodeError as error:
+        raise InputError("--config", str(path), f"malformed TOML: {error}") from None
+    config = _build(TrainingConfig, data, "")
+    _check(config)
+    return config
+
+
+def config_from_dict(data: dict[str, Any]) -> TrainingConfig:
+    config = _build(TrainingConfig, data, "")
+    _check(config)
+    return config
+
+
+def _build(kind: type, data: Any, where: str) -> Any:
+    if not isinstance(data, dict):
+        raise InputError(where or "config", data, "must be a table")
+    hints = get_type_hints(kind)
+    known = {f.name for f in fields(kind)}
+    for key in data:
+        if key not in known:
+            raise InputError(f"{where}{key}", data[key], f"unknown key; known: {', '.join(sorted(known))}")
+    values = {key: _value(hints[key], data[key], f"{where}{key}") for key in data}
+    return kind(**values)
+
+
+def _value(hint: Any, value: Any, where: str) -> Any:
+    origin = get_origin(hint)
+    if is_dataclass(hint):
+        return _build(hint, value, where + ".")
+    if origin is tuple:
+        item = get_args(hint)[0]
+        if not isinstance(value, list):
+            raise InputError(where, value, "must be a list")
+        return tuple(_value(item, v, f"{where}[{i}]") for i, v in enumerate(value))
+    if hint is float and isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    if hint in (int, str, bool) and type(value) is hint:
+        return value
+    raise InputError(where, value, f"must be of type {getattr(hint, '__name__', hint)}")
+
+
+def _check(config: TrainingConfig) -> None:
+    positive = {
+        "total_timesteps": config.total_timesteps,
+        "n_envs": config.n_envs,
+        "checkpoint_every_steps": config.checkpoint_every_steps,
+        "ppo.n_steps": config.ppo.n_steps,
+        "ppo.batch_size": config.ppo.batch_size,
+        "ppo.n_epochs": config.ppo.n_epochs,
+        "evaluation.every_steps": config.evaluation.every_steps,
+    }
+    for name, value in positive.items():
+        if value < 1:
+            raise InputError(name, value, "must be at least 1")
+    if not 2 <= config.max_agvs <= 512:
+        raise InputError("max_agvs", config.max_agvs, "must lie between 2 and 512")
+    if not config.curriculum:
+        raise InputError("curriculum", [], "needs at least one stage")
+    for i, stage in enumerate(config.curriculum):
+        where = f"curriculum[{i}]"
+        if stage.family not in ("line", "factory"):
+            raise InputError(f"{where}.family", stage.family, "must be 'line' or 'factory'")
+        if not 1 <= stage.min_agvs <= stage.max_agvs <= config.max_agvs:
+            raise InputError(
+                f"{where}.max_agvs",
+                stage.max_agvs,
+                f"needs 1 <= min_agvs <= max_agvs <= max_agvs of the env ({config.max_agvs})",
+            )
+        if stage.share <= 0:
+            raise InputError(f"{where}.share", stage.share, "must be > 0")
+    if config.ppo.learning_rate <= 0:
+        raise InputError("ppo.learning_rate", config.ppo.learning_rate, "must be > 0")
+
+
+def _to_plain(value: Any) -> Any:
+    if is_dataclass(value):
+        return {f.name: _to_plain(getattr(value, f.name)) for f in fields(value)}
+    if isinstance(value, tuple):
+        return [_to_plain(v) for v in value]
+    return value

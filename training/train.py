@@ -1,0 +1,233 @@
+"""Train a MaskablePPO zone-order policy from a config, and write a policy bundle.
+
+    python -m training --config training/configs/bundled.toml
+    agv-rl train --config training/configs/bundled.toml
+
+The curriculum's stages run one after another on generated instances (the paper instances
+are held out for evaluation). Every ``evaluation.every_steps`` the greedy policy is rolled out
+on the held-out instances and scored by its objective against the best known one; the best
+policy so far is kept as the bundle. Checkpoints (SB3's own format, for ``--resume`` only;
+they never ship) and TensorBoard logs go to ``output_dir``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from sb3_contrib import MaskablePPO
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+from agv_rl.catalog import load_instance, reference
+from agv_rl.generators import Generator
+from agv_rl.policies.network import CandidateScoringPolicy
+from agv_rl.policies.ppo import save_bundle
+from agv_rl.proposers import best_trace
+from training.config import Stage, TrainingConfig
+
+
+@dataclass
+class EvaluationScores:
+    """Greedy rollouts on held-out instances: objective and ratio to the published one."""
+
+    steps: int
+    objectives: dict[str, float | None] = field(default_factory=dict)
+    ratios: dict[str, float | None] = field(default_factory=dict)
+
+    @property
+    def mean_ratio(self) -> float:
+        """Mean objective / published objective; an infeasible rollout counts as ratio 2."""
+        values = [2.0 if r is None else r for r in self.ratios.values()]
+        return float(np.mean(values)) if values else float("inf")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "steps": self.steps,
+            "objectives": self.objectives,
+            "ratios": self.ratios,
+            "mean_ratio": self.mean_ratio,
+        }
+
+
+class _PolicyView:
+    """The model being trained, seen through the probability interface of a bundle."""
+
+    def __init__(self, model: MaskablePPO, max_agvs: int) -> None:
+        self.model = model
+        self.max_agvs = max_agvs
+
+    def predict(
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+        action_masks: Any = None,
+    ) -> tuple[Any, Any]:
+        return self.model.predict(observation, state, episode_start, deterministic, action_masks)
+
+    def probabilities(self, observation: Any, mask: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            tensors, _ = self.model.policy.obs_to_tensor(dict(observation))
+            distribution = self.model.policy.get_distribution(tensors, action_masks=mask.reshape(1, -1))
+            probs = distribution.distribution.probs.cpu().numpy().reshape(-1)
+        probs = np.where(mask, probs, 0.0)
+        return probs / probs.sum()
+
+
+def published_objective(name: str) -> float | None:
+    """The paper's CPLEX objective: the yardstick of held-out evaluation during training."""
+    return reference(name).get("cplex_objective")
+
+
+def score_policy(model: MaskablePPO, config: TrainingConfig, steps: int) -> EvaluationScores:
+    view = _PolicyView(model, config.max_agvs)
+    scores = EvaluationScores(steps)
+    for name in config.evaluation.instances:
+        outcome = best_trace(view, load_instance(name), max_agvs=config.max_agvs, samples=1, seed=0)
+        feasible = outcome.window_excess == 0 and not outcome.schedule.violations()
+        objective = outcome.schedule.objective if feasible else None
+        target = published_objective(name)
+        scores.objectives[name] = objective
+        scores.ratios[name] = None if objective is None or not target else objective / target
+    return scores
+
+
+class EvaluateAndKeepBest(BaseCallback):
+    """Periodic held-out evaluation; the best policy so far is written as the bundle."""
+
+    def __init__(self, config: TrainingConfig, bundle: Path, log: list[dict[str, Any]]) -> None:
+        super().__init__()
+        self.config = config
+        self.bundle = bundle
+        self.log = log
+        self.best: EvaluationScores | None = None
+        self.next_at = config.evaluation.every_steps
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self.next_at:
+            self.next_at += self.config.evaluation.every_steps
+            self.evaluate()
+        return True
+
+    def evaluate(self) -> EvaluationScores:
+        scores = score_policy(self.model, self.config, self.num_timesteps)
+        self.log.append(scores.to_dict())
+        self.logger.record("eval/mean_ratio_to_best_known", scores.mean_ratio)
+        for name, ratio in scores.ratios.items():
+            self.logger.record(f"eval/{name}", 2.0 if ratio is None else ratio)
+        if self.best is None or scores.mean_ratio < self.best.mean_ratio:
+            self.best = scores
+            write_bundle(self.model, self.config, self.bundle, scores)
+        return scores
+
+
+def write_bundle(model: MaskablePPO, config: TrainingConfig, path: Path, scores: EvaluationScores) -> Path:
+    return save_bundle(
+        model.policy,
+        path,
+        max_agvs=config.max_agvs,
+        network=network(config),
+        config=config.to_dict(),
+        training_steps=model.num_timesteps,
+        evaluation=scores.to_dict(),
+    )
+
+
+def network(config: TrainingConfig) -> dict[str, int]:
+    return {"hidden": config.ppo.hidden, "value_hidden": config.ppo.value_hidden}
+
+
+def stage_env(config: TrainingConfig, stage: Stage, index: int) -> Any:
+    """Vectorised envs of one stage: one process per env when there are several."""
+    generator = Generator(stage.family, (stage.min_agvs, stage.max_agvs))
+    return make_vec_env(
+        "agv_rl/ZoneOrder-v0",
+        n_envs=config.n_envs,
+        seed=config.seed + 1000 * index,
+        env_kwargs={"instance": generator, "max_agvs": config.max_agvs},
+        vec_env_cls=SubprocVecEnv if config.n_envs > 1 else DummyVecEnv,
+    )
+
+
+def new_model(config: TrainingConfig, env: Any, output: Path) -> MaskablePPO:
+    ppo = config.ppo
+    return MaskablePPO(
+        CandidateScoringPolicy,
+        env,
+        learning_rate=ppo.learning_rate,
+        n_steps=ppo.n_steps,
+        batch_size=ppo.batch_size,
+        n_epochs=ppo.n_epochs,
+        gamma=ppo.gamma,
+        gae_lambda=ppo.gae_lambda,
+        clip_range=ppo.clip_range,
+        ent_coef=ppo.ent_coef,
+        vf_coef=ppo.vf_coef,
+        seed=config.seed,
+        policy_kwargs=network(config),
+        tensorboard_log=str(output / "tensorboard"),
+        verbose=0,
+    )
+
+
+def stage_steps(config: TrainingConfig) -> list[int]:
+    total_share = sum(stage.share for stage in config.curriculum)
+    return [round(config.total_timesteps * stage.share / total_share) for stage in config.curriculum]
+
+
+def train(
+    config: TrainingConfig,
+    *,
+    resume: Path | None = None,
+    progress_bar: bool = True,
+    bundle: Path | None = None,
+) -> Path:
+    """Run the whole curriculum; returns the path of the bundle with the best evaluation."""
+    import envs  # noqa: F401  (registers agv_rl/ZoneOrder-v0 in this and every env process)
+
+    torch.set_num_threads(1)  # envs take the other cores; tiny networks gain nothing from more
+    output = Path(config.output_dir)
+    output.mkdir(parents=True, exist_ok=True)
+    bundle = bundle or output / "policy.safetensors"
+    (output / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+    log: list[dict[str, Any]] = []
+    keeper = EvaluateAndKeepBest(config, bundle, log)
+    checkpoints = CheckpointCallback(
+        config.checkpoint_every_steps // config.n_envs or 1, str(output / "checkpoints"), name_prefix="ppo"
+    )
+    model: MaskablePPO | None = None
+    started = time.perf_counter()
+    # each stage trains until the cumulative step count it ends at (so a resume skips ahead)
+    ends = list(itertools.accumulate(stage_steps(config)))
+    for index, (stage, until) in enumerate(zip(config.curriculum, ends, strict=True)):
+        env = stage_env(config, stage, index)
+        if model is None:
+            model = MaskablePPO.load(str(resume), env=env) if resume else new_model(config, env, output)
+        else:
+            model.set_env(env)
+        if until > model.num_timesteps:
+            model.learn(
+                until - model.num_timesteps,
+                callback=CallbackList([keeper, checkpoints]),
+                progress_bar=progress_bar,
+                reset_num_timesteps=False,
+                tb_log_name=config.name,
+            )
+        env.close()
+    if model is None:  # load_config refuses an empty curriculum; this guards direct callers
+        raise ValueError("the curriculum has no stage")
+    keeper.model = model
+    keeper.evaluate()  # the final policy competes too
+    (output / "evaluations.json").write_text(
+        json.dumps({"log": log, "seconds": time.perf_counter() - started}, indent=2)
+    )
+    return bundle
