@@ -214,14 +214,13 @@ def test_replaying_cpsat_orders_through_the_env_gives_cpsat_objective(name):
 def test_maskable_ppo_trains_and_predicts_through_the_protocol():
     import torch
     from sb3_contrib import MaskablePPO
-    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv
 
     from agv_rl.policies import rollout
 
     torch.set_num_threads(1)
-    vec_env = make_vec_env(
-        envs.ZONE_ORDER_ID, n_envs=2, env_kwargs={"instance": Generator("line", (3, 12))}, seed=0
-    )
+    vec_env = DummyVecEnv([lambda: gym.make(envs.ZONE_ORDER_ID, instance=Generator("line", (3, 12)))] * 2)
+    vec_env.seed(0)
     model = MaskablePPO(
         "MultiInputPolicy", vec_env, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu"
     )
