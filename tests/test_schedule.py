@@ -98,7 +98,7 @@ def test_schedule_json_round_trip():
 def test_schedule_from_dict_names_bad_fields():
     instance = load_instance("paper-2agv")
     good = solve(instance, time_limit=5, workers=1).schedule.to_dict()
-    with pytest.raises(ScheduleError, match="agvs\\[0\\].zones\\[1\\].enter: must be an integer time"):
+    with pytest.raises(ScheduleError, match=r"agvs\[0\]\.zones\[1\]\.enter: must be an integer time"):
         bad = {**good, "agvs": [dict(good["agvs"][0]), good["agvs"][1]]}
         bad["agvs"][0]["zones"] = [dict(z) for z in good["agvs"][0]["zones"]]
         bad["agvs"][0]["zones"][1]["enter"] = "soon"

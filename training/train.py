@@ -31,6 +31,7 @@ from agv_rl.generators import Generator
 from agv_rl.policies.network import CandidateScoringPolicy
 from agv_rl.policies.ppo import save_bundle
 from agv_rl.proposers import best_trace
+from envs.zone_order import ZoneOrderEnv
 from training.config import Stage, TrainingConfig
 
 
@@ -149,8 +150,9 @@ def network(config: TrainingConfig) -> dict[str, int]:
 def stage_env(config: TrainingConfig, stage: Stage, index: int) -> Any:
     """Vectorised envs of one stage: one process per env when there are several."""
     generator = Generator(stage.family, (stage.min_agvs, stage.max_agvs))
+    # the class itself, not the registered id: env processes need not have imported `envs`
     return make_vec_env(
-        "agv_rl/ZoneOrder-v0",
+        ZoneOrderEnv,
         n_envs=config.n_envs,
         seed=config.seed + 1000 * index,
         env_kwargs={"instance": generator, "max_agvs": config.max_agvs},
@@ -192,8 +194,6 @@ def train(
     bundle: Path | None = None,
 ) -> Path:
     """Run the whole curriculum; returns the path of the bundle with the best evaluation."""
-    import envs  # noqa: F401  (registers agv_rl/ZoneOrder-v0 in this and every env process)
-
     torch.set_num_threads(1)  # envs take the other cores; tiny networks gain nothing from more
     output = Path(config.output_dir)
     output.mkdir(parents=True, exist_ok=True)

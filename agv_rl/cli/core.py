@@ -134,10 +134,67 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--log", action="store_true", default=None, help="print the solver's search log to stderr"
     )
+    parser.add_argument(
+        "--warm-start",
+        metavar="PROPOSER",
+        default=None,
+        help="warm-start the solver with an ordering: ppo (the shipped policy), ppo:BUNDLE, rule:NAME",
+    )
+    parser.add_argument(
+        "--mode",
+        choices=("hint", "fix"),
+        default=None,
+        help="CP-SAT warm start: hint = complete hint (default); fix = fix the most confident orders, "
+        "then release them",
+    )
+    parser.add_argument(
+        "--fix-fraction",
+        type=fraction,
+        default=None,
+        metavar="F",
+        help="share of order pairs fixed in --mode fix (default 0.5)",
+    )
+    parser.add_argument(
+        "--samples",
+        type=positive_int,
+        default=None,
+        metavar="K",
+        help="policy rollouts: 1 = greedy (default), K = best of greedy and K-1 sampled",
+    )
+    parser.add_argument(
+        "--option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        type=key_value,
+        help="a solver-specific option (e.g. --option num_reads=64 --option penalty=5); "
+        "VALUE is read as JSON when it parses, else as a string",
+    )
     parser.add_argument("--out", type=Path, metavar="FILE", help="write agv-schedule/1 JSON here")
     parser.add_argument("--plot", type=Path, metavar="FILE", help="draw the space-time diagram (.png/.svg)")
     parser.add_argument("--json", action="store_true", help="print the result JSON to stdout")
     parser.set_defaults(handler=_solve)
+
+
+def fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number between 0 and 1, got {text!r}") from None
+    if not 0 <= value <= 1:
+        raise argparse.ArgumentTypeError(f"must lie between 0 and 1, got {text!r}")
+    return value
+
+
+def key_value(text: str) -> tuple[str, Any]:
+    key, equals, raw = text.partition("=")
+    if not equals or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    return key.strip(), value
 
 
 def solver_options(args: argparse.Namespace, names: tuple[str, ...]) -> dict[str, Any]:
@@ -146,7 +203,6 @@ def solver_options(args: argparse.Namespace, names: tuple[str, ...]) -> dict[str
 
 
 def _solve(args: argparse.Namespace) -> int:
-    from agv_rl.solvers import solve
 
     instance = load_instance(args.instance)
     options = solver_options(args, ("formulation", "time_limit", "workers", "seed", "log"))
@@ -156,7 +212,8 @@ def _solve(args: argparse.Namespace) -> int:
         from agv_rl.cli.plot import check_target
 
         check_target(args.plot, "--plot")
-    result = solve(instance, solver=args.solver, **options)
+    options.update(dict(args.option))
+    result = _run_solve(instance, args, options)
     if args.out is not None:
         write_json(args.out, result.to_dict())
     if args.plot is not None and result.schedule is not None:
@@ -172,6 +229,40 @@ def _solve(args: argparse.Namespace) -> int:
     return 0 if result.schedule is not None else 1
 
 
+def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any]) -> Result:
+    """A plain solve, or one warm-started by a proposer (CP-SAT: hint/fix; others: their own)."""
+    from agv_rl.solvers import solve
+
+    warm_flags = {"--mode": args.mode, "--fix-fraction": args.fix_fraction, "--samples": args.samples}
+    if args.warm_start is None:
+        given = [flag for flag, value in warm_flags.items() if value is not None]
+        if given:
+            raise InputError(given[0], warm_flags[given[0]], "only applies with --warm-start")
+        return solve(instance, solver=args.solver, **options)
+    if args.solver != "cpsat":
+        if args.mode is not None or args.fix_fraction is not None:
+            raise InputError(
+                "--mode",
+                args.mode,
+                f"applies to cpsat only; {args.solver} takes "
+                "--warm-start alone (and its own --option fix_share=...)",
+            )
+        return solve(instance, solver=args.solver, warm_start=args.warm_start, **options)
+    from agv_rl.proposers import propose
+    from agv_rl.warmstart import solve_warm
+
+    proposal = propose(args.warm_start, instance, seed=options.get("seed", 0), samples=args.samples or 1)
+    time_limit = float(options.pop("time_limit", 10.0))
+    return solve_warm(
+        instance,
+        proposal,
+        mode=args.mode or "hint",
+        fix_fraction=0.5 if args.fix_fraction is None else args.fix_fraction,
+        time_limit=max(0.05, time_limit - proposal.seconds),
+        **options,
+    ).checked()
+
+
 def print_summary(result: Result, name: str) -> None:
     print(f"{name}: {result.status} with solver {result.solver} in {result.runtime:.2f} s")
     if result.objective is None:
@@ -182,8 +273,26 @@ def print_summary(result: Result, name: str) -> None:
         line += f", bound {result.bound:.6g}, gap {100 * (result.gap or 0):.2f}%"
     print(line)
     print("  " + compare_with_cplex(name, result.objective))
+    warm = result.info.get("warm_start")
+    if warm:
+        print("  " + warm_start_text(warm))
     if result.schedule is not None:
         print(timetable_text(result.schedule))
+
+
+def warm_start_text(warm: dict[str, Any]) -> str:
+    """What the warm start contributed, from whichever backend's report (CP-SAT or annealers)."""
+    source, mode = warm.get("source", "?"), warm.get("mode")
+    if "unusable" in warm:
+        return f"warm start {source} unusable ({warm['unusable']}); solved cold"
+    own = "breaks the windows" if warm.get("objective") is None else f"objective {warm['objective']:.6g}"
+    text = f"warm start {source}{f' ({mode})' if mode else ''}: its ordering {own}"
+    if warm.get("first_objective") is not None:
+        text += (
+            f"; solver's first {warm['first_objective']:.6g} at {warm['first_s']:.2f} s, "
+            f"best {warm['final_objective']:.6g} at {warm['final_s']:.2f} s"
+        )
+    return text
 
 
 def compare_with_cplex(name: str, objective: float) -> str:

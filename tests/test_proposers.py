@@ -1,0 +1,111 @@
+"""Proposers (rules and PPO) and the evaluation pipeline."""
+
+import dataclasses
+import json
+
+import pytest
+
+from agv_rl.catalog import load_instance
+from agv_rl.cli import main
+from agv_rl.errors import InputError
+from agv_rl.evaluation import Method, evaluate, markdown_table, objective_at, write_outputs
+from agv_rl.policies import make_policy, rollout
+from agv_rl.proposers import propose, rollout_result
+from agv_rl.warmstart import solve_warm
+from training.config import load_config
+from training.train import train
+
+
+@pytest.fixture(scope="module")
+def tiny_policy(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny-policy")
+    config = dataclasses.replace(load_config("training/configs/tiny.toml"), output_dir=str(out))
+    return f"ppo:{train(config, progress_bar=False)}"
+
+
+def test_rule_proposal_is_the_rule_rollout_with_full_confidence_coverage():
+    instance = load_instance("paper-12agv")
+    proposal = propose("rule:fcfs", instance)
+    assert proposal.zone_orders == rollout(make_policy("fcfs"), instance).zone_orders
+    pairs = sum(len(o) * (len(o) - 1) // 2 for o in proposal.zone_orders.values())
+    assert len(proposal.confidence) == pairs
+    assert all(0 < c <= 1 for c in proposal.confidence.values())
+
+
+def test_rollout_result_is_validated_or_infeasible():
+    feasible = rollout_result(load_instance("paper-21agv"), "rule:fcfs")
+    assert feasible.status == "feasible" and feasible.objective == pytest.approx(18.325)
+    assert feasible.schedule.violations() == []
+    broken = rollout_result(load_instance("paper-12agv"), "rule:earliest_release")
+    assert broken.status == "infeasible" and broken.schedule is None and "window" in broken.info["reason"]
+
+
+def test_ppo_best_of_k_is_never_worse_than_greedy(tiny_policy):
+    instance = load_instance("paper-12agv")
+    greedy = propose(tiny_policy, instance, samples=1)
+    sampled = propose(tiny_policy, instance, samples=6, seed=3)
+    again = propose(tiny_policy, instance, samples=6, seed=3)
+    assert sampled.zone_orders == again.zone_orders  # seeded: reproducible
+    contested = [c for c in greedy.confidence.values() if c < 1]
+    assert contested, "a PPO proposal reports the probabilities of its decisions"
+
+    def objective(p):
+        from agv_rl.warmstart import evaluate_proposal
+
+        evaluated = evaluate_proposal(instance, p)
+        return (evaluated.window_violations, evaluated.schedule.objective)
+
+    assert objective(sampled) <= objective(greedy)
+
+
+@pytest.mark.parametrize("mode", ["hint", "fix"])
+def test_ppo_warm_starts_return_validated_timetables(tiny_policy, mode):
+    instance = load_instance("paper-15agv")
+    result = solve_warm(instance, propose(tiny_policy, instance), mode=mode, time_limit=3, workers=1)
+    assert result.checked().schedule.violations() == []
+    assert result.info["warm_start"]["source"] == tiny_policy
+
+
+def test_unknown_proposers_and_methods_are_refused():
+    with pytest.raises(InputError, match="rule:NAME, ppo or ppo:PATH"):
+        propose("greedy", load_instance("paper-2agv"))
+    with pytest.raises(InputError, match="unknown method"):
+        Method.parse("cold+hint")
+    assert Method.parse("rule:fcfs+fix") == Method("rule:fcfs+fix", "rule:fcfs", "cpsat", "fix")
+    assert Method.parse("qubo-sa+rule:fcfs").mode == "warm_start"
+
+
+def test_evaluation_writes_results_table_and_plot(tmp_path, tiny_policy):
+    instances = [load_instance("paper-4agv"), load_instance("paper-7agv")]
+    methods = ["cold", "rule:fcfs", "rule:fcfs+hint", f"{tiny_policy}+fix"]
+    records = evaluate(instances, methods, time_limit=2, repeats=2, workers=1)
+    assert len(records) == 2 * 2 * 4
+    cold_7 = [r for r in records if r.instance == "paper-7agv" and r.method == "cold"]
+    assert all(r.objective == pytest.approx(4.25) and r.time_to_best_s is not None for r in cold_7)
+    fcfs_7 = [r for r in records if r.instance == "paper-7agv" and r.method == "rule:fcfs"]
+    assert all(r.objective == pytest.approx(4.35) and r.time_to_best_s is None for r in fcfs_7)
+    assert objective_at(cold_7[0], 100.0) == pytest.approx(4.25)
+    written = write_outputs(records, tmp_path)
+    assert [p.name for p in written] == ["results.json", "table.md", "objective_over_time.png"]
+    assert len(json.loads(written[0].read_text())) == 16
+    table = markdown_table(records)
+    assert "| paper-7agv | cold |" in table and "| paper-7agv | best known | 4.25 |" in table
+    assert written[2].stat().st_size > 10_000
+
+
+def test_evaluate_cli(tmp_path, capsys):
+    code = main(["evaluate", "--instances", "paper-2agv,paper-4agv", "--methods", "cold,rule:fcfs",
+                 "--time-limit", "1", "--workers", "1", "--out", str(tmp_path / "eval"), "--quiet",
+                 "--no-plot"])
+    assert code == 0
+    assert "| paper-4agv | rule:fcfs |" in capsys.readouterr().out
+    assert (tmp_path / "eval" / "results.json").is_file()
+    assert main(["evaluate", "--methods", "cold,bogus", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_solve_cli_with_warm_start(capsys):
+    assert main(["solve", "paper-12agv", "--warm-start", "rule:fcfs", "--time-limit", "5",
+                 "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "warm start rule:fcfs (hint): its ordering objective 9.275" in out
+    assert main(["solve", "paper-2agv", "--mode", "fix"]) == 2

@@ -1,0 +1,95 @@
+"""Training configs, a tiny training run, and policy bundles."""
+
+import dataclasses
+import json
+
+import pytest
+from safetensors import safe_open
+from safetensors.torch import load_file, save_file
+
+from agv_rl.catalog import load_instance
+from agv_rl.errors import InputError
+from agv_rl.policies.ppo import IncompatibleBundle, load_bundle, read_metadata
+from agv_rl.proposers import rollout_result
+from training.config import config_from_dict, load_config
+from training.train import train
+
+
+@pytest.fixture(scope="module")
+def tiny_bundle(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny")
+    config = dataclasses.replace(load_config("training/configs/tiny.toml"), output_dir=str(out))
+    return train(config, progress_bar=False)
+
+
+def test_a_tiny_training_run_gives_a_loadable_bundle(tiny_bundle):
+    policy = load_bundle(tiny_bundle)
+    log = json.loads((tiny_bundle.parent / "evaluations.json").read_text())["log"]
+    assert log[-1]["steps"] >= 256  # the whole budget ran, and the final policy was scored
+    # the bundle holds the best-scored policy, and says when it was taken
+    assert policy.metadata["training_steps"] in {entry["steps"] for entry in log}
+    assert policy.metadata["config"]["name"] == "tiny"
+    evaluation = policy.metadata["evaluation"]
+    assert set(evaluation["objectives"]) == {"paper-4agv", "paper-7agv"}
+    result = rollout_result(load_instance("paper-7agv"), f"ppo:{tiny_bundle}").checked()
+    assert result.status in ("feasible", "infeasible")
+    if result.schedule is not None:
+        assert result.schedule.violations() == []
+    checkpoints = list((tiny_bundle.parent / "checkpoints").glob("*.zip"))
+    assert checkpoints, "checkpoints are written for --resume"
+
+
+def test_bundles_with_another_observation_spec_are_refused(tiny_bundle, tmp_path):
+    tensors = load_file(str(tiny_bundle))
+    with safe_open(str(tiny_bundle), framework="pt") as handle:
+        metadata = dict(handle.metadata())
+    spec = json.loads(metadata["observation_spec"])
+    spec["agv_features"] = [*spec["agv_features"][:-1], "something_else"]
+    metadata["observation_spec"] = json.dumps(spec)
+    changed = tmp_path / "changed.safetensors"
+    save_file(tensors, str(changed), metadata=metadata)
+    with pytest.raises(IncompatibleBundle, match=r"observation 'agv_features'.*retrain"):
+        load_bundle(changed)
+
+
+def test_non_bundles_are_refused(tmp_path):
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"not a bundle")
+    with pytest.raises(IncompatibleBundle, match="not a policy bundle"):
+        read_metadata(junk)
+    with pytest.raises(InputError, match="no such policy bundle"):
+        load_bundle(tmp_path / "missing.safetensors")
+
+
+def test_resume_continues_from_a_checkpoint(tiny_bundle, tmp_path):
+    checkpoint = sorted((tiny_bundle.parent / "checkpoints").glob("*.zip"))[-1]
+    config = dataclasses.replace(
+        load_config("training/configs/tiny.toml"), output_dir=str(tmp_path), total_timesteps=384
+    )
+    bundle = train(config, resume=checkpoint, progress_bar=False)
+    log = json.loads((bundle.parent / "evaluations.json").read_text())["log"]
+    assert log[-1]["steps"] >= 384
+    assert read_metadata(bundle)["training_steps"] > 0
+
+
+@pytest.mark.parametrize(
+    ("data", "field"),
+    [
+        ({"total_timesteps": "many"}, "total_timesteps"),
+        ({"ppo": {"learning_rat": 0.1}}, "ppo.learning_rat"),
+        ({"curriculum": [{"family": "maze"}]}, "curriculum[0].family"),
+        ({"curriculum": [{"min_agvs": 9, "max_agvs": 3}]}, "curriculum[0].max_agvs"),
+        ({"n_envs": 0}, "n_envs"),
+        ({"evaluation": {"instances": "paper-7agv"}}, "evaluation.instances"),
+    ],
+)
+def test_bad_configs_name_the_field(data, field):
+    with pytest.raises(InputError) as caught:
+        config_from_dict(data)
+    assert caught.value.field == field
+
+
+def test_the_shipped_configs_parse():
+    for name in ("bundled", "tiny"):
+        config = load_config(f"training/configs/{name}.toml")
+        assert config.total_timesteps > 0 and config.curriculum
