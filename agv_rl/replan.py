@@ -16,12 +16,19 @@ How the past is frozen, and why this way:
     (leaving the zone it is in, or entering the zone it drives to). When that bound is not
     already implied, the next event is **committed**: fixed at its earliest time under the
     previous zone orders adjusted for the changes. Everything after it stays free.
-* **Windows that must grow** (a delayed AGV under way, or a commitment past its window end)
-  grow upwards only, so the frozen past stays inside them; ``d_max`` is raised and the weight
-  scaled with it so that ``weight / d_max``, and hence the objective, does not change.
-* **Warm start.** The previous zone orders, with removed AGVs dropped and new visits appended,
+* **Windows that must grow** grow upwards only, so the frozen past stays inside them: an AGV
+  under way that a change names (delayed, re-routed) keeps ``d_max`` of slack after its next
+  event, and a commitment past its window end widens that window. Other AGVs keep their
+  windows, so a delay that pushes them past their ends (stuck behind it on a lane) makes the
+  re-plan infeasible, unless ``elastic_windows`` grows every window as far as the repaired
+  previous plan needs. ``d_max`` is raised and the weight scaled with it, so
+  ``weight / d_max``, and hence the objective, does not change.
+* **Warm start.** The previous zone orders, with removed AGVs dropped and new visits appended
+  (or, if a re-route makes those inconsistent, every zone sorted by planned or estimated times),
   give the earliest timetable that respects the frozen past and the commitments; clipped into
   the windows it is a complete hint.
+* **Finished AGVs** (left their last zone before ``now``) cannot be re-routed or delayed: they
+  have left the network; a new transport order is an added AGV.
 
 A solver only sees equalities for the past (``fixed_times``), which is why commitments exist: a
 per-time lower bound (``t >= now``) is not expressible otherwise. :meth:`Replan.check` verifies a
@@ -140,8 +147,14 @@ def _step(instance: Instance, agv: Agv, before: Node, node: Node) -> int:
 
 
 # ----- building the re-plan ----------------------------------------------------------------
-def build_replan(previous: Schedule, now: int, changes: Sequence[Change] = ()) -> Replan:
-    """The re-planning problem at ``now`` after ``changes``; raises InputError on bad changes."""
+def build_replan(
+    previous: Schedule, now: int, changes: Sequence[Change] = (), *, elastic_windows: bool = False
+) -> Replan:
+    """The re-planning problem at ``now`` after ``changes``; raises InputError on bad changes.
+
+    ``elastic_windows``: also grow every other window as far as the repaired previous plan needs
+    (AGVs stuck behind a delayed one, say), so that plan is always a valid answer.
+    """
     if isinstance(now, bool) or not isinstance(now, int) or now < 0:
         raise InputError("now", now, "must be an integer time >= 0")
     base = previous.instance
@@ -152,22 +165,17 @@ def build_replan(previous: Schedule, now: int, changes: Sequence[Change] = ()) -
     instance = _with_agvs(
         base, [_released(base, agv, now, delays) if agv.id not in started else agv for agv in agvs.values()]
     )
-    bounds = _commitment_bounds(instance, past, now, delays)
+    events = _next_events(instance, past, now, delays)
+    bounds = {event.node: event.bound for event in events.values() if event.committed}
     earliest = _delay_bounds(instance, delays)
-    earliest.update({time_key(node): bound for node, (bound, _) in bounds.items()})
-    orders = _adjusted_orders(previous, instance, fresh)
-    notes: list[str] = []
-    try:
-        repaired = _earliest_with_bounds(instance, orders, {**past, **{n: b for n, (b, _) in bounds.items()}})
-        _check_past_kept(repaired, past)
-    except OrdersInfeasible as reason:
-        notes.append(f"no warm start: the previous orders do not fit the changes ({reason})")
-        repaired = None
+    earliest.update({time_key(node): bound for node, bound in bounds.items()})
+    unplanned = _unplanned_visits(base, instance, fresh)
+    repaired, notes = _repaired(previous, instance, unplanned, past, bounds, events)
     pins = {
-        node: (repaired[node] if repaired else max(bound, _time_of(previous, node)))
-        for node, (bound, _) in bounds.items()
+        node: repaired[node] if repaired else _fallback_pin(previous, node, b) for node, b in bounds.items()
     }
-    instance, widened = _widen_windows(instance, pins, bounds)
+    fit = repaired if elastic_windows and repaired is not None else {}
+    instance, widened = _widen_windows(instance, pins, events, changed, fit)
     hint, feasible = _hint(instance, repaired)
     return Replan(
         instance=instance,
@@ -178,7 +186,7 @@ def build_replan(previous: Schedule, now: int, changes: Sequence[Change] = ()) -
         hint=hint,
         hint_feasible=feasible,
         changed=frozenset(changed),
-        notes=tuple(notes),
+        notes=notes,
         widened=widened,
     )
 
@@ -262,6 +270,15 @@ def _entered_prefix(agv: Agv, past: Mapping[Node, int]) -> list[str]:
 
 
 def _check_prefix(agv: Agv, route: Sequence[str], past: Mapping[Node, int], where: str) -> None:
+    last = agv.route[-1]
+    if (agv.id, last, True) in past:
+        # it has left the network; a longer route would put it back on a lane it never took
+        raise InputError(
+            where,
+            list(route),
+            f"AGV {agv.id} finished its route (left {last} at "
+            f"{past[(agv.id, last, True)]}, before now): add a new AGV instead",
+        )
     prefix = _entered_prefix(agv, past)
     if list(route[: len(prefix)]) != prefix:
         raise InputError(
@@ -307,11 +324,24 @@ def _with_agvs(base: Instance, agvs: list[Agv]) -> Instance:
     return replace(base, agvs=tuple(agvs))
 
 
-def _commitment_bounds(
+@dataclass(frozen=True)
+class _NextEvent:
+    """The first time of an AGV under way that has not happened yet."""
+
+    node: Node
+    implied: int  # the lower bound its frozen past and window already give
+    bound: int  # the lower bound it must respect: now, or a delay's pace
+    delayed: bool
+
+    @property
+    def committed(self) -> bool:
+        return self.implied < self.bound
+
+
+def _next_events(
     instance: Instance, past: Mapping[Node, int], now: int, delays: list[tuple[str, Delay]]
-) -> dict[Node, tuple[int, bool]]:
-    """Next events of AGVs under way whose lower bound is not implied: node -> (bound, delayed)."""
-    bounds: dict[Node, tuple[int, bool]] = {}
+) -> dict[AgvId, _NextEvent]:
+    events: dict[AgvId, _NextEvent] = {}
     for agv in instance.agvs:
         nodes = route_nodes(agv)
         if nodes[0] not in past:
@@ -323,9 +353,8 @@ def _commitment_bounds(
         implied = max(_window_low(instance, node), past[before] + _step(instance, agv, before, node))
         paced = _pace_bound(instance, agv, delays, node)
         bound = now if paced is None else max(now, paced)
-        if implied < bound:
-            bounds[node] = (bound, paced is not None and paced > now)
-    return bounds
+        events[agv.id] = _NextEvent(node, implied, bound, paced is not None and paced > now)
+    return events
 
 
 def _delay_bounds(instance: Instance, delays: list[tuple[str, Delay]]) -> dict[TimeKey, int]:
@@ -336,14 +365,124 @@ def _delay_bounds(instance: Instance, delays: list[tuple[str, Delay]]) -> dict[T
     return bounds
 
 
-def _adjusted_orders(previous: Schedule, instance: Instance, fresh: set[AgvId]) -> dict[str, list[AgvId]]:
+def _repaired(
+    previous: Schedule,
+    instance: Instance,
+    unplanned: set[tuple[AgvId, str]],
+    past: Mapping[Node, int],
+    bounds: Mapping[Node, int],
+    events: Mapping[AgvId, _NextEvent],
+) -> tuple[dict[Node, int] | None, tuple[str, ...]]:
+    """The best earliest timetable that keeps the past, over a few adjustments of the old orders.
+
+    Visits without a place in the previous orders (see :func:`_unplanned_visits`, or, more
+    cautiously, every visit of a changed AGV not yet made) are appended last, or every zone is
+    sorted by happened, planned or estimated times. Each candidate costs one longest-path pass;
+    a change can make any one of them inconsistent (a re-routed AGV appended behind AGVs it is
+    ahead of on a lane), so the best consistent one is kept: within the windows, then cheapest.
+    None, with the first reason, if none fits.
+    """
+    lower = {**past, **bounds}
+    cautious = unplanned | _changed_future_visits(previous, instance, past)
+    candidates = []
+    reasons = []
+    for visits in (unplanned, cautious):
+        for orders in (
+            _adjusted_orders(previous, instance, visits),
+            _orders_by_time(previous, instance, visits, past, events),
+        ):
+            try:
+                repaired = _earliest_with_bounds(instance, orders, lower)
+                _check_past_kept(repaired, past)
+            except OrdersInfeasible as reason:
+                reasons.append(str(reason))
+                continue
+            candidates.append((_window_excess(instance, repaired), _objective(instance, repaired), repaired))
+    if not candidates:
+        return None, (f"no warm start: the previous orders do not fit the changes ({reasons[0]})",)
+    return min(candidates, key=lambda c: (c[0], c[1]))[2], ()
+
+
+def _changed_future_visits(
+    previous: Schedule, instance: Instance, past: Mapping[Node, int]
+) -> set[tuple[AgvId, str]]:
+    """Visits not yet made by AGVs whose route differs from the previous plan's."""
+    old = previous.instance.agv_by_id
+    return {
+        (agv.id, zone)
+        for agv in instance.agvs
+        if agv.id not in old or old[agv.id].route != agv.route
+        for zone in agv.route
+        if (agv.id, zone, False) not in past
+    }
+
+
+def _window_excess(instance: Instance, times: Mapping[Node, int]) -> int:
+    """How far, in total, times lie past their windows' ends."""
+    excess = 0
+    for agv in instance.agvs:
+        for node in route_nodes(agv):
+            excess += max(0, times[node] - _window_low(instance, node) - instance.window(agv))
+    return excess
+
+
+def _objective(instance: Instance, times: Mapping[Node, int]) -> float:
+    return instance.objective_of({agv.id: times[(agv.id, agv.route[-1], True)] for agv in instance.agvs})
+
+
+def _orders_by_time(
+    previous: Schedule,
+    instance: Instance,
+    unplanned: set[tuple[AgvId, str]],
+    past: Mapping[Node, int],
+    events: Mapping[AgvId, _NextEvent],
+) -> dict[str, list[AgvId]]:
+    """Each zone's AGVs sorted by when they enter it: as happened, as planned, or estimated."""
+    position = {agv.id: index for index, agv in enumerate(instance.agvs)}
+    when: dict[tuple[AgvId, str], int] = {}
+    for agv in instance.agvs:
+        offsets = _offsets(instance, agv)
+        event = events.get(agv.id)
+        for zone in agv.route:
+            node = (agv.id, zone, False)
+            planned = None if (agv.id, zone) in unplanned else previous.enter.get((agv.id, zone))
+            if node in past or planned is not None:
+                when[(agv.id, zone)] = past.get(node, planned)  # type: ignore[assignment]
+            elif event is not None and offsets[node] >= offsets[event.node]:
+                start = max(event.implied, event.bound)  # undisturbed from its next event
+                when[(agv.id, zone)] = start + offsets[node] - offsets[event.node]
+            else:
+                when[(agv.id, zone)] = instance.earliest_enter[(agv.id, zone)]
+    return {
+        zone: sorted(ids, key=lambda a, z=zone: (when[(a, z)], position[a]))
+        for zone, ids in instance.agvs_at.items()
+        if ids
+    }
+
+
+def _unplanned_visits(base: Instance, instance: Instance, fresh: set[AgvId]) -> set[tuple[AgvId, str]]:
+    """Visits with no place in the previous orders: all of an added AGV's, and a re-routed AGV's
+    from where its new route leaves the old one (before that, it approaches each zone as planned)."""
+    unplanned: set[tuple[AgvId, str]] = set()
+    for agv in instance.agvs:
+        old = None if agv.id in fresh else base.agv_by_id.get(agv.id)
+        shared = 0
+        if old is not None:
+            while shared < min(len(old.route), len(agv.route)) and old.route[shared] == agv.route[shared]:
+                shared += 1
+        unplanned.update((agv.id, zone) for zone in agv.route[shared:])
+    return unplanned
+
+
+def _adjusted_orders(
+    previous: Schedule, instance: Instance, unplanned: set[tuple[AgvId, str]]
+) -> dict[str, list[AgvId]]:
     """Previous zone orders without the AGVs that no longer pass, new visits appended last."""
     orders: dict[str, list[AgvId]] = {}
     for zone, ids in instance.agvs_at.items():
         if not ids:
             continue
-        wanted = set(ids) - fresh
-        kept = [a for a in previous.zone_orders.get(zone, []) if a in wanted]
+        kept = [a for a in previous.zone_orders.get(zone, []) if a in ids and (a, zone) not in unplanned]
         orders[zone] = kept + [a for a in ids if a not in kept]
     return orders
 
@@ -378,6 +517,17 @@ def _earliest_with_bounds(
     return times
 
 
+def _fallback_pin(previous: Schedule, node: Node, bound: int) -> int:
+    """Without a repaired plan: the event as previously planned, if it was planned and is late enough.
+
+    A route extended past its old end has no planned time for its next zone; the bound is all
+    there is then.
+    """
+    agv_id, zone, is_leave = node
+    planned = (previous.leave if is_leave else previous.enter).get((agv_id, zone))
+    return bound if planned is None else max(bound, planned)
+
+
 def _check_past_kept(repaired: Mapping[Node, int], past: Mapping[Node, int]) -> None:
     for node, value in past.items():
         if repaired[node] != value:
@@ -386,21 +536,28 @@ def _check_past_kept(repaired: Mapping[Node, int], past: Mapping[Node, int]) -> 
 
 
 def _widen_windows(
-    instance: Instance, pins: Mapping[Node, int], bounds: Mapping[Node, tuple[int, bool]]
+    instance: Instance,
+    pins: Mapping[Node, int],
+    events: Mapping[AgvId, _NextEvent],
+    changed: set[AgvId],
+    fit: Mapping[Node, int],
 ) -> tuple[Instance, dict[AgvId, int]]:
-    """Grow windows upwards where a commitment needs it; a delayed AGV keeps d_max of slack."""
+    """Grow windows upwards: to hold each commitment, and, for an AGV under way that a change
+    names (delayed, re-routed), to leave it d_max of slack after its next event's earliest time:
+    its old windows were laid out for a pace it no longer keeps."""
     widened: dict[AgvId, int] = {}
     agvs = list(instance.agvs)
     for index, agv in enumerate(agvs):
         d_max = instance.window(agv)
-        need = d_max
-        for node, pinned in pins.items():
-            if node[0] == agv.id:
-                low = _window_low(instance, node)
-                need = max(need, pinned - low)
-                bound, delayed = bounds[node]
-                if delayed:
-                    need = max(need, d_max + bound - low)
+        need = max(
+            [d_max] + [fit[node] - _window_low(instance, node) for node in route_nodes(agv) if node in fit]
+        )
+        event = events.get(agv.id)
+        if event is not None:
+            low = _window_low(instance, event.node)
+            need = max(need, pins.get(event.node, low) - low)
+            if agv.id in changed:
+                need = max(need, d_max + max(event.implied, event.bound) - low)
         if need > d_max:
             agvs[index] = _with_window(agv, d_max, need)
             widened[agv.id] = instance.window(agvs[index])

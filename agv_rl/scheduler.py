@@ -76,6 +76,7 @@ class Scheduler:
         time_limit: float = 10.0,
         workers: int = 2,
         warm_start: str | None = "hint",
+        elastic_windows: bool = False,
         **solver_options: Any,
     ) -> None:
         if warm_start not in WARM_STARTS:
@@ -93,6 +94,8 @@ class Scheduler:
         self.time_limit = float(time_limit)
         self.workers = workers
         self.warm_start = warm_start
+        # re-plans only: let windows grow as far as the repaired old plan needs (see agv_rl.replan)
+        self.elastic_windows = bool(elastic_windows)
         self.solver_options = dict(solver_options)
 
     def __repr__(self) -> str:
@@ -149,7 +152,7 @@ class Scheduler:
         if not isinstance(previous, Schedule):
             raise InputError("result", getattr(result, "status", result), "has no timetable to re-plan from")
         self._check_replan_solver()
-        replan = build_replan(previous, now, changes)
+        replan = build_replan(previous, now, changes, elastic_windows=self.elastic_windows)
         prepared = time.perf_counter() - began
         solved = self._solve_replan(replan)
         use_hint = self.warm_start is not None  # warm_start=None: the solver's answer alone

@@ -164,6 +164,7 @@ class SolveOptions:
     workers: int | None = None
     formulation: str | None = None
     seed: int | None = None
+    elastic_windows: bool = False  # re-plans: windows grow as far as the repaired old plan needs
 
     def checked(self, settings: Settings) -> "SolveOptions":
         limit = settings.default_time_limit if self.time_limit is None else self.time_limit
@@ -188,7 +189,13 @@ class SolveOptions:
         from agv_rl.scheduler import Scheduler
 
         extra = {k: v for k, v in (("formulation", self.formulation), ("seed", self.seed)) if v is not None}
-        return Scheduler(solver=self.solver, time_limit=self.time_limit, workers=self.workers, **extra)
+        return Scheduler(
+            solver=self.solver,
+            time_limit=self.time_limit,
+            workers=self.workers,
+            elastic_windows=self.elastic_windows,
+            **extra,
+        )
 
 
 # ----- the pool ----------------------------------------------------------------------------
@@ -388,8 +395,9 @@ def create_app(settings: Settings | None = None) -> Any:
         workers: int | None = None,
         formulation: str | None = None,
         seed: int | None = None,
+        elastic_windows: bool = False,
     ) -> SolveOptions:
-        return SolveOptions(solver, time_limit, workers, formulation, seed).checked(settings)
+        return SolveOptions(solver, time_limit, workers, formulation, seed, elastic_windows).checked(settings)
 
     Options = fastapi.Depends(solve_options)
     ImageFormat = fastapi.Query(None, pattern="^(png|svg)$", description="answer with the diagram instead")

@@ -125,6 +125,34 @@ def test_change_route_keeps_the_reached_prefix(plan7):
     assert (3, "s0") not in schedule.enter
 
 
+def test_change_route_of_an_agv_not_started(plan7):
+    # AGV 0 enters s0 at 2: at now=2 it has not started, so any route goes
+    result = Scheduler(**QUICK).reschedule(plan7, now=2, changes=[ChangeRoute(0, ["s4", "s3", "s2", "s1"])])
+    schedule = assert_replanned(plan7.schedule, result, 2)
+    assert schedule.instance.agv_by_id[0].release == 2 and schedule.enter[(0, "s4")] >= 2
+
+
+def test_a_finished_agv_cannot_be_rerouted(plan7):
+    # AGV 6 left s6, the end of its route, at 8
+    with pytest.raises(InputError, match="finished its route") as caught:
+        build_replan(plan7.schedule, 16, [ChangeRoute(6, ["s5", "s6"])])
+    assert caught.value.field == "changes[0].route"
+
+
+def test_elastic_windows_let_agvs_stuck_behind_a_delay_run_late(plan7):
+    """At 11 AGV 2 drives from s4 to s3 and AGV 3, in s4, must follow it (no overtaking). Delaying
+    AGV 2 to 60 pushes AGV 3 past its window (s3 by 56): strictly infeasible; elastic windows grow
+    AGV 3's window and keep the objective's weights."""
+    delay = [Delay(2, "s3", 60)]
+    strict = Scheduler(**QUICK).reschedule(plan7, now=11, changes=delay)
+    assert strict.schedule is None and strict.status in ("infeasible", "unknown")
+    elastic = Scheduler(elastic_windows=True, **QUICK).reschedule(plan7, now=11, changes=delay)
+    schedule = assert_replanned(plan7.schedule, elastic, 11)
+    assert schedule.enter[(3, "s3")] > 56
+    assert {"2", "3"} <= set(elastic.info["replan"]["widened_d_max"])
+    assert elastic.info["replan"]["hint_feasible"]
+
+
 def test_several_changes_at_once(plan7):
     changes = [
         RemoveAgv(4),

@@ -109,6 +109,10 @@ def test_reschedule_after_a_delay_keeps_the_past(client):
             assert replanned.enter[key] == time_in
     assert replanned.enter[(0, "s2")] >= 30
     assert document["info"]["replan"]["now"] == 16
+    assert (
+        client.post("/reschedule", params={"time_limit": 1, "elastic_windows": "true"}, json=body).status_code
+        == 200
+    )
     # the answer is enough to re-plan again
     again = {"instance": document["replan_instance"], "schedule": document, "now": 20, "changes": []}
     assert client.post("/reschedule", params={"time_limit": 1}, json=again).status_code == 200
