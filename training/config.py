@@ -46,6 +46,16 @@ class EvaluationSettings:
 
 
 @dataclass(frozen=True)
+class ImitationSettings:
+    """Behaviour cloning from CP-SAT solutions before PPO (see training/imitation.py)."""
+
+    instances: int = 0  # generated instances solved by CP-SAT; 0 = no imitation
+    time_limit: float = 2.0  # CP-SAT seconds per instance (1 worker each, n_envs in parallel)
+    epochs: int = 10
+    batch_size: int = 256
+
+
+@dataclass(frozen=True)
 class TrainingConfig:
     name: str = "zone-order-ppo"
     seed: int = 0
@@ -56,6 +66,7 @@ class TrainingConfig:
     checkpoint_every_steps: int = 20_000
     curriculum: tuple[Stage, ...] = (Stage(),)
     ppo: PpoSettings = field(default_factory=PpoSettings)
+    imitation: ImitationSettings = field(default_factory=ImitationSettings)
     evaluation: EvaluationSettings = field(default_factory=EvaluationSettings)
 
     def to_dict(self) -> dict[str, Any]:
@@ -138,6 +149,10 @@ def _check(config: TrainingConfig) -> None:
             )
         if stage.share <= 0:
             raise InputError(f"{where}.share", stage.share, "must be > 0")
+    if config.imitation.instances < 0 or config.imitation.epochs < 0:
+        raise InputError("imitation", config.imitation, "instances and epochs must be >= 0")
+    if config.imitation.time_limit <= 0:
+        raise InputError("imitation.time_limit", config.imitation.time_limit, "must be > 0")
     if config.ppo.learning_rate <= 0:
         raise InputError("ppo.learning_rate", config.ppo.learning_rate, "must be > 0")
 

@@ -84,6 +84,26 @@ class _PolicyView:
         return probs / probs.sum()
 
 
+def imitate(
+    model: MaskablePPO, config: TrainingConfig, keeper: EvaluateAndKeepBest, log: list[dict[str, Any]]
+) -> None:
+    """Clone CP-SAT's decisions before PPO; the cloned policy is scored and may be the bundle."""
+    from training.imitation import clone, collect
+
+    data = collect(config)
+    losses = clone(
+        model.policy,
+        data,
+        epochs=config.imitation.epochs,
+        batch_size=config.imitation.batch_size,
+        seed=config.seed,
+    )
+    keeper.model = model
+    scores = keeper.evaluate()
+    log[-1]["imitation"] = {"instances": data.instances, "decisions": len(data), "losses": losses}
+    print(f"imitation: held-out mean ratio {scores.mean_ratio:.4f}", flush=True)
+
+
 def published_objective(name: str) -> float | None:
     """The paper's CPLEX objective: the yardstick of held-out evaluation during training."""
     return reference(name).get("cplex_objective")
@@ -122,9 +142,10 @@ class EvaluateAndKeepBest(BaseCallback):
     def evaluate(self) -> EvaluationScores:
         scores = score_policy(self.model, self.config, self.num_timesteps)
         self.log.append(scores.to_dict())
-        self.logger.record("eval/mean_ratio_to_best_known", scores.mean_ratio)
-        for name, ratio in scores.ratios.items():
-            self.logger.record(f"eval/{name}", 2.0 if ratio is None else ratio)
+        if getattr(self.model, "_logger", None) is not None:  # none before the first learn()
+            self.logger.record("eval/mean_ratio_to_published", scores.mean_ratio)
+            for name, ratio in scores.ratios.items():
+                self.logger.record(f"eval/{name}", 2.0 if ratio is None else ratio)
         if self.best is None or scores.mean_ratio < self.best.mean_ratio:
             self.best = scores
             write_bundle(self.model, self.config, self.bundle, scores)
@@ -210,8 +231,12 @@ def train(
     ends = list(itertools.accumulate(stage_steps(config)))
     for index, (stage, until) in enumerate(zip(config.curriculum, ends, strict=True)):
         env = stage_env(config, stage, index)
-        if model is None:
-            model = MaskablePPO.load(str(resume), env=env) if resume else new_model(config, env, output)
+        if model is None and resume is not None:
+            model = MaskablePPO.load(str(resume), env=env)
+        elif model is None:
+            model = new_model(config, env, output)
+            if config.imitation.instances:
+                imitate(model, config, keeper, log)
         else:
             model.set_env(env)
         if until > model.num_timesteps:

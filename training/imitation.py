@@ -1,0 +1,127 @@
+"""Behaviour cloning from CP-SAT: the expert warm-up before PPO.
+
+PPO from random weights spends most of a small budget rediscovering first-come-first-served.
+Instead, generated training instances are solved by CP-SAT (a few seconds each), the solver's
+zone orders are replayed through the dispatch process (``choice_for_orders``), and every
+decision becomes an (observation, expert action) pair. The policy is first trained to imitate
+those choices by masked cross-entropy; PPO then improves on the imitation against the real
+objective. Instances are drawn with their own seeds, apart from the paper instances that
+evaluation holds out.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from agv_rl.dispatch import DispatchProcess
+from agv_rl.encoding import Encoder
+from agv_rl.errors import OrdersInfeasible
+from agv_rl.generators import Generator
+from agv_rl.instance import AgvId, Instance
+from agv_rl.policies.replay import choice_for_orders
+from agv_rl.solvers import solve
+from training.config import TrainingConfig
+
+IMITATION_SEED = 5_000_000  # instance seeds of the expert data, apart from PPO's own draws
+
+
+@dataclass(frozen=True)
+class Demonstrations:
+    """Stacked observations, masks and the expert's action at every decision."""
+
+    observations: dict[str, np.ndarray]
+    actions: np.ndarray
+    instances: int
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+
+def _expert_orders(job: tuple[Instance, float]) -> dict[str, list[AgvId]] | None:
+    instance, time_limit = job
+    result = solve(instance, time_limit=time_limit, workers=1)
+    return None if result.schedule is None else result.schedule.zone_orders
+
+
+def demonstration_instances(config: TrainingConfig) -> list[Instance]:
+    settings = config.imitation
+    instances = []
+    for index in range(settings.instances):
+        stage = config.curriculum[index % len(config.curriculum)]
+        generator = Generator(stage.family, (stage.min_agvs, stage.max_agvs))
+        instances.append(generator(IMITATION_SEED + config.seed * 100_000 + index))
+    return instances
+
+
+def collect(config: TrainingConfig, log: object = print) -> Demonstrations:
+    """Solve the demonstration instances (one process per env slot) and replay their orders."""
+    instances = demonstration_instances(config)
+    jobs = [(instance, config.imitation.time_limit) for instance in instances]
+    with ProcessPoolExecutor(max_workers=config.n_envs) as pool:
+        expert = list(pool.map(_expert_orders, jobs))
+    encoder = Encoder(config.max_agvs)
+    rows: list[tuple[dict[str, np.ndarray], int]] = []
+    used = 0
+    for instance, orders in zip(instances, expert, strict=True):
+        if orders is None:
+            continue
+        try:
+            rows += list(_replay(encoder, instance, orders))
+            used += 1
+        except OrdersInfeasible:  # orders the process cannot reproduce (long single-track runs)
+            continue
+    if callable(log):
+        log(f"imitation: {used}/{len(instances)} expert solutions, {len(rows)} decisions")
+    keys = rows[0][0].keys() if rows else ()
+    observations = {key: np.stack([obs[key] for obs, _ in rows]) for key in keys}
+    return Demonstrations(observations, np.array([a for _, a in rows], dtype=np.int64), used)
+
+
+def _replay(encoder: Encoder, instance: Instance, orders: dict[str, list[AgvId]]) -> Iterator[tuple]:
+    process = DispatchProcess(instance)
+    while not process.done:
+        observation = encoder.encode(process)
+        rank = choice_for_orders(process, orders)
+        action = encoder.wait_action if rank is None else rank
+        yield observation, action
+        encoder.apply(process, action)
+
+
+def clone(
+    policy: torch.nn.Module,
+    data: Demonstrations,
+    *,
+    epochs: int,
+    batch_size: int,
+    seed: int,
+    log: object = print,
+) -> list[float]:
+    """Masked cross-entropy on the expert's actions; returns the mean loss of each epoch."""
+    rng = np.random.default_rng(seed)
+    policy.set_training_mode(True)
+    losses = []
+    for epoch in range(epochs):
+        order = rng.permutation(len(data))
+        epoch_losses = []
+        for start in range(0, len(order), batch_size):
+            batch = order[start : start + batch_size]
+            observations = {k: torch.as_tensor(v[batch]) for k, v in data.observations.items()}
+            masks = data.observations["action_mask"][batch].astype(bool)
+            actions = torch.as_tensor(data.actions[batch])
+            _, log_prob, _ = policy.evaluate_actions(observations, actions, action_masks=masks)
+            loss = -log_prob.mean()
+            policy.optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), 0.5)
+            policy.optimizer.step()
+            epoch_losses.append(loss.item())
+        losses.append(float(np.mean(epoch_losses)))
+        if callable(log):
+            log(f"imitation epoch {epoch + 1}/{epochs}: loss {losses[-1]:.4f}")
+    policy.set_training_mode(False)
+    return losses
