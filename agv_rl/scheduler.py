@@ -120,9 +120,10 @@ class Scheduler:
             return self._solve(data)
         return self._solve_warm(data, orders, proposed)
 
-    def _solve(self, instance: Instance, **extra: Any) -> Result:
+    def _solve(self, instance: Instance, time_limit: float | None = None, **extra: Any) -> Result:
         options = {**self.solver_options, **extra}
-        return solve(instance, self.solver, time_limit=self.time_limit, workers=self.workers, **options)
+        limit = self.time_limit if time_limit is None else time_limit
+        return solve(instance, self.solver, time_limit=limit, workers=self.workers, **options)
 
     def _solve_warm(
         self, instance: Instance, orders: Mapping[str, Sequence[AgvId]], proposed: float
@@ -154,7 +155,8 @@ class Scheduler:
         self._check_replan_solver()
         replan = build_replan(previous, now, changes, elastic_windows=self.elastic_windows)
         prepared = time.perf_counter() - began
-        solved = self._solve_replan(replan)
+        # time_limit bounds the whole re-plan: the solve gets what the preparation left
+        solved = self._solve_replan(replan, max(0.05, self.time_limit - prepared))
         use_hint = self.warm_start is not None  # warm_start=None: the solver's answer alone
         return _replanned(replan, solved, prepared, time.perf_counter() - began, use_hint)
 
@@ -168,15 +170,15 @@ class Scheduler:
                 "solver", self.solver, "cannot re-plan: it takes no fixed_times to keep the past (use cpsat)"
             )
 
-    def _solve_replan(self, replan: Replan) -> Result:
+    def _solve_replan(self, replan: Replan, budget: float) -> Result:
         fixed = replan.fixed_times
         if self.warm_start is None or replan.hint is None:
-            return self._solve(replan.instance, fixed_times=fixed)
+            return self._solve(replan.instance, budget, fixed_times=fixed)
         if self.warm_start == "hint":
-            return self._solve(replan.instance, fixed_times=fixed, hint=replan.hint)
-        return self._fix_then_release(replan)
+            return self._solve(replan.instance, budget, fixed_times=fixed, hint=replan.hint)
+        return self._fix_then_release(replan, budget)
 
-    def _fix_then_release(self, replan: Replan) -> Result:
+    def _fix_then_release(self, replan: Replan, budget: float) -> Result:
         """Half the time with the untouched AGVs' previous orders fixed, then all free again."""
         began = time.perf_counter()
         kept = [
@@ -184,7 +186,7 @@ class Scheduler:
             for pair in pairs_of_orders(replan.hint.zone_orders if replan.hint else {})
             if pair[0] not in replan.changed and pair[1] not in replan.changed
         ]
-        half = max(0.05, self.time_limit / 2)
+        half = max(0.05, budget / 2)
         first = solve(
             replan.instance,
             self.solver,
@@ -195,7 +197,7 @@ class Scheduler:
             fixed_pairs=kept,
             **self.solver_options,
         )
-        left = self.time_limit - (time.perf_counter() - began)
+        left = budget - (time.perf_counter() - began)
         if left <= 0.05:
             return first.with_info(fixed_pairs=len(kept), released=False)
         hint = first.schedule if first.schedule is not None else replan.hint

@@ -7,7 +7,10 @@ whole call (the figure that must stay under 1 s), when the first validated timet
 (the repaired previous plan, or else the solver's first solution), its objective, and the final
 objective. A cold re-plan (no warm start) runs alongside for comparison.
 
-    python benchmarks/reschedule.py --time-limit 0.8 --workers 2 --out reschedule.json
+    python benchmarks/reschedule.py --time-limit 0.7 --workers 2 --out reschedule.json
+
+``--time-limit`` is the re-plan's whole budget (preparation included); building the CP-SAT
+model comes on top, which is why 0.7 s leaves margin under the 1 s target on a loaded machine.
 """
 
 from __future__ import annotations
@@ -44,10 +47,9 @@ def measure(scheduler: Scheduler, plan: Result, now: int, delay: Delay) -> dict:
     valid = result.schedule is not None and not result.schedule.violations()
     timings = result.info["timings"]
     replan = result.info["replan"]
+    from_hint = scheduler.warm_start is not None and replan["hint_feasible"]  # cold runs ignore it
     first_objective = (
-        replan["hint_objective"]
-        if replan["hint_feasible"]
-        else (result.history[0][1] if result.history else None)
+        replan["hint_objective"] if from_hint else (result.history[0][1] if result.history else None)
     )
     return {
         "now": now,
@@ -103,7 +105,9 @@ def main() -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--instance", default="paper-21agv")
-    parser.add_argument("--time-limit", type=float, default=0.8, help="re-plan solve limit (s)")
+    parser.add_argument(
+        "--time-limit", type=float, default=0.7, help="re-plan budget, preparation included (s)"
+    )
     parser.add_argument("--base-time-limit", type=float, default=10.0, help="base plan solve limit (s)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--now", type=int, nargs="+", default=[5, 10, 15, 20])
