@@ -179,7 +179,7 @@ def objective_at(record: Record, seconds: float) -> float | None:
     return value
 
 
-def _median(values: Sequence[float | None]) -> float | None:
+def median_missing_last(values: Sequence[float | None]) -> float | None:
     """Median where a missing value counts as worse than any number."""
     if not values:
         return None
@@ -211,7 +211,7 @@ def markdown_table(records: Sequence[Record]) -> str:
             runs = [r for r in records if r.instance == instance and r.method == method]
             if not runs:
                 continue
-            cells = [_fmt(_median([objective_at(r, t) for r in runs])) for t in CHECKPOINTS]
+            cells = [_fmt(median_missing_last([objective_at(r, t) for r in runs])) for t in CHECKPOINTS]
             reached = sum(r.time_to_best_s is not None for r in runs)
             instance_wins = len(
                 [1 for rep in {r.repeat for r in runs} if _won(records, instance, rep, method)]
@@ -219,8 +219,8 @@ def markdown_table(records: Sequence[Record]) -> str:
             lines.append(
                 f"| {instance} | {method} | "
                 + " | ".join(cells)
-                + f" | {_fmt(_median([r.objective for r in runs]))}"
-                + f" | {_fmt(_median([r.time_to_best_s for r in runs]))}"
+                + f" | {_fmt(median_missing_last([r.objective for r in runs]))}"
+                + f" | {_fmt(median_missing_last([r.time_to_best_s for r in runs]))}"
                 + f" | {reached}/{len(runs)} | {instance_wins} |"
             )
         lines.append(f"| {instance} | best known | {_fmt(target)} |" + " |" * (len(CHECKPOINTS) + 4))
@@ -309,5 +309,7 @@ def stderr_progress(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-def summarise_medians(records: Sequence[Record], instance: str, method: str) -> float | None:
-    return _median([r.time_to_best_s for r in records if r.instance == instance and r.method == method])
+def median_time_to_best(records: Sequence[Record], instance: str, method: str) -> float | None:
+    """Median time to the best-known objective of one method on one instance (None: never)."""
+    runs = [r for r in records if r.instance == instance and r.method == method]
+    return median_missing_last([r.time_to_best_s for r in runs])

@@ -143,14 +143,23 @@ class PpoPolicy:
         )
 
     def probabilities(self, observation: Mapping[str, np.ndarray], mask: np.ndarray) -> np.ndarray:
-        """The policy's distribution over the legal actions of one observation."""
+        """The policy's distribution over the legal actions of one observation.
+
+        The network's actor output is the logits themselves (see network.py), so this is one
+        forward pass and a masked softmax, without SB3's distribution machinery.
+        """
         torch = _torch()
         with torch.no_grad():
-            tensors, _ = self.network.obs_to_tensor(dict(observation))
-            distribution = self.network.get_distribution(tensors, action_masks=mask.reshape(1, -1))
-            probs = distribution.distribution.probs.cpu().numpy().reshape(-1)
-        probs = np.where(mask.astype(bool), probs, 0.0)
-        return probs / probs.sum()
+            tensors = {key: torch.as_tensor(value)[None] for key, value in observation.items()}
+            features = self.network.extract_features(tensors, self.network.pi_features_extractor)
+            logits = self.network.mlp_extractor.forward_actor(features).numpy().reshape(-1)
+        return masked_softmax(logits, mask.astype(bool))
+
+
+def masked_softmax(logits: np.ndarray, legal: np.ndarray) -> np.ndarray:
+    shifted = np.where(legal, logits - logits[legal].max(), -np.inf)
+    weights = np.exp(shifted)
+    return weights / weights.sum()
 
 
 def load_bundle(path: str | Path | None = None) -> PpoPolicy:
