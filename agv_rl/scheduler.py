@@ -18,7 +18,7 @@ import importlib
 import inspect
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
@@ -47,23 +47,77 @@ class Policy(Protocol):
     def zone_orders(self, instance: Instance) -> Mapping[str, Sequence[AgvId]]: ...
 
 
+@dataclass(frozen=True)
+class ProposerPolicy:
+    """A proposer of :mod:`agv_rl.proposers` (``ppo``, ``ppo:PATH``, ``rule:NAME``) as a policy.
+
+    Besides ``zone_orders`` it offers the whole :class:`Proposal`, whose pair confidences tell
+    ``warm_start="fix"`` which orders to fix first.
+    """
+
+    spec: str
+    samples: int = 1
+
+    @property
+    def name(self) -> str:
+        return self.spec
+
+    def proposal(self, instance: Instance) -> Any:
+        from agv_rl.proposers import propose
+
+        return propose(self.spec, instance, samples=self.samples)
+
+    def zone_orders(self, instance: Instance) -> Mapping[str, Sequence[AgvId]]:
+        return self.proposal(instance).zone_orders
+
+
 def resolve_policy(spec: Any) -> Policy | None:
-    """``None``, a policy object, or ``"bundled"``/a path handed to ``agv_rl.policies.load_policy``."""
+    """``None``, a policy object, or a name: ``"bundled"``, a bundle path, ``ppo:PATH``, ``rule:NAME``.
+
+    A name goes to ``agv_rl.policies.load_policy`` if that exists, else to the proposers of
+    :mod:`agv_rl.proposers`; the bundle is loaded here, so a missing one fails at construction.
+    """
     if spec is None or isinstance(spec, Policy):
         return spec
     if not isinstance(spec, str | Path):
         raise InputError("policy", spec, "must be None, 'bundled', a path, or an object with zone_orders()")
-    try:
-        loader = importlib.import_module("agv_rl.policies").load_policy
-    except (ImportError, AttributeError):
+    text = str(spec)
+    loader = _attribute("agv_rl.policies", "load_policy")
+    if loader is not None:
+        policy = loader(spec)
+        if not isinstance(policy, Policy):
+            raise PolicyUnavailable(f"policy {text!r}: the loaded object has no zone_orders() method")
+        return policy
+    resolve = _attribute("agv_rl.proposers", "resolve")
+    if resolve is None:
         raise PolicyUnavailable(
-            f"policy {str(spec)!r}: the bundled policy is not available yet "
-            "(agv_rl.policies.load_policy does not exist); pass an object with zone_orders() instead"
-        ) from None
-    policy = loader(spec)
-    if not isinstance(policy, Policy):
-        raise PolicyUnavailable(f"policy {str(spec)!r}: the loaded object has no zone_orders() method")
-    return policy
+            f"policy {text!r}: the bundled policy is not available yet (neither "
+            "agv_rl.policies.load_policy nor agv_rl.proposers exists); pass an object with zone_orders()"
+        )
+    proposer = _proposer_spec(text)
+    try:
+        resolve(proposer)
+    except InputError as error:
+        if text == "bundled":
+            raise PolicyUnavailable(f"the bundled policy is not available yet ({error})") from None
+        raise
+    return ProposerPolicy(proposer)
+
+
+def _proposer_spec(text: str) -> str:
+    if text == "bundled":
+        return "ppo"
+    if text == "ppo" or text.startswith(("ppo:", "rule:")):
+        return text
+    return f"ppo:{text}"  # a path to a bundle
+
+
+def _attribute(module: str, name: str) -> Any:
+    """``module.name`` if both exist (other engineers' modules may not have landed yet)."""
+    try:
+        return getattr(importlib.import_module(module), name, None)
+    except ImportError:
+        return None
 
 
 class Scheduler:
@@ -111,28 +165,33 @@ class Scheduler:
         data = load_instance(instance)
         if self.policy is None:
             return self._solve(data)
-        began = time.perf_counter()
-        orders = self.policy.zone_orders(data)
-        proposed = time.perf_counter() - began
+        proposal = self._proposal(data)
         if self.solver is None:
-            return _policy_result(data, orders, self._policy_name(), proposed)
+            return _policy_result(data, proposal.zone_orders, proposal.source, proposal.seconds)
         if self.warm_start is None:
             return self._solve(data)
-        return self._solve_warm(data, orders, proposed)
+        return self._solve_warm(data, proposal)
 
     def _solve(self, instance: Instance, time_limit: float | None = None, **extra: Any) -> Result:
         options = {**self.solver_options, **extra}
         limit = self.time_limit if time_limit is None else time_limit
         return solve(instance, self.solver, time_limit=limit, workers=self.workers, **options)
 
-    def _solve_warm(
-        self, instance: Instance, orders: Mapping[str, Sequence[AgvId]], proposed: float
-    ) -> Result:
+    def _proposal(self, instance: Instance) -> Any:
+        """The policy's proposal: its own (with pair confidences) or built from its zone orders."""
+        from agv_rl.warmstart import Proposal
+
+        if callable(getattr(self.policy, "proposal", None)):
+            return self.policy.proposal(instance)
+        began = time.perf_counter()
+        orders = self.policy.zone_orders(instance)
+        return Proposal(self._policy_name(), orders, seconds=time.perf_counter() - began)
+
+    def _solve_warm(self, instance: Instance, proposal: Any) -> Result:
         if self.solver != "cpsat":
             raise InputError("warm_start", self.warm_start, "policy warm starts need solver='cpsat'")
-        from agv_rl.warmstart import Proposal, solve_warm
+        from agv_rl.warmstart import solve_warm
 
-        proposal = Proposal(self._policy_name(), orders, seconds=proposed)
         return solve_warm(
             instance,
             proposal,

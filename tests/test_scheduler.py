@@ -269,6 +269,26 @@ def test_bundled_policy_comes_from_load_policy(monkeypatch, plan7):
     assert isinstance(resolve_policy("bundled"), OrdersOf)
 
 
+@pytest.mark.parametrize("warm_start", ["hint", "fix"])
+def test_rule_proposer_as_policy(warm_start):
+    result = Scheduler(policy="rule:fcfs", warm_start=warm_start, **QUICK).schedule("paper-7agv")
+    assert result.objective == pytest.approx(4.25) and result.schedule.violations() == []
+    assert result.info["warm_start"]["source"] == "rule:fcfs"
+
+
+def test_bundled_policy_missing_bundle_is_a_clear_error(monkeypatch):
+    import agv_rl.proposers
+
+    def no_bundle(spec):
+        raise InputError("policy", "zone-order-ppo.safetensors", "no such policy bundle")
+
+    monkeypatch.setattr(agv_rl.proposers, "resolve", no_bundle)
+    with pytest.raises(PolicyUnavailable, match="bundled policy is not available yet"):
+        Scheduler(policy="bundled")
+    with pytest.raises(InputError, match="no such policy bundle"):
+        Scheduler(policy="/nowhere/bundle.safetensors")
+
+
 def test_bad_configuration_is_rejected():
     with pytest.raises(InputError, match="warm_start"):
         Scheduler(warm_start="maybe")
