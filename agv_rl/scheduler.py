@@ -14,7 +14,6 @@ Every timetable returned has passed our validator, and a re-plan also :meth:`Rep
 
 from __future__ import annotations
 
-import importlib
 import inspect
 import time
 from collections.abc import Mapping, Sequence
@@ -74,32 +73,22 @@ class ProposerPolicy:
 def resolve_policy(spec: Any) -> Policy | None:
     """``None``, a policy object, or a name: ``"bundled"``, a bundle path, ``ppo:PATH``, ``rule:NAME``.
 
-    A name goes to ``agv_rl.policies.load_policy`` if that exists, else to the proposers of
-    :mod:`agv_rl.proposers`; the bundle is loaded here, so a missing one fails at construction.
+    A name is resolved by :func:`agv_rl.proposers.resolve` here, so a missing or incompatible
+    bundle fails when the Scheduler is built, not at its first plan.
     """
     if spec is None or isinstance(spec, Policy):
         return spec
     if not isinstance(spec, str | Path):
         raise InputError("policy", spec, "must be None, 'bundled', a path, or an object with zone_orders()")
+    from agv_rl.proposers import resolve
+
     text = str(spec)
-    loader = _attribute("agv_rl.policies", "load_policy")
-    if loader is not None:
-        policy = loader(spec)
-        if not isinstance(policy, Policy):
-            raise PolicyUnavailable(f"policy {text!r}: the loaded object has no zone_orders() method")
-        return policy
-    resolve = _attribute("agv_rl.proposers", "resolve")
-    if resolve is None:
-        raise PolicyUnavailable(
-            f"policy {text!r}: the bundled policy is not available yet (neither "
-            "agv_rl.policies.load_policy nor agv_rl.proposers exists); pass an object with zone_orders()"
-        )
     proposer = _proposer_spec(text)
     try:
         resolve(proposer)
     except InputError as error:
         if text == "bundled":
-            raise PolicyUnavailable(f"the bundled policy is not available yet ({error})") from None
+            raise PolicyUnavailable(f"the bundled policy cannot be loaded ({error})") from None
         raise
     return ProposerPolicy(proposer)
 
@@ -110,14 +99,6 @@ def _proposer_spec(text: str) -> str:
     if text == "ppo" or text.startswith(("ppo:", "rule:")):
         return text
     return f"ppo:{text}"  # a path to a bundle
-
-
-def _attribute(module: str, name: str) -> Any:
-    """``module.name`` if both exist (other engineers' modules may not have landed yet)."""
-    try:
-        return getattr(importlib.import_module(module), name, None)
-    except ImportError:
-        return None
 
 
 class Scheduler:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import random
-import types
 from fractions import Fraction
 
 import pytest
@@ -254,19 +253,11 @@ def test_policy_without_solver_returns_its_own_timetable(plan7):
     assert result.objective == pytest.approx(4.25) and result.schedule.violations() == []
 
 
-def test_bundled_policy_absent_is_a_clear_error(monkeypatch):
-    def missing(name):
-        raise ImportError(name)
-
-    monkeypatch.setattr(scheduler_module.importlib, "import_module", missing)
-    with pytest.raises(PolicyUnavailable, match="not available yet"):
-        Scheduler(policy="bundled")
-
-
-def test_bundled_policy_comes_from_load_policy(monkeypatch, plan7):
-    module = types.SimpleNamespace(load_policy=lambda spec: OrdersOf(plan7.schedule))
-    monkeypatch.setattr(scheduler_module.importlib, "import_module", lambda name: module)
-    assert isinstance(resolve_policy("bundled"), OrdersOf)
+def test_bundled_policy_is_the_shipped_ppo_bundle():
+    policy = resolve_policy("bundled")
+    assert policy.name == "ppo"
+    result = Scheduler(policy="bundled", **QUICK).schedule("paper-7agv")
+    assert result.schedule.violations() == [] and result.info["warm_start"]["source"] == "ppo"
 
 
 @pytest.mark.parametrize("warm_start", ["hint", "fix"])
@@ -283,7 +274,7 @@ def test_bundled_policy_missing_bundle_is_a_clear_error(monkeypatch):
         raise InputError("policy", "zone-order-ppo.safetensors", "no such policy bundle")
 
     monkeypatch.setattr(agv_rl.proposers, "resolve", no_bundle)
-    with pytest.raises(PolicyUnavailable, match="bundled policy is not available yet"):
+    with pytest.raises(PolicyUnavailable, match="bundled policy cannot be loaded"):
         Scheduler(policy="bundled")
     with pytest.raises(InputError, match="no such policy bundle"):
         Scheduler(policy="/nowhere/bundle.safetensors")

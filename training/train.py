@@ -29,7 +29,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 from agv_rl.catalog import load_instance, reference
 from agv_rl.generators import Generator
 from agv_rl.policies.network import CandidateScoringPolicy
-from agv_rl.policies.ppo import save_bundle
+from agv_rl.policies.ppo import PpoPolicy, save_bundle
 from agv_rl.proposers import best_trace
 from envs.zone_order import ZoneOrderEnv
 from training.config import Stage, TrainingConfig
@@ -58,32 +58,6 @@ class EvaluationScores:
         }
 
 
-class _PolicyView:
-    """The model being trained, seen through the probability interface of a bundle."""
-
-    def __init__(self, model: MaskablePPO, max_agvs: int) -> None:
-        self.model = model
-        self.max_agvs = max_agvs
-
-    def predict(
-        self,
-        observation: Any,
-        state: Any = None,
-        episode_start: Any = None,
-        deterministic: bool = True,
-        action_masks: Any = None,
-    ) -> tuple[Any, Any]:
-        return self.model.predict(observation, state, episode_start, deterministic, action_masks)
-
-    def probabilities(self, observation: Any, mask: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            tensors, _ = self.model.policy.obs_to_tensor(dict(observation))
-            distribution = self.model.policy.get_distribution(tensors, action_masks=mask.reshape(1, -1))
-            probs = distribution.distribution.probs.cpu().numpy().reshape(-1)
-        probs = np.where(mask, probs, 0.0)
-        return probs / probs.sum()
-
-
 def imitate(
     model: MaskablePPO, config: TrainingConfig, keeper: EvaluateAndKeepBest, log: list[dict[str, Any]]
 ) -> None:
@@ -110,7 +84,8 @@ def published_objective(name: str) -> float | None:
 
 
 def score_policy(model: MaskablePPO, config: TrainingConfig, steps: int) -> EvaluationScores:
-    view = _PolicyView(model, config.max_agvs)
+    # the network being trained, seen as a loaded bundle would be (same probabilities)
+    view = PpoPolicy(model.policy, {"max_agvs": config.max_agvs}, "(training)")
     scores = EvaluationScores(steps)
     for name in config.evaluation.instances:
         outcome = best_trace(view, load_instance(name), max_agvs=config.max_agvs, samples=1, seed=0)
