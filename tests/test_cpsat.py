@@ -30,8 +30,10 @@ def test_tight_proves_fifteen_agvs():
 
 @pytest.mark.slow
 def test_twenty_one_agvs_reach_the_published_objective_and_beat_it():
-    paper = solve("paper-21agv", formulation="paper", time_limit=30, workers=2)
-    tight = solve("paper-21agv", formulation="tight", time_limit=30, workers=2)
+    # a deterministic budget with one worker: reproducible whatever else the machine does
+    budget = {"time_limit": 300, "workers": 1, "seed": 0, "deterministic_time": 12}
+    paper = solve("paper-21agv", formulation="paper", **budget)
+    tight = solve("paper-21agv", formulation="tight", **budget)
     published = reference("paper-21agv")["cplex_objective"]
     assert paper.objective <= published + 1e-9
     assert tight.objective <= paper.objective + 1e-9

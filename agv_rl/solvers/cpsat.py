@@ -138,6 +138,7 @@ def solve_cpsat(
     workers: int = 2,
     seed: int = 0,
     log: bool = False,
+    deterministic_time: float | None = None,
     hint: Schedule | None = None,
     fixed_orders: Mapping[str, Sequence[AgvId]] | None = None,
     fixed_pairs: Iterable[OrderPair] = (),
@@ -145,6 +146,8 @@ def solve_cpsat(
 ) -> Result:
     """Solve with CP-SAT.
 
+    ``deterministic_time``: an extra limit in CP-SAT's deterministic work units; with
+    ``workers=1`` it makes a run reproducible under any machine load.
     ``hint``: a complete timetable whose times and orders hint every model variable.
     ``fixed_orders`` (zone -> AGVs in order, possibly only some of them) and ``fixed_pairs``
     force orders. ``fixed_times`` maps (AGV, zone, "enter"|"leave") to a time that must hold,
@@ -166,6 +169,12 @@ def solve_cpsat(
     if hint is not None:
         _add_hint(built, model, hint)
     solver = _configured_solver(time_limit, workers, seed, log)
+    if deterministic_time is not None:
+        # CP-SAT's own work units: with one worker and a seed, the search is reproducible
+        # whatever the machine's load, unlike a wall-clock limit
+        if not deterministic_time > 0:
+            raise InputError("deterministic_time", deterministic_time, "must be a positive number")
+        solver.parameters.max_deterministic_time = float(deterministic_time)
     history = _History(scale, start)
     status = solver.solve(model, history)
     runtime = time.perf_counter() - start
