@@ -38,7 +38,6 @@ re-planned timetable against all of this, independently of the solver.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from fractions import Fraction
@@ -48,7 +47,7 @@ from agv_rl.changes import AddAgv, Change, ChangeRoute, Delay, RemoveAgv
 from agv_rl.errors import InputError, InstanceError, OrdersInfeasible
 from agv_rl.instance import Agv, AgvId, Instance
 from agv_rl.schedule import Schedule
-from agv_rl.timetable import _difference_edges, earliest_timetable  # edges: see _earliest_with_bounds
+from agv_rl.timetable import earliest_timetable
 from agv_rl.warmstart import clipped_to_windows
 
 Node = tuple[AgvId, str, bool]  # (AGV, zone, is_leave), as in agv_rl.timetable
@@ -490,30 +489,11 @@ def _adjusted_orders(
 def _earliest_with_bounds(
     instance: Instance, orders: Mapping[str, Sequence[AgvId]], lower: Mapping[Node, int]
 ) -> dict[Node, int]:
-    """Longest paths through the orders' difference constraints, from per-time lower bounds.
-
-    ``earliest_timetable`` starts every time at its window's lower bound; a re-plan needs other
-    starts (the frozen past, ``now``), so this reuses its edges with its checks done first.
-    """
-    earliest_timetable(instance, orders, check_windows=False)  # raises OrdersInfeasible with the reason
-    edges = _difference_edges(instance, orders)
-    times = {
-        node: max(_window_low(instance, node), lower.get(node, 0))
-        for agv in instance.agvs
-        for node in route_nodes(agv)
-    }
-    indegree = dict.fromkeys(times, 0)
-    for targets in edges.values():
-        for target, _ in targets:
-            indegree[target] += 1
-    ready = deque(node for node, degree in indegree.items() if degree == 0)
-    while ready:
-        node = ready.popleft()
-        for target, weight in edges.get(node, ()):
-            times[target] = max(times[target], times[node] + weight)
-            indegree[target] -= 1
-            if indegree[target] == 0:
-                ready.append(target)
+    """Earliest times under the orders, each starting from its own lower bound (the frozen
+    past, ``now``) rather than its window's; raises OrdersInfeasible with the reason."""
+    schedule = earliest_timetable(instance, orders, check_windows=False, lower_bounds=lower)
+    times: dict[Node, int] = {(a, z, False): t for (a, z), t in schedule.enter.items()}
+    times.update({(a, z, True): t for (a, z), t in schedule.leave.items()})
     return times
 
 

@@ -28,7 +28,7 @@ from agv_rl.instance import AgvId, Instance
 from agv_rl.replan import Replan, build_replan
 from agv_rl.result import InvalidSolverOutput, Result
 from agv_rl.schedule import Schedule
-from agv_rl.solvers import _resolve, solve
+from agv_rl.solvers import resolve_solver, solve
 from agv_rl.solvers.cpsat import pairs_of_orders
 from agv_rl.timetable import earliest_timetable
 
@@ -258,7 +258,7 @@ class Scheduler:
 def _loadable(solver: str) -> Any:
     """The solver's function; a backend that cannot be imported is the caller's input error."""
     try:
-        function, _ = _resolve(solver)
+        function, _ = resolve_solver(solver)
     except ImportError as error:
         raise InputError("solver", solver, f"its backend cannot be loaded ({error})") from None
     return function

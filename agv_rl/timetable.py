@@ -27,16 +27,18 @@ def earliest_timetable(
     *,
     check_windows: bool = True,
     status: str = "feasible",
+    lower_bounds: Mapping[Node, int] | None = None,
 ) -> Schedule:
     """The earliest timetable that keeps ``zone_orders``.
 
     Raises :class:`OrdersInfeasible` with the reason when the orders are inconsistent (not a
     permutation of the AGVs at a zone, overtaking, head-on on a single track, a cycle) or, with
-    ``check_windows``, when an earliest time lies past its window.
+    ``check_windows``, when an earliest time lies past its window. ``lower_bounds`` raises the
+    start of chosen times above their window's lower bound (a frozen past, "not before now").
     """
     _check_orders_cover_zones(instance, zone_orders)
     edges = _difference_edges(instance, zone_orders)
-    times = _longest_paths(instance, edges)
+    times = _longest_paths(instance, edges, lower_bounds or {})
     enter = {(a, z): t for (a, z, is_leave), t in times.items() if not is_leave}
     leave = {(a, z): t for (a, z, is_leave), t in times.items() if is_leave}
     if check_windows:
@@ -121,7 +123,7 @@ def _add_single_track_edges(instance, rank, add) -> None:  # type: ignore[no-unt
 
 
 def _longest_paths(
-    instance: Instance, edges: Mapping[Node, list[tuple[Node, int]]]
+    instance: Instance, edges: Mapping[Node, list[tuple[Node, int]]], lower_bounds: Mapping[Node, int]
 ) -> dict[Node, int]:
     """Kahn's topological order; every edge carries a non-negative weight."""
     times: dict[Node, int] = {}
@@ -129,8 +131,9 @@ def _longest_paths(
     for agv in instance.agvs:
         for zone in agv.route:
             low = instance.earliest_enter[(agv.id, zone)]
-            times[(agv.id, zone, False)] = low
-            times[(agv.id, zone, True)] = low + instance.zone_time
+            enter, leave = (agv.id, zone, False), (agv.id, zone, True)
+            times[enter] = max(low, lower_bounds.get(enter, low))
+            times[leave] = max(low + instance.zone_time, lower_bounds.get(leave, 0))
             indegree.setdefault((agv.id, zone, False), 0)
             indegree.setdefault((agv.id, zone, True), 0)
     for targets in edges.values():

@@ -290,7 +290,7 @@ def test_bad_configuration_is_rejected():
 
 
 def test_reschedule_needs_a_solver_that_fixes_times(monkeypatch, plan7):
-    monkeypatch.setitem(scheduler_module.__dict__, "_resolve", lambda name: (lambda instance: None, {}))
+    monkeypatch.setitem(scheduler_module.__dict__, "resolve_solver", lambda name: (lambda instance: None, {}))
     with pytest.raises(InputError, match="fixed_times"):
         Scheduler(**QUICK).reschedule(plan7, now=5)
 

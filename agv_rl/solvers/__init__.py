@@ -35,7 +35,7 @@ def solver_names() -> list[str]:
     return sorted(SOLVERS) + [f"{prefix}:NAME" for prefix in PREFIXED]
 
 
-def _resolve(solver: str) -> tuple[Callable[..., Result], dict[str, Any]]:
+def resolve_solver(solver: str) -> tuple[Callable[..., Result], dict[str, Any]]:
     prefix, _, argument = solver.partition(":")
     if solver in SOLVERS:
         target, extra = SOLVERS[solver], {}
@@ -51,7 +51,7 @@ def _resolve(solver: str) -> tuple[Callable[..., Result], dict[str, Any]]:
 def solve(instance: Instance | str | Path, solver: str = "cpsat", **options: Any) -> Result:
     """Solve ``instance`` (an Instance, bundled name or path) with the named solver."""
     data = load_instance(instance)
-    function, extra = _resolve(solver)
+    function, extra = resolve_solver(solver)
     _check_options(solver, function, options)
     return function(data, **extra, **options).checked()
 
