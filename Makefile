@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/agv-rl solve paper-21agv --time-limit 30 --out demo-schedule.json
+	$(VENV)/bin/agv-rl solve paper-21agv --warm-start ppo --time-limit 30 --out demo-schedule.json
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

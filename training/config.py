@@ -62,6 +62,7 @@ class TrainingConfig:
     total_timesteps: int = 100_000
     n_envs: int = 2  # one per core
     max_agvs: int = 64
+    window_penalty: float = 1.0  # reward per unit of window excess (see envs/zone_order.py)
     output_dir: str = "runs/zone-order-ppo"
     checkpoint_every_steps: int = 20_000
     curriculum: tuple[Stage, ...] = (Stage(),)
@@ -153,6 +154,8 @@ def _check(config: TrainingConfig) -> None:
         raise InputError("imitation", config.imitation, "instances and epochs must be >= 0")
     if config.imitation.time_limit <= 0:
         raise InputError("imitation.time_limit", config.imitation.time_limit, "must be > 0")
+    if config.window_penalty < 0:
+        raise InputError("window_penalty", config.window_penalty, "must be >= 0")
     if config.ppo.learning_rate <= 0:
         raise InputError("ppo.learning_rate", config.ppo.learning_rate, "must be > 0")
 

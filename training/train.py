@@ -151,7 +151,11 @@ def stage_env(config: TrainingConfig, stage: Stage, index: int) -> Any:
         ZoneOrderEnv,
         n_envs=config.n_envs,
         seed=config.seed + 1000 * index,
-        env_kwargs={"instance": generator, "max_agvs": config.max_agvs},
+        env_kwargs={
+            "instance": generator,
+            "max_agvs": config.max_agvs,
+            "window_penalty": config.window_penalty,
+        },
         vec_env_cls=SubprocVecEnv if config.n_envs > 1 else DummyVecEnv,
     )
 
