@@ -30,7 +30,9 @@ def test_a_tiny_training_run_gives_a_loadable_bundle(tiny_bundle):
     assert policy.metadata["training_steps"] in {entry["steps"] for entry in log}
     assert policy.metadata["config"]["name"] == "tiny"
     evaluation = policy.metadata["evaluation"]
-    assert set(evaluation["objectives"]) == {"paper-4agv", "paper-7agv"}
+    names = set(evaluation["objectives"])
+    assert {"paper-4agv", "paper-7agv"} <= names
+    assert len([n for n in names if n.startswith("line-")]) == 2  # generated validation instances
     result = rollout_result(load_instance("paper-7agv"), f"ppo:{tiny_bundle}").checked()
     assert result.status in ("feasible", "infeasible")
     if result.schedule is not None:
@@ -81,6 +83,8 @@ def test_resume_continues_from_a_checkpoint(tiny_bundle, tmp_path):
         ({"curriculum": [{"min_agvs": 9, "max_agvs": 3}]}, "curriculum[0].max_agvs"),
         ({"n_envs": 0}, "n_envs"),
         ({"evaluation": {"instances": "paper-7agv"}}, "evaluation.instances"),
+        ({"evaluation": {"generated_agvs": [5]}}, "evaluation.generated_agvs"),
+        ({"window_penalty": -1.0}, "window_penalty"),
     ],
 )
 def test_bad_configs_name_the_field(data, field):

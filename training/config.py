@@ -43,6 +43,10 @@ class PpoSettings:
 class EvaluationSettings:
     every_steps: int = 20_000
     instances: tuple[str, ...] = ("paper-7agv", "paper-12agv", "paper-15agv", "paper-21agv")
+    # generated validation instances (seeds apart from training and from the benchmarks),
+    # scored against FCFS on the same instance: they judge keeping tight windows
+    generated: int = 0
+    generated_agvs: tuple[int, ...] = (20, 40)  # inclusive size range
 
 
 @dataclass(frozen=True)
@@ -154,6 +158,18 @@ def _check(config: TrainingConfig) -> None:
         raise InputError("imitation", config.imitation, "instances and epochs must be >= 0")
     if config.imitation.time_limit <= 0:
         raise InputError("imitation.time_limit", config.imitation.time_limit, "must be > 0")
+    evaluation = config.evaluation
+    if evaluation.generated < 0:
+        raise InputError("evaluation.generated", evaluation.generated, "must be >= 0")
+    if (
+        len(evaluation.generated_agvs) != 2
+        or not 1 <= evaluation.generated_agvs[0] <= (evaluation.generated_agvs[1]) <= config.max_agvs
+    ):
+        raise InputError(
+            "evaluation.generated_agvs",
+            list(evaluation.generated_agvs),
+            f"must be [low, high] with 1 <= low <= high <= max_agvs ({config.max_agvs})",
+        )
     if config.window_penalty < 0:
         raise InputError("window_penalty", config.window_penalty, "must be >= 0")
     if config.ppo.learning_rate <= 0:

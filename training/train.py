@@ -28,9 +28,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from agv_rl.catalog import load_instance, reference
 from agv_rl.generators import Generator
+from agv_rl.instance import Instance
 from agv_rl.policies.network import CandidateScoringPolicy
 from agv_rl.policies.ppo import PpoPolicy, save_bundle
-from agv_rl.proposers import best_trace
+from agv_rl.proposers import best_trace, rollout_result
 from envs.zone_order import ZoneOrderEnv
 from training.config import Stage, TrainingConfig
 
@@ -83,17 +84,34 @@ def published_objective(name: str) -> float | None:
     return reference(name).get("cplex_objective")
 
 
-def score_policy(model: MaskablePPO, config: TrainingConfig, steps: int) -> EvaluationScores:
+VALIDATION_SEED = 20_000_000  # generated validation instances; benchmarks use 10_000_000+
+
+
+def validation_instances(config: TrainingConfig) -> list[tuple[Instance, float | None]]:
+    """(instance, yardstick): the paper's CPLEX objective, or FCFS's for generated ones."""
+    pairs: list[tuple[Instance, float | None]] = [
+        (load_instance(name), published_objective(name)) for name in config.evaluation.instances
+    ]
+    low, high = config.evaluation.generated_agvs
+    for index in range(config.evaluation.generated):
+        family = config.curriculum[index % len(config.curriculum)].family
+        instance = Generator(family, (low, high))(VALIDATION_SEED + index)
+        pairs.append((instance, rollout_result(instance, "rule:fcfs").objective))
+    return pairs
+
+
+def score_policy(
+    model: MaskablePPO, config: TrainingConfig, steps: int, validation: list[tuple[Instance, float | None]]
+) -> EvaluationScores:
     # the network being trained, seen as a loaded bundle would be (same probabilities)
     view = PpoPolicy(model.policy, {"max_agvs": config.max_agvs}, "(training)")
     scores = EvaluationScores(steps)
-    for name in config.evaluation.instances:
-        outcome = best_trace(view, load_instance(name), max_agvs=config.max_agvs, samples=1, seed=0)
+    for instance, target in validation:
+        outcome = best_trace(view, instance, max_agvs=config.max_agvs, samples=1, seed=0)
         feasible = outcome.window_excess == 0 and not outcome.schedule.violations()
         objective = outcome.schedule.objective if feasible else None
-        target = published_objective(name)
-        scores.objectives[name] = objective
-        scores.ratios[name] = None if objective is None or not target else objective / target
+        scores.objectives[instance.name] = objective
+        scores.ratios[instance.name] = None if objective is None or not target else objective / target
     return scores
 
 
@@ -106,6 +124,7 @@ class EvaluateAndKeepBest(BaseCallback):
         self.bundle = bundle
         self.log = log
         self.best: EvaluationScores | None = None
+        self.validation: list[tuple[Instance, float | None]] | None = None
         self.next_at = config.evaluation.every_steps
 
     def _on_step(self) -> bool:
@@ -115,7 +134,9 @@ class EvaluateAndKeepBest(BaseCallback):
         return True
 
     def evaluate(self) -> EvaluationScores:
-        scores = score_policy(self.model, self.config, self.num_timesteps)
+        if self.validation is None:  # built once: FCFS yardsticks cost a rollout each
+            self.validation = validation_instances(self.config)
+        scores = score_policy(self.model, self.config, self.num_timesteps, self.validation)
         self.log.append(scores.to_dict())
         if getattr(self.model, "_logger", None) is not None:  # none before the first learn()
             self.logger.record("eval/mean_ratio_to_published", scores.mean_ratio)
