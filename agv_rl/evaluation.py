@@ -26,7 +26,7 @@ from agv_rl.catalog import reference
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
 from agv_rl.result import Result
-from agv_rl.solvers import SOLVERS, solve
+from agv_rl.solvers import SOLVERS, solve, supported_options
 from agv_rl.warmstart import MODES, solve_warm
 
 CHECKPOINTS = (0.1, 0.5, 1.0, 5.0)
@@ -85,13 +85,17 @@ def run_method(
 ) -> Result:
     """One run of one method (validated like every result)."""
     if method.proposer is None:
-        return solve(instance, method.solver or "cpsat", time_limit=time_limit, workers=workers, seed=seed)
+        solver = method.solver or "cpsat"
+        common = {"time_limit": time_limit, "workers": workers, "seed": seed}
+        return solve(instance, solver, **supported_options(solver, common))
     from agv_rl.proposers import propose, rollout_result
 
     if method.solver is None:
         return rollout_result(instance, method.proposer, seed=seed, samples=samples).checked()
     if method.mode == "warm_start":
-        return solve(instance, method.solver, time_limit=time_limit, seed=seed, warm_start=method.proposer)
+        common = {"time_limit": time_limit, "workers": workers, "seed": seed}
+        options = supported_options(method.solver, common)
+        return solve(instance, method.solver, warm_start=method.proposer, **options)
     proposal = propose(method.proposer, instance, seed=seed, samples=samples)
     budget = max(0.05, time_limit - proposal.seconds)  # proposing counts against the limit
     return solve_warm(
@@ -230,7 +234,32 @@ def markdown_table(records: Sequence[Record]) -> str:
         + ", ".join(f"{method} {count}" for method, count in win_counts.items())
     )
     lines.append("A missing value ('-') counts as worse than any number in the medians.")
-    return "\n".join(lines)
+    samplers = sampler_table(records)
+    return "\n".join(lines) + ("\n\n" + samplers if samplers else "")
+
+
+def sampler_table(records: Sequence[Record]) -> str:
+    """For sampling methods (CQM, QUBO): share of samples our validator accepts, and the spread
+    of the valid samples' objectives, over all runs of each method ('' if none sampled)."""
+    lines = [
+        "| instance | method | median feasible share (ours) | (sampler's flag) "
+        "| valid objectives min / median / max |",
+        "|---|---|---|---|---|",
+    ]
+    keys = dict.fromkeys((r.instance, r.method) for r in records if "feasible_share" in r.info)
+    for instance, method in keys:
+        runs = [r for r in records if (r.instance, r.method) == (instance, method)]
+        ours = median_missing_last([r.info.get("feasible_share") for r in runs])
+        flag = median_missing_last([r.info.get("sampler_feasible_share") for r in runs])
+        spreads = [r.info["objective_spread"] for r in runs if r.info.get("objective_spread")]
+        spread = "-"
+        if spreads:
+            low = min(s["min"] for s in spreads)
+            middle = median_missing_last([s["median"] for s in spreads])
+            high = max(s["max"] for s in spreads)
+            spread = f"{low:.4g} / {_fmt(middle)} / {high:.4g}"
+        lines.append(f"| {instance} | {method} | {_fmt(ours)} | {_fmt(flag)} | {spread} |")
+    return "\n".join(lines) if keys else ""
 
 
 def _won(records: Sequence[Record], instance: str, repeat: int, method: str) -> bool:

@@ -75,7 +75,7 @@ def clipped_to_windows(schedule: Schedule) -> Schedule:
     return Schedule(instance, enter, leave, "unknown")
 
 
-def confident_pairs(instance: Instance, proposal: Proposal, fraction: float) -> list[OrderPair]:
+def confident_pairs(proposal: Proposal, fraction: float) -> list[OrderPair]:
     """The ``fraction`` of the proposal's order pairs with the highest confidence.
 
     Pairs without a stated confidence count as 0.5; ties keep the zone order, earliest first.
@@ -119,7 +119,7 @@ def solve_warm(
         phases = [solve_cpsat(instance, time_limit=time_limit, hint=hint, **common)]
         fixed: list[OrderPair] = []
     else:
-        fixed = confident_pairs(instance, proposal, fix_fraction)
+        fixed = confident_pairs(proposal, fix_fraction)
         phases = _fix_then_release(instance, hint, fixed, time_limit, fix_share_of_time, common)
     return _combined(instance, proposal, evaluated, phases, mode, fixed, start)
 

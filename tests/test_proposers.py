@@ -109,3 +109,13 @@ def test_solve_cli_with_warm_start(capsys):
     out = capsys.readouterr().out
     assert "warm start rule:fcfs (hint): its ordering objective 9.275" in out
     assert main(["solve", "paper-2agv", "--mode", "fix"]) == 2
+
+
+def test_evaluation_reports_feasible_share_of_sampling_methods():
+    methods = ["qubo-sa", "qubo-sa+rule:fcfs"]
+    records = evaluate([load_instance("paper-2agv")], methods, time_limit=1, workers=1)
+    table = markdown_table(records)
+    assert "median feasible share (ours)" in table
+    warm = next(r for r in records if r.method == "qubo-sa+rule:fcfs")
+    assert warm.info["feasible_share"] == 1 and warm.objective == pytest.approx(4.0)
+    assert f"| paper-2agv | qubo-sa+rule:fcfs | 1 | 1 | {warm.info['objective_spread']['min']:.4g}" in table

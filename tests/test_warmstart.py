@@ -50,9 +50,9 @@ def test_window_breaking_orders_are_repaired_not_returned():
 def test_fix_mode_fixes_the_most_confident_pairs_then_releases(optimal_12):
     instance = load_instance("paper-12agv")
     orders = optimal_12.schedule.zone_orders
-    confidence = {pair: 0.9 for pair in confident_pairs(instance, Proposal("x", orders), 1.0)[:10]}
+    confidence = {pair: 0.9 for pair in confident_pairs(Proposal("x", orders), 1.0)[:10]}
     proposal = Proposal("test", orders, confidence)
-    chosen = confident_pairs(instance, proposal, 0.1)
+    chosen = confident_pairs(proposal, 0.1)
     assert set(chosen[:10]) == set(confidence)
     result = solve_warm(instance, proposal, mode="fix", fix_fraction=0.5, time_limit=6, workers=1)
     warm = result.checked().info["warm_start"]

@@ -56,6 +56,15 @@ def solve(instance: Instance | str | Path, solver: str = "cpsat", **options: Any
     return function(data, **extra, **options).checked()
 
 
+def supported_options(solver: str, options: dict[str, Any]) -> dict[str, Any]:
+    """The subset of ``options`` that the named solver takes (for running many solvers alike)."""
+    function, _ = resolve_solver(solver)
+    parameters = inspect.signature(function).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values()):
+        return dict(options)
+    return {key: value for key, value in options.items() if key in parameters}
+
+
 def _check_options(solver: str, function: Callable[..., Result], options: dict[str, Any]) -> None:
     parameters = inspect.signature(function).parameters
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values()):
