@@ -16,11 +16,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import combinations
 from typing import Any
 
 from agv_rl.errors import InputError, OrdersInfeasible
+from agv_rl.formulations.tight import dominance_relabelling, in_dominance_order
 from agv_rl.instance import AgvId, Instance
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
@@ -114,6 +115,8 @@ def solve_warm(
     except OrdersInfeasible as reason:  # unusable orders: say so and search cold
         cold = solve_cpsat(instance, time_limit=time_limit, **common)
         return cold.with_info(warm_start={"source": proposal.source, "mode": mode, "unusable": str(reason)})
+    if formulation == "tight":
+        proposal, evaluated = _in_dominance_order(proposal, evaluated)
     hint = clipped_to_windows(evaluated.schedule)
     if mode == "hint":
         phases = [solve_cpsat(instance, time_limit=time_limit, hint=hint, **common)]
@@ -122,6 +125,21 @@ def solve_warm(
         fixed = confident_pairs(proposal, fix_fraction)
         phases = _fix_then_release(instance, hint, fixed, time_limit, fix_share_of_time, common)
     return _combined(instance, proposal, evaluated, phases, mode, fixed, start)
+
+
+def _in_dominance_order(proposal: Proposal, evaluated: Evaluated) -> tuple[Proposal, Evaluated]:
+    """Identical AGVs' trajectories in release order, as the tight model's dominance fixing
+    wants them; the pair confidences follow the trajectories they were stated for."""
+    relabel = dominance_relabelling(evaluated.schedule)
+    if all(old == new for old, new in relabel.items()):
+        return proposal, evaluated
+    schedule = in_dominance_order(evaluated.schedule)
+    confidence = {
+        (relabel.get(a, a), relabel.get(b, b), zone): value
+        for (a, b, zone), value in proposal.confidence.items()
+    }
+    moved = replace(proposal, zone_orders=schedule.zone_orders, confidence=confidence)
+    return moved, Evaluated(schedule, evaluated.window_violations)
 
 
 def _fix_then_release(

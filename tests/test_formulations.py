@@ -81,3 +81,21 @@ def test_tight_is_never_worse_than_paper(name):
     paper = solve(name, formulation="paper", time_limit=20, workers=1)
     assert tight.status == paper.status == "optimal"
     assert tight.objective <= paper.objective + 1e-9
+
+
+def test_in_dominance_order_keeps_the_timetable_valid_and_its_objective():
+    from agv_rl.formulations.tight import in_dominance_order, interchangeable_groups
+    from agv_rl.timetable import earliest_timetable
+
+    instance = load_instance("paper-21agv")
+    fcfs = solve(instance, solver="rule:fcfs").schedule
+    # hand identical AGVs 7 and 8 (same route, releases 1 and 2) each other's place everywhere
+    swapped = {z: [{7: 8, 8: 7}.get(a, a) for a in order] for z, order in fcfs.zone_orders.items()}
+    schedule = earliest_timetable(instance, swapped, check_windows=False)
+    ordered = in_dominance_order(schedule)
+    assert ordered.violations() == []
+    assert ordered.objective == pytest.approx(schedule.objective)
+    for group in interchangeable_groups(instance):
+        for zone in group[0].route:
+            order = [a for a in ordered.zone_orders[zone] if a in {g.id for g in group}]
+            assert order == [g.id for g in group]

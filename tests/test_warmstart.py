@@ -58,3 +58,24 @@ def test_fix_mode_fixes_the_most_confident_pairs_then_releases(optimal_12):
     warm = result.checked().info["warm_start"]
     assert warm["fixed_pairs"] > 0 and len(warm["phases"]) == 2
     assert result.objective == pytest.approx(9.175)
+
+
+def test_identical_agvs_out_of_release_order_still_hint_their_objective():
+    # AGVs 0-3 of paper-21agv share route and weight; swap 0 and 1 in a good ordering
+    instance = load_instance("paper-21agv")
+    orders = propose_fcfs_orders(instance)
+    swapped = {zone: [{0: 1, 1: 0}.get(a, a) for a in order] for zone, order in orders.items()}
+    proposal = Proposal("swapped", swapped)
+    evaluated = evaluate_proposal(instance, proposal)
+    assert evaluated.window_violations == 0
+    for mode in ("hint", "fix"):
+        result = solve_warm(instance, proposal, mode=mode, time_limit=3, workers=1).checked()
+        warm = result.info["warm_start"]
+        assert warm["first_objective"] == pytest.approx(evaluated.objective)  # the hint was usable
+        assert warm["phases"][0]["status"] != "infeasible"
+
+
+def propose_fcfs_orders(instance):
+    from agv_rl.proposers import propose
+
+    return propose("rule:fcfs", instance).zone_orders

@@ -38,6 +38,7 @@ from typing import Any
 from ortools.sat.python import cp_model
 
 from agv_rl.instance import Agv, Instance
+from agv_rl.schedule import Schedule
 
 PairKey = tuple[int, int, str]  # (index of a, index of b, zone) with index a < index b
 
@@ -220,23 +221,53 @@ class TightFormulation:
                 self.counts.window_fixed += 1
 
     def _dominance(self) -> None:
-        agvs = self.instance.agvs
-        for i, first in enumerate(agvs):
-            for second in agvs[i + 1 :]:
-                if not _interchangeable(self.instance, first, second):
-                    continue
-                leader, follower = (first, second) if first.release <= second.release else (second, first)
-                for zone in first.route:
-                    self.model.add(self.before(leader.id, follower.id, zone) == 1)
-                self.counts.dominance_fixed += 1
+        for group in interchangeable_groups(self.instance):
+            for i, leader in enumerate(group):
+                for follower in group[i + 1 :]:
+                    for zone in leader.route:
+                        self.model.add(self.before(leader.id, follower.id, zone) == 1)
+                    self.counts.dominance_fixed += 1
 
 
-def _interchangeable(instance: Instance, first: Agv, second: Agv) -> bool:
-    return (
-        first.route == second.route
-        and first.weight == second.weight
-        and instance.window(first) == instance.window(second)
-    )
+def interchangeable_groups(instance: Instance) -> list[tuple[Agv, ...]]:
+    """AGVs with the same route, weight and window, each group in release order (ties: instance
+    order): the order the dominance fixing imposes on them at every zone."""
+    groups: dict[tuple[Any, ...], list[Agv]] = {}
+    for agv in instance.agvs:
+        groups.setdefault((agv.route, agv.weight, instance.window(agv)), []).append(agv)
+    position = {agv.id: i for i, agv in enumerate(instance.agvs)}
+    return [
+        tuple(sorted(members, key=lambda a: (a.release, position[a.id])))
+        for members in groups.values()
+        if len(members) > 1
+    ]
+
+
+def dominance_relabelling(schedule: Schedule) -> dict[Any, Any]:
+    """Who should own each AGV's trajectory so that identical AGVs pass in release order.
+
+    The k-th earliest trajectory of a group goes to the group's k-th AGV; by the exchange
+    argument above this keeps every window and the objective. Maps old owner -> new owner.
+    """
+    relabel: dict[Any, Any] = {}
+    for group in interchangeable_groups(schedule.instance):
+        first_zone = group[0].route[0]
+        by_time = sorted(
+            group, key=lambda a: (schedule.enter[(a.id, first_zone)], schedule.leave[(a.id, first_zone)])
+        )
+        relabel.update({old.id: new.id for old, new in zip(by_time, group, strict=True)})
+    return relabel
+
+
+def in_dominance_order(schedule: Schedule) -> Schedule:
+    """The same timetable with identical AGVs' trajectories handed out in release order, so
+    that it satisfies the tight model's dominance fixing (a usable hint)."""
+    relabel = dominance_relabelling(schedule)
+    if all(old == new for old, new in relabel.items()):
+        return schedule
+    enter = {(relabel.get(a, a), z): t for (a, z), t in schedule.enter.items()}
+    leave = {(relabel.get(a, a), z): t for (a, z), t in schedule.leave.items()}
+    return Schedule(schedule.instance, enter, leave, schedule.status, schedule.metadata)
 
 
 def tight_stats(instance: Instance) -> dict[str, Any]:

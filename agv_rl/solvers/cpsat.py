@@ -19,7 +19,7 @@ from ortools.sat.python import cp_model
 
 from agv_rl.errors import InputError
 from agv_rl.formulations.paper import before_var, build_paper_model, enter_var, leave_var, paper_values
-from agv_rl.formulations.tight import TightFormulation
+from agv_rl.formulations.tight import TightFormulation, in_dominance_order
 from agv_rl.instance import AgvId, Instance
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
@@ -77,7 +77,14 @@ class _TightModel:
         return self.formulation.before(first, second, zone)
 
     def hints(self, hint: Schedule) -> Iterable[tuple[Any, int]]:
-        """Every variable of the model: times, stays, and each merged order literal once."""
+        """Every variable of the model: times, stays, and each merged order literal once.
+
+        With the dominance fixing on, identical AGVs' trajectories are first handed out in
+        release order; otherwise a good hint that has two of them the other way round would
+        contradict the model and be lost.
+        """
+        if self.formulation.dominance:
+            hint = in_dominance_order(hint)
         for key, variable in self.enter.items():
             yield variable, hint.enter[key]
         for key, variable in self.leave.items():
