@@ -27,11 +27,21 @@ COMMAND_MODULES = (
 EXIT_BAD_INPUT = 2
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("agv-rl")
+    except PackageNotFoundError:  # running from a source tree that was never installed
+        return "unknown"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="agv-rl",
         description="RL-assisted hybrid scheduling of automated guided vehicles (AGVs).",
     )
+    parser.add_argument("--version", action="version", version=f"agv-rl {_version()}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(subparsers)

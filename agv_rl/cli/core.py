@@ -203,7 +203,6 @@ def solver_options(args: argparse.Namespace, names: tuple[str, ...]) -> dict[str
 
 
 def _solve(args: argparse.Namespace) -> int:
-
     instance = load_instance(args.instance)
     options = solver_options(args, ("formulation", "time_limit", "workers", "seed", "log"))
     if args.out is not None and not args.out.parent.exists():
