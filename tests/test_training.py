@@ -94,6 +94,8 @@ def test_bad_configs_name_the_field(data, field):
 
 
 def test_the_shipped_configs_parse():
-    for name in ("bundled", "tiny"):
-        config = load_config(f"training/configs/{name}.toml")
+    from pathlib import Path
+
+    for path in sorted(Path("training/configs").glob("*.toml")):
+        config = load_config(path)
         assert config.total_timesteps > 0 and config.curriculum
