@@ -139,7 +139,8 @@ def _in_dominance_order(proposal: Proposal, evaluated: Evaluated) -> tuple[Propo
         for (a, b, zone), value in proposal.confidence.items()
     }
     moved = replace(proposal, zone_orders=schedule.zone_orders, confidence=confidence)
-    return moved, Evaluated(schedule, evaluated.window_violations)
+    # a feasible timetable stays feasible; an infeasible one may break its windows differently
+    return moved, Evaluated(schedule, len(schedule.violations()))
 
 
 def _fix_then_release(
