@@ -19,6 +19,7 @@ from agv_rl.errors import InstanceError
 FORMAT = "agv-instance/1"
 
 AgvId = int | str
+OrderPair = tuple[AgvId, AgvId, str]  # (first, second, zone): first passes zone before second
 
 
 @dataclass(frozen=True)

@@ -11,78 +11,29 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
 from functools import cache
 from itertools import combinations
 from typing import Any
 
 import numpy as np
 
-from agv_rl.dispatch import DispatchProcess
-from agv_rl.encoding import DEFAULT_MAX_AGVS, Encoder
 from agv_rl.errors import InputError
-from agv_rl.instance import AgvId, Instance
-from agv_rl.policies.base import Policy
+from agv_rl.instance import AgvId, Instance, OrderPair
+from agv_rl.policies.base import Policy, Rollout, rollout
 from agv_rl.policies.rules import make_policy
 from agv_rl.result import Result
-from agv_rl.schedule import Schedule
-from agv_rl.solvers.cpsat import OrderPair
 from agv_rl.warmstart import Proposal
 
 
-@dataclass(frozen=True)
-class Trace:
-    """One rollout: its timetable (windows not enforced) and the probability of each choice."""
-
-    schedule: Schedule
-    window_excess: float
-    chosen: Mapping[OrderPair, float]  # (first, second, zone) decided with this probability
-
-    @property
-    def score(self) -> tuple[float, float]:
-        """Feasible beats infeasible, then the lower objective."""
-        return (self.window_excess, self.schedule.objective)
-
-
-def trace(policy: Policy, instance: Instance, *, max_agvs: int, rng: np.random.Generator | None) -> Trace:
-    """Roll ``policy`` out; ``rng`` None = greedy, else sample from its probabilities."""
-    # rules read candidates, not padding, so they fit any size; a PPO bundle has its own
-    encoder = Encoder(max_agvs or max(DEFAULT_MAX_AGVS, len(instance.agvs)))
-    encoder.check_fits(instance)
-    process = DispatchProcess(instance)
-    chosen: dict[OrderPair, float] = {}
-    while not process.done:
-        observation = encoder.encode(process)
-        mask = observation["action_mask"].astype(bool)
-        decision = process.decision
-        action, probability = _choose(policy, observation, mask, rng)
-        if decision is not None and action < len(decision.candidates):
-            first = decision.candidates[action].agv
-            for other in decision.candidates:
-                if other.agv != first:
-                    chosen[(first, other.agv, decision.zone)] = probability
-        encoder.apply(process, action)
-    return Trace(process.schedule(), process.window_excess, chosen)
-
-
-def _choose(
-    policy: Policy, observation: Mapping[str, np.ndarray], mask: np.ndarray, rng: np.random.Generator | None
-) -> tuple[int, float]:
-    probabilities = getattr(policy, "probabilities", None)
-    if probabilities is None:  # a rule: deterministic, no probabilities
-        action, _ = policy.predict(observation, deterministic=True, action_masks=mask)
-        return int(np.asarray(action).reshape(-1)[0]), 1.0
-    probs = probabilities(observation, mask)
-    action = int(np.argmax(probs)) if rng is None else int(rng.choice(len(probs), p=probs))
-    return action, float(probs[action])
-
-
-def best_trace(policy: Policy, instance: Instance, *, max_agvs: int, samples: int, seed: int) -> Trace:
-    traces = [trace(policy, instance, max_agvs=max_agvs, rng=None)]
+def best_rollout(policy: Policy, instance: Instance, *, max_agvs: int, samples: int, seed: int) -> Rollout:
+    """The greedy rollout, or the best of it and ``samples - 1`` seeded sampled ones."""
+    rollouts = [rollout(policy, instance, max_agvs=max_agvs or None)]
     rng = np.random.default_rng(seed)
     if hasattr(policy, "probabilities"):
-        traces += [trace(policy, instance, max_agvs=max_agvs, rng=rng) for _ in range(samples - 1)]
-    return min(traces, key=lambda t: t.score)
+        rollouts += [
+            rollout(policy, instance, max_agvs=max_agvs or None, rng=rng) for _ in range(samples - 1)
+        ]
+    return min(rollouts, key=lambda r: r.score)
 
 
 def _confidence(
@@ -119,7 +70,7 @@ def propose(spec: str, instance: Instance, *, seed: int = 0, samples: int = 1) -
         raise InputError("samples", samples, "must be at least 1")
     policy, max_agvs = resolve(spec)  # loading a bundle is a one-off cost, not the proposal's
     start = time.perf_counter()
-    best = best_trace(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed)
+    best = best_rollout(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed)
     orders = best.schedule.zone_orders
     return Proposal(spec, orders, _confidence(orders, best.chosen), time.perf_counter() - start)
 
@@ -128,7 +79,7 @@ def rollout_result(instance: Instance, spec: str, *, seed: int = 0, samples: int
     """The proposer's own timetable as a Result: feasible, or infeasible with no timetable."""
     policy, max_agvs = resolve(spec)
     start = time.perf_counter()
-    best = best_trace(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed)
+    best = best_rollout(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed)
     runtime = time.perf_counter() - start
     problems = best.schedule.violations()
     if problems:

@@ -22,10 +22,10 @@ from typing import Any
 
 from agv_rl.errors import InputError, OrdersInfeasible
 from agv_rl.formulations.tight import dominance_relabelling, in_dominance_order
-from agv_rl.instance import AgvId, Instance
+from agv_rl.instance import AgvId, Instance, OrderPair
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
-from agv_rl.solvers.cpsat import OrderPair, solve_cpsat
+from agv_rl.solvers.cpsat import solve_cpsat
 from agv_rl.timetable import earliest_timetable
 
 MODES = ("hint", "fix")

@@ -31,7 +31,7 @@ from agv_rl.generators import Generator
 from agv_rl.instance import Instance
 from agv_rl.policies.network import CandidateScoringPolicy
 from agv_rl.policies.ppo import PpoPolicy, save_bundle
-from agv_rl.proposers import best_trace, rollout_result
+from agv_rl.proposers import best_rollout, rollout_result
 from envs.zone_order import ZoneOrderEnv
 from training.config import Stage, TrainingConfig
 
@@ -107,7 +107,7 @@ def score_policy(
     view = PpoPolicy(model.policy, {"max_agvs": config.max_agvs}, "(training)")
     scores = EvaluationScores(steps)
     for instance, target in validation:
-        outcome = best_trace(view, instance, max_agvs=config.max_agvs, samples=1, seed=0)
+        outcome = best_rollout(view, instance, max_agvs=config.max_agvs, samples=1, seed=0)
         feasible = outcome.window_excess == 0 and not outcome.schedule.violations()
         objective = outcome.schedule.objective if feasible else None
         scores.objectives[instance.name] = objective

@@ -11,14 +11,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
 from agv_rl.dispatch import DispatchProcess
-from agv_rl.encoding import DEFAULT_MAX_AGVS, Encoder, action_index
-from agv_rl.instance import AgvId, Instance
+from agv_rl.encoding import DEFAULT_MAX_AGVS, Encoder
+from agv_rl.instance import AgvId, Instance, OrderPair
 from agv_rl.schedule import Schedule
 
 
@@ -44,6 +44,9 @@ class Rollout:
     actions: tuple[int, ...]  # the action index of every decision, in order
     window_excess: float  # see DispatchProcess.window_excess
     seconds: float
+    # each order pair a decision settled, with the probability the policy gave that choice
+    # (1 for policies without probabilities, such as the rules)
+    chosen: Mapping[OrderPair, float] = field(default_factory=dict)
 
     @property
     def zone_orders(self) -> dict[str, list[AgvId]]:
@@ -57,31 +60,61 @@ class Rollout:
     def decisions(self) -> int:
         return len(self.actions)
 
+    @property
+    def score(self) -> tuple[float, float]:
+        """For picking the best of several rollouts: inside the windows first, then objective."""
+        return (self.window_excess, self.schedule.objective)
 
-def rollout(policy: Policy, instance: Instance, *, max_agvs: int | None = None) -> Rollout:
-    """Let ``policy`` make every decision of ``instance``, deterministically.
 
-    ``max_agvs`` must match what a learned policy was trained with; it defaults to
-    ``max(64, number of AGVs)``, which suits the rules (they read candidates, not padding).
+def rollout(
+    policy: Policy,
+    instance: Instance,
+    *,
+    max_agvs: int | None = None,
+    rng: np.random.Generator | None = None,
+) -> Rollout:
+    """Let ``policy`` make every decision of ``instance``.
+
+    Greedy by default; with ``rng``, a policy that offers ``probabilities(observation, mask)``
+    (a PPO bundle) samples its actions instead. ``max_agvs`` must match what a learned policy
+    was trained with; it defaults to ``max(64, number of AGVs)``, which suits the rules (they
+    read candidates, not padding).
     """
     encoder = Encoder(max_agvs or max(DEFAULT_MAX_AGVS, len(instance.agvs)))
     encoder.check_fits(instance)
     start = time.perf_counter()
     process = DispatchProcess(instance)
     actions: list[int] = []
-    state = None
+    chosen: dict[OrderPair, float] = {}
     while not process.done:
         observation = encoder.encode(process)
         mask = observation["action_mask"].astype(bool)
-        action, state = policy.predict(observation, state=state, deterministic=True, action_masks=mask)
-        index = action_index(action)
-        encoder.apply(process, index)
-        actions.append(index)
-    schedule = process.schedule()
+        decision = process.decision
+        action, probability = _choose(policy, observation, mask, rng)
+        if decision is not None and action < len(decision.candidates):
+            first = decision.candidates[action].agv
+            for other in decision.candidates:
+                if other.agv != first:
+                    chosen[(first, other.agv, decision.zone)] = probability
+        encoder.apply(process, action)
+        actions.append(action)
     return Rollout(
         instance=instance,
-        schedule=schedule,
+        schedule=process.schedule(),
         actions=tuple(actions),
         window_excess=process.window_excess,
         seconds=time.perf_counter() - start,
+        chosen=chosen,
     )
+
+
+def _choose(
+    policy: Policy, observation: Mapping[str, np.ndarray], mask: np.ndarray, rng: np.random.Generator | None
+) -> tuple[int, float]:
+    probabilities = getattr(policy, "probabilities", None)
+    if probabilities is None:  # a rule, or an SB3 model: its own deterministic predict
+        action, _ = policy.predict(observation, deterministic=True, action_masks=mask)
+        return int(np.asarray(action).reshape(-1)[0]), 1.0
+    probs = probabilities(observation, mask)
+    action = int(np.argmax(probs)) if rng is None else int(rng.choice(len(probs), p=probs))
+    return action, float(probs[action])

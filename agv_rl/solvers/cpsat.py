@@ -20,7 +20,7 @@ from ortools.sat.python import cp_model
 from agv_rl.errors import InputError
 from agv_rl.formulations.paper import before_var, build_paper_model, enter_var, leave_var, paper_values
 from agv_rl.formulations.tight import TightFormulation, in_dominance_order
-from agv_rl.instance import AgvId, Instance
+from agv_rl.instance import AgvId, Instance, OrderPair
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
 
@@ -35,7 +35,6 @@ _STATUS = {
 # Above this common denominator the objective is left to CP-SAT's floating-point scaling.
 _MAX_SCALE = 10**9
 
-OrderPair = tuple[AgvId, AgvId, str]  # (first, second, zone): first passes zone before second
 
 
 class _PaperModel:
