@@ -20,6 +20,7 @@ import numpy as np
 from agv_rl.errors import InputError
 from agv_rl.instance import AgvId, Instance, OrderPair
 from agv_rl.policies.base import Policy, Rollout, rollout
+from agv_rl.policies.base import rollout_result as as_result
 from agv_rl.policies.rules import make_policy
 from agv_rl.result import Result
 from agv_rl.warmstart import Proposal
@@ -80,24 +81,4 @@ def rollout_result(instance: Instance, spec: str, *, seed: int = 0, samples: int
     policy, max_agvs = resolve(spec)
     start = time.perf_counter()
     best = best_rollout(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed)
-    runtime = time.perf_counter() - start
-    problems = best.schedule.violations()
-    if problems:
-        return Result(
-            "infeasible",
-            spec,
-            runtime,
-            info={
-                "reason": f"{len(problems)} violations, first: {problems[0]}",
-                "objective_ignoring_windows": best.schedule.objective,
-            },
-        )
-    objective = best.schedule.objective
-    return Result(
-        "feasible",
-        spec,
-        runtime,
-        objective=objective,
-        schedule=best.schedule.with_status("feasible"),
-        history=((runtime, objective),),
-    )
+    return as_result(best, spec, time.perf_counter() - start)

@@ -19,6 +19,7 @@ import numpy as np
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import DEFAULT_MAX_AGVS, Encoder
 from agv_rl.instance import AgvId, Instance, OrderPair
+from agv_rl.result import Result
 from agv_rl.schedule import Schedule
 
 
@@ -118,3 +119,27 @@ def _choose(
     probs = probabilities(observation, mask)
     action = int(np.argmax(probs)) if rng is None else int(rng.choice(len(probs), p=probs))
     return action, float(probs[action])
+
+
+def rollout_result(outcome: Rollout, solver: str, runtime: float) -> Result:
+    """A rollout's own timetable as a Result: ``feasible``, or ``infeasible`` with no timetable
+    and ``info["reason"]`` when it breaks a window (its orders are always conflict-free)."""
+    info: dict[str, Any] = {"decisions": outcome.decisions}
+    problems = outcome.schedule.violations()
+    if problems:
+        listed = "; ".join(str(p) for p in problems[:3])
+        info.update(
+            reason=f"{len(problems)} violations: {listed}",
+            objective_ignoring_windows=outcome.objective,
+            window_excess=outcome.window_excess,
+        )
+        return Result("infeasible", solver, runtime, info=info)
+    return Result(
+        "feasible",
+        solver,
+        runtime,
+        objective=outcome.objective,
+        schedule=outcome.schedule.with_status("feasible"),
+        history=((runtime, outcome.objective),),
+        info=info,
+    )

@@ -28,7 +28,7 @@ import numpy as np
 from agv_rl.encoding import CANDIDATE_FEATURES
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
-from agv_rl.policies.base import Policy, rollout
+from agv_rl.policies.base import Policy, rollout, rollout_result
 from agv_rl.result import Result
 
 
@@ -119,30 +119,6 @@ def solve_with_rule(instance: Instance, name: str, *, seed: int = 0) -> Result:
     result is ``infeasible`` with no timetable and ``info["reason"]`` says which window.
     """
     policy = make_policy(name, seed=seed)
-    solver = f"rule:{name}"
     start = time.perf_counter()
     outcome = rollout(policy, instance)
-    problems = outcome.schedule.violations()
-    runtime = time.perf_counter() - start
-    info: dict[str, Any] = {"decisions": outcome.decisions}
-    if problems:
-        listed = "; ".join(str(p) for p in problems[:3])
-        return Result(
-            status="infeasible",
-            solver=solver,
-            runtime=runtime,
-            info={
-                **info,
-                "reason": f"{len(problems)} violations: {listed}",
-                "objective_ignoring_windows": outcome.objective,
-                "window_excess": outcome.window_excess,
-            },
-        )
-    return Result(
-        status="feasible",
-        solver=solver,
-        runtime=runtime,
-        objective=outcome.objective,
-        schedule=outcome.schedule,
-        info=info,
-    )
+    return rollout_result(outcome, f"rule:{name}", time.perf_counter() - start)
