@@ -40,6 +40,7 @@ conflict-free ordering of them can be dispatched, and
 
 from __future__ import annotations
 
+import copy
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -252,6 +253,25 @@ class DispatchProcess:
         self.log: list[Step] = []
         self.decision: Decision | None = None
         self._advance()
+
+    def clone(self) -> DispatchProcess:
+        """An independent copy of the episode so far, for looking ahead without committing."""
+        twin = copy.copy(self)  # shares the immutable plan; every mutable field is copied below
+        twin.position = list(self.position)
+        twin.enter = [list(times) for times in self.enter]
+        twin.leave = [list(times) for times in self.leave]
+        twin.arrival = list(self.arrival)
+        twin.orders = {zone: list(order) for zone, order in self.orders.items()}
+        twin._zone_free = dict(self._zone_free)
+        twin._lane_free = dict(self._lane_free)
+        twin._lane_queue = {leg: deque(queue) for leg, queue in self._lane_queue.items()}
+        twin._track_use = dict(self._track_use)
+        twin._remaining_at = {zone: set(agvs) for zone, agvs in self._remaining_at.items()}
+        twin._deferred = dict(self._deferred)
+        twin._finish_bound = list(self._finish_bound)
+        twin._overrun = list(self._overrun)
+        twin.log = list(self.log)
+        return twin
 
     # ----- public view ---------------------------------------------------------------------
     @property

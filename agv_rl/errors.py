@@ -39,9 +39,7 @@ class MissingDependency(AgvRlError, ImportError):
     """An optional backend whose package is not installed; the message says what to install."""
 
     def __init__(self, package: str, extra: str) -> None:
-        super().__init__(
-            f"this feature needs the '{package}' package: pip install 'agv-rl[{extra}]'"
-        )
+        super().__init__(f"this feature needs the '{package}' package: pip install 'agv-rl[{extra}]'")
 
 
 def _short(value: Any, limit: int = 60) -> str:

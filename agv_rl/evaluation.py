@@ -63,7 +63,9 @@ class Method:
 
 
 def _is_proposer(text: str) -> bool:
-    return text.startswith("rule:") or text == "ppo" or text.startswith("ppo:")
+    from agv_rl.proposers import is_proposer
+
+    return is_proposer(text)
 
 
 @dataclass

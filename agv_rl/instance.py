@@ -351,13 +351,9 @@ def _validate_agvs(instance: Instance) -> None:
             raise InstanceError(f"{where}.route", list(agv.route), "visits a zone twice")
         for k, (from_zone, to_zone) in enumerate(agv.legs):
             if not instance.has_lane(from_zone, to_zone):
-                raise InstanceError(
-                    f"{where}.route[{k + 1}]", to_zone, f"no lane joins '{from_zone}' to it"
-                )
+                raise InstanceError(f"{where}.route[{k + 1}]", to_zone, f"no lane joins '{from_zone}' to it")
         _check_int(agv.release, f"{where}.release", 0)
-        if not (isinstance(agv.weight, int | float) and math.isfinite(agv.weight)) or (
-            agv.weight <= 0
-        ):
+        if not (isinstance(agv.weight, int | float) and math.isfinite(agv.weight)) or (agv.weight <= 0):
             raise InstanceError(f"{where}.weight", agv.weight, "must be a number > 0")
         if agv.d_max is not None:
             _check_int(agv.d_max, f"{where}.d_max", 1)

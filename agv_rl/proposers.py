@@ -5,12 +5,18 @@ one. A PPO proposal is the greedy rollout (``samples=1``) or the best of one gre
 ``samples - 1`` sampled rollouts (seeded). Each order pair carries a confidence: for a pair the
 policy decided (the earlier AGV was chosen while the later one was a candidate too), the
 probability the policy gave that choice; for a pair that no decision contested, 1.
+
+A suffix chooses whether the rollout runs under the first-come guard
+(:mod:`agv_rl.policies.guard`): ``@guard`` or ``@raw``. PPO proposals are guarded unless they
+say ``@raw``, since that is how the shipped policy is meant to be used; rules are raw unless they
+say ``@guard``, since a rule's name promises the classic rule (the baselines stay baselines).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from functools import cache
 from itertools import combinations
 from typing import Any
@@ -25,14 +31,50 @@ from agv_rl.policies.rules import make_policy
 from agv_rl.result import Result
 from agv_rl.warmstart import Proposal
 
+GUARD_SUFFIXES = {"@guard": True, "@raw": False}
 
-def best_rollout(policy: Policy, instance: Instance, *, max_agvs: int, samples: int, seed: int) -> Rollout:
+
+@dataclass(frozen=True)
+class ProposerSpec:
+    """A parsed proposer name: the policy it names and whether it runs guarded."""
+
+    source: str  # rule:NAME, ppo or ppo:PATH
+    guard: bool
+
+    @classmethod
+    def parse(cls, spec: str) -> ProposerSpec:
+        if not isinstance(spec, str):
+            raise InputError("warm_start", spec, "must be a string such as ppo or rule:NAME")
+        source, guard = spec, None
+        for suffix, guarded in GUARD_SUFFIXES.items():
+            if spec.endswith(suffix):
+                source, guard = spec.removesuffix(suffix), guarded
+        if not is_proposer(source):
+            raise InputError(
+                "warm_start", spec, "must be rule:NAME, ppo or ppo:PATH, optionally with @guard or @raw"
+            )
+        if guard is None:
+            guard = not source.startswith("rule:")
+        return cls(source, guard)
+
+
+def is_proposer(text: str) -> bool:
+    """Whether ``text`` names a proposer (its guard suffix, if any, removed)."""
+    for suffix in GUARD_SUFFIXES:
+        text = text.removesuffix(suffix)
+    return text.startswith("rule:") or text == "ppo" or text.startswith("ppo:")
+
+
+def best_rollout(
+    policy: Policy, instance: Instance, *, max_agvs: int, samples: int, seed: int, guard: bool = False
+) -> Rollout:
     """The greedy rollout, or the best of it and ``samples - 1`` seeded sampled ones."""
-    rollouts = [rollout(policy, instance, max_agvs=max_agvs or None)]
+    limit = max_agvs or None
+    rollouts = [rollout(policy, instance, max_agvs=limit, guard=guard)]
     rng = np.random.default_rng(seed)
     if hasattr(policy, "probabilities"):
         rollouts += [
-            rollout(policy, instance, max_agvs=max_agvs or None, rng=rng) for _ in range(samples - 1)
+            rollout(policy, instance, max_agvs=limit, rng=rng, guard=guard) for _ in range(samples - 1)
         ]
     return min(rollouts, key=lambda r: r.score)
 
@@ -56,29 +98,30 @@ def _ppo(path: str | None) -> Any:
 
 def resolve(spec: str) -> tuple[Policy, int]:
     """The policy named by ``spec`` and the ``max_agvs`` its encoding needs."""
-    if spec.startswith("rule:"):
-        return make_policy(spec.removeprefix("rule:")), 0
-    if spec == "ppo" or spec.startswith("ppo:"):
-        path = spec.removeprefix("ppo").removeprefix(":") or None
-        policy = _ppo(path)
-        return policy, policy.max_agvs
-    raise InputError("warm_start", spec, "must be rule:NAME, ppo or ppo:PATH")
+    source = ProposerSpec.parse(spec).source
+    if source.startswith("rule:"):
+        return make_policy(source.removeprefix("rule:")), 0
+    path = source.removeprefix("ppo").removeprefix(":") or None
+    policy = _ppo(path)
+    return policy, policy.max_agvs
 
 
 def propose(spec: str, instance: Instance, *, seed: int = 0, samples: int = 1) -> Proposal:
     """Roll the named proposer out on ``instance`` as a warm-start proposal."""
     if samples < 1:
         raise InputError("samples", samples, "must be at least 1")
+    guard = ProposerSpec.parse(spec).guard
     policy, max_agvs = resolve(spec)  # loading a bundle is a one-off cost, not the proposal's
     start = time.perf_counter()
-    best = best_rollout(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed)
+    best = best_rollout(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed, guard=guard)
     orders = best.schedule.zone_orders
     return Proposal(spec, orders, _confidence(orders, best.chosen), time.perf_counter() - start)
 
 
 def rollout_result(instance: Instance, spec: str, *, seed: int = 0, samples: int = 1) -> Result:
     """The proposer's own timetable as a Result: feasible, or infeasible with no timetable."""
+    guard = ProposerSpec.parse(spec).guard
     policy, max_agvs = resolve(spec)
     start = time.perf_counter()
-    best = best_rollout(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed)
+    best = best_rollout(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed, guard=guard)
     return as_result(best, spec, time.perf_counter() - start)

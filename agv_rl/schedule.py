@@ -55,9 +55,7 @@ class Schedule:
             extra = set(times) - expected
             if extra:
                 agv_id, zone = sorted(extra, key=str)[0]
-                raise ScheduleError(
-                    f"agvs[{agv_id}].zones", zone, "zone is not on this AGV's route"
-                )
+                raise ScheduleError(f"agvs[{agv_id}].zones", zone, "zone is not on this AGV's route")
         if self.status not in STATUSES:
             raise ScheduleError("status", self.status, f"must be one of {', '.join(STATUSES)}")
 
@@ -81,9 +79,7 @@ class Schedule:
         return orders
 
     def with_status(self, status: str, **metadata: Any) -> Schedule:
-        return Schedule(
-            self.instance, self.enter, self.leave, status, {**self.metadata, **metadata}
-        )
+        return Schedule(self.instance, self.enter, self.leave, status, {**self.metadata, **metadata})
 
     # ----- validation ------------------------------------------------------------------
     def violations(self) -> list[Violation]:

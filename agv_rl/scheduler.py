@@ -96,7 +96,9 @@ def resolve_policy(spec: Any) -> Policy | None:
 def _proposer_spec(text: str) -> str:
     if text == "bundled":
         return "ppo"
-    if text == "ppo" or text.startswith(("ppo:", "rule:")):
+    from agv_rl.proposers import is_proposer
+
+    if is_proposer(text):
         return text
     return f"ppo:{text}"  # a path to a bundle
 

@@ -46,9 +46,7 @@ def earliest_timetable(
     return Schedule(instance, enter, leave, status)
 
 
-def _check_orders_cover_zones(
-    instance: Instance, zone_orders: Mapping[str, Sequence[AgvId]]
-) -> None:
+def _check_orders_cover_zones(instance: Instance, zone_orders: Mapping[str, Sequence[AgvId]]) -> None:
     for zone, expected in instance.agvs_at.items():
         if not expected:
             continue
@@ -151,9 +149,7 @@ def _longest_paths(
                 ready.append(target)
     if done < len(indegree):
         stuck = sorted({(a, z) for (a, z, _), d in indegree.items() if d > 0}, key=str)[:4]
-        raise OrdersInfeasible(
-            f"the zone orders contradict each other (a waiting cycle through {stuck})"
-        )
+        raise OrdersInfeasible(f"the zone orders contradict each other (a waiting cycle through {stuck})")
     return times
 
 

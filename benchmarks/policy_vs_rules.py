@@ -37,8 +37,10 @@ def held_out_instances(count: int, seed: int) -> list:
 
 
 def run(instances: list, policy: str, samples: int) -> list[dict]:
-    methods = [f"rule:{name}" for name in rule_names()] + [policy] + (
-        [f"{policy} best-of-{samples}"] if samples > 1 else []
+    methods = (
+        [f"rule:{name}" for name in rule_names()]
+        + [policy]
+        + ([f"{policy} best-of-{samples}"] if samples > 1 else [])
     )
     rows = []
     for instance in instances:
@@ -56,8 +58,10 @@ def run(instances: list, policy: str, samples: int) -> list[dict]:
 
 def summary(rows: list[dict]) -> str:
     methods = list(rows[0]["objectives"])
-    lines = ["| method | feasible | mean ratio to best rule | wins vs best rule | ties | mean s |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| method | feasible | mean ratio to best rule | wins vs best rule | ties | mean s |",
+        "|---|---|---|---|---|---|",
+    ]
     for method in methods:
         ratios, wins, ties, feasible = [], 0, 0, 0
         for row in rows:

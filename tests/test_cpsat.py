@@ -100,9 +100,7 @@ def test_infeasible_windows_are_reported_without_a_timetable():
 def test_objective_weights_are_exact_integers():
     from tests.conftest import agv, lane, make_instance
 
-    instance = make_instance(
-        [lane("a", "b")], [agv(0, ["a"], weight=0.1), agv(1, ["b"], weight=3)], d_max=40
-    )
+    instance = make_instance([lane("a", "b")], [agv(0, ["a"], weight=0.1), agv(1, ["b"], weight=3)], d_max=40)
     weights, scale = objective_weights(instance)
     assert weights[0] / scale == pytest.approx(0.1 / 40) and weights[1] / scale == pytest.approx(3 / 40)
     assert all(isinstance(w, int) for w in weights.values())

@@ -54,15 +54,30 @@ def test_paper_model_rejects_a_broken_timetable():
 DOMINANCE_CASES = [
     make_instance(
         [lane("a", "b", 3, 2), lane("b", "c", 2, 1, single_track=True)],
-        [agv(0, ["a", "b", "c"], 3), agv(1, ["a", "b", "c"], 0), agv(2, ["a", "b", "c"], 1),
-         agv(3, ["c", "b", "a"], 0), agv(4, ["c", "b"], 2, weight=2), agv(5, ["b", "c"], 4)],
-        d_max=30, big_m=1000, name="identical-and-opposite",
+        [
+            agv(0, ["a", "b", "c"], 3),
+            agv(1, ["a", "b", "c"], 0),
+            agv(2, ["a", "b", "c"], 1),
+            agv(3, ["c", "b", "a"], 0),
+            agv(4, ["c", "b"], 2, weight=2),
+            agv(5, ["b", "c"], 4),
+        ],
+        d_max=30,
+        big_m=1000,
+        name="identical-and-opposite",
     ),
     make_instance(
         [lane("a", "b", 1, 3), lane("b", "c", 4, 0)],
-        [agv(0, ["a", "b"], 2, 3), agv(1, ["a", "b"], 2, 3), agv(2, ["b", "c"], 0),
-         agv(3, ["b", "c"], 1), agv(4, ["c", "b", "a"], 0, 2)],
-        d_max=25, big_m=1000, name="equal-releases",
+        [
+            agv(0, ["a", "b"], 2, 3),
+            agv(1, ["a", "b"], 2, 3),
+            agv(2, ["b", "c"], 0),
+            agv(3, ["b", "c"], 1),
+            agv(4, ["c", "b", "a"], 0, 2),
+        ],
+        d_max=25,
+        big_m=1000,
+        name="equal-releases",
     ),
 ]
 

@@ -7,8 +7,16 @@ from agv_rl.errors import InstanceError
 from agv_rl.instance import Instance
 from tests.conftest import agv, lane, make_instance
 
-PAPER = ["paper-tiny", "paper-2agv", "paper-4agv", "paper-6agv", "paper-7agv",
-         "paper-12agv", "paper-15agv", "paper-21agv"]
+PAPER = [
+    "paper-tiny",
+    "paper-2agv",
+    "paper-4agv",
+    "paper-6agv",
+    "paper-7agv",
+    "paper-12agv",
+    "paper-15agv",
+    "paper-21agv",
+]
 
 
 def test_all_paper_instances_are_bundled_and_named():

@@ -94,9 +94,23 @@ def test_evaluation_writes_results_table_and_plot(tmp_path, tiny_policy):
 
 
 def test_evaluate_cli(tmp_path, capsys):
-    code = main(["evaluate", "--instances", "paper-2agv,paper-4agv", "--methods", "cold,rule:fcfs",
-                 "--time-limit", "1", "--workers", "1", "--out", str(tmp_path / "eval"), "--quiet",
-                 "--no-plot"])
+    code = main(
+        [
+            "evaluate",
+            "--instances",
+            "paper-2agv,paper-4agv",
+            "--methods",
+            "cold,rule:fcfs",
+            "--time-limit",
+            "1",
+            "--workers",
+            "1",
+            "--out",
+            str(tmp_path / "eval"),
+            "--quiet",
+            "--no-plot",
+        ]
+    )
     assert code == 0
     assert "| paper-4agv | rule:fcfs |" in capsys.readouterr().out
     assert (tmp_path / "eval" / "results.json").is_file()
@@ -104,8 +118,10 @@ def test_evaluate_cli(tmp_path, capsys):
 
 
 def test_solve_cli_with_warm_start(capsys):
-    assert main(["solve", "paper-12agv", "--warm-start", "rule:fcfs", "--time-limit", "5",
-                 "--workers", "1"]) == 0
+    assert (
+        main(["solve", "paper-12agv", "--warm-start", "rule:fcfs", "--time-limit", "5", "--workers", "1"])
+        == 0
+    )
     out = capsys.readouterr().out
     assert "warm start rule:fcfs (hint): its ordering objective 9.275" in out
     assert main(["solve", "paper-2agv", "--mode", "fix"]) == 2

@@ -21,20 +21,37 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "and seeds) and write results.json, table.md and objective_over_time.png to --out.",
     )
     parser.add_argument(
-        "--instances", default="paper",
+        "--instances",
+        default="paper",
         help="comma-separated bundled names or paths; 'paper' = every paper instance; "
         "a folder = every *.json in it (default: paper)",
     )
-    parser.add_argument("--methods", default=DEFAULT_METHODS,
-                        help=f"comma-separated methods (default: {DEFAULT_METHODS})")
-    parser.add_argument("--time-limit", type=positive_float, default=5.0, metavar="S",
-                        help="seconds per run, proposing included (default 5)")
+    parser.add_argument(
+        "--methods", default=DEFAULT_METHODS, help=f"comma-separated methods (default: {DEFAULT_METHODS})"
+    )
+    parser.add_argument(
+        "--time-limit",
+        type=positive_float,
+        default=5.0,
+        metavar="S",
+        help="seconds per run, proposing included (default 5)",
+    )
     parser.add_argument("--repeats", type=positive_int, default=1, metavar="R")
     parser.add_argument("--workers", type=positive_int, default=2, metavar="N")
-    parser.add_argument("--seed", type=non_negative_int, default=0, metavar="N",
-                        help="seed of repeat 0; repeat r uses seed + r (default 0)")
-    parser.add_argument("--samples", type=positive_int, default=1, metavar="K",
-                        help="policy rollouts per proposal: 1 = greedy, K > 1 = best of K sampled")
+    parser.add_argument(
+        "--seed",
+        type=non_negative_int,
+        default=0,
+        metavar="N",
+        help="seed of repeat 0; repeat r uses seed + r (default 0)",
+    )
+    parser.add_argument(
+        "--samples",
+        type=positive_int,
+        default=1,
+        metavar="K",
+        help="policy rollouts per proposal: 1 = greedy, K > 1 = best of K sampled",
+    )
     parser.add_argument("--out", type=Path, required=True, metavar="DIR")
     parser.add_argument("--no-plot", action="store_true", help="skip the PNG")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -69,8 +86,13 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.out.is_dir():
         raise InputError("--out", str(args.out), "exists and is not a folder")
     records = evaluate(
-        instances, methods, time_limit=args.time_limit, repeats=args.repeats,
-        workers=args.workers, seed=args.seed, samples=args.samples,
+        instances,
+        methods,
+        time_limit=args.time_limit,
+        repeats=args.repeats,
+        workers=args.workers,
+        seed=args.seed,
+        samples=args.samples,
         progress=None if args.quiet else stderr_progress,
     )
     written = write_outputs(records, args.out, plot=not args.no_plot)

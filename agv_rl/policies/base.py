@@ -19,6 +19,7 @@ import numpy as np
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import DEFAULT_MAX_AGVS, Encoder
 from agv_rl.instance import AgvId, Instance, OrderPair
+from agv_rl.policies.guard import FirstComeGuard
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
 
@@ -48,6 +49,8 @@ class Rollout:
     # each order pair a decision settled, with the probability the policy gave that choice
     # (1 for policies without probabilities, such as the rules)
     chosen: Mapping[OrderPair, float] = field(default_factory=dict)
+    guarded: bool = False  # rolled out under the first-come guard (agv_rl.policies.guard)
+    overruled: int = 0  # the policy's choices the guard replaced by FCFS's
 
     @property
     def zone_orders(self) -> dict[str, list[AgvId]]:
@@ -73,25 +76,31 @@ def rollout(
     *,
     max_agvs: int | None = None,
     rng: np.random.Generator | None = None,
+    guard: bool = False,
 ) -> Rollout:
     """Let ``policy`` make every decision of ``instance``.
 
     Greedy by default; with ``rng``, a policy that offers ``probabilities(observation, mask)``
     (a PPO bundle) samples its actions instead. ``max_agvs`` must match what a learned policy
     was trained with; it defaults to ``max(64, number of AGVs)``, which suits the rules (they
-    read candidates, not padding).
+    read candidates, not padding). With ``guard``, every choice passes the first-come guard
+    (:mod:`agv_rl.policies.guard`), so the rollout is never worse than first come, first served.
     """
     encoder = Encoder(max_agvs or max(DEFAULT_MAX_AGVS, len(instance.agvs)))
     encoder.check_fits(instance)
     start = time.perf_counter()
     process = DispatchProcess(instance)
+    vetting = FirstComeGuard(process, encoder) if guard else None
     actions: list[int] = []
     chosen: dict[OrderPair, float] = {}
     while not process.done:
         observation = encoder.encode(process)
         mask = observation["action_mask"].astype(bool)
         decision = process.decision
-        action, probability = _choose(policy, observation, mask, rng)
+        action, probabilities = _choose(policy, observation, mask, rng)
+        if vetting is not None:
+            action = vetting.vet(process, action)
+        probability = 1.0 if probabilities is None else float(probabilities[action])
         if decision is not None and action < len(decision.candidates):
             first = decision.candidates[action].agv
             for other in decision.candidates:
@@ -106,25 +115,30 @@ def rollout(
         window_excess=process.window_excess,
         seconds=time.perf_counter() - start,
         chosen=chosen,
+        guarded=guard,
+        overruled=0 if vetting is None else vetting.overruled,
     )
 
 
 def _choose(
     policy: Policy, observation: Mapping[str, np.ndarray], mask: np.ndarray, rng: np.random.Generator | None
-) -> tuple[int, float]:
+) -> tuple[int, np.ndarray | None]:
+    """The policy's action, and its probabilities over all actions when it has them."""
     probabilities = getattr(policy, "probabilities", None)
     if probabilities is None:  # a rule, or an SB3 model: its own deterministic predict
         action, _ = policy.predict(observation, deterministic=True, action_masks=mask)
-        return int(np.asarray(action).reshape(-1)[0]), 1.0
+        return int(np.asarray(action).reshape(-1)[0]), None
     probs = probabilities(observation, mask)
     action = int(np.argmax(probs)) if rng is None else int(rng.choice(len(probs), p=probs))
-    return action, float(probs[action])
+    return action, probs
 
 
 def rollout_result(outcome: Rollout, solver: str, runtime: float) -> Result:
     """A rollout's own timetable as a Result: ``feasible``, or ``infeasible`` with no timetable
     and ``info["reason"]`` when it breaks a window (its orders are always conflict-free)."""
     info: dict[str, Any] = {"decisions": outcome.decisions}
+    if outcome.guarded:
+        info["guard"] = {"overruled": outcome.overruled}
     problems = outcome.schedule.violations()
     if problems:
         listed = "; ".join(str(p) for p in problems[:3])

@@ -71,9 +71,11 @@ def resolve_orders(instance: Instance, source: WarmSource) -> tuple[str, dict[st
 
 def _orders_from_solver(instance: Instance, solver: str) -> dict[str, list[AgvId]]:
     # resolved lazily so that rules, CP-SAT or a PPO policy are only imported when asked for
+    from agv_rl.proposers import is_proposer, rollout_result
     from agv_rl.solvers import solve
 
-    result = solve(instance, solver)
+    # a proposer (ppo, rule:NAME@guard, ...) is rolled out; any other name is a solver
+    result = rollout_result(instance, solver).checked() if is_proposer(solver) else solve(instance, solver)
     if result.schedule is None:
         raise InputError("warm_start", solver, "this solver found no timetable to start from")
     return dict(result.schedule.zone_orders)

@@ -36,7 +36,6 @@ _STATUS = {
 _MAX_SCALE = 10**9
 
 
-
 class _PaperModel:
     """The paper's LinearModel on CP-SAT: variables by label, rows as linear constraints."""
 

@@ -1,0 +1,76 @@
+"""The first-come guard: a policy's choice stands only if first come, first served can finish it
+at least as well as it could finish the choice first come, first served would have made.
+
+Why. A policy that is right most of the time still meets windows this tight with the odd choice
+that dooms an AGV many decisions later (issue 4: the shipped policy broke a window on 31 of 50
+generated instances). Action masks cannot see that far, so the guard looks ahead: before a
+choice other than first come, first served (FCFS) is carried out, a copy of the process is
+finished FCFS from it. The choice stands if that completion keeps at least as much of the
+windows as the *standing completion* (the FCFS completion of the choices made so far), and, when
+their window excess is equal, costs no more; otherwise FCFS's own choice is taken instead.
+
+What that guarantees. The standing completion only ever improves, and the rollout ends on it, so
+a guarded rollout is never worse than plain FCFS: inside every window whenever FCFS is, and with
+an objective no higher (the rollout-algorithm argument, Bertsekas' "rollout" with FCFS as base
+heuristic). What it costs: one FCFS completion for every decision where the policy disagrees
+with FCFS. What it does not say is how much of the gain the policy brings: the benchmark
+``benchmarks/policy_vs_rules.py`` runs the same guard over random choices for that comparison.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from agv_rl.dispatch import DispatchProcess
+from agv_rl.encoding import Encoder
+
+FIRST_COME = 0  # candidates are sorted by arrival, so action 0 is always the FCFS choice
+TOLERANCE = 1e-9
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How a finished process turned out: its window excess first, then its objective."""
+
+    window_excess: float
+    objective: float
+
+    def at_least_as_good_as(self, other: Outcome) -> bool:
+        if abs(self.window_excess - other.window_excess) > TOLERANCE:
+            return self.window_excess < other.window_excess
+        return self.objective <= other.objective + TOLERANCE
+
+
+def finish_first_come(process: DispatchProcess) -> Outcome:
+    """Finish a copy of ``process`` first come, first served (``process`` itself is untouched)."""
+    return _finish(process.clone())
+
+
+def _finish(twin: DispatchProcess) -> Outcome:
+    while not twin.done:
+        twin.dispatch(FIRST_COME)
+    return Outcome(twin.window_excess, twin.lower_bound())
+
+
+class FirstComeGuard:
+    """Vets each choice of one rollout against the standing FCFS completion."""
+
+    def __init__(self, process: DispatchProcess, encoder: Encoder) -> None:
+        self._encoder = encoder
+        self.standing = finish_first_come(process)
+        self.checks = 0  # FCFS completions run
+        self.overruled = 0  # choices replaced by FCFS's
+
+    def vet(self, process: DispatchProcess, action: int) -> int:
+        """The action to carry out: ``action`` if it stands, else the FCFS choice."""
+        if action == FIRST_COME:
+            return action  # its FCFS completion is the standing one
+        twin = process.clone()
+        self._encoder.apply(twin, action)
+        outcome = _finish(twin)
+        self.checks += 1
+        if outcome.at_least_as_good_as(self.standing):
+            self.standing = outcome
+            return action
+        self.overruled += 1
+        return FIRST_COME
