@@ -249,14 +249,25 @@ class DispatchProcess:
         self._deferred: dict[str, frozenset[int]] = {}  # waiting zone -> candidates it passed up
         self._finish_bound = [float(plan.finish_low) for plan in agvs]
         self._bound_cache: float | None = None  # lower_bound(), until the next passage
+        self._tracks_bounds = True  # False in look-ahead copies (see clone), which need no bounds
+        # each unfinished AGV's next passage if ready (None if not), recomputed only for the AGVs
+        # in _stale: a passage changes the candidates of few AGVs (see _mark_stale)
+        self._ready: dict[int, Candidate | None] = {}
+        self._stale: set[int] = {plan.index for plan in agvs}
         self._overrun = [0.0] * len(agvs)  # latest window excess per AGV, in windows
         self.log: list[Step] = []
         self.decision: Decision | None = None
         self._advance()
 
-    def clone(self) -> DispatchProcess:
-        """An independent copy of the episode so far, for looking ahead without committing."""
+    def clone(self, *, bounds: bool = True) -> DispatchProcess:
+        """An independent copy of the episode so far, for looking ahead without committing.
+
+        ``bounds=False`` makes a cheaper copy that stops updating the finish bounds (most of the
+        cost of a passage): its ``lower_bound()`` and ``finish_bound()`` are then meaningless
+        until the end, and :meth:`objective` is the way to read the result.
+        """
         twin = copy.copy(self)  # shares the immutable plan; every mutable field is copied below
+        twin._tracks_bounds = self._tracks_bounds and bounds
         twin.position = list(self.position)
         twin.enter = [list(times) for times in self.enter]
         twin.leave = [list(times) for times in self.leave]
@@ -270,6 +281,8 @@ class DispatchProcess:
         twin._deferred = dict(self._deferred)
         twin._finish_bound = list(self._finish_bound)
         twin._overrun = list(self._overrun)
+        twin._ready = dict(self._ready)
+        twin._stale = set(self._stale)
         twin.log = list(self.log)
         return twin
 
@@ -286,6 +299,12 @@ class DispatchProcess:
     @property
     def decisions(self) -> int:
         return sum(1 for step in self.log if step.decided)
+
+    def objective(self) -> float:
+        """The objective of the finished process, summed like :meth:`lower_bound` sums it."""
+        if not self.done:
+            raise IllegalAction("the process is not finished: some passages are undecided")
+        return sum(plan.cost * float(self.leave[plan.index][-1]) for plan in self.plan.agvs)
 
     def lower_bound(self) -> float:
         """A lower bound on the objective of any completion; the objective once done."""
@@ -401,15 +420,52 @@ class DispatchProcess:
         return Decision(zone, candidates, waitable, can_wait=bool(waitable) and len(open_zones) > 1)
 
     def _ready_by_zone(self) -> dict[str, list[Candidate]]:
+        for index in self._stale:
+            position = self.position[index]
+            if position == len(self.plan.agvs[index].route):
+                self._ready.pop(index, None)
+            else:
+                self._ready[index] = self._candidate(index, position)
+        self._stale.clear()
         ready: dict[str, list[Candidate]] = {}
-        for plan in self.plan.agvs:
-            position = self.position[plan.index]
-            if position == len(plan.route):
-                continue
-            candidate = self._candidate(plan.index, position)
+        for index in sorted(self._ready):  # instance order, as a full scan would give
+            candidate = self._ready[index]
             if candidate is not None:
                 ready.setdefault(candidate.zone, []).append(candidate)
         return ready
+
+    def _scan_ready_by_zone(self) -> dict[str, list[Candidate]]:
+        """_ready_by_zone without the cache: every AGV looked at afresh (for tests)."""
+        ready: dict[str, list[Candidate]] = {}
+        for plan in self.plan.agvs:
+            position = self.position[plan.index]
+            if position < len(plan.route):
+                candidate = self._candidate(plan.index, position)
+                if candidate is not None:
+                    ready.setdefault(candidate.zone, []).append(candidate)
+        return ready
+
+    def _mark_stale(self, plan: AgvPlan, zone: str, position: int) -> None:
+        """Mark the AGVs whose next passage the passage of ``plan`` through ``zone`` can change.
+
+        A candidate reads its AGV's position and arrival, the zone's free time, the lane into it
+        (who is at its head) and out of it (when it is free), and the single tracks it claims.
+        Passing ``zone`` changes the first two for the moving AGV only, the next three for AGVs
+        whose next zone is ``zone``, and the tracks for AGVs about to claim a track it claimed
+        or came off.
+        """
+        self._stale.add(plan.index)
+        for index in self._remaining_at[zone]:
+            if self.plan.agvs[index].route[self.position[index]] == zone:
+                self._stale.add(index)
+        tracks = [track for track, _ in plan.claims[position]]
+        if plan.releases[position] is not None:
+            tracks.append(plan.releases[position])
+        for track in tracks:
+            for direction in (1, -1):
+                for rival in self.plan.rivals.get((track, direction), ()):
+                    if self.position[rival.index] == rival.at:
+                        self._stale.add(rival.index)
 
     def _candidate(self, index: int, position: int) -> Candidate | None:
         """The AGV's next passage if it is ready, with its times; None if it is not."""
@@ -467,8 +523,10 @@ class DispatchProcess:
             self._lane_queue.setdefault(leg, deque()).append(index)
             self.arrival[index] = candidate.leave + plan.lane_in[position + 1]
         self.position[index] = position + 1
+        self._mark_stale(plan, zone, position)
         self._note_overrun(plan, candidate, position)
-        self._refresh_bounds(zone, index)
+        if self._tracks_bounds:
+            self._refresh_bounds(zone, index)
         self.log.append(Step(zone, plan.id, decided))
 
     def _update_tracks(self, plan: AgvPlan, position: int) -> None:

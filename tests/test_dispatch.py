@@ -278,3 +278,29 @@ def test_random_masked_rollouts_on_generated_instances_are_conflict_free(
         inst = factory_instance(agvs, seed, layout)
     for _ in range(3):
         assert_conflict_free(random_rollout(inst, choices))
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    agvs=st.integers(2, 30),
+    seed=st.integers(0, 10_000),
+    single_track_share=st.sampled_from([0.0, 0.5, 1.0]),
+    choices=st.randoms(use_true_random=False),
+)
+def test_the_candidate_cache_always_equals_a_fresh_scan(agvs, seed, single_track_share, choices):
+    layout = FactoryLayout(3, 3, 0.4, single_track_share)
+    for instance in (line_instance(agvs, seed), factory_instance(agvs, seed, layout)):
+        process = DispatchProcess(instance)
+        twin = None
+        while not process.done:
+            assert process._ready_by_zone() == process._scan_ready_by_zone()
+            decision = process.decision
+            if decision.can_wait and choices.random() < 0.2:
+                process.wait()
+            else:
+                process.dispatch(choices.randrange(len(decision.candidates)))
+            if twin is None and choices.random() < 0.3:
+                twin = process.clone(bounds=False)  # copies go on with a cache of their own
+        while twin is not None and not twin.done:
+            assert twin._ready_by_zone() == twin._scan_ready_by_zone()
+            twin.dispatch(0)

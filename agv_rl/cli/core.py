@@ -138,7 +138,9 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "--warm-start",
         metavar="PROPOSER",
         default=None,
-        help="warm-start the solver with an ordering: ppo (the shipped policy), ppo:BUNDLE, rule:NAME",
+        help="warm-start the solver with an ordering: ppo (the shipped policy), ppo:BUNDLE, rule:NAME; "
+        "suffix @guard or @raw to run it under the first-come guard or not (default: ppo guarded, "
+        "rules raw)",
     )
     parser.add_argument(
         "--mode",

@@ -27,7 +27,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "a folder = every *.json in it (default: paper)",
     )
     parser.add_argument(
-        "--methods", default=DEFAULT_METHODS, help=f"comma-separated methods (default: {DEFAULT_METHODS})"
+        "--methods",
+        default=DEFAULT_METHODS,
+        help="comma-separated methods: cold, PROPOSER (its rollout alone), PROPOSER+hint, PROPOSER+fix, "
+        "SOLVER or SOLVER+PROPOSER; a PROPOSER is ppo, ppo:BUNDLE or rule:NAME, suffixed @guard or @raw "
+        f"to choose the first-come guard (default: ppo guarded, rules raw) (default: {DEFAULT_METHODS})",
     )
     parser.add_argument(
         "--time-limit",

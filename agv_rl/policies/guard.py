@@ -43,13 +43,20 @@ class Outcome:
 
 def finish_first_come(process: DispatchProcess) -> Outcome:
     """Finish a copy of ``process`` first come, first served (``process`` itself is untouched)."""
-    return _finish(process.clone())
-
-
-def _finish(twin: DispatchProcess) -> Outcome:
+    twin = process.clone(bounds=False)
     while not twin.done:
         twin.dispatch(FIRST_COME)
-    return Outcome(twin.window_excess, twin.lower_bound())
+    return Outcome(twin.window_excess, twin.objective())
+
+
+def _finish_within(twin: DispatchProcess, give_up_above: float) -> Outcome | None:
+    """Finish ``twin`` first come, first served; None as soon as its window excess passes
+    ``give_up_above`` (excess only grows, so it can no longer match a completion with that)."""
+    while not twin.done:
+        twin.dispatch(FIRST_COME)
+        if twin.window_excess > give_up_above + TOLERANCE:
+            return None
+    return Outcome(twin.window_excess, twin.objective())
 
 
 class FirstComeGuard:
@@ -65,11 +72,11 @@ class FirstComeGuard:
         """The action to carry out: ``action`` if it stands, else the FCFS choice."""
         if action == FIRST_COME:
             return action  # its FCFS completion is the standing one
-        twin = process.clone()
+        twin = process.clone(bounds=False)
         self._encoder.apply(twin, action)
-        outcome = _finish(twin)
+        outcome = _finish_within(twin, give_up_above=self.standing.window_excess)
         self.checks += 1
-        if outcome.at_least_as_good_as(self.standing):
+        if outcome is not None and outcome.at_least_as_good_as(self.standing):
             self.standing = outcome
             return action
         self.overruled += 1
