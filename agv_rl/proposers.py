@@ -27,11 +27,10 @@ from agv_rl.errors import InputError
 from agv_rl.instance import AgvId, Instance, OrderPair
 from agv_rl.policies.base import Policy, Rollout, rollout
 from agv_rl.policies.base import rollout_result as as_result
+from agv_rl.policies.guard import split_guard_suffix
 from agv_rl.policies.rules import make_policy
 from agv_rl.result import Result
 from agv_rl.warmstart import Proposal
-
-GUARD_SUFFIXES = {"@guard": True, "@raw": False}
 
 
 @dataclass(frozen=True)
@@ -45,10 +44,7 @@ class ProposerSpec:
     def parse(cls, spec: str) -> ProposerSpec:
         if not isinstance(spec, str):
             raise InputError("warm_start", spec, "must be a string such as ppo or rule:NAME")
-        source, guard = spec, None
-        for suffix, guarded in GUARD_SUFFIXES.items():
-            if spec.endswith(suffix):
-                source, guard = spec.removesuffix(suffix), guarded
+        source, guard = split_guard_suffix(spec)
         if not is_proposer(source):
             raise InputError(
                 "warm_start", spec, "must be rule:NAME, ppo or ppo:PATH, optionally with @guard or @raw"
@@ -60,9 +56,8 @@ class ProposerSpec:
 
 def is_proposer(text: str) -> bool:
     """Whether ``text`` names a proposer (its guard suffix, if any, removed)."""
-    for suffix in GUARD_SUFFIXES:
-        text = text.removesuffix(suffix)
-    return text.startswith("rule:") or text == "ppo" or text.startswith("ppo:")
+    source, _ = split_guard_suffix(text)
+    return source.startswith("rule:") or source == "ppo" or source.startswith("ppo:")
 
 
 def best_rollout(

@@ -97,8 +97,21 @@ def test_a_rule_that_breaks_a_window_returns_no_timetable():
 
 
 def test_solver_options_of_rules():
-    with pytest.raises(InputError, match="time_limit: is not an option of solver rule:fcfs"):
-        solve("paper-4agv", "rule:fcfs", time_limit=1)
+    # one set of options fits every solver: a rule accepts a time limit and workers
+    plain = solve("paper-21agv", "rule:least_slack")
+    limited = solve("paper-21agv", "rule:least_slack", time_limit=1, workers=2)
+    assert limited.objective == plain.objective
+    with pytest.raises(InputError, match=r"time_limit: must be a positive number of seconds \(got 0\)"):
+        solve("paper-4agv", "rule:fcfs", time_limit=0)
+    with pytest.raises(InputError, match="workers: must be at least 1"):
+        solve("paper-4agv", "rule:fcfs", workers=0)
+    with pytest.raises(InputError, match="formulation: is not an option of solver rule:fcfs"):
+        solve("paper-4agv", "rule:fcfs", formulation="tight")
+    guarded = solve("paper-21agv", "rule:least_slack@guard")
+    assert (
+        guarded.info["guard"]["overruled"] > 0
+        and guarded.objective <= solve("paper-21agv", "rule:fcfs").objective
+    )
     with pytest.raises(InputError, match="unknown rule"):
         solve("paper-4agv", "rule:nearest")
     assert (

@@ -26,6 +26,15 @@ from agv_rl.encoding import Encoder
 
 FIRST_COME = 0  # candidates are sorted by arrival, so action 0 is always the FCFS choice
 TOLERANCE = 1e-9
+GUARD_SUFFIXES = {"@guard": True, "@raw": False}  # how a policy's name asks for the guard or not
+
+
+def split_guard_suffix(name: str) -> tuple[str, bool | None]:
+    """``("rule:x", True)`` for ``"rule:x@guard"``, ``(name, None)`` when there is no suffix."""
+    for suffix, guarded in GUARD_SUFFIXES.items():
+        if name.endswith(suffix):
+            return name.removesuffix(suffix), guarded
+    return name, None
 
 
 @dataclass(frozen=True)

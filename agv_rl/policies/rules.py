@@ -29,6 +29,7 @@ from agv_rl.encoding import CANDIDATE_FEATURES
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
 from agv_rl.policies.base import Policy, rollout, rollout_result
+from agv_rl.policies.guard import split_guard_suffix
 from agv_rl.result import Result
 
 
@@ -112,13 +113,28 @@ def make_policy(name: str, *, seed: int = 0) -> Policy:
     return rules[key]
 
 
-def solve_with_rule(instance: Instance, name: str, *, seed: int = 0) -> Result:
+def solve_with_rule(
+    instance: Instance,
+    name: str,
+    *,
+    seed: int = 0,
+    time_limit: float | None = None,
+    workers: int | None = None,
+) -> Result:
     """Dispatch ``instance`` with a rule; a timetable is returned only if it is feasible.
 
     The rule's orders are always conflict-free; when they push an AGV past its window the
     result is ``infeasible`` with no timetable and ``info["reason"]`` says which window.
+    ``NAME@guard`` runs the rule under the first-come guard (:mod:`agv_rl.policies.guard`).
+    ``time_limit`` and ``workers`` are accepted so that one set of options fits every solver: a
+    rule runs on one thread and finishes in milliseconds to seconds, so neither changes it.
     """
-    policy = make_policy(name, seed=seed)
+    if time_limit is not None and not time_limit > 0:
+        raise InputError("time_limit", time_limit, "must be a positive number of seconds")
+    if workers is not None and workers < 1:
+        raise InputError("workers", workers, "must be at least 1")
+    rule, guard = split_guard_suffix(name)
+    policy = make_policy(rule, seed=seed)
     start = time.perf_counter()
-    outcome = rollout(policy, instance)
+    outcome = rollout(policy, instance, guard=bool(guard))
     return rollout_result(outcome, f"rule:{name}", time.perf_counter() - start)
