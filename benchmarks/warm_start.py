@@ -5,7 +5,7 @@ then reports per instance the median time to the best-known objective of each me
 ratio to cold's (below 1: faster than cold). A method that never reached the target in a
 repeat counts as slower than any that did.
 
-    python benchmarks/warm_start.py --repeats 5 --time-limit 20 --workers 2
+    python benchmarks/warm_start.py --repeats 7 --time-limit 15 --workers 2
 """
 
 from __future__ import annotations
@@ -16,14 +16,16 @@ from pathlib import Path
 from agv_rl.catalog import load_instance
 from agv_rl.evaluation import evaluate, markdown_table, median_missing_last, write_outputs
 
+# ppo is guarded by default (agv_rl.policies.guard); the @raw policy and guarded non-learned
+# choosers (a rule, and random choices) show how much of a warm start is the policy's own
 METHODS = [
     "cold",
-    "rule:fcfs",
-    "rule:least_slack",
-    "rule:least_slack+hint",
-    "ppo",
+    "ppo@raw+hint",
     "ppo+hint",
     "ppo+fix",
+    "rule:least_slack+hint",
+    "rule:shortest_remaining@guard+hint",
+    "rule:random@guard+hint",
 ]
 
 
@@ -51,8 +53,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     parser.add_argument("--instances", nargs="*", default=["paper-12agv", "paper-15agv", "paper-21agv"])
     parser.add_argument("--methods", nargs="*", default=METHODS)
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--time-limit", type=float, default=20.0)
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--time-limit", type=float, default=15.0)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--samples", type=int, default=1)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/warm_start"))

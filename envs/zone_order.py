@@ -23,6 +23,12 @@ returning an instance, called at every reset with a seed drawn from ``self.np_ra
 
 An episode with nothing to decide (say, a single AGV) still takes one step: action 0, which
 finishes it, is then the only legal action.
+
+Guard. With ``guard=True`` every action passes the first-come guard
+(:mod:`agv_rl.policies.guard`) before it is carried out, as in a guarded rollout: a choice whose
+first-come completion is worse than the standing one is replaced by the first-come choice, and
+``info["overruled"]`` says so. The agent then learns in the setting it is deployed in, where its
+choices only count when they improve on first come, first served.
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ from agv_rl.encoding import (
 )
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
+from agv_rl.policies.guard import FirstComeGuard
 
 InstanceSource = str | Path | Instance | Callable[[int], Instance]
 _SEED_RANGE = 2**31 - 1
@@ -74,6 +81,7 @@ class ZoneOrderEnv(gym.Env):
         instance: InstanceSource = "paper-21agv",
         max_agvs: int = DEFAULT_MAX_AGVS,
         window_penalty: float = 1.0,
+        guard: bool = False,
         render_mode: str | None = None,
     ) -> None:
         # Nothing to render; the argument is accepted (and ignored) because vector-env helpers
@@ -83,6 +91,8 @@ class ZoneOrderEnv(gym.Env):
             raise InputError("window_penalty", window_penalty, "must be a number >= 0")
         self.encoder = Encoder(max_agvs)
         self.window_penalty = float(window_penalty)
+        self.guard = bool(guard)
+        self._vetting: FirstComeGuard | None = None
         self._source = instance
         self._fixed_plan = None if callable(instance) else self._plan_of(instance)
         self.action_space = CandidateActions(self.encoder.actions)
@@ -97,6 +107,7 @@ class ZoneOrderEnv(gym.Env):
         super().reset(seed=seed)
         plan, instance_seed = self._episode_plan(options or {})
         self._process = DispatchProcess(plan)
+        self._vetting = FirstComeGuard(self._process, self.encoder) if self.guard else None
         self._finish_pending = self._process.done
         self._paid_bound = 0.0
         self._paid_excess = 0.0
@@ -107,15 +118,23 @@ class ZoneOrderEnv(gym.Env):
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         process = self._require_process()
+        overruled = False
         if self._finish_pending:
             if action_index(action) != 0:
                 raise IllegalAction("nothing is left to decide: only action 0 (finish) is legal")
             self._finish_pending = False
         else:
-            self.encoder.apply(process, action)
+            chosen = action_index(action)
+            if self._vetting is not None:  # an illegal action fails in vet() as it would below
+                carried_out = self._vetting.vet(process, chosen)
+                overruled = carried_out != chosen
+                chosen = carried_out
+            self.encoder.apply(process, chosen)
         objective_reward, window_reward = self._rewards()
         terminated = process.done
         info = {"objective_reward": objective_reward, "window_reward": window_reward}
+        if self.guard:
+            info["overruled"] = overruled
         info.update(self._progress_info())
         if terminated:
             info.update(self._final_info())

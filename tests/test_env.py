@@ -186,6 +186,29 @@ def test_same_seed_and_actions_give_identical_episodes(source):
     assert first[2]["schedule"] != other[2]["schedule"]
 
 
+def test_the_guarded_env_checks_out_and_never_ends_worse_than_fcfs():
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*unconventional shape.*")
+        gymnasium_check_env(make("paper-21agv", guard=True))
+    fcfs = play(make("paper-21agv"), seed=0, choose=first_candidate)[2]["objective"]
+    overruled = 0
+    for seed in range(5):
+        env = make("paper-21agv", guard=True)
+        env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        terminated, total = False, 0.0
+        while not terminated:
+            _, reward, terminated, _, info = env.step(random_legal(env, rng))
+            overruled += info["overruled"]
+            total += reward
+        assert info["feasible"] and info["objective"] <= fcfs + 1e-9
+        assert total == pytest.approx(-info["objective"], abs=1e-9)  # the return is still minus the objective
+    assert overruled > 0  # random choices do get overruled on 21 AGVs
+    with pytest.raises(IllegalAction, match=r"outside 0\.\.64"):
+        env.reset(seed=0)
+        env.step(65)
+
+
 # ----- agreement with the model --------------------------------------------------------------
 @pytest.mark.slow
 @pytest.mark.parametrize("name", bundled_names())

@@ -85,6 +85,7 @@ def test_resume_continues_from_a_checkpoint(tiny_bundle, tmp_path):
         ({"evaluation": {"instances": "paper-7agv"}}, "evaluation.instances"),
         ({"evaluation": {"generated_agvs": [5]}}, "evaluation.generated_agvs"),
         ({"window_penalty": -1.0}, "window_penalty"),
+        ({"guard": "yes"}, "guard"),
     ],
 )
 def test_bad_configs_name_the_field(data, field):
@@ -99,3 +100,11 @@ def test_the_shipped_configs_parse():
     for path in sorted(Path("training/configs").glob("*.toml")):
         config = load_config(path)
         assert config.total_timesteps > 0 and config.curriculum
+
+
+def test_the_guarded_config_differs_from_the_shipped_one_only_by_the_guard():
+    shipped = load_config("training/configs/bundled.toml")
+    guarded = load_config("training/configs/guarded.toml")
+    assert guarded.guard and not shipped.guard
+    same = dataclasses.replace(guarded, guard=False, name=shipped.name, output_dir=shipped.output_dir)
+    assert same == shipped

@@ -67,6 +67,7 @@ class TrainingConfig:
     n_envs: int = 2  # one per core
     max_agvs: int = 64
     window_penalty: float = 1.0  # reward per unit of window excess (see envs/zone_order.py)
+    guard: bool = False  # train under the first-come guard (agv_rl/policies/guard.py)
     output_dir: str = "runs/zone-order-ppo"
     checkpoint_every_steps: int = 20_000
     curriculum: tuple[Stage, ...] = (Stage(),)

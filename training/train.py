@@ -107,7 +107,9 @@ def score_policy(
     view = PpoPolicy(model.policy, {"max_agvs": config.max_agvs}, "(training)")
     scores = EvaluationScores(steps)
     for instance, target in validation:
-        outcome = best_rollout(view, instance, max_agvs=config.max_agvs, samples=1, seed=0)
+        outcome = best_rollout(
+            view, instance, max_agvs=config.max_agvs, samples=1, seed=0, guard=config.guard
+        )
         feasible = outcome.window_excess == 0 and not outcome.schedule.violations()
         objective = outcome.schedule.objective if feasible else None
         scores.objectives[instance.name] = objective
@@ -176,6 +178,7 @@ def stage_env(config: TrainingConfig, stage: Stage, index: int) -> Any:
             "instance": generator,
             "max_agvs": config.max_agvs,
             "window_penalty": config.window_penalty,
+            "guard": config.guard,
         },
         vec_env_cls=SubprocVecEnv if config.n_envs > 1 else DummyVecEnv,
     )
