@@ -91,11 +91,12 @@ def _ppo(path: str | None) -> Any:
     return load_bundle(path)
 
 
-def resolve(spec: str) -> tuple[Policy, int]:
-    """The policy named by ``spec`` and the ``max_agvs`` its encoding needs."""
+def resolve(spec: str, *, seed: int = 0) -> tuple[Policy, int]:
+    """The policy named by ``spec`` and the ``max_agvs`` its encoding needs (``seed`` seeds
+    ``rule:random``, the one rule with randomness)."""
     source = ProposerSpec.parse(spec).source
     if source.startswith("rule:"):
-        return make_policy(source.removeprefix("rule:")), 0
+        return make_policy(source.removeprefix("rule:"), seed=seed), 0
     path = source.removeprefix("ppo").removeprefix(":") or None
     policy = _ppo(path)
     return policy, policy.max_agvs
@@ -106,7 +107,7 @@ def propose(spec: str, instance: Instance, *, seed: int = 0, samples: int = 1) -
     if samples < 1:
         raise InputError("samples", samples, "must be at least 1")
     guard = ProposerSpec.parse(spec).guard
-    policy, max_agvs = resolve(spec)  # loading a bundle is a one-off cost, not the proposal's
+    policy, max_agvs = resolve(spec, seed=seed)  # loading a bundle is a one-off cost, not the proposal's
     start = time.perf_counter()
     best = best_rollout(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed, guard=guard)
     orders = best.schedule.zone_orders
@@ -116,7 +117,7 @@ def propose(spec: str, instance: Instance, *, seed: int = 0, samples: int = 1) -
 def rollout_result(instance: Instance, spec: str, *, seed: int = 0, samples: int = 1) -> Result:
     """The proposer's own timetable as a Result: feasible, or infeasible with no timetable."""
     guard = ProposerSpec.parse(spec).guard
-    policy, max_agvs = resolve(spec)
+    policy, max_agvs = resolve(spec, seed=seed)
     start = time.perf_counter()
     best = best_rollout(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed, guard=guard)
     return as_result(best, spec, time.perf_counter() - start)

@@ -81,3 +81,9 @@ def test_the_shipped_policy_guarded_is_within_5_percent_of_cplex(name):
     result = rollout_result(load_instance(name), "ppo").checked()
     assert result.status == "feasible"
     assert result.objective <= 1.05 * reference(name)["cplex_objective"]
+
+
+def test_random_proposals_follow_the_seed():
+    instance = load_instance("paper-21agv")
+    orders = [propose("rule:random@guard", instance, seed=seed).zone_orders for seed in (0, 1, 0)]
+    assert orders[0] == orders[2] and orders[0] != orders[1]
