@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+from pathlib import Path
 
 import pytest
 from safetensors import safe_open
@@ -102,9 +103,17 @@ def test_the_shipped_configs_parse():
         assert config.total_timesteps > 0 and config.curriculum
 
 
-def test_the_guarded_config_differs_from_the_shipped_one_only_by_the_guard():
+def test_the_shipped_bundle_was_trained_by_the_shipped_config():
+    shipped = read_metadata(Path("agv_rl/data/policies/zone-order-ppo.safetensors"))
+    assert shipped["config"] == load_config("training/configs/bundled.toml").to_dict()
+
+
+def test_the_shipped_config_is_the_raw_one_under_the_guard_with_generated_validation():
+    raw = load_config("training/configs/raw.toml")
     shipped = load_config("training/configs/bundled.toml")
-    guarded = load_config("training/configs/guarded.toml")
-    assert guarded.guard and not shipped.guard
-    same = dataclasses.replace(guarded, guard=False, name=shipped.name, output_dir=shipped.output_dir)
-    assert same == shipped
+    assert shipped.guard and not raw.guard
+    assert shipped.evaluation.instances == () and shipped.evaluation.generated > 0  # paper held out
+    same = dataclasses.replace(
+        shipped, guard=False, name=raw.name, output_dir=raw.output_dir, evaluation=raw.evaluation
+    )
+    assert same == raw

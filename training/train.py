@@ -3,10 +3,13 @@
     python -m training --config training/configs/bundled.toml
     agv-rl train --config training/configs/bundled.toml
 
-The curriculum's stages run one after another on generated instances (the paper instances
-are held out for evaluation). Every ``evaluation.every_steps`` the greedy policy is rolled out
-on the held-out instances and scored by its objective against the best known one; the best
-policy so far is kept as the bundle. Checkpoints (SB3's own format, for ``--resume`` only;
+The curriculum's stages run one after another on generated instances. Every
+``evaluation.every_steps`` the greedy policy (under the first-come guard when ``guard`` is set)
+is rolled out on the validation instances of ``[evaluation]`` and scored by its objective:
+against the paper's CPLEX objective for named paper instances, against FCFS for generated ones
+(their own seeds). The best policy so far, the behaviour-cloned one included, is kept as the
+bundle. The shipped config validates on generated instances only, so that the paper instances
+stay held out for the benchmarks. Checkpoints (SB3's own format, for ``--resume`` only;
 they never ship) and TensorBoard logs go to ``output_dir``.
 """
 
