@@ -434,17 +434,6 @@ class DispatchProcess:
                 ready.setdefault(candidate.zone, []).append(candidate)
         return ready
 
-    def _scan_ready_by_zone(self) -> dict[str, list[Candidate]]:
-        """_ready_by_zone without the cache: every AGV looked at afresh (for tests)."""
-        ready: dict[str, list[Candidate]] = {}
-        for plan in self.plan.agvs:
-            position = self.position[plan.index]
-            if position < len(plan.route):
-                candidate = self._candidate(plan.index, position)
-                if candidate is not None:
-                    ready.setdefault(candidate.zone, []).append(candidate)
-        return ready
-
     def _mark_stale(self, plan: AgvPlan, zone: str, position: int) -> None:
         """Mark the AGVs whose next passage the passage of ``plan`` through ``zone`` can change.
 

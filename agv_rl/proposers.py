@@ -45,7 +45,7 @@ class ProposerSpec:
         if not isinstance(spec, str):
             raise InputError("warm_start", spec, "must be a string such as ppo or rule:NAME")
         source, guard = split_guard_suffix(spec)
-        if not is_proposer(source):
+        if not _names_a_policy(source):
             raise InputError(
                 "warm_start", spec, "must be rule:NAME, ppo or ppo:PATH, optionally with @guard or @raw"
             )
@@ -56,7 +56,10 @@ class ProposerSpec:
 
 def is_proposer(text: str) -> bool:
     """Whether ``text`` names a proposer (its guard suffix, if any, removed)."""
-    source, _ = split_guard_suffix(text)
+    return _names_a_policy(split_guard_suffix(text)[0])
+
+
+def _names_a_policy(source: str) -> bool:
     return source.startswith("rule:") or source == "ppo" or source.startswith("ppo:")
 
 
@@ -106,18 +109,22 @@ def propose(spec: str, instance: Instance, *, seed: int = 0, samples: int = 1) -
     """Roll the named proposer out on ``instance`` as a warm-start proposal."""
     if samples < 1:
         raise InputError("samples", samples, "must be at least 1")
-    guard = ProposerSpec.parse(spec).guard
-    policy, max_agvs = resolve(spec, seed=seed)  # loading a bundle is a one-off cost, not the proposal's
-    start = time.perf_counter()
-    best = best_rollout(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed, guard=guard)
+    best, seconds = _timed_best_rollout(spec, instance, seed=seed, samples=samples)
     orders = best.schedule.zone_orders
-    return Proposal(spec, orders, _confidence(orders, best.chosen), time.perf_counter() - start)
+    return Proposal(spec, orders, _confidence(orders, best.chosen), seconds)
 
 
 def rollout_result(instance: Instance, spec: str, *, seed: int = 0, samples: int = 1) -> Result:
     """The proposer's own timetable as a Result: feasible, or infeasible with no timetable."""
+    best, seconds = _timed_best_rollout(spec, instance, seed=seed, samples=samples)
+    return as_result(best, spec, seconds)
+
+
+def _timed_best_rollout(spec: str, instance: Instance, *, seed: int, samples: int) -> tuple[Rollout, float]:
+    """The named proposer's best rollout, and the seconds it took (not counting loading a bundle,
+    a one-off cost, not the proposal's)."""
     guard = ProposerSpec.parse(spec).guard
     policy, max_agvs = resolve(spec, seed=seed)
     start = time.perf_counter()
     best = best_rollout(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed, guard=guard)
-    return as_result(best, spec, time.perf_counter() - start)
+    return best, time.perf_counter() - start

@@ -280,6 +280,18 @@ def test_random_masked_rollouts_on_generated_instances_are_conflict_free(
         assert_conflict_free(random_rollout(inst, choices))
 
 
+def fresh_scan(process: DispatchProcess) -> dict:
+    """Every AGV's next passage looked at afresh, grouped as _ready_by_zone groups its cache."""
+    ready: dict = {}
+    for plan in process.plan.agvs:
+        position = process.position[plan.index]
+        if position < len(plan.route):
+            candidate = process._candidate(plan.index, position)
+            if candidate is not None:
+                ready.setdefault(candidate.zone, []).append(candidate)
+    return ready
+
+
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     agvs=st.integers(2, 30),
@@ -293,7 +305,7 @@ def test_the_candidate_cache_always_equals_a_fresh_scan(agvs, seed, single_track
         process = DispatchProcess(instance)
         twin = None
         while not process.done:
-            assert process._ready_by_zone() == process._scan_ready_by_zone()
+            assert process._ready_by_zone() == fresh_scan(process)
             decision = process.decision
             if decision.can_wait and choices.random() < 0.2:
                 process.wait()
@@ -302,5 +314,5 @@ def test_the_candidate_cache_always_equals_a_fresh_scan(agvs, seed, single_track
             if twin is None and choices.random() < 0.3:
                 twin = process.clone(bounds=False)  # copies go on with a cache of their own
         while twin is not None and not twin.done:
-            assert twin._ready_by_zone() == twin._scan_ready_by_zone()
+            assert twin._ready_by_zone() == fresh_scan(twin)
             twin.dispatch(0)
