@@ -52,9 +52,23 @@ class Result:
         return self.history[-1][0] if self.history else None
 
     def checked(self) -> Result:
-        """This result, after our own validator has accepted its timetable."""
+        """This result, after our own validator has accepted its timetable and its objective.
+
+        A claim of a timetable (status feasible or optimal) without one, or an objective that
+        differs from the timetable's recomputed one, is refused like an invalid timetable.
+        """
         if self.schedule is None:
+            if self.status in ("feasible", "optimal"):
+                raise InvalidSolverOutput(
+                    f"solver {self.solver} says {self.status} but returned no timetable"
+                )
             return self
+        recomputed = self.schedule.objective
+        if self.objective is None or not math.isclose(self.objective, recomputed, rel_tol=1e-9, abs_tol=1e-9):
+            raise InvalidSolverOutput(
+                f"solver {self.solver} reports objective {self.objective}, "
+                f"its timetable recomputes to {recomputed}"
+            )
         problems = self.schedule.violations()
         if problems:
             listed = "; ".join(str(p) for p in problems[:3])

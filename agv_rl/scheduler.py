@@ -200,7 +200,7 @@ class Scheduler:
         # time_limit bounds the whole re-plan: the solve gets what the preparation left
         solved = self._solve_replan(replan, max(0.05, self.time_limit - prepared))
         use_hint = self.warm_start is not None  # warm_start=None: the solver's answer alone
-        return _replanned(replan, solved, prepared, time.perf_counter() - began, use_hint)
+        return _replanned(replan, solved, prepared, time.perf_counter() - began, use_hint).checked()
 
     def _check_replan_solver(self) -> None:
         if self.solver is None:
@@ -254,7 +254,8 @@ class Scheduler:
         )
         best = second if second.schedule is not None or first.schedule is None else first
         history = first.history + tuple((first.runtime + s, v) for s, v in second.history)
-        return replace(best, history=history, info={**best.info, "fixed_pairs": len(kept), "released": True})
+        released = {**best.info, "fixed_pairs": len(kept), "released": True}
+        return replace(best, history=history, info=released).checked()
 
 
 def _loadable(solver: str) -> Any:

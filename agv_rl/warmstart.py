@@ -103,7 +103,10 @@ def solve_warm(
     formulation: str = "tight",
     log: bool = False,
 ) -> Result:
-    """CP-SAT warm-started by ``proposal``; ``info["warm_start"]`` says what it contributed."""
+    """CP-SAT warm-started by ``proposal``; ``info["warm_start"]`` says what it contributed.
+
+    The result has passed our validator, like every phase's.
+    """
     if mode not in MODES:
         raise InputError("mode", mode, f"must be one of {', '.join(MODES)}")
     if not 0 <= fix_fraction <= 1:
@@ -213,4 +216,4 @@ def _combined(
         schedule=schedule,
         history=tuple(history),
         info={"warm_start": warm},
-    )
+    ).checked()

@@ -24,6 +24,12 @@ What makes it tight, and why each piece is valid:
   k-th's; symmetrically for the start), every other AGV sees the same occupied intervals, and
   the objective sums the same weighted times. So some optimal schedule passes every zone in
   release order (ties by instance order), and fixing that order loses no optimum.
+  **Caller fixings** (fixed orders, pairs or times) name particular AGVs, and swapping a named
+  AGV's trajectory could break them. So every AGV that a fixing names is *exempt*: the fixing
+  orders only the unnamed members of each group among themselves. The exchange argument still
+  holds for them (it needs only that the AGVs swapped are identical; the named ones keep their
+  trajectories, and every fixing constrains only named AGVs), so the dominance fixing never
+  contradicts a caller and still loses no optimum of the fixed problem.
 
 The tight model's optimum is therefore never worse than the paper model's (which, with its big-M,
 can only remove schedules), and it is the true optimum of MODEL.md's problem.
@@ -31,7 +37,7 @@ can only remove schedules), and it is the true optimum of MODEL.md's problem.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -72,11 +78,18 @@ class TightCounts:
 class TightFormulation:
     """Builds the tight model into ``model``; exposes the time variables and order literals."""
 
-    def __init__(self, instance: Instance, model: cp_model.CpModel, dominance: bool = True) -> None:
+    def __init__(
+        self,
+        instance: Instance,
+        model: cp_model.CpModel,
+        dominance: bool = True,
+        exempt: Collection[Any] = (),
+    ) -> None:
         self.instance = instance
         self.model = model
-        # fixed times make identical AGVs distinguishable, so the dominance argument no longer holds
         self.dominance = dominance
+        # AGVs named by a caller's fixings are distinguishable: the dominance fixing leaves them out
+        self.exempt = frozenset(exempt)
         self.index = {agv.id: i for i, agv in enumerate(instance.agvs)}
         self.enter: dict[tuple[Any, str], cp_model.IntVar] = {}
         self.leave: dict[tuple[Any, str], cp_model.IntVar] = {}
@@ -221,7 +234,7 @@ class TightFormulation:
                 self.counts.window_fixed += 1
 
     def _dominance(self) -> None:
-        for group in interchangeable_groups(self.instance):
+        for group in interchangeable_groups(self.instance, self.exempt):
             for i, leader in enumerate(group):
                 for follower in group[i + 1 :]:
                     for zone in leader.route:
@@ -229,11 +242,14 @@ class TightFormulation:
                     self.counts.dominance_fixed += 1
 
 
-def interchangeable_groups(instance: Instance) -> list[tuple[Agv, ...]]:
+def interchangeable_groups(instance: Instance, exempt: Collection[Any] = ()) -> list[tuple[Agv, ...]]:
     """AGVs with the same route, weight and window, each group in release order (ties: instance
-    order): the order the dominance fixing imposes on them at every zone."""
+    order): the order the dominance fixing imposes on them at every zone. AGVs in ``exempt``
+    (named by a caller's fixings) belong to no group."""
     groups: dict[tuple[Any, ...], list[Agv]] = {}
     for agv in instance.agvs:
+        if agv.id in exempt:
+            continue
         groups.setdefault((agv.route, agv.weight, instance.window(agv)), []).append(agv)
     position = {agv.id: i for i, agv in enumerate(instance.agvs)}
     return [
@@ -243,14 +259,14 @@ def interchangeable_groups(instance: Instance) -> list[tuple[Agv, ...]]:
     ]
 
 
-def dominance_relabelling(schedule: Schedule) -> dict[Any, Any]:
+def dominance_relabelling(schedule: Schedule, exempt: Collection[Any] = ()) -> dict[Any, Any]:
     """Who should own each AGV's trajectory so that identical AGVs pass in release order.
 
     The k-th earliest trajectory of a group goes to the group's k-th AGV; by the exchange
     argument above this keeps every window and the objective. Maps old owner -> new owner.
     """
     relabel: dict[Any, Any] = {}
-    for group in interchangeable_groups(schedule.instance):
+    for group in interchangeable_groups(schedule.instance, exempt):
         first_zone = group[0].route[0]
         by_time = sorted(
             group, key=lambda a: (schedule.enter[(a.id, first_zone)], schedule.leave[(a.id, first_zone)])
@@ -259,10 +275,11 @@ def dominance_relabelling(schedule: Schedule) -> dict[Any, Any]:
     return relabel
 
 
-def in_dominance_order(schedule: Schedule) -> Schedule:
+def in_dominance_order(schedule: Schedule, exempt: Collection[Any] = ()) -> Schedule:
     """The same timetable with identical AGVs' trajectories handed out in release order, so
-    that it satisfies the tight model's dominance fixing (a usable hint)."""
-    relabel = dominance_relabelling(schedule)
+    that it satisfies the tight model's dominance fixing (a usable hint); ``exempt`` AGVs keep
+    their own trajectories."""
+    relabel = dominance_relabelling(schedule, exempt)
     if all(old == new for old, new in relabel.items()):
         return schedule
     enter = {(relabel.get(a, a), z): t for (a, z), t in schedule.enter.items()}

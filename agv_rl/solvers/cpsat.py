@@ -11,6 +11,7 @@ import math
 import sys
 import time
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import replace
 from fractions import Fraction
 from itertools import combinations
 from typing import Any
@@ -21,7 +22,7 @@ from agv_rl.errors import InputError
 from agv_rl.formulations.paper import before_var, build_paper_model, enter_var, leave_var, paper_values
 from agv_rl.formulations.tight import TightFormulation, in_dominance_order
 from agv_rl.instance import AgvId, Instance, OrderPair
-from agv_rl.result import Result
+from agv_rl.result import InvalidSolverOutput, Result
 from agv_rl.schedule import Schedule
 
 FORMULATIONS = ("tight", "paper")
@@ -66,8 +67,11 @@ class _PaperModel:
 
 
 class _TightModel:
-    def __init__(self, instance: Instance, model: cp_model.CpModel, dominance: bool = True) -> None:
-        self.formulation = TightFormulation(instance, model, dominance).build()
+    def __init__(
+        self, instance: Instance, model: cp_model.CpModel, dominance: bool = True, exempt: Iterable[Any] = ()
+    ) -> None:
+        self.exempt = frozenset(exempt)
+        self.formulation = TightFormulation(instance, model, dominance, self.exempt).build()
         self.enter = self.formulation.enter
         self.leave = self.formulation.leave
 
@@ -77,12 +81,12 @@ class _TightModel:
     def hints(self, hint: Schedule) -> Iterable[tuple[Any, int]]:
         """Every variable of the model: times, stays, and each merged order literal once.
 
-        With the dominance fixing on, identical AGVs' trajectories are first handed out in
-        release order; otherwise a good hint that has two of them the other way round would
-        contradict the model and be lost.
+        With the dominance fixing on, identical AGVs' trajectories (those no fixing names) are
+        first handed out in release order; otherwise a good hint that has two of them the other
+        way round would contradict the model and be lost.
         """
         if self.formulation.dominance:
-            hint = in_dominance_order(hint)
+            hint = in_dominance_order(hint, self.exempt)
         for key, variable in self.enter.items():
             yield variable, hint.enter[key]
         for key, variable in self.leave.items():
@@ -149,44 +153,108 @@ def solve_cpsat(
     fixed_pairs: Iterable[OrderPair] = (),
     fixed_times: Mapping[tuple[AgvId, str, str], int] | None = None,
 ) -> Result:
-    """Solve with CP-SAT.
+    """Solve with CP-SAT; the result has passed our validator.
 
     ``deterministic_time``: an extra limit in CP-SAT's deterministic work units; with
     ``workers=1`` it makes a run reproducible under any machine load.
     ``hint``: a complete timetable whose times and orders hint every model variable.
     ``fixed_orders`` (zone -> AGVs in order, possibly only some of them) and ``fixed_pairs``
     force orders. ``fixed_times`` maps (AGV, zone, "enter"|"leave") to a time that must hold,
-    for re-planning with a frozen past.
+    for re-planning with a frozen past. AGVs named by any fixing are left out of the tight
+    model's dominance fixing (see :mod:`agv_rl.formulations.tight`), so no fixing contradicts it;
+    an "infeasible" under fixings is confirmed by the tight model without any dominance fixing.
     """
     if formulation not in FORMULATIONS:
         raise InputError("formulation", formulation, f"must be one of {', '.join(FORMULATIONS)}")
     start = time.perf_counter()
-    model = cp_model.CpModel()
-    built: _PaperModel | _TightModel = (
-        _PaperModel(instance, model)
-        if formulation == "paper"
-        else _TightModel(instance, model, dominance=not fixed_times)
-    )
-    weights, scale = objective_weights(instance)
-    model.minimize(sum(weights[agv.id] * built.leave[(agv.id, agv.route[-1])] for agv in instance.agvs))
-    fixed = _fix_orders(instance, built, model, fixed_orders, fixed_pairs)
-    _fix_times(instance, built, model, fixed_times or {})
-    if hint is not None:
-        _add_hint(built, model, hint)
-    solver = _configured_solver(time_limit, workers, seed, log)
-    if deterministic_time is not None:
-        # CP-SAT's own work units: with one worker and a seed, the search is reproducible
-        # whatever the machine's load, unlike a wall-clock limit
-        if not deterministic_time > 0:
-            raise InputError("deterministic_time", deterministic_time, "must be a positive number")
-        solver.parameters.max_deterministic_time = float(deterministic_time)
-    history = _History(scale, start)
-    status = solver.solve(model, history)
-    runtime = time.perf_counter() - start
-    return _result(instance, built, solver, status, history, scale, runtime, formulation, fixed, hint)
+    solver = _configured_solver(time_limit, workers, seed, log, deterministic_time)
+    pairs = _checked_pairs(instance, fixed_orders, fixed_pairs)
+    times = dict(fixed_times or {})
+    named = {agv for first, second, _ in pairs for agv in (first, second)} | {key[0] for key in times}
+    run = _Run(instance, formulation, pairs, times, hint)
+    result = run.solve(solver, start, exempt=named)
+    if result.status == "infeasible" and formulation == "tight" and named:
+        result = _confirmed_infeasible(run, result, start, time_limit, workers, seed, deterministic_time)
+    return result.checked()
 
 
-def _configured_solver(time_limit: float, workers: int, seed: int, log: bool) -> cp_model.CpSolver:
+class _Run:
+    """One model of the instance with the caller's fixings and hint, solved by a given solver."""
+
+    def __init__(
+        self,
+        instance: Instance,
+        formulation: str,
+        pairs: list[OrderPair],
+        times: Mapping[tuple[AgvId, str, str], int],
+        hint: Schedule | None,
+    ) -> None:
+        self.instance, self.formulation = instance, formulation
+        self.pairs, self.times, self.hint = pairs, times, hint
+
+    def solve(
+        self, solver: cp_model.CpSolver, start: float, exempt: set[AgvId], dominance: bool = True
+    ) -> Result:
+        instance = self.instance
+        model = cp_model.CpModel()
+        built: _PaperModel | _TightModel = (
+            _PaperModel(instance, model)
+            if self.formulation == "paper"
+            else _TightModel(instance, model, dominance=dominance, exempt=exempt)
+        )
+        weights, scale = objective_weights(instance)
+        model.minimize(sum(weights[a.id] * built.leave[(a.id, a.route[-1])] for a in instance.agvs))
+        for first, second, zone in self.pairs:
+            model.add(built.before(first, second, zone) == 1)
+        _fix_times(built, model, self.times)
+        if self.hint is not None:
+            _add_hint(built, model, self.hint)
+        history = _History(scale, start)
+        status = solver.solve(model, history)
+        runtime = time.perf_counter() - start
+        return _result(
+            instance,
+            built,
+            solver,
+            status,
+            history,
+            scale,
+            runtime,
+            self.formulation,
+            len(self.pairs),
+            self.hint,
+        )
+
+
+def _confirmed_infeasible(
+    run: _Run,
+    result: Result,
+    start: float,
+    time_limit: float,
+    workers: int,
+    seed: int,
+    deterministic_time: float | None,
+) -> Result:
+    """Cross-check an "infeasible" under caller fixings with no dominance fixing at all.
+
+    The exemption makes the two models agree; a disagreement is a bug and is raised, never
+    answered. If the check runs out of time, infeasibility is not proven: "unknown".
+    """
+    left = max(0.2, time_limit - (time.perf_counter() - start))
+    solver = _configured_solver(left, workers, seed, False, deterministic_time)
+    check = run.solve(solver, start, exempt=set(), dominance=False)
+    if check.status == "infeasible":
+        return result.with_info(infeasible_confirmed=True)
+    if check.schedule is not None:
+        raise InvalidSolverOutput(
+            f"cpsat/tight called fixings infeasible, but without dominance fixing it found {check.objective}"
+        )
+    return replace(result, status="unknown", info={**result.info, "infeasible_confirmed": False})
+
+
+def _configured_solver(
+    time_limit: float, workers: int, seed: int, log: bool, deterministic_time: float | None = None
+) -> cp_model.CpSolver:
     if not time_limit > 0:
         raise InputError("time_limit", time_limit, "must be a positive number of seconds")
     if workers < 1:
@@ -199,16 +267,21 @@ def _configured_solver(time_limit: float, workers: int, seed: int, log: bool) ->
         solver.parameters.log_search_progress = True
         solver.parameters.log_to_stdout = False
         solver.log_callback = lambda line: print(line, file=sys.stderr)
+    if deterministic_time is not None:
+        # CP-SAT's own work units: with one worker and a seed, the search is reproducible
+        # whatever the machine's load, unlike a wall-clock limit
+        if not deterministic_time > 0:
+            raise InputError("deterministic_time", deterministic_time, "must be a positive number")
+        solver.parameters.max_deterministic_time = float(deterministic_time)
     return solver
 
 
-def _fix_orders(
+def _checked_pairs(
     instance: Instance,
-    built: _PaperModel | _TightModel,
-    model: cp_model.CpModel,
     fixed_orders: Mapping[str, Sequence[AgvId]] | None,
     fixed_pairs: Iterable[OrderPair],
-) -> int:
+) -> list[OrderPair]:
+    """The caller's fixed orders as (first, second, zone) pairs, each naming a real passage."""
     pairs = pairs_of_orders(fixed_orders or {}) + list(fixed_pairs)
     for first, second, zone in pairs:
         at_zone = instance.agvs_at.get(zone)
@@ -217,12 +290,12 @@ def _fix_orders(
         for agv_id in (first, second):
             if agv_id not in at_zone:
                 raise InputError("fixed_orders", agv_id, f"this AGV does not pass zone {zone}")
-        model.add(built.before(first, second, zone) == 1)
-    return len(pairs)
+        if first == second:
+            raise InputError("fixed_orders", first, f"an AGV cannot pass zone {zone} before itself")
+    return pairs
 
 
 def _fix_times(
-    instance: Instance,
     built: _PaperModel | _TightModel,
     model: cp_model.CpModel,
     fixed_times: Mapping[tuple[AgvId, str, str], int],
@@ -275,6 +348,11 @@ def _result(
     leave = {key: solver.value(var) for key, var in built.leave.items()}
     schedule = Schedule(instance, enter, leave, name, {"solver": f"cpsat/{formulation}"})
     objective = solver.objective_value / scale
+    if not math.isclose(objective, schedule.objective, rel_tol=1e-9, abs_tol=1e-9):
+        raise InvalidSolverOutput(
+            f"cpsat/{formulation} reports objective {objective}, "
+            f"its timetable recomputes to {schedule.objective}"
+        )
     bound = objective if name == "optimal" else solver.best_objective_bound / scale
     return Result(
         status=name,
