@@ -6,6 +6,7 @@ import sys
 
 import pytest
 
+from agv_rl.catalog import load_instance, reference
 from agv_rl.cli import main
 from agv_rl.cli.core import compare_with_cplex
 
@@ -102,4 +103,9 @@ def test_out_into_missing_folder_is_refused_before_solving(tmp_path, capsys):
 def test_stats_for_the_tight_formulation(capsys):
     assert main(["stats", "paper-21agv", "--formulation", "tight", "--json"]) == 0
     stats = json.loads(capsys.readouterr().out)
-    assert stats["int"] >= 168 and stats["bool"] < 1134 / 2 and stats["dominance_fixed_pairs"] > 0
+    instance = load_instance("paper-21agv")
+    stays = sum(len(ids) for ids in instance.agvs_at.values() if len(ids) > 1)
+    # the paper ILP's time variables (reference.json) plus one stay per visit of a shared zone
+    assert stats["int"] == reference("paper-21agv")["ilp"]["int"] + stays == 252
+    assert stats["bool"] == 347 and stats["pair_keys_merged"] == 216  # of the ILP's 1134 binaries
+    assert stats["dominance_fixed_pairs"] == 36

@@ -65,10 +65,36 @@ def test_fixed_orders_constrain_the_solve():
     free = solve(instance, time_limit=10, workers=1)
     order = list(reversed(free.schedule.zone_orders["s2"]))
     fixed = solve(instance, time_limit=10, workers=1, fixed_orders={"s2": order})
-    assert fixed.schedule is None or fixed.schedule.zone_orders["s2"] == order
-    if fixed.schedule is not None:
-        assert fixed.objective >= free.objective
+    assert fixed.status == "optimal" and fixed.schedule.violations() == []
+    assert fixed.schedule.zone_orders["s2"] == order
+    assert fixed.objective >= free.objective
     assert fixed.info["fixed_order_pairs"] == len(order) * (len(order) - 1) // 2
+
+
+def test_a_fixing_against_release_order_of_identical_agvs_is_not_infeasible():
+    # AGVs 0 and 1 of paper-12agv are identical; the dominance fixing alone would pass 0 first
+    instance = load_instance("paper-12agv")
+    assert instance.agvs[0].route == instance.agvs[1].route
+    tight = solve(instance, time_limit=30, workers=2, fixed_pairs=[(1, 0, "s0")])
+    assert tight.status == "optimal" and tight.objective == pytest.approx(9.2)
+    # the paper's big-M model (no dominance fixing) agrees within its time; it cannot do better
+    paper = solve(instance, formulation="paper", time_limit=5, workers=2, fixed_pairs=[(1, 0, "s0")])
+    assert paper.objective >= tight.objective - 1e-9
+    for result in (tight, paper):
+        assert result.schedule.violations() == []
+        order = result.schedule.zone_orders["s0"]
+        assert order.index(1) < order.index(0)
+
+
+def test_fixed_orders_of_identical_agvs_the_other_way_keep_their_optimum():
+    # the whole FCFS ordering with AGVs 0 and 1 swapped everywhere: a valid 9.4 timetable exists
+    instance = load_instance("paper-12agv")
+    fcfs = solve(instance, solver="rule:fcfs").schedule.zone_orders
+    swap = {0: 1, 1: 0}
+    swapped = {zone: [swap.get(a, a) for a in order] for zone, order in fcfs.items()}
+    result = solve(instance, time_limit=10, workers=2, fixed_orders=swapped)
+    assert result.status == "optimal"
+    assert result.objective <= earliest_timetable(instance, swapped).objective + 1e-9
 
 
 def test_fixed_times_hold():

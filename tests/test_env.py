@@ -248,8 +248,14 @@ def test_maskable_ppo_trains_and_predicts_through_the_protocol():
         "MultiInputPolicy", vec_env, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu"
     )
     model.learn(64)
-    outcome = rollout(model, load_instance("paper-12agv"))
-    assert outcome.decisions > 0
+    instance = load_instance("paper-12agv")
+    outcome = rollout(model, instance)
+    passages = sum(len(a.route) for a in instance.agvs)
+    # every passage got a time, and the timetable is the earliest one of the orders chosen
+    assert len(outcome.schedule.enter) == passages and 0 < outcome.decisions <= passages
+    assert (
+        outcome.schedule.enter == earliest_timetable(instance, outcome.zone_orders, check_windows=False).enter
+    )
     assert [v for v in outcome.schedule.violations() if v.family != "window"] == []
 
 

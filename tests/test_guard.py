@@ -89,3 +89,23 @@ def test_random_proposals_follow_the_seed():
     instance = load_instance("paper-21agv")
     orders = [propose("rule:random@guard", instance, seed=seed).zone_orders for seed in (0, 1, 0)]
     assert orders[0] == orders[2] and orders[0] != orders[1]
+
+
+def shrunk(instance, factor: float):
+    """``instance`` with every window cut to ``factor`` of its length: FCFS no longer keeps them."""
+    from dataclasses import replace
+
+    return replace(instance, name=f"{instance.name}-shrunk", d_max=max(1, int(instance.d_max * factor)))
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("rule", ["random", "least_slack", "shortest_remaining"])
+def test_where_fcfs_breaks_windows_the_guard_keeps_its_lexicographic_promise(rule, seed):
+    family = "line" if seed % 2 == 0 else "factory"
+    instance = shrunk(generate(family, 20 + 2 * seed, 900 + seed), 0.3)
+    fcfs = rollout(make_policy("fcfs"), instance)
+    assert fcfs.window_excess > 0, "shrunk windows should make FCFS late"
+    guarded = rollout(make_policy(rule, seed=seed), instance, guard=True)
+    assert guarded.window_excess <= fcfs.window_excess + 1e-9
+    if abs(guarded.window_excess - fcfs.window_excess) <= 1e-9:
+        assert guarded.objective <= fcfs.objective + 1e-9

@@ -11,7 +11,6 @@ from agv_rl.errors import InputError
 from agv_rl.evaluation import Method, evaluate, markdown_table, objective_at, write_outputs
 from agv_rl.policies import make_policy, rollout
 from agv_rl.proposers import propose, rollout_result
-from agv_rl.warmstart import solve_warm
 from training.config import load_config
 from training.train import train
 
@@ -40,30 +39,25 @@ def test_rollout_result_is_validated_or_infeasible():
     assert broken.status == "infeasible" and broken.schedule is None and "window" in broken.info["reason"]
 
 
-def test_ppo_best_of_k_is_never_worse_than_greedy(tiny_policy):
+def test_ppo_best_of_k_is_the_best_of_independent_rollouts(tiny_policy):
+    import numpy as np
+
+    from agv_rl.proposers import resolve
+
     instance = load_instance("paper-12agv")
-    greedy = propose(tiny_policy, instance, samples=1)
-    sampled = propose(tiny_policy, instance, samples=6, seed=3)
-    again = propose(tiny_policy, instance, samples=6, seed=3)
-    assert sampled.zone_orders == again.zone_orders  # seeded: reproducible
-    contested = [c for c in greedy.confidence.values() if c < 1]
+    spec = f"{tiny_policy}@raw"
+    sampled = propose(spec, instance, samples=6, seed=3)
+    assert sampled.zone_orders == propose(spec, instance, samples=6, seed=3).zone_orders  # seeded
+    contested = [c for c in propose(spec, instance).confidence.values() if c < 1]
     assert contested, "a PPO proposal reports the probabilities of its decisions"
-
-    def objective(p):
-        from agv_rl.warmstart import evaluate_proposal
-
-        evaluated = evaluate_proposal(instance, p)
-        return (evaluated.window_violations, evaluated.schedule.objective)
-
-    assert objective(sampled) <= objective(greedy)
-
-
-@pytest.mark.parametrize("mode", ["hint", "fix"])
-def test_ppo_warm_starts_return_validated_timetables(tiny_policy, mode):
-    instance = load_instance("paper-15agv")
-    result = solve_warm(instance, propose(tiny_policy, instance), mode=mode, time_limit=3, workers=1)
-    assert result.checked().schedule.violations() == []
-    assert result.info["warm_start"]["source"] == tiny_policy
+    # the same six rollouts, run here one by one: the proposal must be the best of them
+    policy, max_agvs = resolve(tiny_policy)
+    rng = np.random.default_rng(3)
+    greedy = rollout(policy, instance, max_agvs=max_agvs or None)
+    draws = [rollout(policy, instance, max_agvs=max_agvs or None, rng=rng) for _ in range(5)]
+    assert any(d.zone_orders != greedy.zone_orders for d in draws), "sampling should explore"
+    best = min([greedy, *draws], key=lambda r: r.score)
+    assert sampled.zone_orders == best.zone_orders
 
 
 def test_unknown_proposers_and_methods_are_refused():

@@ -156,12 +156,25 @@ def test_a_low_temperature_anneal_keeps_a_warm_start_that_nothing_fixes():
     assert melted.info["feasible_share"] < 1.0
 
 
-def test_warm_beta_range_spans_penalty_to_objective_scale():
-    qubo = paper_qubo(load_instance("paper-2agv"))
-    hot, cold = warm_beta_range(qubo, num_sweeps=1000)
-    # over 122 bits * 1000 sweeps, fewer than 0.01 flips over a penalty wall are expected
-    assert 122 * 1000 * np.exp(-hot * qubo.penalty) == pytest.approx(1e-2)
-    assert np.exp(-cold * 0.1) == pytest.approx(1e-2)  # the objective's step: weight 1 / d_max 10
+def test_the_warm_beta_range_keeps_a_warm_state_that_a_hotter_start_melts():
+    from dwave.samplers import SimulatedAnnealingSampler
+
+    instance = load_instance("paper-2agv")
+    qubo = paper_qubo(instance)
+    state = warm_state(qubo, prepare_warm_start(instance, ORDERS_2AGV, fix_share=0.0).values)
+    warm_energy = qubo.bqm.energy(dict(enumerate(state.tolist())))
+    hot, cold = warm_beta_range(qubo, num_sweeps=200)
+    assert hot < cold
+
+    def kept(beta_range: tuple[float, float]) -> float:
+        starts = (np.tile(state, (32, 1)), list(range(len(state))))
+        sampleset = SimulatedAnnealingSampler().sample(
+            qubo.bqm, initial_states=starts, num_reads=32, num_sweeps=200, beta_range=beta_range, seed=0
+        )
+        return float(np.mean(sampleset.record.energy <= warm_energy + 1e-9))
+
+    assert kept((hot, cold)) == 1.0  # every read ends at the warm timetable or better
+    assert kept((hot / 20, cold)) < 0.5  # starting 20x hotter crosses the penalty walls
 
 
 def test_every_feasible_state_is_a_strict_local_minimum():

@@ -7,7 +7,6 @@ from fractions import Fraction
 
 import pytest
 
-from agv_rl import scheduler as scheduler_module
 from agv_rl.catalog import load_instance
 from agv_rl.changes import AddAgv, ChangeRoute, Delay, RemoveAgv, change_from_dict
 from agv_rl.errors import InputError
@@ -289,10 +288,10 @@ def test_bad_configuration_is_rejected():
         Scheduler(policy=42)
 
 
-def test_reschedule_needs_a_solver_that_fixes_times(monkeypatch, plan7):
-    monkeypatch.setitem(scheduler_module.__dict__, "resolve_solver", lambda name: (lambda instance: None, {}))
+def test_reschedule_needs_a_solver_that_fixes_times(plan7):
+    # a rule cannot keep the past fixed: refused by name, before anything is solved
     with pytest.raises(InputError, match="fixed_times"):
-        Scheduler(**QUICK).reschedule(plan7, now=5)
+        Scheduler(solver="rule:fcfs", **QUICK).reschedule(plan7, now=5)
 
 
 def test_fix_mode_reschedules_too(plan7):

@@ -34,10 +34,11 @@ def test_a_tiny_training_run_gives_a_loadable_bundle(tiny_bundle):
     names = set(evaluation["objectives"])
     assert {"paper-4agv", "paper-7agv"} <= names
     assert len([n for n in names if n.startswith("line-")]) == 2  # generated validation instances
-    result = rollout_result(load_instance("paper-7agv"), f"ppo:{tiny_bundle}").checked()
-    assert result.status in ("feasible", "infeasible")
-    if result.schedule is not None:
-        assert result.schedule.violations() == []
+    # guarded, the tiny policy is never worse than FCFS, which keeps paper-7agv's windows
+    result = rollout_result(load_instance("paper-7agv"), f"ppo:{tiny_bundle}@guard").checked()
+    fcfs = rollout_result(load_instance("paper-7agv"), "rule:fcfs")
+    assert result.status == "feasible" and result.schedule.violations() == []
+    assert result.objective <= fcfs.objective + 1e-9
     checkpoints = list((tiny_bundle.parent / "checkpoints").glob("*.zip"))
     assert checkpoints, "checkpoints are written for --resume"
 

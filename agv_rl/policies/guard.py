@@ -10,9 +10,12 @@ windows as the *standing completion* (the FCFS completion of the choices made so
 their window excess is equal, costs no more; otherwise FCFS's own choice is taken instead.
 
 What that guarantees. The standing completion only ever improves, and the rollout ends on it, so
-a guarded rollout is never worse than plain FCFS: inside every window whenever FCFS is, and with
-an objective no higher (the rollout-algorithm argument, Bertsekas' "rollout" with FCFS as base
-heuristic). What it costs: one FCFS completion for every decision where the policy disagrees
+a guarded rollout is never worse than plain FCFS in the guard's own order, window excess first
+and objective second (the rollout-algorithm argument, Bertsekas' "rollout" with FCFS as base
+heuristic): its window excess is no higher than FCFS's, and when the two are equal (in particular
+whenever FCFS keeps every window) its objective is no higher. When FCFS itself breaks a window,
+the guard trades objective for less excess, so the objective may then be higher than FCFS's.
+What it costs: one FCFS completion for every decision where the policy disagrees
 with FCFS. What it does not say is how much of the gain the policy brings: the benchmark
 ``benchmarks/policy_vs_rules.py`` runs the same guard over random choices for that comparison.
 """
