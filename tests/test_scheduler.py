@@ -320,3 +320,18 @@ def test_random_disturbances_on_21_agvs_keep_the_past():
         result = scheduler.reschedule(plan, now=now, changes=[delay])
         schedule = assert_replanned(plan.schedule, result, now)
         assert schedule.enter[(agv_id, zone)] >= delay.earliest_enter
+
+
+def test_fix_mode_keeps_a_plan_that_has_identical_agvs_out_of_release_order():
+    # AGVs 0 and 1 of paper-12agv are identical; a valid plan with them swapped used to make
+    # the fixed phase "infeasible" (the dominance fixing wanted 0 first)
+    from agv_rl.timetable import earliest_timetable
+
+    instance = load_instance("paper-12agv")
+    fcfs = Scheduler(solver="rule:fcfs", warm_start=None).schedule(instance).schedule.zone_orders
+    swapped = {zone: [{0: 1, 1: 0}.get(a, a) for a in order] for zone, order in fcfs.items()}
+    previous = earliest_timetable(instance, swapped)
+    assert previous.violations() == [] and previous.objective == pytest.approx(9.4)
+    result = Scheduler(warm_start="fix", time_limit=4, workers=1).reschedule(previous, now=0)
+    assert result.status in ("feasible", "optimal") and result.objective <= 9.4 + 1e-9
+    assert result.schedule.violations() == []
