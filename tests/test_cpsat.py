@@ -38,11 +38,12 @@ def test_twenty_one_agvs_reach_the_published_objective_and_beat_it():
     assert paper.objective <= published + 1e-9
     assert tight.objective <= paper.objective + 1e-9
     assert paper.schedule.violations() == [] and tight.schedule.violations() == []
-    if tight.objective < published - 1e-9:
-        # Below CPLEX's value: the paper's M = 50 must cut this timetable off.
-        instance = load_instance("paper-21agv")
-        broken = build_paper_model(instance).violated(paper_values(instance, tight.schedule))
-        assert broken, "a better timetable that the paper model admits would contradict CPLEX"
+    # this budget reaches 17.55 (reproducible: one worker, deterministic time), below CPLEX's
+    assert tight.objective == pytest.approx(17.55) and tight.objective < published - 1e-9
+    # so the paper's M = 50 must cut this valid timetable off
+    instance = load_instance("paper-21agv")
+    broken = build_paper_model(instance).violated(paper_values(instance, tight.schedule))
+    assert broken, "a better timetable that the paper model admits would contradict CPLEX"
 
 
 def test_complete_hint_is_the_first_solution():
