@@ -1,10 +1,18 @@
 """The bundled instances and their published reference figures.
 
 Wherever agv-rl accepts an instance path it also accepts a bundled name (``paper-21agv``).
+
+A published figure (the paper's CPLEX objective, its model sizes) belongs to one instance's
+data, not to its name: a file called ``paper-21agv`` with one release moved is another problem,
+and judging it against 17.625 would be wrong. So ``reference.json`` stores, with each paper
+instance's figures, the SHA-256 of that instance's canonical JSON (:func:`content_hash`), and
+:func:`published` finds figures by that hash. :func:`reference` (by name) is only for the
+bundled instances themselves, e.g. in tests of the paper's tables.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from functools import cache
 from importlib import resources
@@ -63,5 +71,47 @@ def _reference() -> dict[str, Any]:
 
 
 def reference(name: str) -> dict[str, Any]:
-    """Published figures for a paper instance (ILP sizes, CPLEX and D-Wave results); {} if none."""
+    """Published figures of the bundled paper instance ``name`` (ILP sizes, CPLEX and D-Wave
+    results); {} if none. For an instance from elsewhere use :func:`published`."""
     return dict(_reference().get(name, {}))
+
+
+# identity fields: renaming or re-describing an instance does not change the problem
+_NOT_CONTENT = ("name", "description", "source")
+
+
+def canonical_json(instance: Instance) -> str:
+    """The instance's problem data as one canonical string: its ``agv-instance/1`` document
+    without name, description and source, keys sorted, no whitespace, weights as floats (so
+    that ``1`` and ``1.0`` read alike). Lists keep their order, so a file that lists the same
+    AGVs in another order hashes differently: it then has no yardstick, the safe side."""
+    data = instance.to_dict()
+    for key in _NOT_CONTENT:
+        data.pop(key, None)
+    for agv in data["agvs"]:
+        agv["weight"] = float(agv["weight"])
+    return json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+
+
+def content_hash(instance: Instance) -> str:
+    """``sha256:`` and the hex digest of :func:`canonical_json`; stored in reference.json."""
+    return "sha256:" + hashlib.sha256(canonical_json(instance).encode("ascii")).hexdigest()
+
+
+@cache
+def _reference_by_hash() -> dict[str, str]:
+    return {entry["sha256"]: name for name, entry in _reference().items() if "sha256" in entry}
+
+
+def published(instance: Instance) -> dict[str, Any]:
+    """The published figures of exactly this problem (matched by :func:`content_hash`, whatever
+    the instance is called), with ``"name"``, the paper instance's name; {} if none."""
+    name = _reference_by_hash().get(content_hash(instance))
+    if name is None:
+        return {}
+    return {**reference(name), "name": name}
+
+
+def published_objective(instance: Instance) -> float | None:
+    """The paper's CPLEX objective for exactly this problem; None for any other instance."""
+    return published(instance).get("cplex_objective")

@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agv_rl.catalog import reference
+from agv_rl.catalog import published_objective
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
 from agv_rl.result import Result
@@ -43,6 +43,13 @@ class Method:
 
     @classmethod
     def parse(cls, name: str) -> Method:
+        method = cls._parse(name)
+        if method.proposer is not None:
+            _check_proposer(name, method.proposer)
+        return method
+
+    @classmethod
+    def _parse(cls, name: str) -> Method:
         head, plus, tail = name.partition("+")
         if name == "cold":
             return cls(name, None, "cpsat", None)
@@ -60,6 +67,16 @@ class Method:
             "unknown method; use cold, rule:NAME, rule:NAME+hint|fix, ppo, ppo+hint|fix, "
             f"a solver ({', '.join(sorted(SOLVERS))}) or SOLVER+PROPOSER",
         )
+
+
+def _check_proposer(method: str, proposer: str) -> None:
+    """Refuse an unknown rule (``rule:nope+hint``) now, before any run of the evaluation."""
+    from agv_rl.proposers import ProposerSpec
+
+    try:
+        ProposerSpec.parse(proposer)
+    except InputError as error:
+        raise InputError("methods", method, error.problem) from None
 
 
 def _is_proposer(text: str) -> bool:
@@ -80,6 +97,9 @@ class Record:
     history: list[tuple[float, float]]
     time_to_best_s: float | None = None
     info: dict[str, Any] = field(default_factory=dict)
+    # the paper's CPLEX objective for exactly this instance (matched by content, not name)
+    published: float | None = None
+    time_limit: float | None = None  # of the run, proposing included: the plot's time axis ends there
 
 
 def run_method(
@@ -117,6 +137,8 @@ def evaluate(
     progress: Callable[[str], None] | None = None,
 ) -> list[Record]:
     parsed = [Method.parse(name) for name in methods]
+    _check_names(instances)
+    yardsticks = {instance.name: published_objective(instance) for instance in instances}
     records: list[Record] = []
     total = repeats * len(instances) * len(parsed)
     for repeat in range(repeats):
@@ -131,7 +153,9 @@ def evaluate(
                     seed=seed + repeat,
                     samples=samples,
                 )
-                records.append(_record(instance, method, repeat, result, time.perf_counter() - started))
+                record = _record(instance, method, repeat, result, time.perf_counter() - started)
+                record.published, record.time_limit = yardsticks[instance.name], time_limit
+                records.append(record)
                 if progress is not None:
                     progress(
                         f"[{len(records)}/{total}] {instance.name} {method.name} "
@@ -139,6 +163,15 @@ def evaluate(
                     )
     _fill_time_to_best(records)
     return records
+
+
+def _check_names(instances: Sequence[Instance]) -> None:
+    """Records are keyed by instance name, so two different instances must not share one."""
+    seen: dict[str, Instance] = {}
+    for instance in instances:
+        other = seen.setdefault(instance.name, instance)
+        if other is not instance and other != instance:
+            raise InputError("instances", instance.name, "two different instances have this name")
 
 
 def _record(instance: Instance, method: Method, repeat: int, result: Result, wall: float) -> Record:
@@ -157,11 +190,12 @@ def _record(instance: Instance, method: Method, repeat: int, result: Result, wal
 
 def best_known(records: Sequence[Record], instance: str) -> float | None:
     """The best objective any run found, or the published one if better (CPLEX's big-M
-    model can only be worse, so a lower published value would mean a bug here)."""
-    found = [r.objective for r in records if r.instance == instance and r.objective is not None]
-    published = reference(instance).get("cplex_objective")
-    candidates = found + ([published] if published is not None else [])
-    return min(candidates) if candidates else None
+    model can only be worse, so a lower published value would mean a bug here). The published
+    figure is the one the records carry, found by the instance's content when they were made."""
+    runs = [r for r in records if r.instance == instance]
+    found = [r.objective for r in runs if r.objective is not None]
+    found += [r.published for r in runs[:1] if r.published is not None]
+    return min(found) if found else None
 
 
 def _fill_time_to_best(records: list[Record]) -> None:
@@ -207,29 +241,26 @@ def wins(records: Sequence[Record]) -> dict[str, int]:
 
 
 def markdown_table(records: Sequence[Record]) -> str:
-    header = "| instance | method | " + " | ".join(f"obj @ {t:g} s" for t in CHECKPOINTS)
-    header += " | final obj | median time to best (s) | reached best | wins |"
-    lines = [header, "|" + "---|" * (len(CHECKPOINTS) + 6)]
+    columns = ["instance", "method", *(f"obj @ {t:g} s" for t in CHECKPOINTS), "final obj"]
+    columns += ["median time to best (s)", "reached best", "wins"]
+    lines = [_row(columns), "|" + "---|" * len(columns)]
     win_counts = wins(records)
     for instance in dict.fromkeys(r.instance for r in records):
-        target = best_known(records, instance)
         for method in dict.fromkeys(r.method for r in records):
             runs = [r for r in records if r.instance == instance and r.method == method]
             if not runs:
                 continue
-            cells = [_fmt(median_missing_last([objective_at(r, t) for r in runs])) for t in CHECKPOINTS]
+            at = [exact(median_missing_last([objective_at(r, t) for r in runs])) for t in CHECKPOINTS]
             reached = sum(r.time_to_best_s is not None for r in runs)
             instance_wins = len(
                 [1 for rep in {r.repeat for r in runs} if _won(records, instance, rep, method)]
             )
+            final = exact(median_missing_last([r.objective for r in runs]))
+            to_best = _fmt(median_missing_last([r.time_to_best_s for r in runs]))
             lines.append(
-                f"| {instance} | {method} | "
-                + " | ".join(cells)
-                + f" | {_fmt(median_missing_last([r.objective for r in runs]))}"
-                + f" | {_fmt(median_missing_last([r.time_to_best_s for r in runs]))}"
-                + f" | {reached}/{len(runs)} | {instance_wins} |"
+                _row([instance, method, *at, final, to_best, f"{reached}/{len(runs)}", str(instance_wins)])
             )
-        lines.append(f"| {instance} | best known | {_fmt(target)} |" + " |" * (len(CHECKPOINTS) + 4))
+        lines.append(_best_known_row(records, instance, len(columns)))
     lines.append("")
     lines.append(
         "Wins over all instances and repeats: "
@@ -238,6 +269,27 @@ def markdown_table(records: Sequence[Record]) -> str:
     lines.append("A missing value ('-') counts as worse than any number in the medians.")
     samplers = sampler_table(records)
     return "\n".join(lines) + ("\n\n" + samplers if samplers else "")
+
+
+def _best_known_row(records: Sequence[Record], instance: str, width: int) -> str:
+    """The target every time to best is measured against, under "final obj"; the label says
+    whether it is the paper's CPLEX figure (for exactly this instance) or this run's best."""
+    target = best_known(records, instance)
+    published = next((r.published for r in records if r.instance == instance), None)
+    source = "CPLEX, published" if published is not None and target == published else "this run"
+    cells = [instance, f"best known ({source})", *[""] * len(CHECKPOINTS), exact(target)]
+    return _row(cells + [""] * (width - len(cells)))
+
+
+def _row(cells: Sequence[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
+
+
+def exact(value: float | None) -> str:
+    """An objective with all its decimals (17.625, not 17.62): objectives are sums of
+    ``weight * time / d_max``, short decimals the table must not round. Rounding to 9 places
+    only drops float noise, as from a median of two (17.5875000000001)."""
+    return "-" if value is None else format(round(value, 9), ".15g")
 
 
 def sampler_table(records: Sequence[Record]) -> str:
@@ -259,7 +311,7 @@ def sampler_table(records: Sequence[Record]) -> str:
             low = min(s["min"] for s in spreads)
             middle = median_missing_last([s["median"] for s in spreads])
             high = max(s["max"] for s in spreads)
-            spread = f"{low:.4g} / {_fmt(middle)} / {high:.4g}"
+            spread = f"{exact(low)} / {exact(middle)} / {exact(high)}"
         lines.append(f"| {instance} | {method} | {_fmt(ours)} | {_fmt(flag)} | {spread} |")
     return "\n".join(lines) if keys else ""
 
@@ -275,6 +327,7 @@ def _won(records: Sequence[Record], instance: str, repeat: int, method: str) -> 
 
 
 def _fmt(value: float | None) -> str:
+    """Seconds and shares: four significant digits are plenty."""
     return "-" if value is None else f"{value:.4g}"
 
 
@@ -289,51 +342,11 @@ def write_outputs(records: Sequence[Record], out: Path, *, plot: bool = True) ->
 
 
 def plot_objective_over_time(records: Sequence[Record], path: Path) -> Path:
-    """One panel per instance: every run's best objective against time, one colour a method."""
-    try:
-        import matplotlib
+    """One panel per instance: each method's median best objective over time, with a band over
+    the repeats (drawn by :mod:`agv_rl.evaluation_plot`)."""
+    from agv_rl.evaluation_plot import save
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        from agv_rl.errors import MissingDependency
-
-        raise MissingDependency("matplotlib", "plot") from None
-    instances = list(dict.fromkeys(r.instance for r in records))
-    methods = list(dict.fromkeys(r.method for r in records))
-    columns = min(3, len(instances))
-    rows = math.ceil(len(instances) / columns)
-    figure, axes = plt.subplots(rows, columns, figsize=(5 * columns, 3.6 * rows), squeeze=False)
-    colours = plt.get_cmap("tab10")
-    for panel, instance in zip(axes.flat, instances, strict=False):
-        for index, method in enumerate(methods):
-            for n, record in enumerate(r for r in records if r.instance == instance and r.method == method):
-                if not record.history:
-                    continue
-                times = [max(t, 1e-3) for t, _ in record.history] + [max(record.wall_s, 1e-3)]
-                values = [v for _, v in record.history] + [record.history[-1][1]]
-                panel.step(
-                    times,
-                    values,
-                    where="post",
-                    color=colours(index % 10),
-                    alpha=0.8,
-                    label=method if n == 0 else None,
-                )
-        target = best_known(records, instance)
-        if target is not None:
-            panel.axhline(target, color="grey", linestyle=":", linewidth=1)
-        panel.set_xscale("log")
-        panel.set_title(instance)
-        panel.set_xlabel("seconds")
-        panel.set_ylabel("objective")
-        panel.legend(fontsize=7)
-    for panel in list(axes.flat)[len(instances) :]:
-        panel.set_visible(False)
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
-    return path
+    return save(records, path)
 
 
 def stderr_progress(message: str) -> None:

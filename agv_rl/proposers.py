@@ -49,6 +49,11 @@ class ProposerSpec:
             raise InputError(
                 "warm_start", spec, "must be rule:NAME, ppo or ppo:PATH, optionally with @guard or @raw"
             )
+        if source.startswith("rule:"):
+            try:  # an unknown rule is the warm start's fault here, not the solver's
+                make_policy(source.removeprefix("rule:"))
+            except InputError as error:
+                raise InputError("warm_start", spec, error.problem) from None
         if guard is None:
             guard = not source.startswith("rule:")
         return cls(source, guard)

@@ -46,16 +46,8 @@ class Schedule:
     metadata: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        expected = {(agv.id, zone) for agv in self.instance.agvs for zone in agv.route}
         for name, times in (("enter", self.enter), ("leave", self.leave)):
-            missing = expected - set(times)
-            if missing:
-                agv_id, zone = sorted(missing, key=str)[0]
-                raise ScheduleError(f"agvs[{agv_id}].zones", zone, f"no {name} time for this zone")
-            extra = set(times) - expected
-            if extra:
-                agv_id, zone = sorted(extra, key=str)[0]
-                raise ScheduleError(f"agvs[{agv_id}].zones", zone, "zone is not on this AGV's route")
+            _check_coverage(self.instance, name, times)
         if self.status not in STATUSES:
             raise ScheduleError("status", self.status, f"must be one of {', '.join(STATUSES)}")
 
@@ -273,10 +265,14 @@ class Schedule:
         enter: dict[Key, int] = {}
         leave: dict[Key, int] = {}
         known = instance.agv_by_id
+        seen: set[AgvId] = set()
         for i, item in enumerate(agvs):
             agv_id = item.get("id") if isinstance(item, Mapping) else None
-            if agv_id not in known:
+            if isinstance(agv_id, bool) or not isinstance(agv_id, int | str) or agv_id not in known:
                 raise ScheduleError(f"agvs[{i}].id", agv_id, "no such AGV in the instance")
+            if agv_id in seen:
+                raise ScheduleError(f"agvs[{i}].id", agv_id, "this AGV is listed twice")
+            seen.add(agv_id)
             zones = item.get("zones")
             if not isinstance(zones, list):
                 raise ScheduleError(f"agvs[{i}].zones", zones, "must be a list")
@@ -284,7 +280,12 @@ class Schedule:
                 where = f"agvs[{i}].zones[{k}]"
                 if not isinstance(visit, Mapping):
                     raise ScheduleError(where, visit, "must be a JSON object")
-                key = (agv_id, visit.get("zone"))
+                zone = visit.get("zone")
+                if not isinstance(zone, str):
+                    raise ScheduleError(f"{where}.zone", zone, "must be a zone name")
+                key = (agv_id, zone)
+                if key in enter:
+                    raise ScheduleError(f"{where}.zone", zone, "this zone is listed twice for the AGV")
                 enter[key] = _time(visit.get("enter"), f"{where}.enter")
                 leave[key] = _time(visit.get("leave"), f"{where}.leave")
         status = data.get("status", "feasible")
@@ -299,6 +300,29 @@ class Schedule:
                 "schedule", text[:40], f"malformed JSON at line {error.lineno} column {error.colno}"
             ) from None
         return cls.from_dict(data, instance)
+
+
+def _check_coverage(instance: Instance, name: str, times: Mapping[Key, int]) -> None:
+    """Exactly one ``name`` time per AGV and zone of its route. Locations name AGVs by id
+    (``agvs[id=3]``), since a timetable built in Python has no list positions to point to."""
+    given: dict[AgvId, set[Any]] = {}
+    for agv_id, zone in times:
+        given.setdefault(agv_id, set()).add(zone)
+    for agv in instance.agvs:
+        if agv.id not in given:
+            listed = [other.id for other in instance.agvs if other.id in given]
+            raise ScheduleError("agvs", listed, f"AGV {agv.id} is missing")
+        missing = [zone for zone in agv.route if zone not in given[agv.id]]
+        if missing:
+            raise ScheduleError(
+                f"agvs[id={agv.id}].zones", missing[0], f"AGV {agv.id} has no {name} time for this zone"
+            )
+        extra = sorted(given[agv.id] - set(agv.route), key=str)
+        if extra:
+            raise ScheduleError(f"agvs[id={agv.id}].zones", extra[0], f"zone is not on AGV {agv.id}'s route")
+    unknown = sorted(set(given) - set(instance.agv_by_id), key=str)
+    if unknown:
+        raise ScheduleError("agvs", unknown[0], "no such AGV in the instance")
 
 
 def _time(value: Any, where: str) -> int:

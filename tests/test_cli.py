@@ -1,13 +1,25 @@
 """The command line: outputs, exit codes, and one-line errors for bad input."""
 
+import argparse
 import json
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
-from agv_rl.cli import main
+from agv_rl.catalog import (
+    bundled_names,
+    content_hash,
+    load_instance,
+    published,
+    published_objective,
+    reference,
+)
+from agv_rl.cli import build_parser, main
 from agv_rl.cli.core import compare_with_cplex
+from agv_rl.instance import Instance
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
@@ -54,11 +66,205 @@ def test_validate_reports_violations_and_exits_nonzero(tmp_path, capsys):
 
 
 def test_compare_with_cplex_says_so_plainly():
-    assert compare_with_cplex("paper-21agv", 17.55).startswith(
+    paper21 = load_instance("paper-21agv")
+    assert compare_with_cplex(paper21, 17.55).startswith(
         "BETTER than the paper's published CPLEX objective 17.625"
     )
-    assert compare_with_cplex("paper-21agv", 17.625).startswith("equals")
-    assert compare_with_cplex("paper-21agv", 18).startswith("worse")
+    assert compare_with_cplex(paper21, 17.625).startswith("equals")
+    assert compare_with_cplex(paper21, 18).startswith("worse")
+
+
+def edited_paper_21agv(tmp_path) -> Path:
+    """paper-21agv, still called so, with one release moved: another problem."""
+    data = load_instance("paper-21agv").to_dict()
+    data["agvs"][3]["release"] += 1
+    path = tmp_path / "paper-21agv.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+def test_an_edited_paper_instance_is_not_judged_by_the_papers_figure(tmp_path, capsys):
+    path = edited_paper_21agv(tmp_path)
+    edited = load_instance(path)
+    assert edited.name == "paper-21agv"
+    assert published(edited) == {} and published_objective(edited) is None
+    assert compare_with_cplex(edited, 17.625) == "no published CPLEX objective for this instance"
+    assert main(["solve", str(path), "--solver", "rule:fcfs"]) in (0, 1)
+    assert "17.625" not in capsys.readouterr().out
+    # the same problem under another name keeps its yardstick
+    renamed = Instance.from_dict({**load_instance("paper-21agv").to_dict(), "name": "my-line"})
+    assert published_objective(renamed) == 17.625 and published(renamed)["name"] == "paper-21agv"
+
+
+def test_every_bundled_instance_matches_its_stored_hash():
+    for name in bundled_names():
+        entry = reference(name)
+        assert entry["sha256"] == content_hash(load_instance(name)), name
+        assert published(load_instance(name))["name"] == name
+
+
+@pytest.fixture(scope="module")
+def parser():
+    return build_parser()
+
+
+def subcommands(parser) -> dict[str, argparse.ArgumentParser]:
+    action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return dict(action.choices)
+
+
+SUBCOMMANDS = sorted(subcommands(build_parser()))
+
+
+def bad_values(subparser: argparse.ArgumentParser) -> list[tuple[str, str]]:
+    """(option, value) pairs that every typed or restricted option must refuse."""
+    pairs = []
+    for action in subparser._actions:
+        if not action.option_strings or action.nargs == 0:
+            continue
+        if action.choices is not None or action.type not in (None, str, Path):
+            pairs.append((action.option_strings[-1], "nope"))
+    return pairs
+
+
+@pytest.mark.parametrize("command", SUBCOMMANDS)
+def test_a_bad_option_is_one_line_and_exit_2_for_every_subcommand(command, parser, capsys):
+    # an unknown option, or (checked first) a missing required one
+    cases = [(["--no-such-option"], ("unrecognized arguments: --no-such-option", "are required"))]
+    cases += [
+        ([option, value], (f"{option}: ",)) for option, value in bad_values(subcommands(parser)[command])
+    ]
+    for arguments, expected in cases:
+        with pytest.raises(SystemExit) as stopped:
+            main([command, *arguments])
+        err = capsys.readouterr().err
+        assert stopped.value.code == 2, arguments
+        assert err.count("\n") == 1 and err.endswith("\n"), err
+        assert err.startswith(f"agv-rl {command}: error: "), err
+        assert any(text in err for text in expected), err
+        assert "usage:" not in err
+
+
+@pytest.mark.parametrize(
+    ("arguments", "line"),
+    [
+        (
+            ["solve", "paper-2agv", "--time-limit", "-1"],
+            "agv-rl solve: error: --time-limit: must be a positive number of seconds (got -1)",
+        ),
+        (
+            ["solve", "paper-2agv", "--workers", "0"],
+            "agv-rl solve: error: --workers: must be a whole number >= 1 (got 0)",
+        ),
+        (
+            ["solve", "paper-2agv", "--fix-fraction", "2"],
+            "agv-rl solve: error: --fix-fraction: must be a number from 0 to 1 (got 2)",
+        ),
+        (
+            ["solve", "paper-2agv", "--samples", "0"],
+            "agv-rl solve: error: --samples: must be a whole number >= 1 (got 0)",
+        ),
+        (
+            ["solve", "paper-2agv", "--option", "num_reads"],
+            "agv-rl solve: error: --option: must be KEY=VALUE (got 'num_reads')",
+        ),
+        (
+            ["stats", "paper-2agv", "--formulation", "big-m"],
+            "agv-rl stats: error: --formulation: must be one of tight, paper (got 'big-m')",
+        ),
+        (
+            ["evaluate"],
+            "agv-rl evaluate: error: the following arguments are required: --out "
+            "(see agv-rl evaluate --help)",
+        ),
+        (
+            ["solve"],
+            "agv-rl solve: error: the following arguments are required: INSTANCE (see agv-rl solve --help)",
+        ),
+    ],
+)
+def test_option_errors_read_as_one_line(arguments, line, capsys):
+    with pytest.raises(SystemExit) as stopped:
+        main(arguments)
+    assert stopped.value.code == 2
+    assert capsys.readouterr().err == line + "\n"
+
+
+# options whose module this test's author may not edit; each has a strict xfail below, so that
+# the entry goes when the help text comes
+KNOWN_WITHOUT_HELP = {("serve", "--log-level")}
+
+
+@pytest.mark.parametrize("command", SUBCOMMANDS)
+def test_every_option_has_help_and_states_its_default_once(command, parser):
+    for action in subcommands(parser)[command]._actions:
+        name = "/".join(action.option_strings) or action.dest
+        if (command, name) in KNOWN_WITHOUT_HELP:
+            continue
+        assert action.help and action.help.strip(), f"agv-rl {command} {name} has no help text"
+        assert action.help.lower().count("default") <= 1, f"agv-rl {command} {name}: {action.help}"
+
+
+@pytest.mark.xfail(strict=True, reason="agv_rl/cli/serve.py gives --log-level no help yet")
+@pytest.mark.parametrize(("command", "option"), sorted(KNOWN_WITHOUT_HELP))
+def test_known_gaps_in_help(command, option, parser):
+    action = next(a for a in subcommands(parser)[command]._actions if option in a.option_strings)
+    assert action.help
+
+
+def test_help_pages_render(capsys):
+    for command in SUBCOMMANDS:
+        with pytest.raises(SystemExit) as stopped:
+            main([command, "--help"])
+        assert stopped.value.code == 0
+        assert capsys.readouterr().out.startswith(f"usage: agv-rl {command}")
+
+
+def test_an_unknown_warm_start_rule_blames_the_warm_start(capsys):
+    assert main(["solve", "paper-2agv", "--warm-start", "rule:nope"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("agv-rl: error: warm_start: unknown rule") and "(got 'rule:nope')" in err
+
+
+def test_validate_exits_2_for_files_it_cannot_read(tmp_path, capsys):
+    good = tmp_path / "good.json"
+    main(["solve", "paper-2agv", "--time-limit", "5", "--workers", "1", "--out", str(good)])
+    capsys.readouterr()
+    malformed = tmp_path / "malformed.json"
+    malformed.write_text('{"format": "agv-schedule/1", ')
+    short = tmp_path / "short.json"
+    data = json.loads(good.read_text())
+    short.write_text(json.dumps({**data, "agvs": data["agvs"][:1]}))
+    missing = tmp_path / "missing.json"
+    for bad, expected in (
+        (missing, "cannot be read: No such file or directory"),
+        (malformed, "malformed JSON"),
+        (short, "agvs: AGV 1 is missing"),
+    ):
+        assert main(["validate", "paper-2agv", str(good), str(bad)]) == 2
+        captured = capsys.readouterr()
+        assert captured.out.strip().endswith("feasible, objective 4")  # the good file is still judged
+        assert captured.err.count("\n") == 1 and expected in captured.err
+        assert captured.err.startswith(f"agv-rl validate: error: {bad}: ")
+
+
+def test_stats_defaults_to_the_tight_formulation_and_keeps_columns_apart(capsys):
+    assert main(["stats", "paper-21agv"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "paper-21agv, tight formulation:"
+    for line in lines[1:]:
+        _, value = line.split()
+        assert value.isdigit(), line  # "enforced_constraints1558" would not split
+    assert any(re.fullmatch(r"  enforced_constraints +1558", line) for line in lines)
+    assert main(["stats", "paper-4agv", "--formulation", "paper"]) == 0
+    out = capsys.readouterr().out
+    assert "  rows zone_exclusivity  16" in out and "(identical)" in out
+
+
+def test_solve_says_where_it_drew_the_diagram(tmp_path, capsys):
+    image = tmp_path / "d.png"
+    assert main(["solve", "paper-4agv", "--time-limit", "5", "--workers", "1", "--plot", str(image)]) == 0
+    assert f"diagram written to {image}" in capsys.readouterr().out and image.is_file()
 
 
 @pytest.mark.parametrize(
@@ -90,8 +296,12 @@ def test_unknown_instance_and_bad_options_exit_2(capsys):
     with pytest.raises(SystemExit) as stopped:
         main(["solve", "paper-2agv", "--time-limit", "-3"])
     assert stopped.value.code == 2
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as stopped:
         main(["solve", "paper-2agv", "--workers", "zero"])
+    assert stopped.value.code == 2
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        "agv-rl solve: error: --workers: must be a whole number >= 1 (got 'zero')"
+    )
 
 
 def test_out_into_missing_folder_is_refused_before_solving(tmp_path, capsys):

@@ -43,7 +43,7 @@ def test_export_errors_are_one_line(tmp_path, capsys):
 
 
 def test_stats_qubo_json_reports_the_qubo_next_to_table_1(capsys):
-    assert main(["stats", "paper-2agv", "--qubo", "--json"]) == 0
+    assert main(["stats", "paper-2agv", "--formulation", "paper", "--qubo", "--json"]) == 0
     stats = json.loads(capsys.readouterr().out)
     assert stats["int"] == 12  # the Table 2 counts are still there
     qubo = stats["qubo"]

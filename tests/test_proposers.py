@@ -89,7 +89,8 @@ def test_evaluation_writes_results_table_and_plot(tmp_path, tiny_policy):
     assert [p.name for p in written] == ["results.json", "table.md", "objective_over_time.png"]
     assert len(json.loads(written[0].read_text())) == 16
     table = markdown_table(records)
-    assert "| paper-7agv | cold |" in table and "| paper-7agv | best known | 4.25 |" in table
+    assert "| paper-7agv | cold |" in table
+    assert "| paper-7agv | best known (CPLEX, published) |  |  |  |  | 4.25 |  |  |  |" in table
     assert written[2].stat().st_size > 10_000
 
 

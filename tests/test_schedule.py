@@ -103,7 +103,15 @@ def test_schedule_from_dict_names_bad_fields():
         bad["agvs"][0]["zones"] = [dict(z) for z in good["agvs"][0]["zones"]]
         bad["agvs"][0]["zones"][1]["enter"] = "soon"
         Schedule.from_dict(bad, instance)
-    with pytest.raises(ScheduleError, match="no enter time"):
+    with pytest.raises(ScheduleError, match=r"^agvs: AGV 1 is missing \(got \[0\]\)$"):
         Schedule.from_dict({**good, "agvs": good["agvs"][:1]}, instance)
+    with pytest.raises(ScheduleError, match=r"^agvs\[id=0\]\.zones: AGV 0 has no enter time for this zone"):
+        one_short = {**good["agvs"][0], "zones": good["agvs"][0]["zones"][1:]}
+        Schedule.from_dict({**good, "agvs": [one_short, good["agvs"][1]]}, instance)
+    with pytest.raises(ScheduleError, match=r"agvs\[2\]\.id: this AGV is listed twice"):
+        Schedule.from_dict({**good, "agvs": [*good["agvs"], good["agvs"][0]]}, instance)
+    with pytest.raises(ScheduleError, match=r"agvs\[0\]\.zones\[0\]\.zone: must be a zone name"):
+        unhashable = {**good["agvs"][0], "zones": [{"zone": ["s1"], "enter": 0, "leave": 2}]}
+        Schedule.from_dict({**good, "agvs": [unhashable, good["agvs"][1]]}, instance)
     with pytest.raises(ScheduleError, match="not for 'paper-2agv'"):
         Schedule.from_dict({**good, "instance": "paper-4agv"}, instance)

@@ -29,7 +29,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Check
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-from agv_rl.catalog import load_instance, reference
+from agv_rl.catalog import load_instance, published_objective
 from agv_rl.generators import Generator
 from agv_rl.instance import Instance
 from agv_rl.policies.network import CandidateScoringPolicy
@@ -82,19 +82,19 @@ def imitate(
     print(f"imitation: held-out mean ratio {scores.mean_ratio:.4f}", flush=True)
 
 
-def published_objective(name: str) -> float | None:
-    """The paper's CPLEX objective: the yardstick of held-out evaluation during training."""
-    return reference(name).get("cplex_objective")
-
-
 VALIDATION_SEED = 20_000_000  # generated validation instances; benchmarks use 10_000_000+
 
 
 def validation_instances(config: TrainingConfig) -> list[tuple[Instance, float | None]]:
-    """(instance, yardstick): the paper's CPLEX objective, or FCFS's for generated ones."""
-    pairs: list[tuple[Instance, float | None]] = [
-        (load_instance(name), published_objective(name)) for name in config.evaluation.instances
-    ]
+    """(instance, yardstick): the paper's CPLEX objective for exactly that problem (matched by
+    content, so an edited file that keeps a paper name is not judged by the paper's number), or
+    else, as for the generated ones, FCFS's."""
+    pairs: list[tuple[Instance, float | None]] = []
+    for instance in map(load_instance, config.evaluation.instances):
+        yardstick = published_objective(instance)
+        if yardstick is None:
+            yardstick = rollout_result(instance, "rule:fcfs").objective
+        pairs.append((instance, yardstick))
     low, high = config.evaluation.generated_agvs
     for index in range(config.evaluation.generated):
         family = config.curriculum[index % len(config.curriculum)].family

@@ -11,6 +11,7 @@ import os
 import sys
 from collections.abc import Sequence
 
+from agv_rl.cli.parsing import EXIT_BAD_INPUT, CliParser
 from agv_rl.errors import AgvRlError
 
 # Each module defines register(subparsers); a subcommand's parser sets `handler`.
@@ -24,8 +25,6 @@ COMMAND_MODULES = (
     "agv_rl.cli.evaluate",
 )
 
-EXIT_BAD_INPUT = 2
-
 
 def _version() -> str:
     from importlib.metadata import PackageNotFoundError, version
@@ -37,7 +36,8 @@ def _version() -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    # every subcommand's parser inherits CliParser: one-line errors, exit 2
+    parser = CliParser(
         prog="agv-rl",
         description="RL-assisted hybrid scheduling of automated guided vehicles (AGVs).",
     )

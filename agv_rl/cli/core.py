@@ -4,11 +4,23 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
-from agv_rl.catalog import bundled_names, load_instance, reference
+from agv_rl.catalog import bundled_names, load_instance, published, published_objective
+
+# the option types live with the parser; re-exported here, where subcommand modules import them
+from agv_rl.cli.parsing import (
+    EXIT_BAD_INPUT,
+    fraction,
+    key_value,
+    non_negative_int,
+    positive_float,
+    positive_int,
+)
 from agv_rl.errors import InputError
+from agv_rl.instance import Instance
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
 
@@ -22,37 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _register_stats(subparsers)
 
 
-# ----- parsing helpers shared by subcommands -----------------------------------------------
-def positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}")
-    return value
-
-
-def positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {text!r}")
-    return value
-
-
-def non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be at least 0, got {text!r}")
-    return value
-
-
+# ----- helpers shared by subcommands -------------------------------------------------------
 def write_json(path: Path, data: Any) -> None:
     """Write atomically: a failed write never leaves a half-written file behind."""
     temporary = path.with_name(path.name + ".tmp")
@@ -81,7 +63,7 @@ def _instances(args: argparse.Namespace) -> int:
                 "agvs": len(instance.agvs),
                 "zones": len(instance.zones),
                 "d_max": instance.d_max,
-                "cplex_objective": reference(name).get("cplex_objective"),
+                "cplex_objective": published_objective(instance),
             }
         )
     if args.json:
@@ -119,7 +101,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         type=positive_float,
         default=None,
         metavar="S",
-        help="wall-clock limit in seconds (default 10)",
+        help="wall-clock limit in seconds (default 10; for qubo-sa one batch of reads, "
+        "for dwave-cqm Leap's minimum for the model)",
     )
     parser.add_argument(
         "--workers",
@@ -173,30 +156,14 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "VALUE is read as JSON when it parses, else as a string",
     )
     parser.add_argument("--out", type=Path, metavar="FILE", help="write agv-schedule/1 JSON here")
-    parser.add_argument("--plot", type=Path, metavar="FILE", help="draw the space-time diagram (.png/.svg)")
+    parser.add_argument(
+        "--plot",
+        type=Path,
+        metavar="FILE",
+        help="also draw the timetable's space-time diagram (.png, .svg, .pdf)",
+    )
     parser.add_argument("--json", action="store_true", help="print the result JSON to stdout")
     parser.set_defaults(handler=_solve)
-
-
-def fraction(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number between 0 and 1, got {text!r}") from None
-    if not 0 <= value <= 1:
-        raise argparse.ArgumentTypeError(f"must lie between 0 and 1, got {text!r}")
-    return value
-
-
-def key_value(text: str) -> tuple[str, Any]:
-    key, equals, raw = text.partition("=")
-    if not equals or not key.strip():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    try:
-        value = json.loads(raw)
-    except json.JSONDecodeError:
-        value = raw
-    return key.strip(), value
 
 
 def solver_options(args: argparse.Namespace, names: tuple[str, ...]) -> dict[str, Any]:
@@ -224,9 +191,16 @@ def _solve(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
     else:
-        print_summary(result, instance.name)
+        print_summary(result, instance)
         if args.out is not None:
             print(f"timetable written to {args.out}")
+    if args.plot is not None:
+        # on stderr with --json, so that stdout stays one JSON document
+        where = sys.stderr if args.json else sys.stdout
+        if result.schedule is not None:
+            print(f"diagram written to {args.plot}", file=where)
+        else:
+            print(f"no diagram written to {args.plot}: no timetable", file=where)
     return 0 if result.schedule is not None else 1
 
 
@@ -264,16 +238,17 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
     ).checked()
 
 
-def print_summary(result: Result, name: str) -> None:
-    print(f"{name}: {result.status} with solver {result.solver} in {result.runtime:.2f} s")
+def print_summary(result: Result, instance: Instance) -> None:
+    print(f"{instance.name}: {result.status} with solver {result.solver} in {result.runtime:.2f} s")
     if result.objective is None:
-        print("  no timetable found")
+        reason = result.info.get("reason")
+        print("  no timetable found" + (f": {reason}" if reason else ""))
         return
     line = f"  objective {result.objective:.6g}"
     if result.bound is not None:
         line += f", bound {result.bound:.6g}, gap {100 * (result.gap or 0):.2f}%"
     print(line)
-    print("  " + compare_with_cplex(name, result.objective))
+    print("  " + compare_with_cplex(instance, result.objective))
     warm = result.info.get("warm_start")
     if warm:
         print("  " + warm_start_text(warm))
@@ -296,18 +271,17 @@ def warm_start_text(warm: dict[str, Any]) -> str:
     return text
 
 
-def compare_with_cplex(name: str, objective: float) -> str:
-    published = reference(name).get("cplex_objective")
-    if published is None:
+def compare_with_cplex(instance: Instance, objective: float) -> str:
+    """The objective against the paper's CPLEX figure for exactly this problem (matched by
+    content, so an edited copy of a paper instance is not judged by the paper's number)."""
+    cplex = published_objective(instance)
+    if cplex is None:
         return "no published CPLEX objective for this instance"
-    if objective < published - 1e-9:
-        return (
-            f"BETTER than the paper's published CPLEX objective {published:g} "
-            f"(by {published - objective:.6g})"
-        )
-    if abs(objective - published) <= 1e-9:
-        return f"equals the paper's published CPLEX objective {published:g}"
-    return f"worse than the paper's published CPLEX objective {published:g}"
+    if objective < cplex - 1e-9:
+        return f"BETTER than the paper's published CPLEX objective {cplex:g} (by {cplex - objective:.6g})"
+    if abs(objective - cplex) <= 1e-9:
+        return f"equals the paper's published CPLEX objective {cplex:g}"
+    return f"worse than the paper's published CPLEX objective {cplex:g}"
 
 
 def timetable_text(schedule: Schedule) -> str:
@@ -326,35 +300,47 @@ def _register_validate(subparsers: argparse._SubParsersAction) -> None:
         "validate",
         help="check timetables against an instance",
         description="Check each agv-schedule/1 file against INSTANCE with agv-rl's own "
-        "validator; one line per file. Exit 0 only if every timetable is feasible.",
+        "validator; one line per file on stdout. Exit status: 0 if every timetable is feasible, "
+        "1 if one breaks a constraint, 2 if a file cannot be read or is not an agv-schedule/1 "
+        "document for INSTANCE (reported on stderr).",
     )
     parser.add_argument("instance", metavar="INSTANCE", help="bundled name or path")
-    parser.add_argument("schedules", metavar="SCHEDULE", nargs="+", type=Path)
+    parser.add_argument(
+        "schedules", metavar="SCHEDULE", nargs="+", type=Path, help="agv-schedule/1 JSON file(s)"
+    )
     parser.set_defaults(handler=_validate)
 
 
 def _validate(args: argparse.Namespace) -> int:
     instance = load_instance(args.instance)
-    all_feasible = True
+    unreadable = infeasible = False
     for path in args.schedules:
-        try:
-            schedule = Schedule.from_json(path.read_text(encoding="utf-8"), instance)
-        except (OSError, UnicodeDecodeError) as error:
-            print(f"{path}: unreadable: {error}")
-            all_feasible = False
-            continue
-        except InputError as error:
-            print(f"{path}: invalid: {error}")
-            all_feasible = False
+        schedule = _read_schedule(path, instance)
+        if isinstance(schedule, str):
+            print(f"agv-rl validate: error: {path}: {schedule}", file=sys.stderr)
+            unreadable = True
             continue
         problems = schedule.violations()
         if problems:
-            all_feasible = False
+            infeasible = True
             listed = "; ".join(str(p) for p in problems)
             print(f"{path}: infeasible, {len(problems)} violations: {listed}")
         else:
             print(f"{path}: feasible, objective {schedule.objective:.6g}")
-    return 0 if all_feasible else 1
+    # bad input outranks a verdict: a script must not read "some file is infeasible" from a typo
+    return EXIT_BAD_INPUT if unreadable else int(infeasible)
+
+
+def _read_schedule(path: Path, instance: Instance) -> Schedule | str:
+    """The timetable in ``path``, or why it cannot be read as one for ``instance``."""
+    try:
+        return Schedule.from_json(path.read_text(encoding="utf-8"), instance)
+    except OSError as error:
+        return f"cannot be read: {error.strerror or error}"
+    except UnicodeDecodeError:
+        return "cannot be read: not UTF-8 text"
+    except InputError as error:
+        return f"not an agv-schedule/1 timetable for {instance.name}: {error}"
 
 
 # ----- stats -------------------------------------------------------------------------------
@@ -366,7 +352,13 @@ def _register_stats(subparsers: argparse._SubParsersAction) -> None:
         "the counts follow the paper's Table 2 (int, bin, eq, ineq).",
     )
     parser.add_argument("instance", metavar="INSTANCE", help="bundled name or path")
-    parser.add_argument("--formulation", choices=FORMULATIONS, default="paper")
+    parser.add_argument(
+        "--formulation",
+        choices=FORMULATIONS,
+        default="tight",
+        help="the model to count: tight (default, the one solve uses) or paper (the paper's "
+        "big-M model, next to its Table 2)",
+    )
     parser.add_argument(
         "--qubo", action="store_true", help="add the paper QUBO's size (its Table 1; needs dimod)"
     )
@@ -389,19 +381,19 @@ def _stats(args: argparse.Namespace) -> int:
         from agv_rl.cli.quantum import qubo_figures
 
         stats["qubo"] = qubo_figures(instance)
-    published = reference(instance.name).get("ilp")
+    table_2 = published(instance).get("ilp")
     if args.json:
         print(json.dumps(stats, indent=2))
         return 0
     print(f"{instance.name}, {args.formulation} formulation:")
-    for key, value in stats.items():
-        if key not in ("families", "qubo"):
-            print(f"  {key:<12}{value}")
-    for family, count in stats.get("families", {}).items():
-        print(f"  rows {family:<20}{count}")
-    if published and args.formulation == "paper":
-        same = all(stats[key] == published[key] for key in published)
-        print(f"  paper's Table 2: {published} ({'identical' if same else 'DIFFERENT'})")
+    rows = [(key, value) for key, value in stats.items() if key not in ("families", "qubo")]
+    rows += [(f"rows {family}", count) for family, count in stats.get("families", {}).items()]
+    width = max(len(key) for key, _ in rows) + 2  # the longest name still leaves a gap
+    for key, value in rows:
+        print(f"  {key:<{width}}{value}")
+    if table_2 and args.formulation == "paper":
+        same = all(stats[key] == table_2[key] for key in table_2)
+        print(f"  paper's Table 2: {table_2} ({'identical' if same else 'DIFFERENT'})")
     if "qubo" in stats:
         from agv_rl.cli.quantum import qubo_text
 

@@ -31,33 +31,53 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=DEFAULT_METHODS,
         help="comma-separated methods: cold, PROPOSER (its rollout alone), PROPOSER+hint, PROPOSER+fix, "
         "SOLVER or SOLVER+PROPOSER; a PROPOSER is ppo, ppo:BUNDLE or rule:NAME, suffixed @guard or @raw "
-        f"to choose the first-come guard (default: ppo guarded, rules raw) (default: {DEFAULT_METHODS})",
+        "to choose the first-come guard (ppo runs guarded and rules raw unless told) "
+        f"(default: {DEFAULT_METHODS})",
     )
     parser.add_argument(
         "--time-limit",
         type=positive_float,
         default=5.0,
         metavar="S",
-        help="seconds per run, proposing included (default 5)",
+        help="seconds per run, proposing included (default: 5)",
     )
-    parser.add_argument("--repeats", type=positive_int, default=1, metavar="R")
-    parser.add_argument("--workers", type=positive_int, default=2, metavar="N")
+    parser.add_argument(
+        "--repeats",
+        type=positive_int,
+        default=1,
+        metavar="R",
+        help="runs of every method on every instance, with seeds seed..seed+R-1; the table and "
+        "plot show medians over them (default: 1)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=positive_int,
+        default=2,
+        metavar="N",
+        help="CP-SAT search workers of every run (default: 2)",
+    )
     parser.add_argument(
         "--seed",
         type=non_negative_int,
         default=0,
         metavar="N",
-        help="seed of repeat 0; repeat r uses seed + r (default 0)",
+        help="seed of repeat 0; repeat r uses seed + r (default: 0)",
     )
     parser.add_argument(
         "--samples",
         type=positive_int,
         default=1,
         metavar="K",
-        help="policy rollouts per proposal: 1 = greedy, K > 1 = best of K sampled",
+        help="policy rollouts per proposal: 1 = greedy, K > 1 = best of greedy and K-1 sampled (default: 1)",
     )
-    parser.add_argument("--out", type=Path, required=True, metavar="DIR")
-    parser.add_argument("--no-plot", action="store_true", help="skip the PNG")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="folder for results.json, table.md and objective_over_time.png (made if missing)",
+    )
+    parser.add_argument("--no-plot", action="store_true", help="skip objective_over_time.png")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     parser.set_defaults(handler=_evaluate)
 

@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from agv_rl.catalog import load_instance, reference
+from agv_rl.catalog import load_instance, published
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
 
@@ -74,7 +74,7 @@ def qubo_figures(instance: Instance, penalty: float | None = None) -> dict[str, 
     from agv_rl.quantum.qubo import DEFAULT_PENALTY, paper_qubo, qubo_stats
 
     figures = qubo_stats(paper_qubo(instance, DEFAULT_PENALTY if penalty is None else penalty))
-    figures["paper"] = reference(instance.name).get("qubo")
+    figures["paper"] = published(instance).get("qubo")  # by content, not name
     return figures
 
 

@@ -34,7 +34,9 @@ from agv_rl.result import Result
 
 DEFAULT_READS = 32
 DEFAULT_SWEEPS = 1000
-DEFAULT_TABU_TIME_LIMIT = 4.0  # seconds over all reads
+# seconds over all reads; the same 10 s as CP-SAT's default (and `agv-rl solve`'s): with 4 s,
+# cold tabu on paper-2agv found no valid timetable in most seeds, and the user had asked for 10
+DEFAULT_TABU_TIME_LIMIT = 10.0
 
 
 def warm_beta_range(qubo: Qubo, num_sweeps: int = DEFAULT_SWEEPS) -> tuple[float, float]:
@@ -152,6 +154,9 @@ def solve_qubo_sa(
     }
     decoded = decode_bqm_sampleset(qubo, sampleset)
     info = _info(qubo, warm, sampling_s, parameters)
+    if not any(sample.valid for sample in decoded):
+        reads = f"{num_reads * batches} annealing reads of {num_sweeps} sweeps ({sampling_s:.1f} s)"
+        info["reason"] = _nothing_valid(reads, warm)
     return summarise("qubo-sa", decoded, time.perf_counter() - started, info)
 
 
@@ -182,4 +187,19 @@ def solve_qubo_tabu(
     parameters = {"num_reads": num_reads, "timeout_ms_per_read": timeout_ms, "seed": seed, "polish": polish}
     decoded = decode_bqm_sampleset(qubo, sampleset)
     info = _info(qubo, warm, sampling_s, parameters)
+    if not any(sample.valid for sample in decoded):
+        info["reason"] = _nothing_valid(
+            f"{num_reads} tabu reads of {timeout_ms / 1000:g} s each ({sampling_s:.1f} s)", warm
+        )
     return summarise("qubo-tabu", decoded, time.perf_counter() - started, info)
+
+
+def _nothing_valid(searched: str, warm: WarmStart | None) -> str:
+    """Why a sampler stopped without a timetable, and what to try, for the user's summary."""
+    hint = "a longer --time-limit, more --option num_reads=N" + (
+        "" if warm is not None else " or a --warm-start (e.g. rule:fcfs)"
+    )
+    return (
+        f"{searched} ended with no sample that keeps every constraint (the QUBO's penalty walls "
+        f"trap cold starts); try {hint}"
+    )
