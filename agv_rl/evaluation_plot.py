@@ -108,7 +108,7 @@ def figure(records: Sequence[Record]) -> Any:
     handles, labels = axes.flat[0].get_legend_handles_labels()
     if handles:
         fig.legend(handles, labels, loc="outside lower center", ncols=min(len(labels), 4), fontsize=9)
-    spread = "median of 1 repeat" if repeats == 1 else f"median of {repeats} repeats, band: best to worst"
+    spread = "1 repeat" if repeats == 1 else f"median of {repeats} repeats, band: best to worst repeat"
     fig.suptitle(f"best objective over time ({spread}; dotted: best known)", fontsize=11)
     return fig
 

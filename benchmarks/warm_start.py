@@ -14,7 +14,7 @@ import argparse
 from pathlib import Path
 
 from agv_rl.catalog import load_instance
-from agv_rl.evaluation import evaluate, markdown_table, median_missing_last, write_outputs
+from agv_rl.evaluation import evaluate, markdown_table, median_missing_last, stderr_progress, write_outputs
 
 # ppo is guarded by default (agv_rl.policies.guard); the @raw policy and guarded non-learned
 # choosers (a rule, and random choices) show how much of a warm start is the policy's own
@@ -51,13 +51,26 @@ def speedups(records: list, instances: list[str], methods: list[str]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    parser.add_argument("--instances", nargs="*", default=["paper-12agv", "paper-15agv", "paper-21agv"])
-    parser.add_argument("--methods", nargs="*", default=METHODS)
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--time-limit", type=float, default=15.0)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--samples", type=int, default=1)
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/warm_start"))
+    parser.add_argument(
+        "--instances",
+        nargs="*",
+        default=["paper-12agv", "paper-15agv", "paper-21agv"],
+        help="bundled names or paths (default: paper-12agv paper-15agv paper-21agv)",
+    )
+    parser.add_argument(
+        "--methods", nargs="*", default=METHODS, help=f"evaluation methods (default: {' '.join(METHODS)})"
+    )
+    parser.add_argument("--repeats", type=int, default=7, help="repeats of every method (default: 7)")
+    parser.add_argument("--time-limit", type=float, default=15.0, help="seconds per run (default: 15)")
+    parser.add_argument("--workers", type=int, default=2, help="CP-SAT workers (default: 2)")
+    parser.add_argument("--samples", type=int, default=1, help="policy rollouts per proposal (default: 1)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("benchmarks/results/warm_start"),
+        help="folder for results.json, table.md and the plot (default: benchmarks/results/warm_start)",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     args = parser.parse_args()
     instances = [load_instance(name) for name in args.instances]
     records = evaluate(
@@ -67,7 +80,7 @@ def main() -> None:
         repeats=args.repeats,
         workers=args.workers,
         samples=args.samples,
-        progress=print,
+        progress=None if args.quiet else stderr_progress,  # stderr: stdout carries only the tables
     )
     write_outputs(records, args.out)
     print(markdown_table(records))

@@ -190,6 +190,22 @@ def test_tabu_search_runs_cold_and_keeps_a_warm_start():
         "paper-4agv", "qubo-tabu", num_reads=4, time_limit=0.2, seed=1, warm_start=optimum, fix_share=0.0
     )
     assert warm.objective == pytest.approx(optimum.objective) and warm.info["feasible_share"] == 1.0
+    assert "reason" not in warm.info
+
+
+def test_tabu_says_why_it_found_nothing_and_uses_its_time(capsys):
+    from agv_rl.cli import main
+    from agv_rl.quantum.annealing import DEFAULT_TABU_TIME_LIMIT
+
+    assert DEFAULT_TABU_TIME_LIMIT == 10.0  # the time `agv-rl solve` promises by default
+    code = main(["solve", "paper-4agv", "--solver", "qubo-tabu", "--time-limit", "0.2", "--seed", "1"])
+    out = capsys.readouterr().out
+    if code == 0:
+        pytest.skip("this tabu run found a valid timetable; nothing to explain")
+    assert code == 1
+    line = next(line for line in out.splitlines() if "no timetable found" in line)
+    assert line.startswith("  no timetable found: 8 tabu reads of 0.025 s each (")
+    assert "no sample that keeps every constraint" in line and "--warm-start" in line
 
 
 def test_polish_ends_every_read_in_a_local_minimum():

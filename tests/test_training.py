@@ -117,3 +117,20 @@ def test_the_shipped_config_is_the_raw_one_under_the_guard_with_generated_valida
         shipped, guard=False, name=raw.name, output_dir=raw.output_dir, evaluation=raw.evaluation
     )
     assert same == raw
+
+
+def test_validation_yardsticks_are_matched_by_content(tmp_path):
+    from training.train import validation_instances
+
+    data = load_instance("paper-21agv").to_dict()
+    data["agvs"][3]["release"] += 1  # still called paper-21agv, but another problem
+    edited = tmp_path / "paper-21agv.json"
+    edited.write_text(json.dumps(data))
+    base = load_config("training/configs/tiny.toml")
+    evaluation = dataclasses.replace(base.evaluation, instances=("paper-21agv", str(edited)), generated=0)
+    pairs = validation_instances(dataclasses.replace(base, evaluation=evaluation))
+    (original, published), (changed, yardstick) = pairs
+    assert original.name == changed.name == "paper-21agv"
+    assert published == 17.625
+    # no published figure for the edited problem: FCFS's objective on it, as for generated ones
+    assert yardstick == rollout_result(changed, "rule:fcfs").objective != 17.625

@@ -97,7 +97,11 @@ def instance_list(spec: str) -> list[Instance]:
             instances.append(load_instance(item))
     if not instances:
         raise InputError("--instances", spec, "names no instance")
-    return instances
+    unique: list[Instance] = []  # "paper,paper-21agv" runs paper-21agv once, not twice as often
+    for instance in instances:
+        if not any(instance == kept for kept in unique):
+            unique.append(instance)
+    return unique
 
 
 def _evaluate(args: argparse.Namespace) -> int:
