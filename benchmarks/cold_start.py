@@ -15,7 +15,7 @@ import statistics
 import sys
 from pathlib import Path
 
-from agv_rl.catalog import bundled_names, reference
+from agv_rl.catalog import bundled_names, load_instance, published_objective
 from agv_rl.solvers import solve
 
 
@@ -29,7 +29,7 @@ def time_to_reach(history: tuple[tuple[float, float], ...], target: float) -> fl
 def run(names: list[str], seeds: list[int], time_limit: float, workers: int) -> list[dict]:
     records = []
     for name in names:
-        target = reference(name).get("cplex_objective")
+        target = published_objective(load_instance(name))  # by content: an edited file has none
         for seed in seeds:
             for formulation in ("tight", "paper"):
                 result = solve(
@@ -70,7 +70,7 @@ def table(records: list[dict]) -> str:
             objectives = [r["objective"] for r in runs if r["objective"] is not None]
             bounds = [r["bound"] for r in runs if r["bound"] is not None]
             lines.append(
-                f"| {name} | {reference(name).get('cplex_objective', '-')} | {formulation} "
+                f"| {name} | {published_objective(load_instance(name)) or '-'} | {formulation} "
                 f"| {min(objectives) if objectives else '-'} | {max(bounds) if bounds else '-'} "
                 f"| {_median([r['time_to_cplex_s'] for r in runs])} "
                 f"| {_median([r['proved_s'] for r in runs])} |"

@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from agv_rl.catalog import reference
+from agv_rl.catalog import load_instance, published
 from agv_rl.solvers import solve
 
 INSTANCES = [
@@ -57,10 +57,11 @@ def run(names: list[str], reads: int, sweeps: int, seed: int, rule: str) -> list
     records = []
     for name in names:
         warm_source = solve(name, rule)  # computed once, used by both warm runs
+        figures = published(load_instance(name))  # by content, not by name
         record: dict[str, Any] = {
             "instance": name,
-            "paper": reference(name).get("dwave_cqm"),
-            "cplex_objective": reference(name).get("cplex_objective"),
+            "paper": figures.get("dwave_cqm"),
+            "cplex_objective": figures.get("cplex_objective"),
             "rule": rule,
             "rule_objective": warm_source.objective,
             "cold": sample(name, reads, sweeps, seed),

@@ -149,3 +149,15 @@ def test_time_range_falls_back_to_the_longest_run():
         record.time_limit = None
     start, end = time_range(records)
     assert end == pytest.approx(TIME_LIMIT) and start == pytest.approx(min(r.history[0][0] for r in records))
+
+
+@pytest.mark.parametrize("repeats", [1, 5])
+def test_a_real_evaluation_renders_readably(repeats, tmp_path):
+    from agv_rl.catalog import load_instance
+    from agv_rl.evaluation import evaluate, write_outputs
+
+    instances = [load_instance(name) for name in ("paper-2agv", "paper-4agv", "paper-7agv")]
+    records = evaluate(instances, ["cold", "rule:fcfs+hint"], time_limit=0.5, repeats=repeats, workers=1)
+    assert overlapping_labels(figure(records)) == []
+    written = write_outputs(records, tmp_path)
+    assert written[-1].name == "objective_over_time.png" and written[-1].stat().st_size > 10_000
