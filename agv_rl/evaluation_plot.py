@@ -101,13 +101,25 @@ def figure(records: Sequence[Record]) -> Any:
         target = best_known(records, instance)
         if target is not None:
             panel.axhline(target, color="0.45", ls=(0, (1, 2)), lw=1, zorder=1)
-        _fit_objectives(panel, target)
+        _fit_objectives(panel)
         _decorate(panel, instance, target, ticker, ticks, start, end)
     for panel in list(axes.flat)[len(instances) :]:
         panel.set_visible(False)
-    handles, labels = axes.flat[0].get_legend_handles_labels()
-    if handles:
-        fig.legend(handles, labels, loc="outside lower center", ncols=min(len(labels), 4), fontsize=9)
+    # every method once, from whichever panel drew it: a method without a timetable on some
+    # instance has no line in that panel
+    legend: dict[str, Any] = {}
+    for panel in axes.flat:
+        for handle, label in zip(*panel.get_legend_handles_labels(), strict=True):
+            legend.setdefault(label, handle)
+    if legend:
+        ordered = [label for label in methods if label in legend]
+        fig.legend(
+            [legend[label] for label in ordered],
+            ordered,
+            loc="outside lower center",
+            ncols=min(len(ordered), 4),
+            fontsize=9,
+        )
     spread = "1 repeat" if repeats == 1 else f"median of {repeats} repeats, band: best to worst repeat"
     fig.suptitle(f"best objective over time ({spread}; dotted: best known)", fontsize=11)
     return fig
@@ -161,7 +173,7 @@ def _draw_method(
         )
 
 
-def _fit_objectives(panel: Any, target: float | None) -> None:
+def _fit_objectives(panel: Any) -> None:
     """The y range of the median lines and the target: a worst repeat's first timetable (the
     band's top) can be far above, and would squeeze the lines into a strip."""
     values = [y for line in panel.get_lines() for y in line.get_ydata() if math.isfinite(y)]

@@ -161,3 +161,12 @@ def test_a_real_evaluation_renders_readably(repeats, tmp_path):
     assert overlapping_labels(figure(records)) == []
     written = write_outputs(records, tmp_path)
     assert written[-1].name == "objective_over_time.png" and written[-1].stat().st_size > 10_000
+
+
+def test_the_legend_names_a_method_missing_from_the_first_panel():
+    records = synthetic_records(1)
+    for record in records:
+        if record.method == "ppo+hint" and record.instance == INSTANCES[0]:
+            record.history, record.objective = [], None  # its rollout broke a window there
+    legend = figure(records).legends[0]
+    assert [text.get_text() for text in legend.get_texts()] == ["cold", "ppo+hint"]
