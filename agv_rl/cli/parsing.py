@@ -16,7 +16,6 @@ import argparse
 import json
 import math
 import re
-import sys
 from typing import Any, NoReturn
 
 EXIT_BAD_INPUT = 2
@@ -129,8 +128,3 @@ def key_value(text: str) -> tuple[str, Any]:
     except json.JSONDecodeError:
         value = raw
     return key.strip(), value
-
-
-def print_error(prog: str, message: str) -> None:
-    """One error line on stderr, as the parser writes its own."""
-    print(f"{prog}: error: {' '.join(message.split())}", file=sys.stderr)
