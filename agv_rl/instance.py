@@ -2,6 +2,15 @@
 
 An :class:`Instance` is read from and written to ``agv-instance/1`` JSON (see MODEL.md).
 Construction validates everything, so every other module may assume a consistent instance.
+
+**Numeric limits.** Every time-like field (``release``, ``d_max``, ``zone_time``, a lane's
+``length`` and ``headway``, ``big_m``) is at most :data:`MAX_TIME` (10**9), a weight at most
+:data:`MAX_WEIGHT` (10**6), every AGV's latest possible leave time at most :data:`MAX_HORIZON`
+(2**40), and the objective, scaled to integers as CP-SAT sees it (``weight / d_max`` over a
+common denominator of at most 10**9), at most :data:`MAX_SCALED_OBJECTIVE` (2**53) at those
+latest times. So every instance that parses fits CP-SAT's int64 arithmetic with a factor of
+1024 to spare (and its objective is exact as a float); anything beyond is an
+:class:`InstanceError` naming the field, never an overflow inside a solver.
 """
 
 from __future__ import annotations
@@ -14,9 +23,15 @@ from fractions import Fraction
 from functools import cached_property
 from typing import Any
 
-from agv_rl.errors import InstanceError
+from agv_rl.errors import InputError, InstanceError
 
 FORMAT = "agv-instance/1"
+
+MAX_TIME = 10**9  # any one time-like field
+MAX_WEIGHT = 10**6
+MAX_HORIZON = 2**40  # an AGV's latest leave time: release + travel + window
+MAX_SCALED_OBJECTIVE = 2**53  # sum of integer objective coefficients x latest leave times
+OBJECTIVE_SCALE_LIMIT = 10**9  # CP-SAT's largest common denominator (agv_rl.solvers.cpsat)
 
 AgvId = int | str
 OrderPair = tuple[AgvId, AgvId, str]  # (first, second, zone): first passes zone before second
@@ -222,13 +237,14 @@ class Instance:
         )
 
     @classmethod
-    def from_json(cls, text: str) -> Instance:
+    def from_json(cls, text: str | bytes) -> Instance:
+        """Build from ``agv-instance/1`` text, decoded within agv_rl.jsonio's depth limit."""
+        from agv_rl.jsonio import decode
+
         try:
-            data = json.loads(text)
-        except json.JSONDecodeError as error:
-            raise InstanceError(
-                "instance", text[:40], f"malformed JSON at line {error.lineno} column {error.colno}"
-            ) from None
+            data = decode(text, "instance")
+        except InputError as error:
+            raise InstanceError(error.field, error.value, error.problem) from None
         return cls.from_dict(data)
 
 
@@ -257,6 +273,8 @@ def _integer(value: Any, where: str, minimum: int = 0) -> int:
         raise InstanceError(where, value, f"must be an integer >= {minimum}")
     if value < minimum:
         raise InstanceError(where, value, f"must be an integer >= {minimum}")
+    if value > MAX_TIME:
+        raise InstanceError(where, value, f"must be at most {MAX_TIME} (agv-rl's limit on times)")
     return int(value)
 
 
@@ -314,6 +332,8 @@ def _validate(instance: Instance) -> None:
 def _check_int(value: Any, where: str, minimum: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise InstanceError(where, value, f"must be an integer >= {minimum}")
+    if value > MAX_TIME:
+        raise InstanceError(where, value, f"must be at most {MAX_TIME} (agv-rl's limit on times)")
 
 
 def _validate_lanes(lanes: Sequence[Lane]) -> None:
@@ -355,5 +375,41 @@ def _validate_agvs(instance: Instance) -> None:
         _check_int(agv.release, f"{where}.release", 0)
         if not (isinstance(agv.weight, int | float) and math.isfinite(agv.weight)) or (agv.weight <= 0):
             raise InstanceError(f"{where}.weight", agv.weight, "must be a number > 0")
+        if agv.weight > MAX_WEIGHT:
+            raise InstanceError(f"{where}.weight", agv.weight, f"must be at most {MAX_WEIGHT}")
         if agv.d_max is not None:
             _check_int(agv.d_max, f"{where}.d_max", 1)
+    _check_ranges(instance)
+
+
+def latest_leave(instance: Instance, agv: Agv) -> int:
+    """The latest time ``agv`` may leave its last zone: its earliest leave plus its window."""
+    return instance.leave_bounds(agv, agv.route[-1])[1]
+
+
+def _check_ranges(instance: Instance) -> None:
+    """Horizons and the scaled objective within the limits of the module text (why: CP-SAT
+    computes in int64 and refuses, or overflows on, anything beyond)."""
+    horizons = []
+    for i, agv in enumerate(instance.agvs):
+        horizon = latest_leave(instance, agv)
+        if horizon > MAX_HORIZON:
+            raise InstanceError(
+                f"agvs[{i}].release",
+                agv.release,
+                f"its latest leave time {horizon} (release + travel + window) exceeds {MAX_HORIZON}",
+            )
+        horizons.append(horizon)
+    exact = [Fraction(str(agv.weight)) / instance.window(agv) for agv in instance.agvs]
+    scale = math.lcm(*(value.denominator for value in exact))
+    if scale > OBJECTIVE_SCALE_LIMIT:
+        return  # CP-SAT refuses such weights by name itself; other solvers use floats
+    terms = [int(value * scale) * horizon for value, horizon in zip(exact, horizons, strict=True)]
+    if sum(terms) > MAX_SCALED_OBJECTIVE:
+        i = max(range(len(terms)), key=terms.__getitem__)
+        raise InstanceError(
+            f"agvs[{i}].weight",
+            instance.agvs[i].weight,
+            f"weights x times too large: the objective at the latest times, over a common "
+            f"denominator of {scale}, exceeds {MAX_SCALED_OBJECTIVE}",
+        )

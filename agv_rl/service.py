@@ -14,27 +14,40 @@ FastAPI on uvicorn (``agv-rl serve``). Design choices, and why:
   and pickling costs of processes. At most ``pool_size`` solves run at once; at most
   ``max_pending`` requests wait or run, beyond that the answer is 503 rather than an ever longer
   queue.
-* **Errors are one JSON line.** ``{"detail": message, "field": field}``: 422 for bad input, 500
+* **Errors are one JSON line.** ``{"detail": message, "field": field}``: 422 for bad input
+  (malformed JSON included: :mod:`agv_rl.jsonio` bounds its size, depth and encoding), 500
   when a solve fails (the server goes on), never a traceback.
+* **The policy is loaded once.** ``create_app(policy="bundled" | PATH)`` loads the PPO bundle at
+  start-up (a broken bundle stops the start, not the first request) and every request shares
+  it: inference only reads the network. ``/schedule`` warm-starts CP-SAT with it by default
+  (``warm_start=ppo``, ``mode=hint``); ``warm_start=rule:NAME`` or ``none`` choose otherwise.
+  ``/reschedule`` is warm-started by the repaired previous plan (:mod:`agv_rl.replan`).
+* **Every registered solver.** A request's options go to a solver only if it takes them; an
+  option it does not take is refused by name when the request gave it, and dropped when it is
+  a service default (``time_limit``, ``workers``, the default warm start).
 """
 
 # No `from __future__ import annotations` here: FastAPI reads the endpoint annotations at
 # runtime, and fastapi itself is imported lazily inside create_app.
 import asyncio
-import json
+import hashlib
+import inspect
 import math
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
 from typing import Any
 
 from agv_rl.changes import Change, change_from_dict
 from agv_rl.errors import AgvRlError, InputError, MissingDependency
-from agv_rl.instance import Instance
+from agv_rl.instance import MAX_HORIZON, Instance
+from agv_rl.jsonio import decode
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
 
@@ -96,7 +109,8 @@ class HttpError(Exception):
 
 # ----- request parsing ---------------------------------------------------------------------
 async def read_json(request: Any, limit: int) -> Any:
-    """The body as JSON, streamed so that an oversized body is refused before it is all read."""
+    """The body as JSON, streamed so that an oversized body is refused before it is all read;
+    decoded within agv_rl.jsonio's depth limit (422 naming ``body`` when it is not JSON)."""
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:
         raise HttpError(413, f"body of {declared} bytes exceeds the limit of {limit} bytes", "body")
@@ -107,9 +121,9 @@ async def read_json(request: Any, limit: int) -> Any:
             raise HttpError(413, f"body exceeds the limit of {limit} bytes", "body")
         chunks.append(chunk)
     try:
-        return json.loads(b"".join(chunks))
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise HttpError(422, f"body: malformed JSON ({error})", "body") from None
+        return decode(b"".join(chunks), "body", max_bytes=limit)
+    except InputError as error:
+        raise HttpError(422, str(error), "body") from None
 
 
 def _prefixed(error: InputError, prefix: str) -> HttpError:
@@ -142,9 +156,10 @@ def parse_replan_body(data: Any, settings: Settings) -> tuple[Schedule, int, lis
         schedule = Schedule.from_dict(data["schedule"], instance)
     except InputError as error:
         raise _prefixed(error, "schedule") from None
+    _check_times_fit(schedule)
     now = data["now"]
-    if isinstance(now, bool) or not isinstance(now, int) or now < 0:
-        raise HttpError(422, f"now: must be an integer time >= 0 (got {now!r})", "now")
+    if isinstance(now, bool) or not isinstance(now, int) or not 0 <= now <= MAX_HORIZON:
+        raise HttpError(422, f"now: must be an integer time from 0 to {MAX_HORIZON} (got {now!r})", "now")
     changes = data.get("changes", [])
     if not isinstance(changes, list):
         raise HttpError(422, "changes: must be a list", "changes")
@@ -153,6 +168,126 @@ def parse_replan_body(data: Any, settings: Settings) -> tuple[Schedule, int, lis
     except InputError as error:
         raise _prefixed(error, "") from None
     return schedule, now, parsed
+
+
+def _check_times_fit(schedule: Schedule) -> None:
+    """A previous plan's times become fixed values in CP-SAT: they must fit its arithmetic too."""
+    for (agv_id, zone), value in [*schedule.enter.items(), *schedule.leave.items()]:
+        if value > MAX_HORIZON:
+            where = "schedule.agvs"
+            raise HttpError(
+                422, f"{where}: AGV {agv_id}'s time {value} at {zone} exceeds {MAX_HORIZON}", where
+            )
+
+
+# ----- the policy ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ServedPolicy:
+    """The PPO bundle the service loaded, and what ``/health`` says about it."""
+
+    spec: str  # the proposer name that reaches it: ppo (the shipped one) or ppo:PATH
+    name: str
+    path: str
+    format: str
+    training_steps: int
+    max_agvs: int
+    sha256: str
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "file": Path(self.path).name,
+            "format": self.format,
+            "training_steps": self.training_steps,
+            "max_agvs": self.max_agvs,
+            "sha256": self.sha256,
+        }
+
+
+def load_policy(choice: "str | Path | None") -> ServedPolicy | None:
+    """``"bundled"``, a bundle path, or ``None``/``"none"``; loaded now, once (see module text).
+
+    Raises the loader's own errors (missing file, incompatible bundle, ``rl`` extra missing).
+    """
+    if choice is None or str(choice) == "none":
+        return None
+    from agv_rl.proposers import resolve
+
+    spec = "ppo" if str(choice) == "bundled" else f"ppo:{choice}"
+    policy, max_agvs = resolve(spec)  # agv_rl.proposers caches the loaded bundle by path
+    metadata = policy.metadata
+    config = metadata.get("config") or {}
+    return ServedPolicy(
+        spec=spec,
+        name=str(config.get("name") or Path(policy.path).stem),
+        path=policy.path,
+        format=str(metadata.get("format")),
+        training_steps=int(metadata.get("training_steps", 0)),
+        max_agvs=max_agvs,
+        sha256=hashlib.sha256(Path(policy.path).read_bytes()).hexdigest(),
+    )
+
+
+NO_WARM_START = "none"
+
+
+@dataclass(frozen=True)
+class WarmStart:
+    """The warm start of one request: the proposer name it resolves to and how it is used."""
+
+    spec: str | None  # None: solve cold
+    mode: str
+    requested: bool  # named by the request (refused where it does not apply) or a default
+
+
+def warm_start_of(
+    text: str | None, mode: str | None, policy: ServedPolicy | None, modes: tuple[str, ...]
+) -> WarmStart:
+    """``warm_start`` and ``mode`` of a /schedule request; defaults: the loaded policy, hint."""
+    from agv_rl.warmstart import MODES
+
+    modes = modes or MODES
+    if mode is not None and mode not in modes:
+        raise HttpError(422, f"mode: must be one of {', '.join(modes)} (got {mode!r})", "mode")
+    chosen_mode = mode or modes[0]
+    if text is None:
+        return WarmStart(None if policy is None else policy.spec, chosen_mode, False)
+    if text == NO_WARM_START:
+        return WarmStart(None, chosen_mode, True)
+    return WarmStart(_proposer(text, policy), chosen_mode, True)
+
+
+def _proposer(text: str, policy: ServedPolicy | None) -> str:
+    """A requested proposer: ``ppo`` (the loaded policy) or ``rule:NAME``, ``@guard``/``@raw``."""
+    from agv_rl.policies.guard import split_guard_suffix
+    from agv_rl.proposers import ProposerSpec, resolve
+
+    choices = "ppo, rule:NAME or none (ppo and rules take @guard or @raw)"
+    try:
+        ProposerSpec.parse(text)
+    except InputError:
+        raise HttpError(422, f"warm_start: must be {choices} (got {text!r})", "warm_start") from None
+    base, _ = split_guard_suffix(text)
+    if base.startswith("ppo:"):  # a client must not make the server open files by name
+        raise HttpError(
+            422,
+            "warm_start: a bundle path is not taken over HTTP; ppo is the policy the service "
+            "loaded (agv-rl serve --policy)",
+            "warm_start",
+        )
+    if base == "ppo":
+        if policy is None:
+            raise HttpError(
+                422,
+                "warm_start: no policy is loaded (start the service with --policy bundled or a bundle path)",
+                "warm_start",
+            )
+        return policy.spec + text.removeprefix("ppo")
+    try:
+        resolve(text)  # an unknown rule is refused now, by name
+    except InputError as error:
+        raise HttpError(422, f"warm_start: {error.problem} (got {text!r})", "warm_start") from None
+    return text
 
 
 @dataclass(frozen=True)
@@ -165,6 +300,9 @@ class SolveOptions:
     formulation: str | None = None
     seed: int | None = None
     elastic_windows: bool = False  # re-plans: windows grow as far as the repaired old plan needs
+    warm_start: str | None = None
+    mode: str | None = None
+    given: frozenset[str] = frozenset()  # the options the request named (the rest are defaults)
 
     def checked(self, settings: Settings) -> "SolveOptions":
         limit = settings.default_time_limit if self.time_limit is None else self.time_limit
@@ -185,17 +323,118 @@ class SolveOptions:
             )
         return replace(self, time_limit=limit, workers=workers)
 
-    def scheduler(self) -> Any:
-        from agv_rl.scheduler import Scheduler
+    def solver_options(self) -> dict[str, Any]:
+        """The options a solver may get: named ones, and the service's defaults."""
+        values = {
+            "time_limit": self.time_limit,
+            "workers": self.workers,
+            "formulation": self.formulation,
+            "seed": self.seed,
+        }
+        return {key: value for key, value in values.items() if value is not None}
 
+    def taken_by(self, solver: str, options: dict[str, Any]) -> dict[str, Any]:
+        """``options`` less those ``solver`` does not take; a named one of those is a 422."""
+        parameters = _parameters(solver)
+        for key in options:
+            if key not in parameters and key in self.given:
+                raise HttpError(422, f"{key}: is not an option of solver {solver}", key)
+        return {key: value for key, value in options.items() if key in parameters}
+
+    def scheduler(self) -> Any:
+        """The Scheduler of a re-plan: the repaired previous plan warm-starts it (``mode``)."""
+        from agv_rl.scheduler import WARM_STARTS, Scheduler
+
+        if self.warm_start not in (None, NO_WARM_START):
+            raise HttpError(
+                422,
+                f"warm_start: a re-plan is warm-started by the repaired previous plan; "
+                f"{self.warm_start!r} applies to /schedule (here: none, or leave it out)",
+                "warm_start",
+            )
+        modes = tuple(mode for mode in WARM_STARTS if mode is not None)
+        if self.mode is not None and self.mode not in modes:
+            raise HttpError(422, f"mode: must be one of {', '.join(modes)} (got {self.mode!r})", "mode")
+        warm = None if self.warm_start == NO_WARM_START else (self.mode or modes[0])
         extra = {k: v for k, v in (("formulation", self.formulation), ("seed", self.seed)) if v is not None}
         return Scheduler(
             solver=self.solver,
             time_limit=self.time_limit,
             workers=self.workers,
+            warm_start=warm,
             elastic_windows=self.elastic_windows,
             **extra,
         )
+
+
+def _parameters(solver: str) -> set[str]:
+    """The keyword options the named solver's function takes (an unknown solver is a 422)."""
+    from agv_rl.solvers import resolve_solver
+
+    try:
+        function, _ = resolve_solver(solver)
+    except InputError as error:
+        raise HttpError(422, str(error), error.field) from None
+    except ImportError as error:
+        raise HttpError(422, f"solver: its backend cannot be loaded ({error})", "solver") from None
+    parameters = inspect.signature(function).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values()):
+        return {"time_limit", "workers", "formulation", "seed", "warm_start"}
+    return set(parameters)
+
+
+# ----- one /schedule solve ---------------------------------------------------------------------
+def plan(instance: Instance, options: SolveOptions, policy: ServedPolicy | None) -> Callable[[], Result]:
+    """The work of one /schedule request, checked now (422s before the request queues)."""
+    from agv_rl.warmstart import MODES
+
+    warm = warm_start_of(options.warm_start, options.mode, policy, MODES)
+    values = options.solver_options()
+    if options.solver == "cpsat":
+        values = options.taken_by("cpsat", values)
+        if warm.spec is None:
+            return lambda: _solve(instance, "cpsat", values)
+        return lambda: _solve_warm(instance, warm, values, policy)
+    if "mode" in options.given:
+        raise HttpError(422, f"mode: applies to solver cpsat only, not {options.solver}", "mode")
+    if warm.requested and warm.spec is not None:  # a solver with its own warm start (annealers)
+        values["warm_start"] = warm.spec
+    return lambda: _solve(instance, options.solver, options.taken_by(options.solver, values))
+
+
+def _solve(instance: Instance, solver: str, values: dict[str, Any]) -> Result:
+    from agv_rl.solvers import solve
+
+    return solve(instance, solver, **values)
+
+
+def _solve_warm(
+    instance: Instance, warm: WarmStart, values: dict[str, Any], policy: ServedPolicy | None
+) -> Result:
+    """CP-SAT warm-started by the proposer, all within the request's time limit (as the CLI).
+
+    A default warm start that cannot propose for this instance (a policy made for fewer AGVs)
+    gives way to a cold solve and says why; a requested one is the request's error.
+    """
+    from agv_rl.proposers import propose
+    from agv_rl.warmstart import solve_warm
+
+    seed = int(values.get("seed", 0))
+    try:
+        proposal = propose(str(warm.spec), instance, seed=seed)
+    except InputError as error:
+        if warm.requested:
+            raise InputError("warm_start", warm.spec, error.problem) from None
+        cold = _solve(instance, "cpsat", values)
+        return cold.with_info(warm_start={"source": warm.spec, "skipped": str(error)})
+    limit = float(values.pop("time_limit"))
+    result = solve_warm(
+        instance, proposal, mode=warm.mode, time_limit=max(0.05, limit - proposal.seconds), **values
+    ).checked()
+    if policy is not None and str(warm.spec).startswith(policy.spec):
+        details = {**result.info["warm_start"], "policy": policy.name, "policy_sha256": policy.sha256}
+        result = result.with_info(warm_start=details)
+    return result
 
 
 # ----- the pool ----------------------------------------------------------------------------
@@ -236,14 +475,22 @@ class SolvePool:
 
 
 def _guarded(work: Callable[[], Result]) -> Callable[[], Result]:
-    """Turn failures inside a solve into HTTP answers: bad input 422, anything else 500."""
+    """Turn failures inside a solve into HTTP answers: bad input 422, a backend this server
+    lacks 501, an upstream service (D-Wave Leap) out of reach 503, anything else 500."""
 
     def run() -> Result:
         try:
             return work()
+        except HttpError:
+            raise
         except InputError as error:
             raise HttpError(422, str(error), error.field) from None
+        except MissingDependency as error:
+            raise HttpError(501, f"solver: {error}", "solver") from None
         except AgvRlError as error:
+            leap = sys.modules.get("agv_rl.quantum.leap")  # loaded if it raised
+            if leap is not None and isinstance(error, leap.LeapUnavailable):
+                raise HttpError(503, f"solver: {error}", "solver") from None
             raise HttpError(500, f"solve failed: {error}") from None
         except Exception as error:  # a bug in a backend: report it, keep serving
             raise HttpError(500, f"solve failed: {type(error).__name__}: {error}") from None
@@ -346,13 +593,18 @@ PLOT_BODY = {
 IMAGE_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
 
 
-def create_app(settings: Settings | None = None) -> Any:
-    """The FastAPI application; ``settings`` defaults to :meth:`Settings.from_env`."""
+def create_app(settings: Settings | None = None, policy: "str | Path | ServedPolicy | None" = None) -> Any:
+    """The FastAPI application; ``settings`` defaults to :meth:`Settings.from_env`.
+
+    ``policy``: ``"bundled"``, a bundle path, or a :class:`ServedPolicy`, loaded here, once; the
+    default None serves without a policy (``agv-rl serve`` loads the bundled one by default).
+    """
     fastapi = _fastapi()
     from fastapi.exceptions import RequestValidationError
     from fastapi.responses import JSONResponse, Response
 
     settings = settings or Settings.from_env()
+    served = policy if isinstance(policy, ServedPolicy) else load_policy(policy)
 
     @asynccontextmanager
     async def lifespan(app: Any) -> Any:
@@ -371,6 +623,7 @@ def create_app(settings: Settings | None = None) -> Any:
         lifespan=lifespan,
     )
     app.state.settings = settings
+    app.state.policy = served
 
     def error_response(error: HttpError) -> Any:
         return JSONResponse({"detail": error.message, "field": error.field}, status_code=error.status)
@@ -396,8 +649,23 @@ def create_app(settings: Settings | None = None) -> Any:
         formulation: str | None = None,
         seed: int | None = None,
         elastic_windows: bool = False,
+        warm_start: str | None = fastapi.Query(
+            None, description="ppo (the loaded policy; default), rule:NAME, or none; @guard/@raw"
+        ),
+        mode: str | None = fastapi.Query(None, description="how CP-SAT uses the warm start: hint or fix"),
     ) -> SolveOptions:
-        return SolveOptions(solver, time_limit, workers, formulation, seed, elastic_windows).checked(settings)
+        named = {
+            "time_limit": time_limit,
+            "workers": workers,
+            "formulation": formulation,
+            "seed": seed,
+            "warm_start": warm_start,
+            "mode": mode,
+        }
+        given = frozenset(key for key, value in named.items() if value is not None)
+        return SolveOptions(
+            solver, time_limit, workers, formulation, seed, elastic_windows, warm_start, mode, given
+        ).checked(settings)
 
     Options = fastapi.Depends(solve_options)
     ImageFormat = fastapi.Query(None, pattern="^(png|svg)$", description="answer with the diagram instead")
@@ -421,6 +689,7 @@ def create_app(settings: Settings | None = None) -> Any:
             "pending": pool.pending,
             "pool_size": pool.size,
             "limits": asdict(settings),
+            "policy": None if served is None else served.describe(),
         }
 
     @app.post(
@@ -431,8 +700,8 @@ def create_app(settings: Settings | None = None) -> Any:
     ):
         began = time.perf_counter()
         instance = parse_instance(await read_json(request, settings.max_body_bytes), settings)
-        scheduler = _guarded(options.scheduler)()
-        result, waited = await solved(request, lambda: scheduler.schedule(instance))
+        work = plan(instance, options, served)
+        result, waited = await solved(request, work)
         if plot:
             return await asyncio.get_running_loop().run_in_executor(None, image, result.schedule, plot)
         return result_document(result, waited, began)

@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 
 from agv_rl.cli.core import positive_float, positive_int
 from agv_rl.errors import MissingDependency
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
+RL_PACKAGES = ("torch", "safetensors", "stable_baselines3")  # what loading a bundle imports
+
+
+def rl_installed() -> bool:
+    return all(importlib.util.find_spec(name) is not None for name in RL_PACKAGES)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -21,6 +27,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "AGV_RL_SOLVER_WORKERS, AGV_RL_MAX_SOLVER_WORKERS, AGV_RL_MAX_PENDING); a flag wins.",
     )
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    parser.add_argument(
+        "--policy",
+        default=None,
+        metavar="bundled|PATH|none",
+        help="the PPO bundle that warm-starts /schedule (warm_start=ppo, the default there): "
+        "bundled = the shipped one, PATH = a bundle file, none = no policy (default: bundled "
+        "when the rl extra is installed, else none); loaded once at start-up",
+    )
     parser.add_argument("--port", type=int, default=8000, help="port (default 8000)")
     parser.add_argument(
         "--workers",
@@ -70,7 +84,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from agv_rl.service import Settings, create_app
+    from agv_rl.service import Settings, create_app, load_policy
 
     try:
         import uvicorn
@@ -85,7 +99,14 @@ def _serve(args: argparse.Namespace) -> int:
         default_time_limit=args.default_time_limit,
         max_pending=args.max_pending,
     )
+    policy = args.policy or ("bundled" if rl_installed() else "none")
+    served = load_policy(policy)  # a broken bundle stops the start here, with one line
+    if served is not None:
+        print(
+            f"agv-rl: serving policy {served.name} ({served.path}, sha256 {served.sha256[:12]})",
+            file=sys.stderr,
+        )
     if args.host not in LOOPBACK:
         print(f"agv-rl: warning: serving on {args.host}, reachable beyond this machine", file=sys.stderr)
-    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
+    uvicorn.run(create_app(settings, served), host=args.host, port=args.port, log_level=args.log_level)
     return 0
