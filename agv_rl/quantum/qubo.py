@@ -214,9 +214,10 @@ def cqm_values(qubo: Qubo, sample: Mapping[int, int]) -> dict[str, float]:
     values: dict[str, float] = {}
     for i, label in enumerate(qubo.labels):
         if isinstance(label, tuple):
-            values[label[0]] = values.get(label[0], 0) + label[1] * sample[i]
+            # int(): samples are int8 arrays, and a bit weight of 128 or more overflows them
+            values[label[0]] = values.get(label[0], 0) + label[1] * int(sample[i])
         elif label in qubo.cqm.variables:
-            values[label] = sample[i]
+            values[label] = int(sample[i])
     for name in qubo.cqm.variables:
         if qubo.cqm.vartype(name) is dimod.INTEGER:
             values.setdefault(name, 0)
