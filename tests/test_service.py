@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import hashlib
 import json
 import os
 import socket
@@ -18,9 +20,10 @@ import uvicorn
 
 from agv_rl.catalog import load_instance
 from agv_rl.errors import InputError
-from agv_rl.instance import Instance
+from agv_rl.instance import MAX_TIME, Instance
+from agv_rl.policies.ppo import bundled_policy_path
 from agv_rl.schedule import Schedule
-from agv_rl.service import HttpError, Settings, SolvePool, create_app
+from agv_rl.service import HttpError, Settings, SolvePool, create_app, warm_start_of
 from agv_rl.solvers import SOLVERS
 
 SETTINGS = Settings(
@@ -40,22 +43,30 @@ def exploding_solver(instance: Instance, **options: object) -> None:
     raise RuntimeError("the backend fell over")
 
 
-@pytest.fixture(scope="module")
-def base_url():
-    server = uvicorn.Server(
-        uvicorn.Config(create_app(SETTINGS), host="127.0.0.1", port=0, log_level="warning")
-    )
+@contextlib.contextmanager
+def running(app):
+    """``app`` on uvicorn in a thread on a loopback port; yields its base URL."""
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
-    deadline = time.monotonic() + 20
+    deadline = time.monotonic() + 30
     while not server.started:
         if time.monotonic() > deadline or not thread.is_alive():
             pytest.fail("the test server did not start")
         time.sleep(0.05)
     port = server.servers[0].sockets[0].getsockname()[1]
-    yield f"http://127.0.0.1:{port}"
-    server.should_exit = True
-    thread.join(timeout=15)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=15)
+
+
+@pytest.fixture(scope="module")
+def base_url():
+    """The service with the bundled policy, as ``agv-rl serve`` runs it by default."""
+    with running(create_app(SETTINGS, policy="bundled")) as url:
+        yield url
 
 
 @pytest.fixture
@@ -75,6 +86,10 @@ def test_health_and_docs(client):
     health = client.get("/health")
     assert health.status_code == 200 and health.json()["status"] == "ok"
     assert health.json()["limits"]["max_agvs"] == 30
+    policy = health.json()["policy"]
+    assert policy["name"] == "zone-order-ppo-guarded" and policy["format"] == "agv-rl-policy/1"
+    assert policy["file"] == bundled_policy_path().name and isinstance(policy["training_steps"], int)
+    assert policy["sha256"] == hashlib.sha256(bundled_policy_path().read_bytes()).hexdigest()
     spec = client.get("/openapi.json").json()
     assert {"/schedule", "/reschedule", "/plot", "/health"} <= set(spec["paths"])
     assert "requestBody" in spec["paths"]["/schedule"]["post"]
@@ -89,6 +104,119 @@ def test_schedule_returns_a_validated_timetable_with_timings(client):
     assert document["objective"] == pytest.approx(4.25)
     assert set(document["timings"]) == {"queue_s", "solve_s", "total_s"}
     validated(document, PAPER7)
+
+
+def test_schedule_is_warm_started_by_the_loaded_policy_by_default(client):
+    document = client.post("/schedule", params={"time_limit": 2}, json=PAPER7).json()
+    warm = document["info"]["warm_start"]
+    assert warm["source"] == "ppo" and warm["mode"] == "hint"
+    assert warm["policy"] == "zone-order-ppo-guarded" and len(warm["policy_sha256"]) == 64
+    assert warm["propose_s"] > 0 and warm["objective"] is not None  # the policy's own timetable
+    assert warm["first_objective"] >= warm["final_objective"] == document["objective"]
+    assert 0 < warm["first_s"] <= warm["final_s"] <= document["runtime_s"]
+    assert document["solver"] == "cpsat/tight+ppo:hint"
+    validated(document, PAPER7)
+
+
+@pytest.mark.parametrize(
+    ("params", "solver", "fixed"),
+    [
+        ({"warm_start": "rule:fcfs", "mode": "fix"}, "cpsat/tight+rule:fcfs:fix", True),
+        ({"warm_start": "ppo@raw"}, "cpsat/tight+ppo@raw:hint", False),
+        (
+            {"warm_start": "rule:least-slack@guard", "mode": "hint"},
+            "cpsat/tight+rule:least-slack@guard:hint",
+            False,
+        ),
+    ],
+)
+def test_the_request_chooses_the_warm_start_and_mode(client, params, solver, fixed):
+    document = client.post("/schedule", params={"time_limit": 1, **params}, json=PAPER7).json()
+    assert document["solver"] == solver
+    assert (document["info"]["warm_start"]["fixed_pairs"] > 0) is fixed
+    validated(document, PAPER7)
+
+
+def test_warm_start_none_solves_cold(client):
+    document = client.post("/schedule", params={"time_limit": 1, "warm_start": "none"}, json=PAPER7).json()
+    assert document["solver"] == "cpsat/tight" and "warm_start" not in document.get("info", {})
+    validated(document, PAPER7)
+
+
+@pytest.mark.parametrize(
+    ("params", "field", "says"),
+    [
+        ({"warm_start": "rule:no-such"}, "warm_start", "unknown rule"),
+        ({"warm_start": "dqn"}, "warm_start", "ppo, rule:NAME or none"),
+        ({"warm_start": "ppo:/etc/passwd"}, "warm_start", "not taken over HTTP"),
+        ({"mode": "sometimes"}, "mode", "hint, fix"),
+        ({"solver": "qubo-sa", "mode": "fix"}, "mode", "cpsat only"),
+        ({"solver": "qubo-sa", "workers": 2}, "workers", "not an option of solver qubo-sa"),
+        ({"solver": "dimod-exact", "time_limit": 1}, "time_limit", "not an option of solver dimod-exact"),
+        ({"solver": "rule:fcfs", "warm_start": "ppo"}, "warm_start", "not an option of solver rule:fcfs"),
+    ],
+)
+def test_warm_start_and_solver_options_are_refused_by_name(client, params, field, says):
+    answer = client.post("/schedule", params=params, json=load_instance("paper-2agv").to_dict())
+    assert answer.status_code == 422, answer.text
+    assert answer.json()["field"] == field and says in answer.json()["detail"]
+
+
+def test_without_a_loaded_policy_ppo_is_refused_and_the_default_is_cold():
+    with pytest.raises(HttpError) as refused:
+        warm_start_of("ppo", None, None, ("hint", "fix"))
+    assert refused.value.status == 422 and "no policy is loaded" in refused.value.message
+    assert warm_start_of(None, None, None, ("hint", "fix")).spec is None
+    assert warm_start_of("rule:fcfs", None, None, ("hint", "fix", "lns")).mode == "hint"
+    assert warm_start_of(None, "lns", None, ("hint", "fix", "lns")).mode == "lns"  # modes come from warmstart
+
+
+@pytest.mark.parametrize(
+    ("solver", "name", "status"),
+    [("qubo-sa", "paper-2agv", 200), ("dimod-exact", "paper-tiny", 200)],
+)
+def test_annealers_and_the_exact_sampler_answer_over_http(client, solver, name, status):
+    data = load_instance(name).to_dict()
+    answer = client.post("/schedule", params={"solver": solver}, json=data)
+    assert answer.status_code == status, answer.text
+    assert answer.json()["objective"] is not None
+    validated(answer.json(), data)
+
+
+def test_dwave_cqm_without_a_token_is_one_clear_line(client, monkeypatch):
+    import agv_rl.quantum.leap as leap
+
+    monkeypatch.setattr(leap, "configured_token", lambda: None)
+    answer = client.post(
+        "/schedule", params={"solver": "dwave-cqm"}, json=load_instance("paper-tiny").to_dict()
+    )
+    assert answer.status_code == 503
+    assert "no D-Wave Leap API token" in answer.json()["detail"] and "\n" not in answer.json()["detail"]
+
+
+def test_every_registered_solver_is_reachable_with_the_defaults(client, monkeypatch):
+    import agv_rl.quantum.leap as leap
+
+    monkeypatch.setattr(leap, "configured_token", lambda: None)
+    data = load_instance("paper-tiny").to_dict()
+    for solver in [*SOLVERS, "rule:fcfs"]:
+        answer = client.post("/schedule", params={"solver": solver}, json=data)
+        assert answer.status_code in (200, 503), f"{solver}: {answer.text}"  # 503: Leap out of reach
+        if answer.status_code == 200:
+            validated(answer.json(), data)
+
+
+def test_reschedule_takes_mode_and_refuses_a_policy_warm_start(client):
+    plan = client.post("/schedule", params={"time_limit": 1}, json=PAPER7).json()
+    body = {"instance": PAPER7, "schedule": plan, "now": 10, "changes": []}
+    for params in ({"mode": "fix"}, {"warm_start": "none"}):
+        answer = client.post("/reschedule", params={"time_limit": 1, **params}, json=body)
+        assert answer.status_code == 200, answer.text
+        validated(answer.json(), answer.json()["replan_instance"])
+    refused = client.post("/reschedule", params={"warm_start": "ppo"}, json=body)
+    assert refused.status_code == 422 and refused.json()["field"] == "warm_start"
+    far = client.post("/reschedule", json={**body, "now": 2**62})
+    assert far.status_code == 422 and far.json()["field"] == "now"
 
 
 def test_reschedule_after_a_delay_keeps_the_past(client):
@@ -148,6 +276,61 @@ def test_malformed_bodies_get_422_naming_the_field(client, body, field):
     assert "Traceback" not in answer.text
 
 
+def _paper2_with(**agv0: object) -> dict:
+    data = load_instance("paper-2agv").to_dict()
+    data["agvs"][0].update(agv0)
+    return data
+
+
+@pytest.mark.parametrize(
+    ("data", "field"),
+    [
+        (_paper2_with(release=1e30), "agvs[0].release"),
+        (_paper2_with(release=2**62), "agvs[0].release"),
+        (_paper2_with(d_max=MAX_TIME + 1), "agvs[0].d_max"),
+        (_paper2_with(weight=1e30), "agvs[0].weight"),
+        ({**load_instance("paper-2agv").to_dict(), "zone_time": 2**70}, "zone_time"),
+    ],
+)
+def test_numbers_beyond_the_limits_are_422_naming_the_field(client, data, field):
+    answer = client.post("/schedule", json=data)
+    assert answer.status_code == 422 and answer.json()["field"] == field, answer.text
+
+
+def test_the_largest_numbers_allowed_still_solve(client):
+    """At the limits CP-SAT, the rules and the policy work, far from any overflow."""
+    data = load_instance("paper-4agv").to_dict()
+    data.update(d_max=MAX_TIME, big_m=MAX_TIME)
+    for agv in data["agvs"]:
+        agv["release"] = MAX_TIME - agv["release"]
+    for lane in data["lanes"]:
+        lane.update(length=MAX_TIME // 2, headway=MAX_TIME // 3)
+    for params in ({}, {"warm_start": "none", "formulation": "paper"}, {"solver": "rule:fcfs"}):
+        answer = client.post("/schedule", params={"time_limit": 2, **params}, json=data)
+        assert answer.status_code == 200, answer.text
+        assert answer.json()["status"] in ("optimal", "feasible"), params
+        validated(answer.json(), data)
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        b"[" * 100_000,
+        b'{"agvs": ' * 10_000,
+        json.dumps(PAPER7).encode()[:700],  # truncated
+        b"\xff\xfe\x00{}",  # not UTF-8
+        json.dumps(PAPER7).encode("utf-16"),
+        b'{"format": NaN}',
+        b'{"d_max": ' + b"9" * 5000 + b"}",  # past Python's digit limit for int()
+        b"",
+    ],
+)
+def test_bodies_that_are_not_json_are_422_never_500(client, body):
+    answer = client.post("/schedule", content=body, headers={"content-type": "application/json"})
+    assert answer.status_code == 422 and answer.json()["field"] == "body", answer.text
+    assert "Traceback" not in answer.text and "\n" not in answer.json()["detail"]
+
+
 def test_oversized_bodies_get_413(client):
     padding = {**PAPER7, "description": "x" * 200_000}
     assert client.post("/schedule", json=padding).status_code == 413
@@ -175,7 +358,7 @@ def test_caps_on_agvs_and_time_limit_get_422(client):
     assert unknown.status_code == 422 and unknown.json()["field"] == "solver"
 
 
-def test_twenty_concurrent_requests_all_succeed(base_url):
+def test_twenty_concurrent_warm_started_requests_all_succeed(base_url):
     async def one(session: httpx.AsyncClient, index: int) -> httpx.Response:
         return await session.post("/schedule", params={"time_limit": 1, "seed": index}, json=PAPER7)
 
@@ -187,6 +370,7 @@ def test_twenty_concurrent_requests_all_succeed(base_url):
     assert [a.status_code for a in answers] == [200] * 20
     for answer in answers:
         assert answer.json()["objective"] == pytest.approx(4.25)
+        assert answer.json()["info"]["warm_start"]["source"] == "ppo"
         validated(answer.json(), PAPER7)
 
 
@@ -271,7 +455,7 @@ def _free_port() -> int:
 @pytest.mark.slow
 def test_agv_rl_serve_command(tmp_path: Path):
     port = _free_port()
-    env = {**os.environ, "AGV_RL_MAX_AGVS": "8"}
+    env = {**os.environ, "AGV_RL_MAX_AGVS": "21"}
     command = [
         sys.executable,
         "-m",
@@ -296,9 +480,18 @@ def test_agv_rl_serve_command(tmp_path: Path):
                 if time.monotonic() > deadline or process.poll() is not None:
                     pytest.fail(f"agv-rl serve did not start: {process.stderr.read().decode()[-500:]}")
                 time.sleep(0.2)
-        assert health.json()["pool_size"] == 1 and health.json()["limits"]["max_agvs"] == 8
-        too_many = httpx.post(f"{url}/schedule", json=load_instance("paper-12agv").to_dict(), timeout=10)
-        assert too_many.status_code == 422 and too_many.json()["field"] == "agvs"
+        assert health.json()["pool_size"] == 1 and health.json()["limits"]["max_agvs"] == 21
+        assert health.json()["policy"]["name"] == "zone-order-ppo-guarded"  # the default: bundled
+        paper21 = load_instance("paper-21agv").to_dict()
+        answer = httpx.post(f"{url}/schedule", params={"time_limit": 2}, json=paper21, timeout=30)
+        assert answer.status_code == 200, answer.text
+        warm = answer.json()["info"]["warm_start"]
+        assert warm["source"] == "ppo" and warm["policy"] == "zone-order-ppo-guarded"
+        assert warm["first_objective"] is not None and answer.json()["objective"] <= warm["first_objective"]
+        validated(answer.json(), paper21)
+        too_many = {**paper21, "agvs": paper21["agvs"] + [{**paper21["agvs"][0], "id": 99}]}
+        refused = httpx.post(f"{url}/schedule", json=too_many, timeout=10)
+        assert refused.status_code == 422 and refused.json()["field"] == "agvs"
     finally:
         process.terminate()
         process.wait(timeout=15)
