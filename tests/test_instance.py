@@ -1,10 +1,11 @@
+import itertools
 import json
 
 import pytest
 
 from agv_rl.catalog import bundled_names, load_instance, reference
 from agv_rl.errors import InstanceError
-from agv_rl.instance import Instance
+from agv_rl.instance import MAX_HORIZON, MAX_SCALED_OBJECTIVE, MAX_TIME, Instance
 from tests.conftest import agv, lane, make_instance
 
 PAPER = [
@@ -82,6 +83,16 @@ BAD = [
     (("lanes", 0, "single_track"), "yes", "lanes[0].single_track", "true or false"),
     (("zone_time",), 0, "zone_time", "integer >= 1"),
     (("agvs",), _DELETE, "agvs", "is missing"),
+    # numbers past what the solvers represent exactly (see agv_rl.instance's module text)
+    (("agvs", 0, "release"), 1e30, "agvs[0].release", f"at most {MAX_TIME}"),
+    (("agvs", 0, "release"), 2**62, "agvs[0].release", f"at most {MAX_TIME}"),
+    (("d_max",), MAX_TIME + 1, "d_max", f"at most {MAX_TIME}"),
+    (("big_m",), 2**63, "big_m", f"at most {MAX_TIME}"),
+    (("zone_time",), 1e300, "zone_time", f"at most {MAX_TIME}"),
+    (("lanes", 0, "length"), 10**10, "lanes[0].length", f"at most {MAX_TIME}"),
+    (("lanes", 1, "headway"), 2**40, "lanes[1].headway", f"at most {MAX_TIME}"),
+    (("agvs", 1, "d_max"), 10**12, "agvs[1].d_max", f"at most {MAX_TIME}"),
+    (("agvs", 0, "weight"), 1e30, "agvs[0].weight", "at most 1000000"),
 ]
 
 
@@ -96,6 +107,63 @@ def test_bad_instances_name_field_and_value(path, value, field, problem):
     if value is not _DELETE and field != "agvs[0].route[1]":
         assert repr(value)[:20] in message
     assert "\n" not in message
+
+
+def test_the_latest_leave_time_is_bounded_across_a_long_route():
+    zones = [f"z{i}" for i in range(1200)]
+    lanes = [lane(a, b, length=MAX_TIME) for a, b in itertools.pairwise(zones)]
+    with pytest.raises(InstanceError, match=f"exceeds {MAX_HORIZON}") as caught:
+        make_instance(lanes, [agv(0, zones)])
+    assert caught.value.field == "agvs[0].release"
+
+
+def test_the_scaled_objective_is_bounded():
+    # each AGV alone is fine (10**15); 100 of them with weight 10**6 over a window of 1 are not
+    agvs = [agv(i, ["a", "b"], release=MAX_TIME, weight=10**6) for i in range(100)]
+    with pytest.raises(InstanceError, match=f"exceeds {MAX_SCALED_OBJECTIVE}") as caught:
+        make_instance([lane("a", "b")], agvs, d_max=1)
+    assert caught.value.field.endswith(".weight")
+    make_instance([lane("a", "b")], agvs[:1], d_max=1)
+
+
+def test_instances_at_the_limits_solve_exactly():
+    from agv_rl.solvers import solve
+
+    agvs = [agv(i, ["a", "b", "c"], release=MAX_TIME - 3 * i, weight=7) for i in range(4)]
+    lanes = [lane("a", "b", length=MAX_TIME, headway=5), lane("b", "c", length=MAX_TIME)]
+    instance = make_instance(lanes, agvs, d_max=MAX_TIME, big_m=MAX_TIME, zone_time=2)
+    for formulation in ("tight", "paper"):
+        result = solve(instance, "cpsat", formulation=formulation, time_limit=5, workers=1)
+        assert result.status == "optimal" and result.schedule is not None
+        assert result.schedule.violations() == []
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        ("[" * 100_000, "nested deeper than"),
+        ('{"a": NaN}', "NaN is not JSON"),
+        ('{"a": ' + "7" * 5000 + "}", "malformed JSON"),
+        ('{"format": "agv-instance/1", ', "malformed JSON at line 1"),
+    ],
+)
+def test_json_that_the_decoder_would_choke_on_is_an_instance_error(text, says):
+    with pytest.raises(InstanceError, match=says) as caught:
+        Instance.from_json(text)
+    assert caught.value.field == "instance"
+
+
+def test_the_depth_scan_skips_strings_and_runs_in_linear_time():
+    import time
+
+    from agv_rl.jsonio import nesting_depth
+
+    assert nesting_depth(b'{"a": ["[[[[", {"b": "}"}]}') == 3
+    assert nesting_depth(b'"\\"') == 0 and nesting_depth(b"7") == 0
+    began = time.perf_counter()
+    assert nesting_depth(b'"\\"' * 300_000) == 0  # no quadratic rescans of unterminated strings
+    assert nesting_depth(b"[]" * 500_000) == 1
+    assert time.perf_counter() - began < 2
 
 
 def test_malformed_json_is_an_instance_error():
