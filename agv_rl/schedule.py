@@ -275,7 +275,8 @@ class Schedule:
         known = instance.agv_by_id
         for i, item in enumerate(agvs):
             agv_id = item.get("id") if isinstance(item, Mapping) else None
-            if agv_id not in known:
+            hashable = isinstance(agv_id, int | str) and not isinstance(agv_id, bool)
+            if not hashable or agv_id not in known:  # a list id was a TypeError
                 raise ScheduleError(f"agvs[{i}].id", agv_id, "no such AGV in the instance")
             zones = item.get("zones")
             if not isinstance(zones, list):
@@ -284,7 +285,10 @@ class Schedule:
                 where = f"agvs[{i}].zones[{k}]"
                 if not isinstance(visit, Mapping):
                     raise ScheduleError(where, visit, "must be a JSON object")
-                key = (agv_id, visit.get("zone"))
+                zone = visit.get("zone")
+                if not isinstance(zone, str):  # a key of the timetable: a list here was a TypeError
+                    raise ScheduleError(f"{where}.zone", zone, "must be a zone name")
+                key = (agv_id, zone)
                 enter[key] = _time(visit.get("enter"), f"{where}.enter")
                 leave[key] = _time(visit.get("leave"), f"{where}.leave")
         status = data.get("status", "feasible")
