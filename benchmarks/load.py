@@ -9,14 +9,14 @@ with a fixed number in flight (and stops issuing new ones once the duration boun
   instance (the shipped bundle encodes at most 64 AGVs) the warm arm uses ``--fallback`` (default
   ``rule:fcfs@guard``) and the row says so.
 
-Both arms get the same ``time_limit``, which bounds the whole solve, proposal included. Per
+Both arms get the same ``time_limit``, which bounds the whole solve, proposal included (only a
+proposal that alone takes longer, which cannot be interrupted, overruns it). Per
 row: requests/s, latency p50/p90/p99 (client side: queueing, proposal, solve, transfer), the
 median time to the first valid timetable (the solver's first solution, counted from the start
 of the request's solve, proposal included, queueing not), and the median objective. Every
 timetable that comes back is checked by our validator; a row with any non-200 or invalid answer
 makes the exit status 1 (an answer without a timetable, none found within the limit, is counted
-in its own column). Only 127.0.0.1 is
-ever contacted.
+in its own column). Only 127.0.0.1 is ever contacted.
 
     nice -n 10 python benchmarks/load.py --requests 12 --concurrency 4 --pool 2 --time-limit 3
 """

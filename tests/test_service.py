@@ -137,6 +137,20 @@ def test_the_request_chooses_the_warm_start_and_mode(client, params, solver, fix
     validated(document, PAPER7)
 
 
+def test_the_proposals_timetable_answers_when_the_solver_finds_none(client, monkeypatch):
+    import agv_rl.warmstart
+    from agv_rl.result import Result
+
+    def finds_nothing(instance, proposal, **options):
+        return Result("unknown", "cpsat/tight+rule:fcfs:hint", 0.1, info={"warm_start": {"source": "x"}})
+
+    monkeypatch.setattr(agv_rl.warmstart, "solve_warm", finds_nothing)
+    document = client.post("/schedule", params={"warm_start": "rule:fcfs"}, json=PAPER7).json()
+    assert document["status"] == "feasible" and document["objective"] == pytest.approx(4.35)  # FCFS's own
+    assert "proposal" in document["info"]["warm_start"]["answer"]
+    validated(document, PAPER7)
+
+
 def test_warm_start_none_solves_cold(client):
     document = client.post("/schedule", params={"time_limit": 1, "warm_start": "none"}, json=PAPER7).json()
     assert document["solver"] == "cpsat/tight" and "warm_start" not in document.get("info", {})
