@@ -30,8 +30,6 @@ FastAPI on uvicorn (``agv-rl serve``). Design choices, and why:
 # No `from __future__ import annotations` here: FastAPI reads the endpoint annotations at
 # runtime, and fastapi itself is imported lazily inside create_app.
 import asyncio
-import hashlib
-import inspect
 import math
 import os
 import sys
@@ -40,7 +38,7 @@ import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +48,18 @@ from agv_rl.instance import MAX_HORIZON, Instance
 from agv_rl.jsonio import decode
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
+from agv_rl.served import HttpError, ServedPolicy, SolveOptions, load_policy, plan, warm_start_of
+
+__all__ = [
+    "HttpError",
+    "ServedPolicy",
+    "Settings",
+    "SolveOptions",
+    "SolvePool",
+    "create_app",
+    "load_policy",
+    "warm_start_of",
+]
 
 VERSION = "1"
 ENV_PREFIX = "AGV_RL_"
@@ -95,16 +105,6 @@ def _number(text: str, where: str, integral: bool) -> float | int:
         return int(text) if integral else float(text)
     except ValueError:
         raise InputError(where, text, "must be a number") from None
-
-
-class HttpError(Exception):
-    """An answer other than 200, with the field it concerns."""
-
-    def __init__(self, status: int, message: str, field: str | None = None) -> None:
-        super().__init__(message)
-        self.status = status
-        self.message = message
-        self.field = field
 
 
 # ----- request parsing ---------------------------------------------------------------------
@@ -178,291 +178,6 @@ def _check_times_fit(schedule: Schedule) -> None:
             raise HttpError(
                 422, f"{where}: AGV {agv_id}'s time {value} at {zone} exceeds {MAX_HORIZON}", where
             )
-
-
-# ----- the policy ----------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ServedPolicy:
-    """The PPO bundle the service loaded, and what ``/health`` says about it."""
-
-    spec: str  # the proposer name that reaches it: ppo (the shipped one) or ppo:PATH
-    name: str
-    path: str
-    format: str
-    training_steps: int
-    max_agvs: int
-    sha256: str
-
-    def describe(self) -> dict[str, Any]:
-        return {
-            "name": self.name,
-            "file": Path(self.path).name,
-            "format": self.format,
-            "training_steps": self.training_steps,
-            "max_agvs": self.max_agvs,
-            "sha256": self.sha256,
-        }
-
-
-def load_policy(choice: "str | Path | None") -> ServedPolicy | None:
-    """``"bundled"``, a bundle path, or ``None``/``"none"``; loaded now, once (see module text).
-
-    Raises the loader's own errors (missing file, incompatible bundle, ``rl`` extra missing).
-    """
-    if choice is None or str(choice) == "none":
-        return None
-    from agv_rl.proposers import resolve
-
-    spec = "ppo" if str(choice) == "bundled" else f"ppo:{choice}"
-    policy, max_agvs = resolve(spec)  # agv_rl.proposers caches the loaded bundle by path
-    metadata = policy.metadata
-    config = metadata.get("config") or {}
-    return ServedPolicy(
-        spec=spec,
-        name=str(config.get("name") or Path(policy.path).stem),
-        path=policy.path,
-        format=str(metadata.get("format")),
-        training_steps=int(metadata.get("training_steps", 0)),
-        max_agvs=max_agvs,
-        sha256=hashlib.sha256(Path(policy.path).read_bytes()).hexdigest(),
-    )
-
-
-NO_WARM_START = "none"
-
-
-@dataclass(frozen=True)
-class WarmStart:
-    """The warm start of one request: the proposer name it resolves to and how it is used."""
-
-    spec: str | None  # None: solve cold
-    mode: str
-    requested: bool  # named by the request (refused where it does not apply) or a default
-
-
-def warm_start_of(
-    text: str | None, mode: str | None, policy: ServedPolicy | None, modes: tuple[str, ...]
-) -> WarmStart:
-    """``warm_start`` and ``mode`` of a /schedule request; defaults: the loaded policy, hint."""
-    from agv_rl.warmstart import MODES
-
-    modes = modes or MODES
-    if mode is not None and mode not in modes:
-        raise HttpError(422, f"mode: must be one of {', '.join(modes)} (got {mode!r})", "mode")
-    chosen_mode = mode or modes[0]
-    if text is None:
-        return WarmStart(None if policy is None else policy.spec, chosen_mode, False)
-    if text == NO_WARM_START:
-        return WarmStart(None, chosen_mode, True)
-    return WarmStart(_proposer(text, policy), chosen_mode, True)
-
-
-def _proposer(text: str, policy: ServedPolicy | None) -> str:
-    """A requested proposer: ``ppo`` (the loaded policy) or ``rule:NAME``, ``@guard``/``@raw``."""
-    from agv_rl.policies.guard import split_guard_suffix
-    from agv_rl.proposers import ProposerSpec, resolve
-
-    choices = "ppo, rule:NAME or none (ppo and rules take @guard or @raw)"
-    try:
-        ProposerSpec.parse(text)
-    except InputError:
-        raise HttpError(422, f"warm_start: must be {choices} (got {text!r})", "warm_start") from None
-    base, _ = split_guard_suffix(text)
-    if base.startswith("ppo:"):  # a client must not make the server open files by name
-        raise HttpError(
-            422,
-            "warm_start: a bundle path is not taken over HTTP; ppo is the policy the service "
-            "loaded (agv-rl serve --policy)",
-            "warm_start",
-        )
-    if base == "ppo":
-        if policy is None:
-            raise HttpError(
-                422,
-                "warm_start: no policy is loaded (start the service with --policy bundled or a bundle path)",
-                "warm_start",
-            )
-        return policy.spec + text.removeprefix("ppo")
-    try:
-        resolve(text)  # an unknown rule is refused now, by name
-    except InputError as error:
-        raise HttpError(422, f"warm_start: {error.problem} (got {text!r})", "warm_start") from None
-    return text
-
-
-@dataclass(frozen=True)
-class SolveOptions:
-    """The query options of /schedule and /reschedule, checked against the caps."""
-
-    solver: str = "cpsat"
-    time_limit: float | None = None
-    workers: int | None = None
-    formulation: str | None = None
-    seed: int | None = None
-    elastic_windows: bool = False  # re-plans: windows grow as far as the repaired old plan needs
-    warm_start: str | None = None
-    mode: str | None = None
-    given: frozenset[str] = frozenset()  # the options the request named (the rest are defaults)
-
-    def checked(self, settings: Settings) -> "SolveOptions":
-        limit = settings.default_time_limit if self.time_limit is None else self.time_limit
-        if not (math.isfinite(limit) and limit > 0):
-            raise HttpError(
-                422, f"time_limit: must be a positive number of seconds (got {limit})", "time_limit"
-            )
-        if limit > settings.max_time_limit:
-            raise HttpError(
-                422, f"time_limit: {limit} s exceeds the limit of {settings.max_time_limit} s", "time_limit"
-            )
-        workers = settings.solver_workers if self.workers is None else self.workers
-        if not 1 <= workers <= settings.max_solver_workers:
-            raise HttpError(
-                422,
-                f"workers: must lie between 1 and {settings.max_solver_workers} (got {workers})",
-                "workers",
-            )
-        return replace(self, time_limit=limit, workers=workers)
-
-    def solver_options(self) -> dict[str, Any]:
-        """The options a solver may get: named ones, and the service's defaults."""
-        values = {
-            "time_limit": self.time_limit,
-            "workers": self.workers,
-            "formulation": self.formulation,
-            "seed": self.seed,
-        }
-        return {key: value for key, value in values.items() if value is not None}
-
-    def taken_by(self, solver: str, options: dict[str, Any]) -> dict[str, Any]:
-        """``options`` less those ``solver`` does not take; a named one of those is a 422."""
-        parameters = _parameters(solver)
-        for key in options:
-            if key not in parameters and key in self.given:
-                raise HttpError(422, f"{key}: is not an option of solver {solver}", key)
-        return {key: value for key, value in options.items() if key in parameters}
-
-    def scheduler(self) -> Any:
-        """The Scheduler of a re-plan: the repaired previous plan warm-starts it (``mode``)."""
-        from agv_rl.scheduler import WARM_STARTS, Scheduler
-
-        if self.warm_start not in (None, NO_WARM_START):
-            raise HttpError(
-                422,
-                f"warm_start: a re-plan is warm-started by the repaired previous plan; "
-                f"{self.warm_start!r} applies to /schedule (here: none, or leave it out)",
-                "warm_start",
-            )
-        modes = tuple(mode for mode in WARM_STARTS if mode is not None)
-        if self.mode is not None and self.mode not in modes:
-            raise HttpError(422, f"mode: must be one of {', '.join(modes)} (got {self.mode!r})", "mode")
-        warm = None if self.warm_start == NO_WARM_START else (self.mode or modes[0])
-        extra = {k: v for k, v in (("formulation", self.formulation), ("seed", self.seed)) if v is not None}
-        return Scheduler(
-            solver=self.solver,
-            time_limit=self.time_limit,
-            workers=self.workers,
-            warm_start=warm,
-            elastic_windows=self.elastic_windows,
-            **extra,
-        )
-
-
-def _parameters(solver: str) -> set[str]:
-    """The keyword options the named solver's function takes (an unknown solver is a 422)."""
-    from agv_rl.solvers import resolve_solver
-
-    try:
-        function, _ = resolve_solver(solver)
-    except InputError as error:
-        raise HttpError(422, str(error), error.field) from None
-    except ImportError as error:
-        raise HttpError(422, f"solver: its backend cannot be loaded ({error})", "solver") from None
-    parameters = inspect.signature(function).parameters
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values()):
-        return {"time_limit", "workers", "formulation", "seed", "warm_start"}
-    return set(parameters)
-
-
-# ----- one /schedule solve ---------------------------------------------------------------------
-def plan(instance: Instance, options: SolveOptions, policy: ServedPolicy | None) -> Callable[[], Result]:
-    """The work of one /schedule request, checked now (422s before the request queues)."""
-    from agv_rl.warmstart import MODES
-
-    warm = warm_start_of(options.warm_start, options.mode, policy, MODES)
-    values = options.solver_options()
-    if options.solver == "cpsat":
-        values = options.taken_by("cpsat", values)
-        if warm.spec is None:
-            return lambda: _solve(instance, "cpsat", values)
-        return lambda: _solve_warm(instance, warm, values, policy)
-    if "mode" in options.given:
-        raise HttpError(422, f"mode: applies to solver cpsat only, not {options.solver}", "mode")
-    if warm.requested and warm.spec is not None:  # a solver with its own warm start (annealers)
-        values["warm_start"] = warm.spec
-    return lambda: _solve(instance, options.solver, options.taken_by(options.solver, values))
-
-
-def _solve(instance: Instance, solver: str, values: dict[str, Any]) -> Result:
-    from agv_rl.solvers import solve
-
-    return solve(instance, solver, **values)
-
-
-def _solve_warm(
-    instance: Instance, warm: WarmStart, values: dict[str, Any], policy: ServedPolicy | None
-) -> Result:
-    """CP-SAT warm-started by the proposer, all within the request's time limit (as the CLI).
-
-    A default warm start that cannot propose for this instance (a policy made for fewer AGVs)
-    gives way to a cold solve and says why; a requested one is the request's error.
-    """
-    from agv_rl.proposers import propose
-    from agv_rl.warmstart import solve_warm
-
-    seed = int(values.get("seed", 0))
-    try:
-        proposal = propose(str(warm.spec), instance, seed=seed)
-    except InputError as error:
-        if warm.requested:
-            raise InputError("warm_start", warm.spec, error.problem) from None
-        cold = _solve(instance, "cpsat", values)
-        return cold.with_info(warm_start={"source": warm.spec, "skipped": str(error)})
-    limit = float(values.pop("time_limit"))
-    result = solve_warm(
-        instance, proposal, mode=warm.mode, time_limit=max(0.05, limit - proposal.seconds), **values
-    ).checked()
-    if result.schedule is None:
-        result = _proposal_if_valid(instance, proposal, result)
-    if policy is not None and str(warm.spec).startswith(policy.spec):
-        details = {**result.info["warm_start"], "policy": policy.name, "policy_sha256": policy.sha256}
-        result = result.with_info(warm_start=details)
-    return result
-
-
-def _proposal_if_valid(instance: Instance, proposal: Any, result: Result) -> Result:
-    """When the solver found no timetable within the limit (CP-SAT may not even reach a complete
-    hint's on 64 AGVs in a few seconds), the proposal's own timetable, if it keeps the windows,
-    is the answer: a valid timetable existed at ``propose_s`` and the client should get it."""
-    from agv_rl.warmstart import evaluate_proposal
-
-    if result.status == "infeasible":
-        return result
-    try:
-        evaluated = evaluate_proposal(instance, proposal)
-    except AgvRlError:
-        return result
-    if evaluated.objective is None:  # it breaks windows: no valid timetable to give
-        return result
-    schedule = evaluated.schedule.with_status("feasible", solver=result.solver)
-    warm = {**result.info.get("warm_start", {}), "answer": "the proposal's timetable (the solver found none)"}
-    return replace(
-        result,
-        status="feasible",
-        objective=schedule.objective,
-        schedule=schedule,
-        history=((proposal.seconds, schedule.objective),),
-        info={**result.info, "warm_start": warm},
-    ).checked()
 
 
 # ----- the pool ----------------------------------------------------------------------------
