@@ -28,7 +28,7 @@ from agv_rl.instance import Instance
 from agv_rl.schedule import Schedule
 from agv_rl.service import create_app
 from agv_rl.solvers import solve
-from tests.test_service import SETTINGS, running
+from tests.test_service import RL, SETTINGS, running
 
 pytestmark = pytest.mark.slow  # some hundreds of solves
 
@@ -111,7 +111,7 @@ def mutated(draw: Any, base: dict) -> bytes:
 @pytest.fixture(scope="module")
 def fuzz_client():
     with (
-        running(create_app(SETTINGS, policy="bundled")) as url,
+        running(create_app(SETTINGS, policy="bundled" if RL else None)) as url,
         httpx.Client(base_url=url, timeout=60) as client,
     ):
         yield client
@@ -152,9 +152,9 @@ def test_mutated_replan_bodies_never_break_the_service(fuzz_client, body):
     answer = fuzz_client.post(
         "/reschedule", params={"time_limit": 0.3}, content=body, headers={"content-type": "application/json"}
     )
-    if answer.status_code == 200:
-        _check_answer(answer, answer.json()["replan_instance"])
-    else:
+    if answer.status_code == 200 and answer.json().get("objective") is not None:
+        _check_answer(answer, answer.json()["replan_instance"])  # a timetable carries its instance
+    else:  # an error, or no timetable within the limit (under load, a 0.3 s re-plan may find none)
         _check_answer(answer, None)
 
 

@@ -19,6 +19,7 @@ import pytest
 import uvicorn
 
 from agv_rl.catalog import load_instance
+from agv_rl.cli.serve import rl_installed
 from agv_rl.errors import InputError
 from agv_rl.instance import MAX_TIME, Instance
 from agv_rl.policies.ppo import bundled_policy_path
@@ -36,6 +37,8 @@ SETTINGS = Settings(
     max_pending=64,
 )
 PAPER7 = load_instance("paper-7agv").to_dict()
+RL = rl_installed()  # the policy's tests need the rl extra; the rest run without it
+needs_rl = pytest.mark.skipif(not RL, reason="needs the rl extra (torch, safetensors, stable-baselines3)")
 
 
 def exploding_solver(instance: Instance, **options: object) -> None:
@@ -65,7 +68,7 @@ def running(app):
 @pytest.fixture(scope="module")
 def base_url():
     """The service with the bundled policy, as ``agv-rl serve`` runs it by default."""
-    with running(create_app(SETTINGS, policy="bundled")) as url:
+    with running(create_app(SETTINGS, policy="bundled" if RL else None)) as url:
         yield url
 
 
@@ -86,14 +89,18 @@ def test_health_and_docs(client):
     health = client.get("/health")
     assert health.status_code == 200 and health.json()["status"] == "ok"
     assert health.json()["limits"]["max_agvs"] == 30
-    policy = health.json()["policy"]
-    assert policy["name"] == "zone-order-ppo-guarded" and policy["format"] == "agv-rl-policy/1"
-    assert policy["file"] == bundled_policy_path().name and isinstance(policy["training_steps"], int)
-    assert policy["sha256"] == hashlib.sha256(bundled_policy_path().read_bytes()).hexdigest()
     spec = client.get("/openapi.json").json()
     assert {"/schedule", "/reschedule", "/plot", "/health"} <= set(spec["paths"])
     assert "requestBody" in spec["paths"]["/schedule"]["post"]
     assert client.get("/docs").status_code == 200
+
+
+@needs_rl
+def test_health_names_the_loaded_policy(client):
+    policy = client.get("/health").json()["policy"]
+    assert policy["name"] == "zone-order-ppo-guarded" and policy["format"] == "agv-rl-policy/1"
+    assert policy["file"] == bundled_policy_path().name and isinstance(policy["training_steps"], int)
+    assert policy["sha256"] == hashlib.sha256(bundled_policy_path().read_bytes()).hexdigest()
 
 
 def test_schedule_returns_a_validated_timetable_with_timings(client):
@@ -106,6 +113,7 @@ def test_schedule_returns_a_validated_timetable_with_timings(client):
     validated(document, PAPER7)
 
 
+@needs_rl
 def test_schedule_is_warm_started_by_the_loaded_policy_by_default(client):
     document = client.post("/schedule", params={"time_limit": 2}, json=PAPER7).json()
     warm = document["info"]["warm_start"]
@@ -131,6 +139,8 @@ def test_schedule_is_warm_started_by_the_loaded_policy_by_default(client):
     ],
 )
 def test_the_request_chooses_the_warm_start_and_mode(client, params, solver, fixed):
+    if "ppo" in params["warm_start"] and not RL:
+        pytest.skip("needs the rl extra")
     document = client.post("/schedule", params={"time_limit": 1, **params}, json=PAPER7).json()
     assert document["solver"] == solver
     assert (document["info"]["warm_start"]["fixed_pairs"] > 0) is fixed
@@ -167,7 +177,7 @@ def test_warm_start_none_solves_cold(client):
         ({"solver": "qubo-sa", "mode": "fix"}, "mode", "cpsat only"),
         ({"solver": "qubo-sa", "workers": 2}, "workers", "not an option of solver qubo-sa"),
         ({"solver": "dimod-exact", "time_limit": 1}, "time_limit", "not an option of solver dimod-exact"),
-        ({"solver": "rule:fcfs", "warm_start": "ppo"}, "warm_start", "not an option of solver rule:fcfs"),
+        ({"solver": "rule:fcfs", "warm_start": "rule:fcfs"}, "warm_start", "not an option of solver"),
     ],
 )
 def test_warm_start_and_solver_options_are_refused_by_name(client, params, field, says):
@@ -190,6 +200,7 @@ def test_without_a_loaded_policy_ppo_is_refused_and_the_default_is_cold():
     [("qubo-sa", "paper-2agv", 200), ("dimod-exact", "paper-tiny", 200)],
 )
 def test_annealers_and_the_exact_sampler_answer_over_http(client, solver, name, status):
+    pytest.importorskip("dwave.samplers" if solver == "qubo-sa" else "dimod")
     data = load_instance(name).to_dict()
     answer = client.post("/schedule", params={"solver": solver}, json=data)
     assert answer.status_code == status, answer.text
@@ -198,6 +209,7 @@ def test_annealers_and_the_exact_sampler_answer_over_http(client, solver, name, 
 
 
 def test_dwave_cqm_without_a_token_is_one_clear_line(client, monkeypatch):
+    pytest.importorskip("dwave.system")
     import agv_rl.quantum.leap as leap
 
     monkeypatch.setattr(leap, "configured_token", lambda: None)
@@ -209,13 +221,14 @@ def test_dwave_cqm_without_a_token_is_one_clear_line(client, monkeypatch):
 
 
 def test_every_registered_solver_is_reachable_with_the_defaults(client, monkeypatch):
-    import agv_rl.quantum.leap as leap
+    import agv_rl.quantum.leap as leap  # imports no optional package itself
 
     monkeypatch.setattr(leap, "configured_token", lambda: None)
     data = load_instance("paper-tiny").to_dict()
     for solver in [*SOLVERS, "rule:fcfs"]:
         answer = client.post("/schedule", params={"solver": solver}, json=data)
-        assert answer.status_code in (200, 503), f"{solver}: {answer.text}"  # 503: Leap out of reach
+        # 503: Leap out of reach; 501: the solver's optional package is not installed
+        assert answer.status_code in (200, 501, 503), f"{solver}: {answer.text}"
         if answer.status_code == 200:
             validated(answer.json(), data)
 
@@ -372,6 +385,7 @@ def test_caps_on_agvs_and_time_limit_get_422(client):
     assert unknown.status_code == 422 and unknown.json()["field"] == "solver"
 
 
+@needs_rl
 def test_twenty_concurrent_warm_started_requests_all_succeed(base_url):
     async def one(session: httpx.AsyncClient, index: int) -> httpx.Response:
         return await session.post("/schedule", params={"time_limit": 1, "seed": index}, json=PAPER7)
@@ -466,6 +480,7 @@ def _free_port() -> int:
         return probe.getsockname()[1]
 
 
+@needs_rl
 @pytest.mark.slow
 def test_agv_rl_serve_command(tmp_path: Path):
     port = _free_port()
