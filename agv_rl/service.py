@@ -14,29 +14,52 @@ FastAPI on uvicorn (``agv-rl serve``). Design choices, and why:
   and pickling costs of processes. At most ``pool_size`` solves run at once; at most
   ``max_pending`` requests wait or run, beyond that the answer is 503 rather than an ever longer
   queue.
-* **Errors are one JSON line.** ``{"detail": message, "field": field}``: 422 for bad input, 500
+* **Errors are one JSON line.** ``{"detail": message, "field": field}``: 422 for bad input
+  (malformed JSON included: :mod:`agv_rl.jsonio` bounds its size, depth and encoding), 500
   when a solve fails (the server goes on), never a traceback.
+* **The policy is loaded once.** ``create_app(policy="bundled" | PATH)`` loads the PPO bundle at
+  start-up (a broken bundle stops the start, not the first request) and every request shares
+  it: inference only reads the network. ``/schedule`` warm-starts CP-SAT with it by default
+  (``warm_start=ppo``, ``mode=hint``); ``warm_start=rule:NAME`` or ``none`` choose otherwise.
+  ``/reschedule`` is warm-started by the repaired previous plan (:mod:`agv_rl.replan`).
+* **Every registered solver.** A request's options go to a solver only if it takes them; an
+  option it does not take is refused by name when the request gave it, and dropped when it is
+  a service default (``time_limit``, ``workers``, the default warm start).
 """
 
 # No `from __future__ import annotations` here: FastAPI reads the endpoint annotations at
 # runtime, and fastapi itself is imported lazily inside create_app.
 import asyncio
-import json
 import math
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
 from typing import Any
 
 from agv_rl.changes import Change, change_from_dict
 from agv_rl.errors import AgvRlError, InputError, MissingDependency
-from agv_rl.instance import Instance
+from agv_rl.instance import MAX_HORIZON, Instance
+from agv_rl.jsonio import decode
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
+from agv_rl.served import HttpError, ServedPolicy, SolveOptions, load_policy, plan, warm_start_of
+
+__all__ = [
+    "HttpError",
+    "ServedPolicy",
+    "Settings",
+    "SolveOptions",
+    "SolvePool",
+    "create_app",
+    "load_policy",
+    "warm_start_of",
+]
 
 VERSION = "1"
 ENV_PREFIX = "AGV_RL_"
@@ -84,19 +107,10 @@ def _number(text: str, where: str, integral: bool) -> float | int:
         raise InputError(where, text, "must be a number") from None
 
 
-class HttpError(Exception):
-    """An answer other than 200, with the field it concerns."""
-
-    def __init__(self, status: int, message: str, field: str | None = None) -> None:
-        super().__init__(message)
-        self.status = status
-        self.message = message
-        self.field = field
-
-
 # ----- request parsing ---------------------------------------------------------------------
 async def read_json(request: Any, limit: int) -> Any:
-    """The body as JSON, streamed so that an oversized body is refused before it is all read."""
+    """The body as JSON, streamed so that an oversized body is refused before it is all read;
+    decoded within agv_rl.jsonio's depth limit (422 naming ``body`` when it is not JSON)."""
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:
         raise HttpError(413, f"body of {declared} bytes exceeds the limit of {limit} bytes", "body")
@@ -107,9 +121,9 @@ async def read_json(request: Any, limit: int) -> Any:
             raise HttpError(413, f"body exceeds the limit of {limit} bytes", "body")
         chunks.append(chunk)
     try:
-        return json.loads(b"".join(chunks))
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise HttpError(422, f"body: malformed JSON ({error})", "body") from None
+        return decode(b"".join(chunks), "body", max_bytes=limit)
+    except InputError as error:
+        raise HttpError(422, str(error), "body") from None
 
 
 def _prefixed(error: InputError, prefix: str) -> HttpError:
@@ -142,9 +156,10 @@ def parse_replan_body(data: Any, settings: Settings) -> tuple[Schedule, int, lis
         schedule = Schedule.from_dict(data["schedule"], instance)
     except InputError as error:
         raise _prefixed(error, "schedule") from None
+    _check_times_fit(schedule)
     now = data["now"]
-    if isinstance(now, bool) or not isinstance(now, int) or now < 0:
-        raise HttpError(422, f"now: must be an integer time >= 0 (got {now!r})", "now")
+    if isinstance(now, bool) or not isinstance(now, int) or not 0 <= now <= MAX_HORIZON:
+        raise HttpError(422, f"now: must be an integer time from 0 to {MAX_HORIZON} (got {now!r})", "now")
     changes = data.get("changes", [])
     if not isinstance(changes, list):
         raise HttpError(422, "changes: must be a list", "changes")
@@ -155,47 +170,14 @@ def parse_replan_body(data: Any, settings: Settings) -> tuple[Schedule, int, lis
     return schedule, now, parsed
 
 
-@dataclass(frozen=True)
-class SolveOptions:
-    """The query options of /schedule and /reschedule, checked against the caps."""
-
-    solver: str = "cpsat"
-    time_limit: float | None = None
-    workers: int | None = None
-    formulation: str | None = None
-    seed: int | None = None
-    elastic_windows: bool = False  # re-plans: windows grow as far as the repaired old plan needs
-
-    def checked(self, settings: Settings) -> "SolveOptions":
-        limit = settings.default_time_limit if self.time_limit is None else self.time_limit
-        if not (math.isfinite(limit) and limit > 0):
+def _check_times_fit(schedule: Schedule) -> None:
+    """A previous plan's times become fixed values in CP-SAT: they must fit its arithmetic too."""
+    for (agv_id, zone), value in [*schedule.enter.items(), *schedule.leave.items()]:
+        if value > MAX_HORIZON:
+            where = "schedule.agvs"
             raise HttpError(
-                422, f"time_limit: must be a positive number of seconds (got {limit})", "time_limit"
+                422, f"{where}: AGV {agv_id}'s time {value} at {zone} exceeds {MAX_HORIZON}", where
             )
-        if limit > settings.max_time_limit:
-            raise HttpError(
-                422, f"time_limit: {limit} s exceeds the limit of {settings.max_time_limit} s", "time_limit"
-            )
-        workers = settings.solver_workers if self.workers is None else self.workers
-        if not 1 <= workers <= settings.max_solver_workers:
-            raise HttpError(
-                422,
-                f"workers: must lie between 1 and {settings.max_solver_workers} (got {workers})",
-                "workers",
-            )
-        return replace(self, time_limit=limit, workers=workers)
-
-    def scheduler(self) -> Any:
-        from agv_rl.scheduler import Scheduler
-
-        extra = {k: v for k, v in (("formulation", self.formulation), ("seed", self.seed)) if v is not None}
-        return Scheduler(
-            solver=self.solver,
-            time_limit=self.time_limit,
-            workers=self.workers,
-            elastic_windows=self.elastic_windows,
-            **extra,
-        )
 
 
 # ----- the pool ----------------------------------------------------------------------------
@@ -236,14 +218,22 @@ class SolvePool:
 
 
 def _guarded(work: Callable[[], Result]) -> Callable[[], Result]:
-    """Turn failures inside a solve into HTTP answers: bad input 422, anything else 500."""
+    """Turn failures inside a solve into HTTP answers: bad input 422, a backend this server
+    lacks 501, an upstream service (D-Wave Leap) out of reach 503, anything else 500."""
 
     def run() -> Result:
         try:
             return work()
+        except HttpError:
+            raise
         except InputError as error:
             raise HttpError(422, str(error), error.field) from None
+        except MissingDependency as error:
+            raise HttpError(501, f"solver: {error}", "solver") from None
         except AgvRlError as error:
+            leap = sys.modules.get("agv_rl.quantum.leap")  # loaded if it raised
+            if leap is not None and isinstance(error, leap.LeapUnavailable):
+                raise HttpError(503, f"solver: {error}", "solver") from None
             raise HttpError(500, f"solve failed: {error}") from None
         except Exception as error:  # a bug in a backend: report it, keep serving
             raise HttpError(500, f"solve failed: {type(error).__name__}: {error}") from None
@@ -346,13 +336,18 @@ PLOT_BODY = {
 IMAGE_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
 
 
-def create_app(settings: Settings | None = None) -> Any:
-    """The FastAPI application; ``settings`` defaults to :meth:`Settings.from_env`."""
+def create_app(settings: Settings | None = None, policy: "str | Path | ServedPolicy | None" = None) -> Any:
+    """The FastAPI application; ``settings`` defaults to :meth:`Settings.from_env`.
+
+    ``policy``: ``"bundled"``, a bundle path, or a :class:`ServedPolicy`, loaded here, once; the
+    default None serves without a policy (``agv-rl serve`` loads the bundled one by default).
+    """
     fastapi = _fastapi()
     from fastapi.exceptions import RequestValidationError
     from fastapi.responses import JSONResponse, Response
 
     settings = settings or Settings.from_env()
+    served = policy if isinstance(policy, ServedPolicy) else load_policy(policy)
 
     @asynccontextmanager
     async def lifespan(app: Any) -> Any:
@@ -371,6 +366,7 @@ def create_app(settings: Settings | None = None) -> Any:
         lifespan=lifespan,
     )
     app.state.settings = settings
+    app.state.policy = served
 
     def error_response(error: HttpError) -> Any:
         return JSONResponse({"detail": error.message, "field": error.field}, status_code=error.status)
@@ -396,8 +392,23 @@ def create_app(settings: Settings | None = None) -> Any:
         formulation: str | None = None,
         seed: int | None = None,
         elastic_windows: bool = False,
+        warm_start: str | None = fastapi.Query(
+            None, description="ppo (the loaded policy; default), rule:NAME, or none; @guard/@raw"
+        ),
+        mode: str | None = fastapi.Query(None, description="how CP-SAT uses the warm start: hint or fix"),
     ) -> SolveOptions:
-        return SolveOptions(solver, time_limit, workers, formulation, seed, elastic_windows).checked(settings)
+        named = {
+            "time_limit": time_limit,
+            "workers": workers,
+            "formulation": formulation,
+            "seed": seed,
+            "warm_start": warm_start,
+            "mode": mode,
+        }
+        given = frozenset(key for key, value in named.items() if value is not None)
+        return SolveOptions(
+            solver, time_limit, workers, formulation, seed, elastic_windows, warm_start, mode, given
+        ).checked(settings)
 
     Options = fastapi.Depends(solve_options)
     ImageFormat = fastapi.Query(None, pattern="^(png|svg)$", description="answer with the diagram instead")
@@ -421,6 +432,7 @@ def create_app(settings: Settings | None = None) -> Any:
             "pending": pool.pending,
             "pool_size": pool.size,
             "limits": asdict(settings),
+            "policy": None if served is None else served.describe(),
         }
 
     @app.post(
@@ -431,8 +443,8 @@ def create_app(settings: Settings | None = None) -> Any:
     ):
         began = time.perf_counter()
         instance = parse_instance(await read_json(request, settings.max_body_bytes), settings)
-        scheduler = _guarded(options.scheduler)()
-        result, waited = await solved(request, lambda: scheduler.schedule(instance))
+        work = plan(instance, options, served)
+        result, waited = await solved(request, work)
         if plot:
             return await asyncio.get_running_loop().run_in_executor(None, image, result.schedule, plot)
         return result_document(result, waited, began)
