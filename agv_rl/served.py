@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from agv_rl.errors import AgvRlError, InputError
+from agv_rl.errors import InputError
 from agv_rl.instance import Instance
 from agv_rl.result import Result
 
@@ -118,8 +118,9 @@ def _proposer(text: str, policy: ServedPolicy | None) -> str:
     choices = "ppo, rule:NAME or none (ppo and rules take @guard or @raw)"
     try:
         ProposerSpec.parse(text)
-    except InputError:
-        raise HttpError(422, f"warm_start: must be {choices} (got {text!r})", "warm_start") from None
+    except InputError as error:  # an unknown rule says so; anything else lists the choices
+        problem = error.problem if text.startswith("rule:") else f"must be {choices}"
+        raise HttpError(422, f"warm_start: {problem} (got {text!r})", "warm_start") from None
     base, _ = split_guard_suffix(text)
     if base.startswith("ppo:"):  # a client must not make the server open files by name
         raise HttpError(
@@ -284,35 +285,7 @@ def _solve_warm(
     result = solve_warm(
         instance, proposal, mode=warm.mode, time_limit=max(0.05, limit - proposal.seconds), **values
     ).checked()
-    if result.schedule is None:
-        result = _proposal_if_valid(instance, proposal, result)
     if policy is not None and str(warm.spec).startswith(policy.spec):
         details = {**result.info["warm_start"], "policy": policy.name, "policy_sha256": policy.sha256}
         result = result.with_info(warm_start=details)
     return result
-
-
-def _proposal_if_valid(instance: Instance, proposal: Any, result: Result) -> Result:
-    """When the solver found no timetable within the limit (CP-SAT may not even reach a complete
-    hint's on 64 AGVs in a few seconds), the proposal's own timetable, if it keeps the windows,
-    is the answer: a valid timetable existed at ``propose_s`` and the client should get it."""
-    from agv_rl.warmstart import evaluate_proposal
-
-    if result.status == "infeasible":
-        return result
-    try:
-        evaluated = evaluate_proposal(instance, proposal)
-    except AgvRlError:
-        return result
-    if evaluated.objective is None:  # it breaks windows: no valid timetable to give
-        return result
-    schedule = evaluated.schedule.with_status("feasible", solver=result.solver)
-    warm = {**result.info.get("warm_start", {}), "answer": "the proposal's timetable (the solver found none)"}
-    return replace(
-        result,
-        status="feasible",
-        objective=schedule.objective,
-        schedule=schedule,
-        history=((proposal.seconds, schedule.objective),),
-        info={**result.info, "warm_start": warm},
-    ).checked()

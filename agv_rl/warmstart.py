@@ -207,7 +207,7 @@ def _combined(
         "final_s": history[-1][0] if history else None,
     }
     schedule = best.schedule.with_status(status) if best.schedule is not None else None
-    return Result(
+    result = Result(
         status=status if schedule is not None or status == "infeasible" else "unknown",
         solver=f"cpsat/{last.info.get('formulation', 'tight')}+{proposal.source}:{mode}",
         runtime=proposal.seconds + (time.perf_counter() - start),
@@ -216,4 +216,23 @@ def _combined(
         schedule=schedule,
         history=tuple(history),
         info={"warm_start": warm},
-    ).checked()
+    )
+    if schedule is None and result.status != "infeasible" and evaluated.objective is not None:
+        result = _proposal_answer(result, evaluated, proposal.seconds)
+    return result.checked()
+
+
+def _proposal_answer(result: Result, evaluated: Evaluated, propose_s: float) -> Result:
+    """The solver found no timetable in its time (on large fleets CP-SAT may not even reach a
+    complete hint's), but the proposal keeps every window: a valid timetable existed at
+    ``propose_s``, and it is the answer rather than "unknown"."""
+    schedule = evaluated.schedule.with_status("feasible", solver=result.solver)
+    warm = {**result.info["warm_start"], "answer": "the proposal's timetable (the solver found none)"}
+    return replace(
+        result,
+        status="feasible",
+        objective=schedule.objective,
+        schedule=schedule,
+        history=((propose_s, schedule.objective),),
+        info={**result.info, "warm_start": warm},
+    )

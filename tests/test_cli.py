@@ -190,26 +190,12 @@ def test_option_errors_read_as_one_line(arguments, line, capsys):
     assert capsys.readouterr().err == line + "\n"
 
 
-# options whose module this test's author may not edit; each has a strict xfail below, so that
-# the entry goes when the help text comes
-KNOWN_WITHOUT_HELP = {("serve", "--log-level")}
-
-
 @pytest.mark.parametrize("command", SUBCOMMANDS)
 def test_every_option_has_help_and_states_its_default_once(command, parser):
     for action in subcommands(parser)[command]._actions:
         name = "/".join(action.option_strings) or action.dest
-        if (command, name) in KNOWN_WITHOUT_HELP:
-            continue
         assert action.help and action.help.strip(), f"agv-rl {command} {name} has no help text"
         assert action.help.lower().count("default") <= 1, f"agv-rl {command} {name}: {action.help}"
-
-
-@pytest.mark.xfail(strict=True, reason="agv_rl/cli/serve.py gives --log-level no help yet")
-@pytest.mark.parametrize(("command", "option"), sorted(KNOWN_WITHOUT_HELP))
-def test_known_gaps_in_help(command, option, parser):
-    action = next(a for a in subcommands(parser)[command]._actions if option in a.option_strings)
-    assert action.help
 
 
 def test_help_pages_render(capsys):

@@ -151,10 +151,10 @@ def test_the_proposals_timetable_answers_when_the_solver_finds_none(client, monk
     import agv_rl.warmstart
     from agv_rl.result import Result
 
-    def finds_nothing(instance, proposal, **options):
-        return Result("unknown", "cpsat/tight+rule:fcfs:hint", 0.1, info={"warm_start": {"source": "x"}})
+    def finds_nothing(instance, **options):  # CP-SAT out of time before any timetable
+        return Result("unknown", "cpsat/tight", 0.1)
 
-    monkeypatch.setattr(agv_rl.warmstart, "solve_warm", finds_nothing)
+    monkeypatch.setattr(agv_rl.warmstart, "solve_cpsat", finds_nothing)
     document = client.post("/schedule", params={"warm_start": "rule:fcfs"}, json=PAPER7).json()
     assert document["status"] == "feasible" and document["objective"] == pytest.approx(4.35)  # FCFS's own
     assert "proposal" in document["info"]["warm_start"]["answer"]

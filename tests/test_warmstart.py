@@ -79,3 +79,20 @@ def propose_fcfs_orders(instance):
     from agv_rl.proposers import propose
 
     return propose("rule:fcfs", instance).zone_orders
+
+
+def test_a_valid_proposal_is_the_answer_when_the_solver_finds_nothing(monkeypatch):
+    # CP-SAT given no chance to find a timetable: the proposal keeps the windows, so it answers
+    import agv_rl.warmstart as warmstart
+    from agv_rl.result import Result
+
+    def nothing(instance, **options):
+        return Result("unknown", "cpsat/tight", 0.01)
+
+    monkeypatch.setattr(warmstart, "solve_cpsat", nothing)
+    instance = load_instance("paper-21agv")
+    proposal = Proposal("rule:fcfs", solve(instance, solver="rule:fcfs").schedule.zone_orders, seconds=0.02)
+    result = warmstart.solve_warm(instance, proposal, time_limit=1)
+    assert result.status == "feasible" and result.objective == pytest.approx(18.325)
+    assert result.schedule.violations() == [] and result.history == ((0.02, result.objective),)
+    assert "proposal" in result.info["warm_start"]["answer"]

@@ -31,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--policy",
         default=None,
         metavar="bundled|PATH|none",
-        help="the PPO bundle that warm-starts /schedule (warm_start=ppo, the default there): "
+        help="the PPO bundle behind warm_start=ppo, which /schedule uses unless told otherwise: "
         "bundled = the shipped one, PATH = a bundle file, none = no policy (default: bundled "
         "when the rl extra is installed, else none); loaded once at start-up",
     )
@@ -78,7 +78,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="requests running or waiting (64); then 503",
     )
     parser.add_argument(
-        "--log-level", default="info", choices=("critical", "error", "warning", "info", "debug")
+        "--log-level",
+        default="info",
+        choices=("critical", "error", "warning", "info", "debug"),
+        help="uvicorn's log level (default: info)",
     )
     parser.set_defaults(handler=_serve)
 
