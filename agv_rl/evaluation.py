@@ -17,7 +17,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -83,19 +83,27 @@ class Record:
 
 
 def run_method(
-    method: Method, instance: Instance, *, time_limit: float, workers: int, seed: int, samples: int
+    method: Method,
+    instance: Instance,
+    *,
+    time_limit: float,
+    workers: int,
+    seed: int,
+    samples: int,
+    deterministic_time: float | None = None,
 ) -> Result:
     """One run of one method (validated like every result)."""
+    common: dict[str, Any] = {"time_limit": time_limit, "workers": workers, "seed": seed}
+    if deterministic_time is not None:  # CP-SAT's work units; other solvers do not take it
+        common["deterministic_time"] = deterministic_time
     if method.proposer is None:
         solver = method.solver or "cpsat"
-        common = {"time_limit": time_limit, "workers": workers, "seed": seed}
         return solve(instance, solver, **supported_options(solver, common))
     from agv_rl.proposers import propose, rollout_result
 
     if method.solver is None:
         return rollout_result(instance, method.proposer, seed=seed, samples=samples).checked()
     if method.mode == "warm_start":
-        common = {"time_limit": time_limit, "workers": workers, "seed": seed}
         options = supported_options(method.solver, common)
         return solve(instance, method.solver, warm_start=method.proposer, **options)
     proposal = propose(method.proposer, instance, seed=seed, samples=samples)
@@ -103,6 +111,47 @@ def run_method(
     return solve_warm(
         instance, proposal, mode=method.mode or "hint", time_limit=budget, workers=workers, seed=seed
     ).checked()
+
+
+@dataclass(frozen=True)
+class RecordTask:
+    """Everything one (instance, method, repeat) run needs: plain data, so that it can be
+    shipped to another process or machine."""
+
+    instance: Instance
+    method: Method
+    repeat: int
+    time_limit: float
+    workers: int
+    seed: int
+    samples: int
+    deterministic_time: float | None = None
+
+
+def run_record(task: RecordTask) -> Record:
+    """One record; a plain function of its task (see ``agv_rl.cluster``)."""
+    started = time.perf_counter()
+    result = run_method(
+        task.method,
+        task.instance,
+        time_limit=task.time_limit,
+        workers=task.workers,
+        seed=task.seed,
+        samples=task.samples,
+        deterministic_time=task.deterministic_time,
+    )
+    return _record(task.instance, task.method, task.repeat, result, time.perf_counter() - started)
+
+
+# (function, tasks) -> (task index, record) pairs in the order the runs finish
+MapRecords = Callable[[Callable[[RecordTask], Record], Sequence[RecordTask]], Iterable[tuple[int, Record]]]
+
+
+def _in_order(
+    fn: Callable[[RecordTask], Record], tasks: Sequence[RecordTask]
+) -> Iterator[tuple[int, Record]]:
+    for index, task in enumerate(tasks):
+        yield index, fn(task)
 
 
 def evaluate(
@@ -114,29 +163,40 @@ def evaluate(
     workers: int = 2,
     seed: int = 0,
     samples: int = 1,
+    deterministic_time: float | None = None,
     progress: Callable[[str], None] | None = None,
+    map_records: MapRecords | None = None,
 ) -> list[Record]:
+    """Every (repeat, instance, method) record, in that order whatever order they finish in.
+
+    ``map_records`` runs the tasks (default: one after another here); ``agv_rl.cluster`` has
+    one for Ray. ``deterministic_time`` bounds CP-SAT in work units (reproducible with one
+    worker); PROPOSER+hint|fix runs have a wall-clock budget only, so they refuse it.
+    """
     parsed = [Method.parse(name) for name in methods]
-    records: list[Record] = []
-    total = repeats * len(instances) * len(parsed)
-    for repeat in range(repeats):
-        for instance in instances:
-            for method in parsed:
-                started = time.perf_counter()
-                result = run_method(
-                    method,
-                    instance,
-                    time_limit=time_limit,
-                    workers=workers,
-                    seed=seed + repeat,
-                    samples=samples,
+    if deterministic_time is not None:
+        for method in parsed:
+            if method.mode in MODES:
+                raise InputError(
+                    "deterministic_time", method.name, "PROPOSER+hint|fix runs take a wall-clock limit only"
                 )
-                records.append(_record(instance, method, repeat, result, time.perf_counter() - started))
-                if progress is not None:
-                    progress(
-                        f"[{len(records)}/{total}] {instance.name} {method.name} "
-                        f"repeat {repeat}: {result.status} {result.objective}"
-                    )
+    tasks = [
+        RecordTask(instance, method, repeat, time_limit, workers, seed + repeat, samples, deterministic_time)
+        for repeat in range(repeats)
+        for instance in instances
+        for method in parsed
+    ]
+    slots: list[Record | None] = [None] * len(tasks)
+    for done, (index, record) in enumerate((map_records or _in_order)(run_record, tasks), start=1):
+        slots[index] = record
+        if progress is not None:
+            progress(
+                f"[{done}/{len(tasks)}] {record.instance} {record.method} "
+                f"repeat {record.repeat}: {record.status} {record.objective}"
+            )
+    records = [record for record in slots if record is not None]
+    if len(records) != len(tasks):
+        raise RuntimeError(f"{len(tasks) - len(records)} of {len(tasks)} records never came back")
     _fill_time_to_best(records)
     return records
 

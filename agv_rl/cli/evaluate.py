@@ -56,6 +56,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="K",
         help="policy rollouts per proposal: 1 = greedy, K > 1 = best of K sampled",
     )
+    parser.add_argument(
+        "--deterministic-time",
+        type=positive_float,
+        metavar="UNITS",
+        help="also bound CP-SAT by its deterministic work units: with --workers 1 the objectives "
+        "are reproducible under any load, here or on Ray (not for PROPOSER+hint|fix)",
+    )
+    parser.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        metavar="ADDRESS",
+        help="run every record as a Ray task reserving --workers CPUs: 'local' (the default) "
+        "starts Ray here, 'auto' or ray://HOST:PORT joins a cluster (needs agv-rl[cluster])",
+    )
     parser.add_argument("--out", type=Path, required=True, metavar="DIR")
     parser.add_argument("--no-plot", action="store_true", help="skip the PNG")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -81,7 +96,8 @@ def instance_list(spec: str) -> list[Instance]:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from agv_rl.evaluation import Method, evaluate, markdown_table, stderr_progress, write_outputs
+    from agv_rl.cluster import executor_for, progress_bar
+    from agv_rl.evaluation import Method, evaluate, markdown_table, write_outputs
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     for method in methods:
@@ -89,16 +105,20 @@ def _evaluate(args: argparse.Namespace) -> int:
     instances = instance_list(args.instances)
     if args.out.exists() and not args.out.is_dir():
         raise InputError("--out", str(args.out), "exists and is not a folder")
-    records = evaluate(
-        instances,
-        methods,
-        time_limit=args.time_limit,
-        repeats=args.repeats,
-        workers=args.workers,
-        seed=args.seed,
-        samples=args.samples,
-        progress=None if args.quiet else stderr_progress,
-    )
+    total = args.repeats * len(instances) * len(methods)
+    with executor_for(args.ray) as executor, progress_bar(total, "evaluate", enabled=not args.quiet) as step:
+        records = evaluate(
+            instances,
+            methods,
+            time_limit=args.time_limit,
+            repeats=args.repeats,
+            workers=args.workers,
+            seed=args.seed,
+            samples=args.samples,
+            deterministic_time=args.deterministic_time,
+            progress=step,
+            map_records=lambda run, tasks: executor.map(run, tasks, cpus=args.workers),
+        )
     written = write_outputs(records, args.out, plot=not args.no_plot)
     print(markdown_table(records))
     print("wrote " + ", ".join(str(path) for path in written))

@@ -1,0 +1,160 @@
+"""Independent pieces of work, run here one after another or as tasks on a Ray cluster.
+
+The library never knows about clusters: evaluation, imitation labelling and sweeps hand a plain,
+module-level function of picklable data to an executor, which maps it over the items and yields
+``(index, result)`` pairs as the results finish. Callers put them back in item order, so the
+output of a Ray run is laid out exactly like a local run's.
+
+Ray is optional (``pip install 'agv-rl[cluster]'``) and imported only when an executor for it
+is built. Addresses: ``local`` (or none) starts a Ray on this machine for the run; ``auto`` joins
+the cluster this machine is part of (``ray start``); ``ray://HOST:PORT`` connects a Ray client
+to a remote head node; ``HOST:PORT`` joins as a driver on a node of that cluster.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any, Protocol, TypeVar
+
+from agv_rl.errors import AgvRlError, InputError, MissingDependency
+
+Item = TypeVar("Item")
+Out = TypeVar("Out")
+
+LOCAL = "local"
+
+
+class Executor(Protocol):
+    def map(
+        self, fn: Callable[[Item], Out], items: Sequence[Item], *, cpus: int = 1
+    ) -> Iterator[tuple[int, Out]]:
+        """``(index, fn(items[index]))`` for every item, in the order they finish."""
+        ...
+
+
+class InProcess:
+    """One item after another in this process: the local run."""
+
+    def map(
+        self, fn: Callable[[Item], Out], items: Sequence[Item], *, cpus: int = 1
+    ) -> Iterator[tuple[int, Out]]:
+        for index, item in enumerate(items):
+            yield index, fn(item)
+
+
+def require_ray() -> Any:
+    try:
+        import ray
+    except ImportError:
+        raise MissingDependency("ray", "cluster") from None
+    return ray
+
+
+def connect(address: str | None = None, *, num_cpus: int | None = None, field: str = "--ray") -> bool:
+    """Start or join Ray unless this process already has; True if this call did (so its caller
+    shuts it down). ``num_cpus`` only applies to a local Ray (a cluster has its own)."""
+    ray = require_ray()
+    if ray.is_initialized():
+        return False
+    options: dict[str, Any] = {"include_dashboard": False, "logging_level": logging.WARNING}
+    if address in (None, "", LOCAL):
+        options["num_cpus"] = num_cpus
+    else:
+        _check_address(address, field)
+        options["address"] = address
+    try:
+        ray.init(**options)
+    except (ConnectionError, RuntimeError, ValueError, TimeoutError) as error:
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise InputError(field, address, f"cannot start or join Ray: {reason}") from None
+    return True
+
+
+def _check_address(address: str, field: str) -> None:
+    if address == "auto" or address.startswith("ray://"):
+        return
+    host, colon, port = address.rpartition(":")
+    if not (colon and host and port.isdigit()):
+        raise InputError(field, address, "use local, auto, ray://HOST:PORT or HOST:PORT")
+
+
+class RayExecutor:
+    """Every item one Ray task reserving ``cpus`` CPUs; results come back as tasks finish."""
+
+    def __init__(self, address: str | None = None, *, num_cpus: int | None = None) -> None:
+        self.address = address or LOCAL
+        self._owns = connect(address, num_cpus=num_cpus)
+
+    def map(
+        self, fn: Callable[[Item], Out], items: Sequence[Item], *, cpus: int = 1
+    ) -> Iterator[tuple[int, Out]]:
+        ray = require_ray()
+        available = ray.cluster_resources().get("CPU", 0)
+        if cpus > available:  # such a task would wait forever for a node that fits it
+            raise InputError("--workers", cpus, f"each task reserves that many CPUs; Ray has {available:g}")
+        task = ray.remote(num_cpus=cpus)(fn)
+        pending = {task.remote(item): index for index, item in enumerate(items)}
+        try:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for ref in done:
+                    yield pending.pop(ref), _get(ray, ref)
+        finally:
+            for ref in pending:  # stopped early (an error, Ctrl-C): do not leave work running
+                ray.cancel(ref, force=True)
+
+    def close(self) -> None:
+        if self._owns:
+            require_ray().shutdown()
+            self._owns = False
+
+
+def _get(ray: Any, ref: Any) -> Any:
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as error:
+        # bad input found inside a task reads as it would locally: one line, no remote traceback
+        if isinstance(error.cause, AgvRlError):
+            raise error.cause from None
+        raise
+
+
+@contextmanager
+def executor_for(address: str | None, *, num_cpus: int | None = None) -> Iterator[Executor]:
+    """``None``: the local in-process executor; otherwise Ray at ``address`` (see module doc),
+    shut down on exit if this call started it."""
+    if address is None:
+        yield InProcess()
+        return
+    executor = RayExecutor(address, num_cpus=num_cpus)
+    try:
+        yield executor
+    finally:
+        executor.close()
+
+
+@contextmanager
+def progress_bar(total: int, description: str, *, enabled: bool = True) -> Iterator[Callable[[str], None]]:
+    """A ``progress(message)`` callback: advances a bar on stderr (tqdm when installed, else one
+    line per item) and writes the message above it."""
+    if not enabled:
+        yield lambda message: None
+        return
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        yield lambda message: print(message, file=sys.stderr, flush=True)
+        return
+    bar = tqdm(total=total, desc=description, unit="run", file=sys.stderr, dynamic_ncols=True)
+
+    def advance(message: str) -> None:
+        bar.write(message, file=sys.stderr)
+        bar.update(1)
+
+    try:
+        yield advance
+    finally:
+        bar.close()
