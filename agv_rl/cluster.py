@@ -99,7 +99,8 @@ class RayExecutor:
         pending = {task.remote(item): index for index, item in enumerate(items)}
         try:
             while pending:
-                done, _ = ray.wait(list(pending), num_returns=1)
+                # a bounded wait gives signal handlers (Ctrl-C, test timeouts) their turn
+                done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
                 for ref in done:
                     yield pending.pop(ref), _get(ray, ref)
         finally:
@@ -134,6 +135,17 @@ def executor_for(address: str | None, *, num_cpus: int | None = None) -> Iterato
         yield executor
     finally:
         executor.close()
+
+
+def map_in_order(
+    fn: Callable[[Item], Out], items: Sequence[Item], address: str, *, cpus: int = 1
+) -> list[Out]:
+    """``[fn(item) for item in items]`` computed as Ray tasks at ``address``."""
+    results: list[Any] = [None] * len(items)
+    with executor_for(address) as executor:
+        for index, result in executor.map(fn, items, cpus=cpus):
+            results[index] = result
+    return results
 
 
 @contextmanager

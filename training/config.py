@@ -57,6 +57,10 @@ class ImitationSettings:
     time_limit: float = 2.0  # CP-SAT seconds per instance (1 worker each, n_envs in parallel)
     epochs: int = 10
     batch_size: int = 256
+    # CP-SAT work units per solve as well (0 = none): with it the labels are the same under any
+    # load, locally and on Ray
+    deterministic_time: float = 0.0
+    ray: str = ""  # "" = local processes; "local", "auto" or "ray://HOST:PORT": one Ray task a solve
 
 
 @dataclass(frozen=True)
@@ -159,6 +163,8 @@ def _check(config: TrainingConfig) -> None:
         raise InputError("imitation", config.imitation, "instances and epochs must be >= 0")
     if config.imitation.time_limit <= 0:
         raise InputError("imitation.time_limit", config.imitation.time_limit, "must be > 0")
+    if config.imitation.deterministic_time < 0:
+        raise InputError("imitation.deterministic_time", config.imitation.deterministic_time, "must be >= 0")
     evaluation = config.evaluation
     if evaluation.generated < 0:
         raise InputError("evaluation.generated", evaluation.generated, "must be >= 0")

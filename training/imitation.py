@@ -42,9 +42,9 @@ class Demonstrations:
         return len(self.actions)
 
 
-def _expert_orders(job: tuple[Instance, float]) -> dict[str, list[AgvId]] | None:
-    instance, time_limit = job
-    result = solve(instance, time_limit=time_limit, workers=1)
+def _expert_orders(job: tuple[Instance, float, float | None]) -> dict[str, list[AgvId]] | None:
+    instance, time_limit, deterministic_time = job
+    result = solve(instance, time_limit=time_limit, workers=1, deterministic_time=deterministic_time)
     return None if result.schedule is None else result.schedule.zone_orders
 
 
@@ -59,11 +59,19 @@ def demonstration_instances(config: TrainingConfig) -> list[Instance]:
 
 
 def collect(config: TrainingConfig, log: object = print) -> Demonstrations:
-    """Solve the demonstration instances (one process per env slot) and replay their orders."""
+    """Solve the demonstration instances (one process per env slot, or one Ray task each when
+    ``imitation.ray`` names a cluster) and replay their orders."""
     instances = demonstration_instances(config)
-    jobs = [(instance, config.imitation.time_limit) for instance in instances]
-    with ProcessPoolExecutor(max_workers=config.n_envs) as pool:
-        expert = list(pool.map(_expert_orders, jobs))
+    settings = config.imitation
+    budget = settings.deterministic_time or None  # 0: the wall-clock limit alone
+    jobs = [(instance, settings.time_limit, budget) for instance in instances]
+    if settings.ray:
+        from agv_rl.cluster import map_in_order
+
+        expert = map_in_order(_expert_orders, jobs, settings.ray)
+    else:
+        with ProcessPoolExecutor(max_workers=config.n_envs) as pool:
+            expert = list(pool.map(_expert_orders, jobs))
     encoder = Encoder(config.max_agvs)
     rows: list[tuple[dict[str, np.ndarray], int]] = []
     used = 0

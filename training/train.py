@@ -18,6 +18,7 @@ from __future__ import annotations
 import itertools
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -120,14 +121,25 @@ def score_policy(
     return scores
 
 
+# called after every held-out evaluation, e.g. by a Ray Tune trial (training/sweep.py)
+OnEvaluation = Callable[[EvaluationScores, MaskablePPO], None]
+
+
 class EvaluateAndKeepBest(BaseCallback):
     """Periodic held-out evaluation; the best policy so far is written as the bundle."""
 
-    def __init__(self, config: TrainingConfig, bundle: Path, log: list[dict[str, Any]]) -> None:
+    def __init__(
+        self,
+        config: TrainingConfig,
+        bundle: Path,
+        log: list[dict[str, Any]],
+        on_evaluation: OnEvaluation | None = None,
+    ) -> None:
         super().__init__()
         self.config = config
         self.bundle = bundle
         self.log = log
+        self.on_evaluation = on_evaluation
         self.best: EvaluationScores | None = None
         self.validation: list[tuple[Instance, float | None]] | None = None
         self.next_at = config.evaluation.every_steps
@@ -150,6 +162,8 @@ class EvaluateAndKeepBest(BaseCallback):
         if self.best is None or scores.mean_ratio < self.best.mean_ratio:
             self.best = scores
             write_bundle(self.model, self.config, self.bundle, scores)
+        if self.on_evaluation is not None:  # after the bundle is written (a sweep copies it)
+            self.on_evaluation(scores, self.model)
         return scores
 
 
@@ -219,6 +233,7 @@ def train(
     resume: Path | None = None,
     progress_bar: bool = True,
     bundle: Path | None = None,
+    on_evaluation: OnEvaluation | None = None,
 ) -> Path:
     """Run the whole curriculum; returns the path of the bundle with the best evaluation."""
     torch.set_num_threads(1)  # envs take the other cores; tiny networks gain nothing from more
@@ -227,7 +242,7 @@ def train(
     bundle = bundle or output / "policy.safetensors"
     (output / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
     log: list[dict[str, Any]] = []
-    keeper = EvaluateAndKeepBest(config, bundle, log)
+    keeper = EvaluateAndKeepBest(config, bundle, log, on_evaluation)
     checkpoints = CheckpointCallback(
         config.checkpoint_every_steps // config.n_envs or 1, str(output / "checkpoints"), name_prefix="ppo"
     )

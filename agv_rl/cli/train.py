@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+from dataclasses import replace
 from pathlib import Path
 
 from agv_rl.errors import InputError, MissingDependency
@@ -33,6 +34,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="BUNDLE",
         help="where to write the bundle (default: OUTPUT_DIR/policy.safetensors)",
     )
+    parser.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        metavar="ADDRESS",
+        help="solve the imitation labels as Ray tasks: 'local' (the default) starts Ray here, "
+        "'auto' or ray://HOST:PORT joins a cluster (overrides imitation.ray; needs agv-rl[cluster])",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(handler=_train)
 
@@ -50,6 +59,8 @@ def _train(args: argparse.Namespace) -> int:
             "the training package is not installed: pip install -e '.[rl]' from a checkout of agv-rl",
         ) from None
     config = config_module.load_config(args.config)
+    if args.ray is not None:
+        config = replace(config, imitation=replace(config.imitation, ray=args.ray))
     if args.resume is not None and not args.resume.is_file():
         raise InputError("--resume", str(args.resume), "no such checkpoint")
     bundle = train_module.train(
