@@ -17,6 +17,7 @@ import logging
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
 from agv_rl.errors import AgvRlError, InputError, MissingDependency
@@ -56,14 +57,16 @@ def require_ray() -> Any:
 def connect(address: str | None = None, *, num_cpus: int | None = None, field: str = "--ray") -> bool:
     """Start or join Ray unless this process already has; True if this call did (so its caller
     shuts it down). ``num_cpus`` only applies to a local Ray (a cluster has its own)."""
+    local = address in (None, "", LOCAL)
+    if not local:
+        _check_address(str(address), field)
     ray = require_ray()
     if ray.is_initialized():
         return False
     options: dict[str, Any] = {"include_dashboard": False, "logging_level": logging.WARNING}
-    if address in (None, "", LOCAL):
+    if local:
         options["num_cpus"] = num_cpus
     else:
-        _check_address(address, field)
         options["address"] = address
     try:
         ray.init(**options)
@@ -95,14 +98,14 @@ class RayExecutor:
         available = ray.cluster_resources().get("CPU", 0)
         if cpus > available:  # such a task would wait forever for a node that fits it
             raise InputError("--workers", cpus, f"each task reserves that many CPUs; Ray has {available:g}")
-        task = ray.remote(num_cpus=cpus)(fn)
-        pending = {task.remote(item): index for index, item in enumerate(items)}
+        task = ray.remote(num_cpus=cpus)(_guarded)
+        pending = {task.remote(fn, item): index for index, item in enumerate(items)}
         try:
             while pending:
                 # a bounded wait gives signal handlers (Ctrl-C, test timeouts) their turn
                 done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
                 for ref in done:
-                    yield pending.pop(ref), _get(ray, ref)
+                    yield pending.pop(ref), _unwrapped(ray.get(ref))
         finally:
             for ref in pending:  # stopped early (an error, Ctrl-C): do not leave work running
                 ray.cancel(ref, force=True)
@@ -113,14 +116,28 @@ class RayExecutor:
             self._owns = False
 
 
-def _get(ray: Any, ref: Any) -> Any:
+@dataclass(frozen=True)
+class _Refused:
+    """Bad input found inside a task, carried back as data (our errors do not pickle)."""
+
+    kind: type[AgvRlError]
+    parts: tuple[Any, ...]
+
+
+def _guarded(fn: Callable[[Item], Out], item: Item) -> Out | _Refused:
     try:
-        return ray.get(ref)
-    except ray.exceptions.RayTaskError as error:
-        # bad input found inside a task reads as it would locally: one line, no remote traceback
-        if isinstance(error.cause, AgvRlError):
-            raise error.cause from None
-        raise
+        return fn(item)
+    except InputError as error:
+        return _Refused(type(error), (error.field, error.value, error.problem))
+    except AgvRlError as error:
+        return _Refused(AgvRlError, (str(error),))
+
+
+def _unwrapped(value: Any) -> Any:
+    """The task's result, or its bad-input error raised here as it would be locally."""
+    if isinstance(value, _Refused):
+        raise value.kind(*value.parts)
+    return value
 
 
 @contextmanager

@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "agv_rl.cli.serve",
     "agv_rl.cli.train",
     "agv_rl.cli.evaluate",
+    "agv_rl.cli.sweep",
 )
 
 EXIT_BAD_INPUT = 2

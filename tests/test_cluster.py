@@ -1,0 +1,167 @@
+"""Ray at the edges: evaluate --ray, imitation labels on Ray, and a two-trial sweep.
+
+One local Ray (2 CPUs) serves the whole module; every test runs under an alarm, and Ray's
+waits are bounded, so that nothing here can hang the suite.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from agv_rl.catalog import load_instance
+from agv_rl.cli import main
+from agv_rl.cluster import RayExecutor, executor_for
+from agv_rl.errors import InputError, MissingDependency
+
+ray = pytest.importorskip("ray")
+
+TWO_PAPER = "paper-4agv,paper-7agv"
+
+
+@pytest.fixture
+def alarm():
+    """Fail a test that runs past its limit instead of hanging (POSIX alarm)."""
+
+    def expire(signum, frame):
+        raise TimeoutError("test ran past its limit")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+
+    def arm(seconds: int) -> None:
+        signal.alarm(seconds)
+
+    yield arm
+    signal.alarm(0)
+    signal.signal(signal.SIGALRM, previous)
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING")
+    yield ray
+    ray.shutdown()
+
+
+def _records(folder: Path) -> list[dict]:
+    return json.loads((folder / "results.json").read_text())
+
+
+def _key(record: dict) -> tuple:
+    return record["instance"], record["method"], record["repeat"]
+
+
+def test_bad_addresses_are_one_line_errors():
+    with pytest.raises(InputError, match="--ray: use local, auto"):
+        RayExecutor("not an address")
+
+
+def test_without_ray_the_error_says_what_to_install(monkeypatch):
+    if ray.is_initialized():
+        pytest.skip("Ray is already imported and running in this process")
+    monkeypatch.setitem(sys.modules, "ray", None)
+    with pytest.raises(MissingDependency, match=r"pip install 'agv-rl\[cluster\]'"), executor_for("local"):
+        pass
+
+
+def test_deterministic_time_is_refused_for_wall_clock_warm_starts(tmp_path, capsys):
+    args = ["evaluate", "--instances", "paper-4agv", "--methods", "rule:fcfs+hint"]
+    assert main([*args, "--deterministic-time", "1", "--out", str(tmp_path)]) == 2
+    assert "deterministic_time" in capsys.readouterr().err
+
+
+def test_the_local_executor_keeps_item_order():
+    with executor_for(None) as executor:
+        assert list(executor.map(str, [3, 1, 2])) == [(0, "3"), (1, "1"), (2, "2")]
+
+
+@pytest.mark.slow
+def test_evaluate_on_ray_gives_the_local_records(local_ray, alarm, tmp_path):
+    alarm(240)
+    # one worker and a deterministic budget: CP-SAT's objectives cannot depend on timing
+    common = ["evaluate", "--instances", TWO_PAPER, "--methods", "cold,rule:fcfs", "--repeats", "2"]
+    common += ["--workers", "1", "--time-limit", "60", "--deterministic-time", "0.5", "--quiet"]
+    assert main([*common, "--no-plot", "--out", str(tmp_path / "local")]) == 0
+    assert main([*common, "--ray", "local", "--out", str(tmp_path / "ray")]) == 0
+    local, remote = _records(tmp_path / "local"), _records(tmp_path / "ray")
+    assert [_key(r) for r in remote] == [_key(r) for r in local]  # same records, same order
+    assert len(local) == 2 * 2 * 2
+    for here, there in zip(local, remote, strict=True):
+        assert set(here) == set(there)
+        assert (here["status"], here["objective"]) == (there["status"], there["objective"])
+    for name in ("results.json", "table.md", "objective_over_time.png"):
+        assert (tmp_path / "ray" / name).stat().st_size > 0
+    assert local_ray.is_initialized()  # a Ray that was already up is left running for others
+
+
+@pytest.mark.slow
+def test_ray_records_arrive_as_they_finish(local_ray, alarm):
+    alarm(60)
+    # task functions are shipped by reference, so they must be importable (not from tests/)
+    order = [index for index, _ in RayExecutor().map(subprocess.call, [["sleep", "4"], ["true"]], cpus=1)]
+    assert order == [1, 0]  # the short task came back first, with its index
+
+
+@pytest.mark.slow
+def test_an_input_error_inside_a_task_reads_as_locally(local_ray, alarm):
+    alarm(60)
+    with pytest.raises(InputError, match="instance: is neither a bundled name"):
+        list(RayExecutor().map(load_instance, ["no-such-instance"], cpus=1))
+
+
+@pytest.mark.slow
+def test_a_task_needing_more_cpus_than_ray_has_is_refused_not_left_waiting(local_ray, alarm):
+    alarm(30)
+    with pytest.raises(InputError, match="--workers"):
+        list(RayExecutor().map(subprocess.call, [["true"]], cpus=3))
+
+
+@pytest.mark.slow
+def test_imitation_labels_on_ray_equal_the_local_ones(local_ray, alarm):
+    alarm(240)
+    np = pytest.importorskip("numpy")
+    from training.config import load_config
+    from training.imitation import collect
+
+    config = load_config("training/configs/tiny.toml")
+    settings = dataclasses.replace(config.imitation, instances=3, time_limit=60.0, deterministic_time=0.5)
+    config = dataclasses.replace(config, imitation=settings)
+    here = collect(config, log=None)
+    there = collect(
+        dataclasses.replace(config, imitation=dataclasses.replace(settings, ray="local")), log=None
+    )
+    assert here.instances == there.instances > 0
+    assert np.array_equal(here.actions, there.actions)
+    assert here.observations.keys() == there.observations.keys()
+    for key in here.observations:
+        assert np.array_equal(here.observations[key], there.observations[key])
+
+
+@pytest.mark.slow
+def test_a_two_trial_sweep_writes_a_loadable_bundle(local_ray, alarm, tmp_path, capsys):
+    alarm(400)
+    from agv_rl.policies.ppo import load_bundle
+
+    text = Path("training/configs/sweep-tiny.toml").read_text()
+    text = text.replace(
+        '"runs/sweep-tiny/policy.safetensors"', json.dumps(str(tmp_path / "best.safetensors"))
+    )
+    text = text.replace('"runs/sweeps"', json.dumps(str(tmp_path / "tune")))
+    sweep_file = tmp_path / "sweep.toml"
+    sweep_file.write_text(text)
+    assert main(["sweep", "--config", str(sweep_file), "--quiet"]) == 0
+    policy = load_bundle(tmp_path / "best.safetensors")
+    summary = json.loads((tmp_path / "tune" / "tiny-sweep" / "sweep.json").read_text())
+    assert len(summary["trials"]) == 2 and {t["overrides"]["seed"] for t in summary["trials"]} == {0, 1}
+    scores = [t["best_mean_ratio"] for t in summary["trials"]]
+    assert summary["best"]["best_mean_ratio"] == min(scores)
+    assert policy.metadata["evaluation"]["mean_ratio"] == pytest.approx(min(scores))
+    assert "policy bundle written to" in capsys.readouterr().out
+    # a second run on the same experiment wants --resume rather than overwriting it
+    assert main(["sweep", "--config", str(sweep_file), "--quiet"]) == 2
