@@ -206,7 +206,8 @@ def run_trial(params: dict[str, Any], *, base: dict[str, Any], experiment: str) 
 
 def run_sweep(sweep: Sweep, *, resume: bool = False, verbose: int = 1) -> tuple[Path, dict[str, Any]]:
     """Run (or resume) the sweep on the Ray this process is connected to; returns the bundle
-    written and the best trial's overrides and score."""
+    written and the best trial's overrides, score and the number of unfinished trials (> 0
+    when the sweep was interrupted: the bundle is then the best so far)."""
     from ray import tune
 
     trainable = tune.with_resources(
@@ -255,8 +256,14 @@ def write_best(results: Any, sweep: Sweep) -> tuple[Path, dict[str, Any]]:
     with best.checkpoint.as_directory() as folder:
         shutil.copyfile(Path(folder) / "best.safetensors", sweep.bundle)
     overrides = {key: best.config[key] for key in best.config}
+    # a trial that stopped early (Ctrl-C, a lost node) never reported its whole budget
+    unfinished = sum(
+        (r.metrics or {}).get("steps", 0) < trial_config(sweep.base, dict(r.config)).total_timesteps
+        for r in results
+        if r.error is None
+    )
     summary = {
-        "best": {"overrides": overrides, METRIC: best.metrics[METRIC]},
+        "best": {"overrides": overrides, METRIC: best.metrics[METRIC], "unfinished": unfinished},
         "trials": [
             {"overrides": dict(r.config), METRIC: (r.metrics or {}).get(METRIC), "error": str(r.error or "")}
             for r in results

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import sys
 from pathlib import Path
 
 from agv_rl.errors import InputError, MissingDependency
@@ -55,4 +56,11 @@ def _sweep(args: argparse.Namespace) -> int:
             require_ray().shutdown()
     print(f"best trial: {best['overrides']} ({sweeps.METRIC} {best[sweeps.METRIC]:.4f})")
     print(f"policy bundle written to {bundle}")
+    if best["unfinished"]:  # Tune stopped on Ctrl-C and saved its state
+        print(
+            f"agv-rl: {best['unfinished']} trial(s) unfinished; the bundle is the best so far: "
+            "run again with --resume to go on",
+            file=sys.stderr,
+        )
+        return 130
     return 0
