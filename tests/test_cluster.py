@@ -81,6 +81,34 @@ def test_the_local_executor_keeps_item_order():
         assert list(executor.map(str, [3, 1, 2])) == [(0, "3"), (1, "1"), (2, "2")]
 
 
+def test_the_shipped_sweeps_parse():
+    from training.sweep import load_sweep
+
+    for path in sorted(Path("training/configs/sweeps").glob("*.toml")):
+        sweep = load_sweep(path)
+        assert sweep.trials() >= 1 and sweep.bundle.suffix == ".safetensors"
+
+
+@pytest.mark.parametrize(
+    ("table", "field"),
+    [
+        ('[sweep.grid]\n"ppo.learnig_rate" = [0.1]', "sweep: ppo.learnig_rate"),
+        ("[sweep.grid]\nseed = []", "sweep.grid.seed"),
+        ('[sweep.sample]\n"ppo.ent_coef" = { normal = [0, 1] }', "sweep.sample.ppo.ent_coef"),
+        ("[sweep.grid]\nn_envs = [0]", "n_envs"),
+        ("[sweep.grid]\nseed = [0]\n[sweep.extra]", "sweep.extra"),
+    ],
+)
+def test_bad_sweeps_name_the_field(tmp_path, table, field):
+    from training.sweep import load_sweep
+
+    path = tmp_path / "sweep.toml"
+    path.write_text(f'[sweep]\nbundle = "b.safetensors"\n{table}\n')
+    with pytest.raises(InputError) as caught:
+        load_sweep(path)
+    assert caught.value.field == field
+
+
 @pytest.mark.slow
 def test_evaluate_on_ray_gives_the_local_records(local_ray, alarm, tmp_path):
     alarm(240)
@@ -148,7 +176,7 @@ def test_a_two_trial_sweep_writes_a_loadable_bundle(local_ray, alarm, tmp_path, 
     alarm(400)
     from agv_rl.policies.ppo import load_bundle
 
-    text = Path("training/configs/sweep-tiny.toml").read_text()
+    text = Path("training/configs/sweeps/tiny.toml").read_text()
     text = text.replace(
         '"runs/sweep-tiny/policy.safetensors"', json.dumps(str(tmp_path / "best.safetensors"))
     )
