@@ -14,6 +14,7 @@ to a remote head node; ``HOST:PORT`` joins as a driver on a node of that cluster
 from __future__ import annotations
 
 import logging
+import socket
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -26,6 +27,7 @@ Item = TypeVar("Item")
 Out = TypeVar("Out")
 
 LOCAL = "local"
+CONNECT_TIMEOUT_S = 5.0  # to reach a head node at all
 
 
 class Executor(Protocol):
@@ -77,11 +79,21 @@ def connect(address: str | None = None, *, num_cpus: int | None = None, field: s
 
 
 def _check_address(address: str, field: str) -> None:
-    if address == "auto" or address.startswith("ray://"):
+    """A well-formed address with something listening there: Ray itself would wait minutes
+    for a head node that is not up."""
+    if address == "auto":
         return
-    host, colon, port = address.rpartition(":")
+    host, colon, port = address.removeprefix("ray://").rpartition(":")
     if not (colon and host and port.isdigit()):
         raise InputError(field, address, "use local, auto, ray://HOST:PORT or HOST:PORT")
+    try:
+        socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as error:
+        raise InputError(
+            field,
+            address,
+            f"no Ray head answers there ({error.strerror or error}); start one with `ray start --head`",
+        ) from None
 
 
 class RayExecutor:
