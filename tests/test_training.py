@@ -105,7 +105,9 @@ def test_the_shipped_configs_parse():
 
 def test_the_shipped_bundle_was_trained_by_the_shipped_config():
     shipped = read_metadata(Path("agv_rl/data/policies/zone-order-ppo.safetensors"))
-    assert shipped["config"] == load_config("training/configs/bundled.toml").to_dict()
+    # read back as a config today: fields added since then take their defaults
+    trained = config_from_dict(shipped["config"]).to_dict()
+    assert trained == load_config("training/configs/bundled.toml").to_dict()
 
 
 def test_the_shipped_config_is_the_raw_one_under_the_guard_with_generated_validation():
