@@ -30,9 +30,13 @@ LOCAL = "local"
 CONNECT_TIMEOUT_S = 5.0  # to reach a head node at all
 
 
+# CPUs a task reserves: one number for all, or one per item
+Cpus = int | Callable[[Any], int]
+
+
 class Executor(Protocol):
     def map(
-        self, fn: Callable[[Item], Out], items: Sequence[Item], *, cpus: int = 1
+        self, fn: Callable[[Item], Out], items: Sequence[Item], *, cpus: Cpus = 1
     ) -> Iterator[tuple[int, Out]]:
         """``(index, fn(items[index]))`` for every item, in the order they finish."""
         ...
@@ -42,7 +46,7 @@ class InProcess:
     """One item after another in this process: the local run."""
 
     def map(
-        self, fn: Callable[[Item], Out], items: Sequence[Item], *, cpus: int = 1
+        self, fn: Callable[[Item], Out], items: Sequence[Item], *, cpus: Cpus = 1
     ) -> Iterator[tuple[int, Out]]:
         for index, item in enumerate(items):
             yield index, fn(item)
@@ -104,14 +108,20 @@ class RayExecutor:
         self._owns = connect(address, num_cpus=num_cpus)
 
     def map(
-        self, fn: Callable[[Item], Out], items: Sequence[Item], *, cpus: int = 1
+        self, fn: Callable[[Item], Out], items: Sequence[Item], *, cpus: Cpus = 1
     ) -> Iterator[tuple[int, Out]]:
         ray = require_ray()
+        needs = [cpus(item) if callable(cpus) else cpus for item in items]
         available = ray.cluster_resources().get("CPU", 0)
-        if cpus > available:  # such a task would wait forever for a node that fits it
-            raise InputError("--workers", cpus, f"each task reserves that many CPUs; Ray has {available:g}")
-        task = ray.remote(num_cpus=cpus)(_guarded)
-        pending = {task.remote(fn, item): index for index, item in enumerate(items)}
+        if needs and max(needs) > available:  # such a task would wait forever for a node that fits
+            raise InputError(
+                "--workers", max(needs), f"each task reserves that many CPUs; Ray has {available:g}"
+            )
+        task = ray.remote(_guarded)
+        pending = {
+            task.options(num_cpus=need).remote(fn, item): index
+            for index, (item, need) in enumerate(zip(items, needs, strict=True))
+        }
         try:
             while pending:
                 # a bounded wait gives signal handlers (Ctrl-C, test timeouts) their turn

@@ -127,6 +127,11 @@ class RecordTask:
     samples: int
     deterministic_time: float | None = None
 
+    @property
+    def cpus(self) -> int:
+        """What the run keeps busy: the solver's workers, or one core for a rollout alone."""
+        return self.workers if self.method.solver is not None else 1
+
 
 def run_record(task: RecordTask) -> Record:
     """One record; a plain function of its task (see ``agv_rl.cluster``)."""

@@ -81,6 +81,17 @@ def test_the_local_executor_keeps_item_order():
         assert list(executor.map(str, [3, 1, 2])) == [(0, "3"), (1, "1"), (2, "2")]
 
 
+def test_a_record_reserves_its_solver_workers_and_a_rollout_one_cpu():
+    from agv_rl.evaluation import Method, RecordTask
+
+    instance = load_instance("paper-4agv")
+    cpus = {
+        name: RecordTask(instance, Method.parse(name), 0, 1.0, 3, 0, 1).cpus
+        for name in ("cold", "rule:fcfs", "rule:fcfs+hint")
+    }
+    assert cpus == {"cold": 3, "rule:fcfs": 1, "rule:fcfs+hint": 3}
+
+
 def test_the_shipped_sweeps_parse():
     from training.sweep import load_sweep
 

@@ -68,8 +68,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         nargs="?",
         const="local",
         metavar="ADDRESS",
-        help="run every record as a Ray task reserving --workers CPUs: 'local' (the default) "
-        "starts Ray here, 'auto' or ray://HOST:PORT joins a cluster (needs agv-rl[cluster])",
+        help="run every record as a Ray task reserving --workers CPUs (a rollout alone: 1): "
+        "'local' (the default) starts Ray here, 'auto' or ray://HOST:PORT joins a cluster "
+        "(needs agv-rl[cluster])",
     )
     parser.add_argument("--out", type=Path, required=True, metavar="DIR")
     parser.add_argument("--no-plot", action="store_true", help="skip the PNG")
@@ -117,7 +118,7 @@ def _evaluate(args: argparse.Namespace) -> int:
             samples=args.samples,
             deterministic_time=args.deterministic_time,
             progress=step,
-            map_records=lambda run, tasks: executor.map(run, tasks, cpus=args.workers),
+            map_records=lambda run, tasks: executor.map(run, tasks, cpus=lambda task: task.cpus),
         )
     written = write_outputs(records, args.out, plot=not args.no_plot)
     print(markdown_table(records))
