@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agv_rl.errors import InputError
+from agv_rl.errors import AgvRlError, InputError
 from training.config import TrainingConfig, config_from_dict
 
 METRIC = "best_mean_ratio"
@@ -172,7 +172,10 @@ def run_trial(params: dict[str, Any], *, base: dict[str, Any], experiment: str) 
 
     trial_id = tune.get_context().get_trial_id()
     output = Path(experiment) / "trials" / trial_id
-    config = trial_config(base, {**params, "output_dir": str(output)})
+    try:
+        config = trial_config(base, {**params, "output_dir": str(output)})
+    except InputError as error:  # a sampled value out of range; ours do not pickle, so plainly
+        raise ValueError(str(error)) from None
     output.mkdir(parents=True, exist_ok=True)
     best_bundle = output / "best.safetensors"
     best = math.inf
@@ -249,8 +252,9 @@ def write_best(results: Any, sweep: Sweep) -> tuple[Path, dict[str, Any]]:
     errors = [result.error for result in results if result.error is not None]
     scored = [r for r in results if r.metrics and METRIC in r.metrics and r.checkpoint is not None]
     if not scored:
-        reason = f": {errors[0]}" if errors else ""
-        raise RuntimeError(f"no trial of the sweep reported a score{reason}")
+        # a trial's error is a remote traceback; its last line says what went wrong
+        reason = f": {str(errors[0]).strip().splitlines()[-1]}" if errors else ""
+        raise AgvRlError(f"no trial of the sweep reported a score{reason}")
     best = min(scored, key=lambda result: result.metrics[METRIC])
     sweep.bundle.parent.mkdir(parents=True, exist_ok=True)
     with best.checkpoint.as_directory() as folder:
