@@ -7,7 +7,6 @@ from fractions import Fraction
 
 import pytest
 
-from agv_rl import scheduler as scheduler_module
 from agv_rl.catalog import load_instance
 from agv_rl.changes import AddAgv, ChangeRoute, Delay, RemoveAgv, change_from_dict
 from agv_rl.errors import InputError
@@ -289,10 +288,10 @@ def test_bad_configuration_is_rejected():
         Scheduler(policy=42)
 
 
-def test_reschedule_needs_a_solver_that_fixes_times(monkeypatch, plan7):
-    monkeypatch.setitem(scheduler_module.__dict__, "resolve_solver", lambda name: (lambda instance: None, {}))
+def test_reschedule_needs_a_solver_that_fixes_times(plan7):
+    # a rule cannot keep the past fixed: refused by name, before anything is solved
     with pytest.raises(InputError, match="fixed_times"):
-        Scheduler(**QUICK).reschedule(plan7, now=5)
+        Scheduler(solver="rule:fcfs", **QUICK).reschedule(plan7, now=5)
 
 
 def test_fix_mode_reschedules_too(plan7):
@@ -321,3 +320,18 @@ def test_random_disturbances_on_21_agvs_keep_the_past():
         result = scheduler.reschedule(plan, now=now, changes=[delay])
         schedule = assert_replanned(plan.schedule, result, now)
         assert schedule.enter[(agv_id, zone)] >= delay.earliest_enter
+
+
+def test_fix_mode_keeps_a_plan_that_has_identical_agvs_out_of_release_order():
+    # AGVs 0 and 1 of paper-12agv are identical; a valid plan with them swapped used to make
+    # the fixed phase "infeasible" (the dominance fixing wanted 0 first)
+    from agv_rl.timetable import earliest_timetable
+
+    instance = load_instance("paper-12agv")
+    fcfs = Scheduler(solver="rule:fcfs", warm_start=None).schedule(instance).schedule.zone_orders
+    swapped = {zone: [{0: 1, 1: 0}.get(a, a) for a in order] for zone, order in fcfs.items()}
+    previous = earliest_timetable(instance, swapped)
+    assert previous.violations() == [] and previous.objective == pytest.approx(9.4)
+    result = Scheduler(warm_start="fix", time_limit=4, workers=1).reschedule(previous, now=0)
+    assert result.status in ("feasible", "optimal") and result.objective <= 9.4 + 1e-9
+    assert result.schedule.violations() == []

@@ -34,10 +34,11 @@ def test_a_tiny_training_run_gives_a_loadable_bundle(tiny_bundle):
     names = set(evaluation["objectives"])
     assert {"paper-4agv", "paper-7agv"} <= names
     assert len([n for n in names if n.startswith("line-")]) == 2  # generated validation instances
-    result = rollout_result(load_instance("paper-7agv"), f"ppo:{tiny_bundle}").checked()
-    assert result.status in ("feasible", "infeasible")
-    if result.schedule is not None:
-        assert result.schedule.violations() == []
+    # guarded, the tiny policy is never worse than FCFS, which keeps paper-7agv's windows
+    result = rollout_result(load_instance("paper-7agv"), f"ppo:{tiny_bundle}@guard").checked()
+    fcfs = rollout_result(load_instance("paper-7agv"), "rule:fcfs")
+    assert result.status == "feasible" and result.schedule.violations() == []
+    assert result.objective <= fcfs.objective + 1e-9
     checkpoints = list((tiny_bundle.parent / "checkpoints").glob("*.zip"))
     assert checkpoints, "checkpoints are written for --resume"
 
@@ -119,3 +120,20 @@ def test_the_shipped_config_is_the_raw_one_under_the_guard_with_generated_valida
         shipped, guard=False, name=raw.name, output_dir=raw.output_dir, evaluation=raw.evaluation
     )
     assert same == raw
+
+
+def test_validation_yardsticks_are_matched_by_content(tmp_path):
+    from training.train import validation_instances
+
+    data = load_instance("paper-21agv").to_dict()
+    data["agvs"][3]["release"] += 1  # still called paper-21agv, but another problem
+    edited = tmp_path / "paper-21agv.json"
+    edited.write_text(json.dumps(data))
+    base = load_config("training/configs/tiny.toml")
+    evaluation = dataclasses.replace(base.evaluation, instances=("paper-21agv", str(edited)), generated=0)
+    pairs = validation_instances(dataclasses.replace(base, evaluation=evaluation))
+    (original, published), (changed, yardstick) = pairs
+    assert original.name == changed.name == "paper-21agv"
+    assert published == 17.625
+    # no published figure for the edited problem: FCFS's objective on it, as for generated ones
+    assert yardstick == rollout_result(changed, "rule:fcfs").objective != 17.625
