@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -204,3 +205,49 @@ def test_a_two_trial_sweep_writes_a_loadable_bundle(local_ray, alarm, tmp_path, 
     assert "policy bundle written to" in capsys.readouterr().out
     # a second run on the same experiment wants --resume rather than overwriting it
     assert main(["sweep", "--config", str(sweep_file), "--quiet"]) == 2
+
+
+class _FakeTune:
+    """Stands in for Tune inside one trial: keeps every reported checkpoint, hands one back."""
+
+    def __init__(self, keep: Path, checkpoint=None) -> None:
+        self.keep, self.checkpoint, self.reports = keep, checkpoint, []
+
+    def get_context(self):
+        return type("Context", (), {"get_trial_id": staticmethod(lambda: "trial-0")})()
+
+    def get_checkpoint(self):
+        return self.checkpoint
+
+    def report(self, metrics, checkpoint):
+        kept = self.keep / f"checkpoint-{len(self.reports)}"
+        shutil.copytree(checkpoint.path, kept)
+        self.reports.append((dict(metrics), kept))
+
+
+@pytest.mark.slow
+def test_a_trial_resumed_from_its_checkpoint_goes_on_where_it_stopped(alarm, tmp_path, monkeypatch):
+    alarm(240)
+    from ray import tune
+
+    from training.sweep import load_sweep, run_trial
+
+    sweep = load_sweep("training/configs/sweeps/tiny.toml")
+    base = {**sweep.base, "total_timesteps": 192}
+    params = {"seed": 0, "ppo.learning_rate": 3e-4}
+
+    def run(fake: _FakeTune) -> list[dict]:
+        for name in ("get_context", "get_checkpoint", "report"):
+            monkeypatch.setattr(tune, name, getattr(fake, name))
+        run_trial(params, base=base, experiment=str(tmp_path / "experiment"))
+        return [metrics for metrics, _ in fake.reports]
+
+    first = _FakeTune(tmp_path)
+    full = run(first)
+    assert [m["steps"] for m in full][-1] >= 192
+    stopped_metrics, stopped_at = first.reports[0]  # as if the trial died after its first report
+    resumed = run(_FakeTune(tmp_path / "resumed", tune.Checkpoint.from_directory(str(stopped_at))))
+    steps = [m["steps"] for m in resumed]
+    assert min(steps) > stopped_metrics["steps"] and max(steps) >= 192  # went on, did not restart
+    assert resumed[0]["best_mean_ratio"] <= stopped_metrics["best_mean_ratio"]  # the best is kept
+    assert (tmp_path / "experiment" / "trials" / "trial-0" / "best.safetensors").exists()
