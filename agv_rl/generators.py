@@ -13,6 +13,25 @@ number of AGVs and seed always give the same instance.
   single track. Some zones are ports; every AGV drives the quickest path (lane lengths plus
   zone times, computed here with Dijkstra) between two distinct ports, released uniformly in
   ``0 .. N`` with a weight of 1, 2 or 3.
+* ``loop``: a ring of zones joined by two-way lanes, with single-track spurs (one or two
+  tracks) off some ring zones to stations at their ends. Every AGV drives the quickest path
+  between two distinct stations (round the ring either way), released uniformly in ``0 .. N``
+  with a weight of 1, 2 or 3. Single-track spurs make AGVs meet head-on at the stations, which
+  neither the line nor the factory family does much; the family is kept out of training so
+  that the benchmarks have a layout family the policy never saw.
+
+Windows (``window_slack``). By default one window ``d_max`` serves every AGV, sized so that
+first come, first served (FCFS) just keeps it (below): such instances favour FCFS, since
+almost any other choice breaks a window. With ``window_slack=s`` every AGV gets its own window
+instead, ``max(ceil(s * route time), its lateness under FCFS, its lateness under a seeded
+random dispatch)``, where the route time is the AGV's undisturbed time from release to leaving
+its last zone. Both reference timetables keep every window by construction, so FCFS no longer
+just fits: an AGV that random dispatch delays more than FCFS has room FCFS does not use, and
+the slack gives every AGV room in proportion to its trip. (Windows from one random dispatch
+alone were tried: then nothing but that dispatch and CP-SAT kept them on 60 AGVs, since the
+guard completes first come, first served.) The objective divides each
+AGV's completion by its own window (MODEL.md), so these instances also reward telling the AGVs
+apart, which FCFS does not.
 
 Feasibility. An instance is only useful if some timetable keeps every window. Each generated
 instance is dispatched first come, first served (:mod:`agv_rl.dispatch`, which never
@@ -40,7 +59,7 @@ from agv_rl.errors import InputError
 from agv_rl.instance import Agv, AgvId, Instance, Lane
 from agv_rl.timetable import earliest_timetable
 
-FAMILIES = ("line", "factory")
+FAMILIES = ("line", "factory", "loop")
 BASE_D_MAX = 40  # the paper's window for every case of 6 AGVs or more
 D_MAX_STEP = 10  # an enlarged window is rounded up to a multiple of this, like the paper's 10 and 40
 ZONE_TIME = 2  # the paper's tau_zone
@@ -62,16 +81,28 @@ class FactoryLayout:
     weights: tuple[float, ...] = (1, 2, 3)
 
 
-def generate(family: str, agvs: int, seed: int, **options: object) -> Instance:
-    """A feasible instance of ``family`` with ``agvs`` AGVs; see the module docstring."""
+def generate(
+    family: str, agvs: int, seed: int, *, window_slack: float | None = None, **options: object
+) -> Instance:
+    """A feasible instance of ``family`` with ``agvs`` AGVs; see the module docstring.
+
+    ``window_slack`` (a number >= 0) gives every AGV its own window (module docstring);
+    None keeps one window sized to FCFS."""
     if family not in FAMILIES:
         raise InputError("family", family, f"must be one of {', '.join(FAMILIES)}")
     if isinstance(agvs, bool) or not isinstance(agvs, int) or agvs < 1:
         raise InputError("agvs", agvs, "must be a whole number >= 1")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise InputError("seed", seed, "must be a whole number >= 0")
-    build = line_instance if family == "line" else factory_instance
-    return build(agvs, seed, **options)  # type: ignore[arg-type]
+    if window_slack is not None and (
+        isinstance(window_slack, bool) or not isinstance(window_slack, int | float) or not window_slack >= 0
+    ):
+        raise InputError("window_slack", window_slack, "must be a number >= 0")
+    build = {"line": line_instance, "factory": factory_instance, "loop": loop_instance}[family]
+    instance = build(agvs, seed, **options)  # type: ignore[operator]
+    if window_slack is None:
+        return instance
+    return slack_windows(instance, float(window_slack), seed)
 
 
 @dataclass(frozen=True)
@@ -84,9 +115,10 @@ class Generator:
 
     family: str
     agvs: int | tuple[int, int]
+    window_slack: float | None = None
 
     def __call__(self, seed: int) -> Instance:
-        return generate(self.family, self._size(seed), seed)
+        return generate(self.family, self._size(seed), seed, window_slack=self.window_slack)
 
     def _size(self, seed: int) -> int:
         if isinstance(self.agvs, int):
@@ -240,6 +272,114 @@ def quickest_path(
             if neighbour not in settled:
                 heapq.heappush(queue, (cost + step, (*path, neighbour)))
     raise InputError("route", f"{origin}->{destination}", "no path joins these zones")
+
+
+# ----- a loop with single-track spurs ----------------------------------------------------------
+@dataclass(frozen=True)
+class LoopLayout:
+    """Shape parameters of the loop family."""
+
+    ring: int = 8  # zones on the ring
+    spur_share: float = 0.75  # share of ring zones with a spur (at least two spurs)
+    spur_tracks: tuple[int, int] = (1, 2)  # single tracks per spur, inclusive range
+    ring_lengths: tuple[int, int] = (2, 6)
+    spur_lengths: tuple[int, int] = (1, 4)
+    headways: tuple[int, int] = (1, 2)
+    weights: tuple[float, ...] = (1, 2, 3)
+
+
+def loop_instance(agvs: int, seed: int, layout: LoopLayout | None = None) -> Instance:
+    layout = layout or LoopLayout()
+    rng = np.random.default_rng(seed)
+    lanes, stations = _loop_lanes(rng, layout)
+    neighbours = _neighbours(lanes)
+    fleet = []
+    for index in range(agvs):
+        origin, destination = (stations[int(k)] for k in rng.choice(len(stations), size=2, replace=False))
+        fleet.append(
+            Agv(
+                id=index,
+                route=quickest_path(neighbours, origin, destination),
+                release=int(rng.integers(agvs + 1)),
+                weight=layout.weights[int(rng.integers(len(layout.weights)))],
+            )
+        )
+    draft = Instance(
+        name=f"loop-{agvs}agv-seed{seed}",
+        description=(
+            f"a ring of {layout.ring} zones with {len(stations)} single-track spurs to stations and "
+            f"{agvs} AGVs on quickest paths (seed {seed})"
+        ),
+        source="agv_rl.generators.loop_instance",
+        d_max=BASE_D_MAX,
+        zone_time=ZONE_TIME,
+        lanes=tuple(lanes),
+        agvs=tuple(fleet),
+    )
+    return feasible(draft)
+
+
+def _loop_lanes(rng: np.random.Generator, layout: LoopLayout) -> tuple[list[Lane], list[str]]:
+    """The ring's two-way lanes and each spur's single tracks; the stations at the spur ends."""
+
+    def draw(bounds: tuple[int, int]) -> int:
+        return int(rng.integers(bounds[0], bounds[1] + 1))
+
+    ring = [f"r{k}" for k in range(layout.ring)]
+    lanes = [
+        Lane(ring[k], ring[(k + 1) % layout.ring], draw(layout.ring_lengths), draw(layout.headways), False)
+        for k in range(layout.ring)
+    ]
+    spurs = max(2, round(layout.spur_share * layout.ring))
+    stations = []
+    for k in sorted(int(i) for i in rng.choice(layout.ring, size=min(spurs, layout.ring), replace=False)):
+        previous = ring[k]
+        for depth in range(draw(layout.spur_tracks)):
+            zone = f"p{k}.{depth}"
+            lanes.append(Lane(previous, zone, draw(layout.spur_lengths), draw(layout.headways), True))
+            previous = zone
+        stations.append(previous)
+    return lanes, stations
+
+
+# ----- per-AGV windows -------------------------------------------------------------------------
+def slack_windows(instance: Instance, slack: float, seed: int) -> Instance:
+    """``instance`` with every AGV's own window set from ``slack`` (see the module docstring)."""
+    lows = instance.earliest_enter
+    first_come = _dispatch_lateness(instance, None)
+    drawn = _dispatch_lateness(instance, np.random.default_rng([seed, 7]))
+    fleet = []
+    for agv in instance.agvs:
+        route_time = lows[(agv.id, agv.route[-1])] + instance.zone_time - agv.release
+        window = max(1, math.ceil(slack * route_time), first_come[agv.id], drawn[agv.id])
+        fleet.append(replace(agv, d_max=window))
+    d_max = max(agv.d_max or 1 for agv in fleet)
+    shaped = replace(
+        instance,
+        name=f"{instance.name}-slack{slack:g}",
+        description=f"{instance.description}; own windows of slack {slack:g} or a random dispatch's lateness",
+        d_max=d_max,
+        agvs=tuple(fleet),
+    )
+    shaped = replace(shaped, big_m=_safe_big_m(shaped, d_max))
+    return shaped
+
+
+def _dispatch_lateness(instance: Instance, rng: np.random.Generator | None) -> dict[AgvId, int]:
+    """Each AGV's largest lateness (enter or leave past its lower bound) when every decision
+    lets the first come pass (``rng`` None) or a uniformly drawn candidate (never waits)."""
+    process = DispatchProcess(instance)
+    while not process.done:
+        assert process.decision is not None
+        count = len(process.decision.candidates)
+        process.dispatch(0 if rng is None else int(rng.integers(count)))
+    schedule = process.schedule()
+    lows = instance.earliest_enter
+    late: dict[AgvId, int] = {agv.id: 0 for agv in instance.agvs}
+    for (agv, zone), enter in schedule.enter.items():
+        low = lows[(agv, zone)]
+        late[agv] = max(late[agv], enter - low, schedule.leave[(agv, zone)] - low - instance.zone_time)
+    return late
 
 
 # ----- feasibility -----------------------------------------------------------------------------

@@ -16,15 +16,17 @@ from agv_rl.generators import (
     BASE_D_MAX,
     FactoryLayout,
     Generator,
+    LoopLayout,
     factory_instance,
     generate,
+    loop_instance,
     quickest_path,
 )
 from agv_rl.instance import Instance
 from agv_rl.policies import solve_with_rule
 
 
-@pytest.mark.parametrize("family", ["line", "factory"])
+@pytest.mark.parametrize("family", ["line", "factory", "loop"])
 def test_same_seed_same_instance_other_seed_other_instance(family):
     first, again, other = generate(family, 20, 5), generate(family, 20, 5), generate(family, 20, 6)
     assert first.to_json() == again.to_json()
@@ -137,4 +139,72 @@ def test_generate_command_rejects_bad_input(tmp_path, capsys):
     assert "--out: its folder does not exist" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exit_info:
         main(["generate", "--family", "line", "--agvs", "0"])
+    assert exit_info.value.code == 2
+
+
+def test_loop_routes_run_between_stations_at_the_ends_of_single_track_spurs():
+    for seed in range(4):
+        inst = generate("loop", 30, seed)
+        ring = [lane for lane in inst.lanes if not lane.single_track]
+        assert len(ring) == LoopLayout().ring and all(
+            z.startswith("r") for lane in ring for z in (lane.from_zone, lane.to_zone)
+        )
+        spur_zones = {lane.to_zone for lane in inst.lanes if lane.single_track}
+        stations = {z for z in spur_zones if not any(lane.from_zone == z for lane in inst.lanes)}
+        for agv in inst.agvs:
+            assert agv.route[0] in stations and agv.route[-1] in stations and agv.route[0] != agv.route[-1]
+            assert route_cost(inst, agv.route) == brute_force_quickest(inst, agv.route[0], agv.route[-1])
+        assert solve_with_rule(inst, "fcfs").status == "feasible"
+
+
+def test_small_loops_still_have_two_stations():
+    inst = loop_instance(6, 2, LoopLayout(ring=3, spur_share=0.0, spur_tracks=(2, 2)))
+    assert sum(lane.single_track for lane in inst.lanes) == 4
+    assert solve_with_rule(inst, "fcfs").status == "feasible"
+
+
+@pytest.mark.parametrize("family", ["line", "factory", "loop"])
+def test_window_slack_gives_own_windows_that_fcfs_need_not_just_fit(family):
+    plain, slack = generate(family, 40, 3), generate(family, 40, 3, window_slack=1.0)
+    assert [a.route for a in plain.agvs] == [a.route for a in slack.agvs]
+    lows = slack.earliest_enter
+    for agv in slack.agvs:
+        route_time = lows[(agv.id, agv.route[-1])] + slack.zone_time - agv.release
+        assert agv.d_max is not None and agv.d_max >= math.ceil(route_time)
+    assert len({agv.d_max for agv in slack.agvs}) > 5  # windows differ between AGVs
+    assert slack.d_max == max(agv.d_max for agv in slack.agvs)
+    fcfs = solve_with_rule(slack, "fcfs")
+    assert fcfs.status == "feasible" and fcfs.schedule.violations() == []
+    # FCFS keeps the windows but no longer just fits: a guarded rule that departs from it does better
+    assert solve_with_rule(slack, "least_slack@guard").objective < fcfs.objective
+    assert slack.name.endswith("-slack1") and generate(family, 40, 3, window_slack=1.0) == slack
+
+
+def test_window_slack_zero_still_admits_fcfs_and_bad_slack_is_refused():
+    inst = generate("line", 30, 1, window_slack=0)
+    assert solve_with_rule(inst, "fcfs").status == "feasible"
+    with pytest.raises(InputError) as error:
+        generate("line", 5, 1, window_slack=-1)
+    assert error.value.field == "window_slack"
+
+
+def test_generate_command_takes_the_loop_family_and_a_window_slack(tmp_path, capsys):
+    out = tmp_path / "l.json"
+    argv = [
+        "generate",
+        "--family",
+        "loop",
+        "--agvs",
+        "9",
+        "--seed",
+        "1",
+        "--window-slack",
+        "1.5",
+        "--out",
+        str(out),
+    ]
+    assert main(argv) == 0
+    assert Instance.from_json(out.read_text()) == generate("loop", 9, 1, window_slack=1.5)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["generate", "--family", "loop", "--agvs", "3", "--window-slack", "-2"])
     assert exit_info.value.code == 2
