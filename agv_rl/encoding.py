@@ -1,7 +1,11 @@
 """Fixed-shape observations of the dispatch process, its action mask and action indices.
 
 One encoding serves every instance from 1 to ``max_agvs`` AGVs, so one policy can be trained on
-many sizes. An observation is a dict of arrays:
+many sizes. Counts (AGVs, candidates, queue lengths) are divided by ``count_scale``, which is
+``max_agvs`` unless told otherwise: a policy trained with 64 rows reads a 500-AGV instance
+through an encoder of 500 rows and the count scale 64 it was trained with, so every feature
+means what it meant in training (the network is the same for any number of rows). An
+observation is a dict of arrays:
 
 * ``agvs`` (max_agvs, len(AGV_FEATURES)): one row per AGV in instance order, zero rows as
   padding: where it is on its route, its earliest times, slack to its window, weight,
@@ -88,10 +92,25 @@ class Encoder:
     """Builds observations of ``max_agvs`` rows and maps action indices to choices."""
 
     max_agvs: int = DEFAULT_MAX_AGVS
+    scale_agvs: int | None = None  # what counts are divided by; None: max_agvs
 
     def __post_init__(self) -> None:
-        if isinstance(self.max_agvs, bool) or not isinstance(self.max_agvs, int) or self.max_agvs < 1:
-            raise InputError("max_agvs", self.max_agvs, "must be a whole number >= 1")
+        for name in ("max_agvs", "scale_agvs"):
+            value = getattr(self, name)
+            if value is None and name == "scale_agvs":
+                continue
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise InputError(name, value, "must be a whole number >= 1")
+
+    @classmethod
+    def for_instance(cls, instance: Instance, trained_agvs: int) -> Encoder:
+        """Rows for every AGV of ``instance`` (at least ``trained_agvs``), counts scaled as in
+        training: how a policy trained with ``trained_agvs`` rows reads any instance."""
+        return cls(max(trained_agvs, len(instance.agvs)), scale_agvs=trained_agvs)
+
+    @property
+    def count_scale(self) -> int:
+        return self.max_agvs if self.scale_agvs is None else self.scale_agvs
 
     @property
     def wait_action(self) -> int:
@@ -185,7 +204,7 @@ class Encoder:
                     float(i in at_zone),
                     float(i in candidates),
                     float(i in waitable),
-                    0.0 if done else (process.remaining_count(agv.route[position]) - 1) / self.max_agvs,
+                    0.0 if done else (process.remaining_count(agv.route[position]) - 1) / self.count_scale,
                     float(process.holds_track(i)),
                     process.overrun(i),
                 )
@@ -216,7 +235,7 @@ class Encoder:
                 (len(agv.route) - position) / ROUTE_SCALE,
                 _delay_to_others(process, decision, candidate) / (plan.max_cost * scale),
                 float(bool(candidate.claims)),
-                process.followers(candidate.index) / self.max_agvs,
+                process.followers(candidate.index) / self.count_scale,
             )
         return _clipped(rows)
 
@@ -227,12 +246,12 @@ class Encoder:
         first_release = min(agv.release for agv in plan.agvs)
         values = np.array(
             (
-                len(plan.agvs) / self.max_agvs,
+                len(plan.agvs) / self.count_scale,
                 process.passed / plan.total_passages,
-                len(decision.candidates) / self.max_agvs if decision else 0.0,
+                len(decision.candidates) / self.count_scale if decision else 0.0,
                 float(decision.can_wait) if decision else 0.0,
-                len(decision.waitable) / self.max_agvs if decision else 0.0,
-                process.remaining_count(decision.zone) / self.max_agvs if decision else 0.0,
+                len(decision.waitable) / self.count_scale if decision else 0.0,
+                process.remaining_count(decision.zone) / self.count_scale if decision else 0.0,
                 (now - first_release) / plan.time_scale,
                 process.lower_bound() / initial - 1.0 if initial > 0 else 0.0,
                 process.window_excess / len(plan.agvs),

@@ -135,3 +135,32 @@ def test_evaluation_reports_feasible_share_of_sampling_methods():
     warm = next(r for r in records if r.method == "qubo-sa+rule:fcfs")
     assert warm.info["feasible_share"] == 1 and warm.objective == pytest.approx(4.0)
     assert f"| paper-2agv | qubo-sa+rule:fcfs | 1 | 1 | {warm.info['objective_spread']['min']:.4g}" in table
+
+
+def test_the_shipped_bundle_reads_any_fleet_size_with_its_training_scale():
+    from agv_rl.dispatch import DispatchProcess
+    from agv_rl.encoding import Encoder
+    from agv_rl.generators import generate
+
+    small = load_instance("paper-21agv")
+    trained, wide = Encoder(64), Encoder(80, scale_agvs=64)
+    observed, padded = trained.encode(DispatchProcess(small)), wide.encode(DispatchProcess(small))
+    # more rows, same meaning: the real rows and the globals are equal, the rest is padding
+    assert (padded["agvs"][:64] == observed["agvs"]).all() and not padded["agvs"][64:].any()
+    assert (padded["globals"] == observed["globals"]).all()
+    big = generate("line", 90, 0)
+    assert Encoder.for_instance(big, 64).max_agvs == 90 and Encoder.for_instance(small, 64).max_agvs == 64
+    result = rollout_result(big, "ppo@raw").checked()  # more AGVs than the bundle's 64 rows
+    assert result.info["decisions"] > 0
+
+
+def test_solve_cli_with_the_policy_as_solver(tmp_path, capsys):
+    out = tmp_path / "s.json"
+    assert main(["solve", "paper-12agv", "--solver", "ppo", "--samples", "3", "--out", str(out)]) == 0
+    assert "feasible with solver ppo" in capsys.readouterr().out
+    assert main(["validate", "paper-12agv", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["solve", "paper-7agv", "--solver", "ppo@raw", "--json"]) in (0, 1)
+    assert json.loads(capsys.readouterr().out)["solver"] == "ppo@raw"
+    assert main(["solve", "paper-7agv", "--solver", "ppo:/no/such.safetensors"]) == 2
+    assert "no such policy bundle" in capsys.readouterr().err

@@ -106,7 +106,9 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--solver",
         default="cpsat",
-        help="cpsat (default), rule:NAME (a dispatching rule), or another registered solver",
+        help="cpsat (default), rule:NAME (a dispatching rule), ppo / ppo:BUNDLE (the policy's own "
+        "rollout; guarded unless it ends in @raw; --samples K for the best of K), or another "
+        "registered solver",
     )
     parser.add_argument(
         "--formulation",
@@ -235,6 +237,11 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
     from agv_rl.solvers import solve
 
     warm_flags = {"--mode": args.mode, "--fix-fraction": args.fix_fraction, "--samples": args.samples}
+    if args.warm_start is None and _is_policy_solver(args.solver):
+        from agv_rl.proposers import rollout_result
+
+        seed = options.get("seed", 0)
+        return rollout_result(instance, args.solver, seed=seed, samples=args.samples or 1).checked()
     if args.warm_start is None:
         given = [flag for flag, value in warm_flags.items() if value is not None]
         if given:
@@ -262,6 +269,14 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
         time_limit=max(0.05, time_limit - proposal.seconds),
         **options,
     ).checked()
+
+
+def _is_policy_solver(solver: str) -> bool:
+    """``ppo``, ``ppo:BUNDLE``, with ``@raw`` or ``@guard``: the policy's rollout as the solver."""
+    from agv_rl.policies.guard import split_guard_suffix
+
+    source = split_guard_suffix(solver)[0]
+    return source == "ppo" or source.startswith("ppo:")
 
 
 def print_summary(result: Result, name: str) -> None:

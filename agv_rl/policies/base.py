@@ -81,13 +81,17 @@ def rollout(
     """Let ``policy`` make every decision of ``instance``.
 
     Greedy by default; with ``rng``, a policy that offers ``probabilities(observation, mask)``
-    (a PPO bundle) samples its actions instead. ``max_agvs`` must match what a learned policy
-    was trained with; it defaults to ``max(64, number of AGVs)``, which suits the rules (they
-    read candidates, not padding). With ``guard``, every choice passes the first-come guard
-    (:mod:`agv_rl.policies.guard`), so the rollout is never worse than first come, first served.
+    (a PPO bundle) samples its actions instead. ``max_agvs`` is what a learned policy was
+    trained with: the observation then has a row for every AGV (at least ``max_agvs``) and its
+    counts are scaled by ``max_agvs`` as in training (:meth:`Encoder.for_instance`), so a bundle
+    trained on up to 64 AGVs serves 500. Without it the rows are ``max(64, number of AGVs)``,
+    which suits the rules (they read candidates, not padding). With ``guard``, every choice
+    passes the first-come guard (:mod:`agv_rl.policies.guard`), so the rollout is never worse than first come, first served.
     """
-    encoder = Encoder(max_agvs or max(DEFAULT_MAX_AGVS, len(instance.agvs)))
-    encoder.check_fits(instance)
+    if max_agvs:
+        encoder = Encoder.for_instance(instance, max_agvs)
+    else:
+        encoder = Encoder(max(DEFAULT_MAX_AGVS, len(instance.agvs)))
     start = time.perf_counter()
     process = DispatchProcess(instance)
     vetting = FirstComeGuard(process, encoder) if guard else None

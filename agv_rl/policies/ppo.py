@@ -184,6 +184,7 @@ def load_bundle(path: str | Path | None = None) -> PpoPolicy:
         lambda _: 0.0,
         hidden=int(network_settings.get("hidden", 64)),
         value_hidden=int(network_settings.get("value_hidden", 64)),
+        critic_globals=bool(network_settings.get("critic_globals", False)),
     )
     load_model(network, str(target))
     network.set_training_mode(False)
