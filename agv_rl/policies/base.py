@@ -86,7 +86,8 @@ def rollout(
     counts are scaled by ``max_agvs`` as in training (:meth:`Encoder.for_instance`), so a bundle
     trained on up to 64 AGVs serves 500. Without it the rows are ``max(64, number of AGVs)``,
     which suits the rules (they read candidates, not padding). With ``guard``, every choice
-    passes the first-come guard (:mod:`agv_rl.policies.guard`), so the rollout is never worse than first come, first served.
+    passes the first-come guard (:mod:`agv_rl.policies.guard`), so the rollout is never worse
+    than first come, first served.
     """
     if max_agvs:
         encoder = Encoder.for_instance(instance, max_agvs)
