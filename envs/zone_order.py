@@ -16,6 +16,17 @@ as the objective). The two parts are reported apart, ``info["objective_reward"]`
 ``info["window_reward"]``; the return is ``-(objective + window_penalty * window_excess)``,
 which is minus the objective for every timetable inside its windows.
 
+Reward ``fcfs_gain`` (``reward="fcfs_gain"``). The return above is minus the objective, whose
+spread between instances (it grows with the fleet) dwarfs the effect of any one decision. With
+``fcfs_gain`` each step instead pays how much it improved the *standing completion*: the score
+(objective plus ``window_penalty`` times window excess) of finishing the episode first come,
+first served from here, before the step minus after it, in percent of that score at reset. The
+rewards of an episode sum to the final score's improvement over plain FCFS, in percent: a
+per-instance baseline (potential-based shaping with the standing completion as potential, and
+gamma 1), so for every instance the best policy is the same as under the plain return. Under
+the guard the standing completion is the guard's own (no extra cost); without it, each step
+other than the first-come choice costs one FCFS completion.
+
 Instances. ``instance`` is a bundled name, a path to ``agv-instance/1`` JSON, an
 :class:`~agv_rl.instance.Instance`, or a generator: a callable taking an integer seed and
 returning an instance, called at every reset with a seed drawn from ``self.np_random`` (see
@@ -50,10 +61,11 @@ from agv_rl.encoding import (
 )
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
-from agv_rl.policies.guard import FirstComeGuard
+from agv_rl.policies.guard import FIRST_COME, FirstComeGuard, Outcome, finish_first_come
 
 InstanceSource = str | Path | Instance | Callable[[int], Instance]
 _SEED_RANGE = 2**31 - 1
+REWARDS = ("objective", "fcfs_gain")
 
 
 class CandidateActions(spaces.Discrete):
@@ -82,6 +94,7 @@ class ZoneOrderEnv(gym.Env):
         max_agvs: int = DEFAULT_MAX_AGVS,
         window_penalty: float = 1.0,
         guard: bool = False,
+        reward: str = "objective",
         render_mode: str | None = None,
     ) -> None:
         # Nothing to render; the argument is accepted (and ignored) because vector-env helpers
@@ -89,6 +102,11 @@ class ZoneOrderEnv(gym.Env):
         del render_mode
         if not (isinstance(window_penalty, int | float) and window_penalty >= 0):
             raise InputError("window_penalty", window_penalty, "must be a number >= 0")
+        if reward not in REWARDS:
+            raise InputError("reward", reward, f"must be one of {', '.join(REWARDS)}")
+        self.reward = reward
+        self._standing: Outcome | None = None  # fcfs_gain: the standing FCFS completion
+        self._gain_unit = 1.0
         self.encoder = Encoder(max_agvs)
         self.window_penalty = float(window_penalty)
         self.guard = bool(guard)
@@ -108,6 +126,9 @@ class ZoneOrderEnv(gym.Env):
         plan, instance_seed = self._episode_plan(options or {})
         self._process = DispatchProcess(plan)
         self._vetting = FirstComeGuard(self._process, self.encoder) if self.guard else None
+        if self.reward == "fcfs_gain":
+            self._standing = self._vetting.standing if self._vetting else finish_first_come(self._process)
+            self._gain_unit = max(self._score(self._standing), 1e-9) / 100.0
         self._finish_pending = self._process.done
         self._paid_bound = 0.0
         self._paid_excess = 0.0
@@ -119,6 +140,7 @@ class ZoneOrderEnv(gym.Env):
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         process = self._require_process()
         overruled = False
+        gain = 0.0
         if self._finish_pending:
             if action_index(action) != 0:
                 raise IllegalAction("nothing is left to decide: only action 0 (finish) is legal")
@@ -130,15 +152,20 @@ class ZoneOrderEnv(gym.Env):
                 overruled = carried_out != chosen
                 chosen = carried_out
             self.encoder.apply(process, chosen)
+            gain = self._gain(chosen)
         objective_reward, window_reward = self._rewards()
         terminated = process.done
         info = {"objective_reward": objective_reward, "window_reward": window_reward}
+        if self.reward == "fcfs_gain":
+            info["gain_reward"] = reward = gain
+        else:
+            reward = objective_reward + window_reward
         if self.guard:
             info["overruled"] = overruled
         info.update(self._progress_info())
         if terminated:
             info.update(self._final_info())
-        return self._observation(), objective_reward + window_reward, terminated, False, info
+        return self._observation(), reward, terminated, False, info
 
     def action_masks(self) -> np.ndarray:
         """Legal actions of the current decision, for sb3-contrib's MaskablePPO."""
@@ -187,6 +214,23 @@ class ZoneOrderEnv(gym.Env):
         observation = self.encoder.encode(self._require_process())
         observation["action_mask"] = self._mask()
         return observation
+
+    def _score(self, outcome: Outcome) -> float:
+        return outcome.objective + self.window_penalty * outcome.window_excess
+
+    def _gain(self, chosen: int) -> float:
+        """fcfs_gain: the step's improvement of the standing completion, in percent (else 0)."""
+        if self._standing is None:
+            return 0.0
+        if self._vetting is not None:
+            standing = self._vetting.standing  # vet() has just updated it
+        elif chosen == FIRST_COME:
+            standing = self._standing  # its FCFS completion is the standing one
+        else:
+            standing = finish_first_come(self._require_process())
+        gain = (self._score(self._standing) - self._score(standing)) / self._gain_unit
+        self._standing = standing
+        return gain
 
     def _rewards(self) -> tuple[float, float]:
         """Minus the growth of the lower bound and of the penalised window excess."""

@@ -15,6 +15,7 @@ import envs
 from agv_rl.catalog import bundled_names, load_instance
 from agv_rl.dispatch import IllegalAction
 from agv_rl.encoding import AGV_FEATURES, CANDIDATE_FEATURES, GLOBAL_FEATURES
+from agv_rl.errors import InputError
 from agv_rl.generators import Generator
 from agv_rl.policies import choice_for_orders
 from agv_rl.solvers import solve
@@ -265,3 +266,31 @@ def test_env_time_per_decision_on_paper_21agv_is_well_under_10_ms():
             steps += 1
     per_decision = (time.perf_counter() - start) / steps
     assert per_decision < 0.010 / 3  # measured about 0.5 ms; a loose bound for a shared machine
+
+
+@pytest.mark.parametrize("guard", [False, True])
+def test_fcfs_gain_rewards_sum_to_the_improvement_over_fcfs_in_percent(guard):
+    from agv_rl.policies import solve_with_rule
+
+    instance = load_instance("paper-15agv")
+    fcfs = solve_with_rule(instance, "fcfs").objective
+    env = ZoneOrderEnv(instance, reward="fcfs_gain", guard=guard, window_penalty=3.0)
+    rng = np.random.default_rng(4)
+    _, _ = env.reset(seed=0)
+    total, done, rewards = 0.0, False, []
+    while not done:
+        legal = np.flatnonzero(env.action_masks())
+        _, reward, done, _, info = env.step(int(rng.choice(legal)))
+        total += reward
+        rewards.append(reward)
+    final = info["objective"] + 3.0 * env.process.window_excess
+    assert total == pytest.approx((fcfs - final) / fcfs * 100, abs=1e-9)
+    assert any(abs(r) > 1e-9 for r in rewards), "random choices move the standing completion"
+    if guard:  # the standing completion only improves under the guard
+        assert min(rewards) >= -1e-9
+
+
+def test_unknown_rewards_are_refused():
+    with pytest.raises(InputError) as error:
+        ZoneOrderEnv("paper-4agv", reward="profit")
+    assert error.value.field == "reward"

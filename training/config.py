@@ -12,16 +12,18 @@ from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
 from agv_rl.errors import InputError
+from agv_rl.generators import FAMILIES, Generator
 
 
 @dataclass(frozen=True)
 class Stage:
     """One curriculum stage: generated instances of one family and size range."""
 
-    family: str = "line"  # "line" (the paper's 7-zone line) or "factory" (random layouts)
+    family: str = "line"  # "line" (the paper's 7-zone line), "factory" (random layouts) or "loop"
     min_agvs: int = 2
     max_agvs: int = 8
-    share: float = 1.0  # share of the training steps spent in this stage
+    share: float = 1.0  # share of the training steps spent in this stage (of episodes if mixed)
+    window_slack: float = -1.0  # >= 0: own windows per AGV (agv_rl/generators.py); < 0: FCFS-sized
 
 
 @dataclass(frozen=True)
@@ -37,6 +39,7 @@ class PpoSettings:
     vf_coef: float = 0.5
     hidden: int = 64  # width of the candidate scorer (see agv_rl/policies/network.py)
     value_hidden: int = 64
+    critic_globals: bool = False  # the critic reads the global features too (network.py)
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,12 @@ class TrainingConfig:
     max_agvs: int = 64
     window_penalty: float = 1.0  # reward per unit of window excess (see envs/zone_order.py)
     guard: bool = False  # train under the first-come guard (agv_rl/policies/guard.py)
+    reward: str = "objective"  # or "fcfs_gain": improvement over the standing FCFS completion
+    mix_stages: bool = False  # draw every episode's stage by share, instead of stage after stage
+    # start from this bundle's actor (e.g. the shipped behaviour-cloned one) instead of imitation;
+    # its critic is dropped (it was fitted to another return) and refitted first:
+    init_bundle: str = ""
+    critic_warmup_steps: int = 0  # PPO steps with the actor frozen, so the critic catches up
     output_dir: str = "runs/zone-order-ppo"
     checkpoint_every_steps: int = 20_000
     curriculum: tuple[Stage, ...] = (Stage(),)
@@ -77,6 +86,12 @@ class TrainingConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return _to_plain(self)
+
+
+def stage_generator(stage: Stage) -> Generator:
+    """The instance generator of a curriculum stage (its family, sizes and windows)."""
+    slack = stage.window_slack if stage.window_slack >= 0 else None
+    return Generator(stage.family, (stage.min_agvs, stage.max_agvs), window_slack=slack)
 
 
 def load_config(path: str | Path) -> TrainingConfig:
@@ -145,8 +160,8 @@ def _check(config: TrainingConfig) -> None:
         raise InputError("curriculum", [], "needs at least one stage")
     for i, stage in enumerate(config.curriculum):
         where = f"curriculum[{i}]"
-        if stage.family not in ("line", "factory"):
-            raise InputError(f"{where}.family", stage.family, "must be 'line' or 'factory'")
+        if stage.family not in FAMILIES:
+            raise InputError(f"{where}.family", stage.family, f"must be one of {', '.join(FAMILIES)}")
         if not 1 <= stage.min_agvs <= stage.max_agvs <= config.max_agvs:
             raise InputError(
                 f"{where}.max_agvs",
@@ -171,6 +186,12 @@ def _check(config: TrainingConfig) -> None:
             list(evaluation.generated_agvs),
             f"must be [low, high] with 1 <= low <= high <= max_agvs ({config.max_agvs})",
         )
+    if config.reward not in ("objective", "fcfs_gain"):
+        raise InputError("reward", config.reward, "must be 'objective' or 'fcfs_gain'")
+    if config.critic_warmup_steps < 0:
+        raise InputError("critic_warmup_steps", config.critic_warmup_steps, "must be >= 0")
+    if config.init_bundle and not Path(config.init_bundle).is_file():
+        raise InputError("init_bundle", config.init_bundle, "no such policy bundle")
     if config.window_penalty < 0:
         raise InputError("window_penalty", config.window_penalty, "must be >= 0")
     if config.ppo.learning_rate <= 0:

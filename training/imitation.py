@@ -21,11 +21,10 @@ import torch
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
 from agv_rl.errors import OrdersInfeasible
-from agv_rl.generators import Generator
 from agv_rl.instance import AgvId, Instance
 from agv_rl.policies.replay import choice_for_orders
 from agv_rl.solvers import solve
-from training.config import TrainingConfig
+from training.config import TrainingConfig, stage_generator
 
 IMITATION_SEED = 5_000_000  # instance seeds of the expert data, apart from PPO's own draws
 
@@ -53,7 +52,7 @@ def demonstration_instances(config: TrainingConfig) -> list[Instance]:
     instances = []
     for index in range(settings.instances):
         stage = config.curriculum[index % len(config.curriculum)]
-        generator = Generator(stage.family, (stage.min_agvs, stage.max_agvs))
+        generator = stage_generator(stage)
         instances.append(generator(IMITATION_SEED + config.seed * 100_000 + index))
     return instances
 

@@ -11,6 +11,13 @@ against the paper's CPLEX objective for named paper instances, against FCFS for 
 bundle. The shipped config validates on generated instances only, so that the paper instances
 stay held out for the benchmarks. Checkpoints (SB3's own format, for ``--resume`` only;
 they never ship) and TensorBoard logs go to ``output_dir``.
+
+``init_bundle`` starts PPO from a bundle's actor (the shipped behaviour-cloned policy, say)
+instead of cloning again; its score is the first entry of the log, the one PPO must beat.
+Its critic is dropped, and for ``critic_warmup_steps`` only the critic learns (the actor's
+weights are frozen), so that the first policy updates see advantages from a fitted critic.
+The critic's explained variance (SB3's ``train/explained_variance``) is recorded after every
+update, in ``evaluations.json`` and in the bundle's evaluation metadata.
 """
 
 from __future__ import annotations
@@ -36,7 +43,7 @@ from agv_rl.policies.network import CandidateScoringPolicy
 from agv_rl.policies.ppo import PpoPolicy, save_bundle
 from agv_rl.proposers import best_rollout, rollout_result
 from envs.zone_order import ZoneOrderEnv
-from training.config import Stage, TrainingConfig
+from training.config import TrainingConfig, stage_generator
 
 
 @dataclass
@@ -97,10 +104,27 @@ def validation_instances(config: TrainingConfig) -> list[tuple[Instance, float |
     ]
     low, high = config.evaluation.generated_agvs
     for index in range(config.evaluation.generated):
-        family = config.curriculum[index % len(config.curriculum)].family
-        instance = Generator(family, (low, high))(VALIDATION_SEED + index)
+        stage = config.curriculum[index % len(config.curriculum)]
+        instance = replace_size(stage_generator(stage), (low, high))(VALIDATION_SEED + index)
         pairs.append((instance, rollout_result(instance, "rule:fcfs").objective))
     return pairs
+
+
+def replace_size(generator: Generator, agvs: tuple[int, int]) -> Generator:
+    return Generator(generator.family, agvs, window_slack=generator.window_slack)
+
+
+@dataclass(frozen=True)
+class StageMixture:
+    """Each seed's instance from one of several generators, drawn by share (``mix_stages``)."""
+
+    generators: tuple[Generator, ...]
+    shares: tuple[float, ...]
+
+    def __call__(self, seed: int) -> Instance:
+        weights = np.asarray(self.shares) / sum(self.shares)
+        pick = int(np.random.default_rng([seed, 2]).choice(len(self.generators), p=weights))
+        return self.generators[pick](seed)
 
 
 def score_policy(
@@ -142,7 +166,9 @@ class EvaluateAndKeepBest(BaseCallback):
         if self.validation is None:  # built once: FCFS yardsticks cost a rollout each
             self.validation = validation_instances(self.config)
         scores = score_policy(self.model, self.config, self.num_timesteps, self.validation)
-        self.log.append(scores.to_dict())
+        entry = scores.to_dict()
+        entry["actor_steps"] = max(0, self.num_timesteps - self.config.critic_warmup_steps)
+        self.log.append(entry)
         if getattr(self.model, "_logger", None) is not None:  # none before the first learn()
             self.logger.record("eval/mean_ratio_to_published", scores.mean_ratio)
             for name, ratio in scores.ratios.items():
@@ -153,7 +179,51 @@ class EvaluateAndKeepBest(BaseCallback):
         return scores
 
 
+class ExplainedVariance(BaseCallback):
+    """Keeps SB3's ``train/explained_variance`` (and value loss) of every PPO update.
+
+    SB3 records them in ``train()`` and dumps its logger at the start of the next iteration,
+    after the rollout; at rollout start they are still there to read."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.history: list[dict[str, float]] = []
+
+    def _on_rollout_start(self) -> None:
+        self._record()
+
+    def _on_training_end(self) -> None:  # the last update of a learn() call, before its logger goes
+        self._record()
+
+    def _record(self) -> None:
+        values = getattr(self.model, "_logger", None) and self.logger.name_to_value
+        if values and "train/explained_variance" in values:
+            self.history.append(
+                {
+                    "steps": self.num_timesteps,
+                    "explained_variance": float(values["train/explained_variance"]),
+                    "value_loss": float(values.get("train/value_loss", float("nan"))),
+                }
+            )
+
+    def _on_step(self) -> bool:
+        return True
+
+    def summary(self) -> dict[str, float | None]:
+        if not self.history:
+            return {"updates": 0, "mean": None, "last_quarter_mean": None}
+        values = [h["explained_variance"] for h in self.history]
+        tail = values[-max(1, len(values) // 4) :]
+        return {
+            "updates": len(values),
+            "mean": float(np.mean(values)),
+            "last_quarter_mean": float(np.mean(tail)),
+        }
+
+
 def write_bundle(model: MaskablePPO, config: TrainingConfig, path: Path, scores: EvaluationScores) -> Path:
+    evaluation = scores.to_dict()
+    evaluation["actor_steps"] = max(0, model.num_timesteps - config.critic_warmup_steps)
     return save_bundle(
         model.policy,
         path,
@@ -161,17 +231,32 @@ def write_bundle(model: MaskablePPO, config: TrainingConfig, path: Path, scores:
         network=network(config),
         config=config.to_dict(),
         training_steps=model.num_timesteps,
-        evaluation=scores.to_dict(),
+        evaluation=evaluation,
     )
 
 
-def network(config: TrainingConfig) -> dict[str, int]:
-    return {"hidden": config.ppo.hidden, "value_hidden": config.ppo.value_hidden}
+def network(config: TrainingConfig) -> dict[str, Any]:
+    return {
+        "hidden": config.ppo.hidden,
+        "value_hidden": config.ppo.value_hidden,
+        "critic_globals": config.ppo.critic_globals,
+    }
 
 
-def stage_env(config: TrainingConfig, stage: Stage, index: int) -> Any:
-    """Vectorised envs of one stage: one process per env when there are several."""
-    generator = Generator(stage.family, (stage.min_agvs, stage.max_agvs))
+def phases(config: TrainingConfig) -> list[tuple[Any, int]]:
+    """(generator, cumulative step count it trains until): the stages one after another, or
+    one mixture of them all when ``mix_stages``."""
+    ends = list(itertools.accumulate(stage_steps(config)))
+    if config.mix_stages:
+        mixture = StageMixture(
+            tuple(stage_generator(s) for s in config.curriculum), tuple(s.share for s in config.curriculum)
+        )
+        return [(mixture, ends[-1])]
+    return [(stage_generator(stage), until) for stage, until in zip(config.curriculum, ends, strict=True)]
+
+
+def stage_env(config: TrainingConfig, generator: Any, index: int) -> Any:
+    """Vectorised envs of one phase: one process per env when there are several."""
     # the class itself, not the registered id: env processes need not have imported `envs`
     return make_vec_env(
         ZoneOrderEnv,
@@ -182,6 +267,7 @@ def stage_env(config: TrainingConfig, stage: Stage, index: int) -> Any:
             "max_agvs": config.max_agvs,
             "window_penalty": config.window_penalty,
             "guard": config.guard,
+            "reward": config.reward,
         },
         vec_env_cls=SubprocVecEnv if config.n_envs > 1 else DummyVecEnv,
     )
@@ -231,34 +317,85 @@ def train(
     checkpoints = CheckpointCallback(
         config.checkpoint_every_steps // config.n_envs or 1, str(output / "checkpoints"), name_prefix="ppo"
     )
+    variance = ExplainedVariance()
     model: MaskablePPO | None = None
     started = time.perf_counter()
-    # each stage trains until the cumulative step count it ends at (so a resume skips ahead)
-    ends = list(itertools.accumulate(stage_steps(config)))
-    for index, (stage, until) in enumerate(zip(config.curriculum, ends, strict=True)):
-        env = stage_env(config, stage, index)
+    # each phase trains until the cumulative step count it ends at (so a resume skips ahead)
+    for index, (generator, until) in enumerate(phases(config)):
+        env = stage_env(config, generator, index)
         if model is None and resume is not None:
             model = MaskablePPO.load(str(resume), env=env)
         elif model is None:
             model = new_model(config, env, output)
-            if config.imitation.instances:
+            if config.init_bundle:
+                start_from_bundle(model, config.init_bundle)
+                keeper.model = model
+                scores = keeper.evaluate()
+                log[-1]["start"] = config.init_bundle
+                print(
+                    f"start ({config.init_bundle}): held-out mean ratio {scores.mean_ratio:.4f}", flush=True
+                )
+            elif config.imitation.instances:
                 imitate(model, config, keeper, log)
         else:
             model.set_env(env)
-        if until > model.num_timesteps:
+        for chunk_end, frozen in _chunks(model.num_timesteps, until, config.critic_warmup_steps):
+            _freeze_actor(model, frozen)
             model.learn(
-                until - model.num_timesteps,
-                callback=CallbackList([keeper, checkpoints]),
+                chunk_end - model.num_timesteps,
+                callback=CallbackList([keeper, checkpoints, variance]),
                 progress_bar=progress_bar,
                 reset_num_timesteps=False,
                 tb_log_name=config.name,
             )
+        _freeze_actor(model, False)
         env.close()
     if model is None:  # load_config refuses an empty curriculum; this guards direct callers
         raise ValueError("the curriculum has no stage")
     keeper.model = model
     keeper.evaluate()  # the final policy competes too
+    summary = variance.summary()
     (output / "evaluations.json").write_text(
-        json.dumps({"log": log, "seconds": time.perf_counter() - started}, indent=2)
+        json.dumps(
+            {
+                "log": log,
+                "seconds": time.perf_counter() - started,
+                "explained_variance": summary,
+                "explained_variance_history": variance.history,
+            },
+            indent=2,
+        )
     )
+    print(f"critic explained variance: {summary}", flush=True)
     return bundle
+
+
+def _chunks(now: int, until: int, warmup: int) -> list[tuple[int, bool]]:
+    """(end, actor frozen) pieces of the steps from ``now`` to ``until``."""
+    pieces = []
+    if now < min(until, warmup):
+        pieces.append((min(until, warmup), True))
+        now = min(until, warmup)
+    if now < until:
+        pieces.append((until, False))
+    return pieces
+
+
+def _freeze_actor(model: MaskablePPO, frozen: bool) -> None:
+    """Freeze (or free) everything but the critic's own layers: the shared AGV encoder and
+    the candidate and wait scorers."""
+    for parameter in model.policy.features_extractor.parameters():
+        parameter.requires_grad_(not frozen)
+
+
+def start_from_bundle(model: MaskablePPO, path: str) -> None:
+    """Load a bundle's actor into ``model``; its critic is left freshly initialised."""
+    from safetensors.torch import load_file
+
+    tensors = load_file(path)
+    actor = {k: v for k, v in tensors.items() if not k.startswith(("mlp_extractor.value_net", "value_net"))}
+    missing, unexpected = model.policy.load_state_dict(actor, strict=False)
+    # pi_/vf_features_extractor are the shared features_extractor under other names
+    allowed = ("mlp_extractor.value_net", "value_net", "pi_features_extractor", "vf_features_extractor")
+    if unexpected or any(not k.startswith(allowed) for k in missing):
+        raise ValueError(f"{path}: not this network's actor (missing {missing}, unexpected {unexpected})")
