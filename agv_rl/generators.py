@@ -27,7 +27,9 @@ instead, ``max(ceil(s * route time), its lateness under FCFS, its lateness under
 random dispatch)``, where the route time is the AGV's undisturbed time from release to leaving
 its last zone. Both reference timetables keep every window by construction, so FCFS no longer
 just fits: an AGV that random dispatch delays more than FCFS has room FCFS does not use, and
-the slack gives every AGV room in proportion to its trip. (Windows from one random dispatch
+the slack gives every AGV room in proportion to its trip. Each window is then rounded up to
+the next ``5 * 2**k`` or ``15 * 2**k`` (5, 10, 15, 20, 30, 40, 60, ...), so that CP-SAT's exact
+objective keeps a small common denominator. (Windows from one random dispatch
 alone were tried: then nothing but that dispatch and CP-SAT kept them on 60 AGVs, since the
 guard completes first come, first served.) The objective divides each
 AGV's completion by its own window (MODEL.md), so these instances also reward telling the AGVs
@@ -351,7 +353,7 @@ def slack_windows(instance: Instance, slack: float, seed: int) -> Instance:
     fleet = []
     for agv in instance.agvs:
         route_time = lows[(agv.id, agv.route[-1])] + instance.zone_time - agv.release
-        window = max(1, math.ceil(slack * route_time), first_come[agv.id], drawn[agv.id])
+        window = window_step(max(1, math.ceil(slack * route_time), first_come[agv.id], drawn[agv.id]))
         fleet.append(replace(agv, d_max=window))
     d_max = max(agv.d_max or 1 for agv in fleet)
     shaped = replace(
@@ -363,6 +365,20 @@ def slack_windows(instance: Instance, slack: float, seed: int) -> Instance:
     )
     shaped = replace(shaped, big_m=_safe_big_m(shaped, d_max))
     return shaped
+
+
+def window_step(window: int) -> int:
+    """The smallest ``5 * 2**k`` or ``15 * 2**k`` at least ``window``.
+
+    Windows divide the weights in the objective; on so coarse a scale the weights keep a small
+    common denominator (a divisor of ``15 * 2**k``), which CP-SAT's exact integer objective needs
+    (a window per AGV drawn freely would make it refuse the instance)."""
+    power = 1
+    while 5 * power < window:
+        if 15 * power // 2 >= window and power > 1:
+            return 15 * power // 2  # 15 * 2**(k-1) lies between 5 * 2**(k-1) and 5 * 2**k
+        power *= 2
+    return 5 * power
 
 
 def _dispatch_lateness(instance: Instance, rng: np.random.Generator | None) -> dict[AgvId, int]:

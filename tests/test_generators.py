@@ -171,7 +171,7 @@ def test_window_slack_gives_own_windows_that_fcfs_need_not_just_fit(family):
     for agv in slack.agvs:
         route_time = lows[(agv.id, agv.route[-1])] + slack.zone_time - agv.release
         assert agv.d_max is not None and agv.d_max >= math.ceil(route_time)
-    assert len({agv.d_max for agv in slack.agvs}) > 5  # windows differ between AGVs
+    assert len({agv.d_max for agv in slack.agvs}) > 2  # windows differ between AGVs
     assert slack.d_max == max(agv.d_max for agv in slack.agvs)
     fcfs = solve_with_rule(slack, "fcfs")
     assert fcfs.status == "feasible" and fcfs.schedule.violations() == []
@@ -208,3 +208,24 @@ def test_generate_command_takes_the_loop_family_and_a_window_slack(tmp_path, cap
     with pytest.raises(SystemExit) as exit_info:
         main(["generate", "--family", "loop", "--agvs", "3", "--window-slack", "-2"])
     assert exit_info.value.code == 2
+
+
+def test_own_windows_lie_on_a_coarse_scale_that_cp_sat_accepts():
+    from agv_rl.generators import window_step
+    from agv_rl.solvers import solve
+
+    assert [window_step(w) for w in (1, 6, 11, 16, 21, 31, 41, 61, 500)] == [
+        5,
+        10,
+        15,
+        20,
+        30,
+        40,
+        60,
+        80,
+        640,
+    ]
+    inst = generate("factory", 12, 2, window_slack=1.0)
+    assert all(window_step(agv.d_max) == agv.d_max for agv in inst.agvs)
+    result = solve(inst, time_limit=2, workers=1).checked()
+    assert result.objective is not None and result.objective <= solve_with_rule(inst, "fcfs").objective + 1e-9

@@ -1,0 +1,209 @@
+"""Does the learned policy earn its place? The policy against the strongest cheap alternatives.
+
+One process, every figure a ratio against baselines of the same run and the same instance.
+
+Instances (none seen in training: training draws its seeds from the envs' own generators,
+validation from 20_000_000 on; these start at 10_000_000):
+
+* ``paper``: paper-12agv, paper-15agv, paper-21agv (best known from the README: CP-SAT's).
+* ``generated``: line and factory layouts in turn, ``--agvs`` AGVs (20 to 200 by default) and
+  windows not tuned to FCFS (``window_slack``, agv_rl/generators.py).
+* ``held-out family``: the loop family (ring with single-track spurs), which no training
+  config draws from, with the same windows.
+
+Methods: the policy greedy and best-of-K, raw (``ppo@raw``) and under the first-come guard
+(``ppo``); the FCFS hint (``rule:fcfs``, which is also every guarded rollout's floor); every
+other rule under the same guard (``rule:NAME@guard``) and guarded uniform random choices
+(``rule:random@guard``). A rollout that breaks a window counts as infeasible.
+
+Yardsticks, per instance: the *best guarded heuristic* (the best of ``rule:fcfs``, every
+``rule:NAME@guard`` and ``rule:random@guard``) and the *best known*: the best objective of any
+method here, improved by a CP-SAT solve of ``--cpsat-seconds`` hinted by the best start of any
+method (0: no CP-SAT), or the README's best known for the paper instances.
+
+Reported per group and method: feasible count, mean ratio to the best guarded heuristic, mean
+gap to the best known, instances where it beats every guarded heuristic (strictly), and mean
+seconds. Then the issue's criterion: the policy's mean gap to the best known against half the
+best guarded heuristic's.
+
+    python benchmarks/learning.py --instances 50 --loop-instances 10 --samples 8 --cpsat-seconds 30
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agv_rl.catalog import load_instance
+from agv_rl.generators import generate
+from agv_rl.instance import Instance
+from agv_rl.policies import rule_names
+from agv_rl.proposers import propose, rollout_result
+
+HELD_OUT_SEED = 10_000_000
+LOOP_SEED = 11_000_000
+BEST_KNOWN = {"paper-12agv": 9.175, "paper-15agv": 10.975, "paper-21agv": 17.55}  # README (CP-SAT)
+
+
+def generated_instances(count: int, agvs: tuple[int, int], slack: float, seed: int) -> list[Instance]:
+    rng = np.random.default_rng(seed)
+    families = ("line", "factory")
+    return [
+        generate(
+            families[i % 2], int(rng.integers(agvs[0], agvs[1] + 1)), HELD_OUT_SEED + i, window_slack=slack
+        )
+        for i in range(count)
+    ]
+
+
+def loop_instances(count: int, agvs: tuple[int, int], slack: float, seed: int) -> list[Instance]:
+    rng = np.random.default_rng([seed, 1])
+    return [
+        generate("loop", int(rng.integers(agvs[0], agvs[1] + 1)), LOOP_SEED + i, window_slack=slack)
+        for i in range(count)
+    ]
+
+
+def heuristics() -> list[str]:
+    # fcfs under the guard is fcfs itself (the guard only vets choices other than FCFS's)
+    return ["rule:fcfs"] + [f"rule:{r}@guard" for r in rule_names() if r != "fcfs"] + ["rule:random@guard"]
+
+
+def policies(policy: str, samples: int) -> list[str]:
+    names = [f"{policy}@raw", policy]
+    return names + ([f"{name} best-of-{samples}" for name in names] if samples > 1 else [])
+
+
+def run_instance(instance: Instance, methods: list[str], cpsat_seconds: float, known: float | None) -> dict:
+    row: dict = {"instance": instance.name, "agvs": len(instance.agvs), "objectives": {}, "seconds": {}}
+    for method in methods:
+        spec, _, best_of = method.partition(" best-of-")
+        result = rollout_result(instance, spec, samples=int(best_of or 1))
+        row["objectives"][method] = result.objective
+        row["seconds"][method] = result.runtime
+    found = {m: v for m, v in row["objectives"].items() if v is not None}
+    guarded = [row["objectives"][m] for m in heuristics() if row["objectives"].get(m) is not None]
+    row["best_guarded"] = min(guarded) if guarded else None
+    best = min(found.values()) if found else None
+    if cpsat_seconds > 0 and found:
+        best_method = min(found, key=found.get)
+        best = min(best, _hinted_cpsat(instance, best_method, cpsat_seconds) or best)
+    if known is not None:
+        best = known if best is None else min(best, known)
+    row["best_known"] = best
+    return row
+
+
+def _hinted_cpsat(instance: Instance, method: str, seconds: float) -> float | None:
+    from agv_rl.warmstart import solve_warm
+
+    spec, _, best_of = method.partition(" best-of-")
+    proposal = propose(spec, instance, samples=int(best_of or 1))
+    return solve_warm(instance, proposal, mode="hint", time_limit=seconds, workers=1).checked().objective
+
+
+def summary(rows: list[dict], methods: list[str]) -> str:
+    lines = [
+        "| method | feasible | mean ratio to best guarded heuristic | mean gap to best known "
+        "| beats every guarded heuristic | mean s |",
+        "|---|---|---|---|---|---|",
+    ]
+    for method in methods:
+        ratios, gaps, wins, feasible = [], [], 0, 0
+        for row in rows:
+            value = row["objectives"][method]
+            if value is None:
+                continue
+            feasible += 1
+            if row["best_guarded"]:
+                ratios.append(value / row["best_guarded"])
+                wins += value < row["best_guarded"] - 1e-9
+            if row["best_known"]:
+                gaps.append(100 * (value / row["best_known"] - 1))
+        seconds = statistics.mean(row["seconds"][method] for row in rows)
+        ratio = f"{statistics.mean(ratios):.4f}" if ratios else "-"
+        gap = f"{statistics.mean(gaps):+.2f}%" if gaps else "-"
+        lines.append(f"| {method} | {feasible}/{len(rows)} | {ratio} | {gap} | {wins} | {seconds:.2f} |")
+    return "\n".join(lines)
+
+
+def criterion(rows: list[dict], policy: str) -> str:
+    """The issue's test: the guarded greedy policy's mean gap at most half the best guarded heuristic's."""
+    pairs = [
+        (row["objectives"][policy] / row["best_known"] - 1, row["best_guarded"] / row["best_known"] - 1)
+        for row in rows
+        if row["objectives"][policy] is not None and row["best_guarded"] and row["best_known"]
+    ]
+    if not pairs:
+        return "no instance where both are feasible"
+    mine, theirs = (statistics.mean(p) for p in zip(*pairs, strict=True))
+    closed = 1 - mine / theirs if theirs > 0 else float("nan")
+    verdict = "met" if mine <= theirs / 2 else "not met"
+    return (
+        f"{policy}: mean gap to best known {100 * mine:+.2f}%, best guarded heuristic {100 * theirs:+.2f}% "
+        f"-> closes {100 * closed:.0f}% of the gap (half needed: {verdict}; {len(pairs)} instances)"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("--instances", type=int, default=50, help="held-out generated instances")
+    parser.add_argument("--agvs", type=int, nargs=2, default=(20, 200), metavar=("LOW", "HIGH"))
+    parser.add_argument("--loop-instances", type=int, default=10, help="held-out family instances")
+    parser.add_argument("--loop-agvs", type=int, nargs=2, default=(20, 100), metavar=("LOW", "HIGH"))
+    parser.add_argument("--window-slack", type=float, default=1.0)
+    parser.add_argument("--samples", type=int, default=8, help="K of the best-of-K policy rollouts")
+    parser.add_argument("--policy", default="ppo", help="ppo (the shipped bundle) or ppo:PATH")
+    parser.add_argument("--cpsat-seconds", type=float, default=0.0, help="hinted CP-SAT for the best known")
+    parser.add_argument("--no-paper", action="store_true")
+    parser.add_argument("--seed", type=int, default=0, help="draws the sizes of the instances")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/learning.json"))
+    args = parser.parse_args()
+    methods = policies(args.policy, args.samples) + heuristics()
+    groups = {
+        "paper": [] if args.no_paper else [load_instance(n) for n in BEST_KNOWN],
+        "generated": generated_instances(args.instances, tuple(args.agvs), args.window_slack, args.seed),
+        "held-out family (loop)": loop_instances(
+            args.loop_instances, tuple(args.loop_agvs), args.window_slack, args.seed
+        ),
+    }
+    started = time.perf_counter()
+    results: dict[str, list[dict]] = {}
+    for group, instances in groups.items():
+        results[group] = []
+        for index, instance in enumerate(instances):
+            cpsat = 0.0 if group == "paper" else args.cpsat_seconds
+            row = run_instance(instance, methods, cpsat, BEST_KNOWN.get(instance.name))
+            results[group].append(row)
+            print(
+                f"[{group} {index + 1}/{len(instances)}] {instance.name}: best guarded "
+                f"{row['best_guarded']}, best known {row['best_known']} "
+                f"({time.perf_counter() - started:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(
+        json.dumps({"args": vars(args) | {"out": str(args.out)}, "results": results}, indent=2)
+    )
+    for group, rows in results.items():
+        if not rows:
+            continue
+        sizes = [r["agvs"] for r in rows]
+        print(f"\n### {group}: {len(rows)} instances, {min(sizes)}-{max(sizes)} AGVs\n")
+        print(summary(rows, methods))
+        print()
+        print(criterion(rows, args.policy))
+        if args.samples > 1:
+            print(criterion(rows, f"{args.policy} best-of-{args.samples}"))
+    print(f"\n(total {time.perf_counter() - started:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
