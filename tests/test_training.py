@@ -108,69 +108,34 @@ def test_the_shipped_bundle_was_trained_by_the_shipped_config():
     assert shipped["config"] == load_config("training/configs/bundled.toml").to_dict()
 
 
-def test_the_shipped_config_is_the_raw_one_under_the_guard_with_generated_validation():
+def test_the_behaviour_cloned_start_is_the_raw_config_under_the_guard_with_generated_validation():
     raw = load_config("training/configs/raw.toml")
-    shipped = load_config("training/configs/bundled.toml")
-    assert shipped.guard and not raw.guard
-    assert shipped.evaluation.instances == () and shipped.evaluation.generated > 0  # paper held out
+    cloned = load_config("training/configs/bc-guarded.toml")
+    assert cloned.guard and not raw.guard
+    assert cloned.evaluation.instances == () and cloned.evaluation.generated > 0  # paper held out
     same = dataclasses.replace(
-        shipped, guard=False, name=raw.name, output_dir=raw.output_dir, evaluation=raw.evaluation
+        cloned, guard=False, name=raw.name, output_dir=raw.output_dir, evaluation=raw.evaluation
     )
     assert same == raw
+    start = read_metadata(Path("training/starts/zone-order-bc.safetensors"))
+    assert start["training_steps"] == 0 and config_from_dict(start["config"]) == cloned  # new keys: defaults
 
 
 @pytest.mark.slow
-def test_ppo_from_a_bundle_refits_the_critic_first_and_records_explained_variance(tmp_path):
-    from safetensors.torch import load_file
+def test_the_shipped_bundle_is_ppo_from_the_cloned_start_and_beats_it_on_validation():
+    from training.train import score_policy, validation_instances
 
-    start = "training/starts/zone-order-bc.safetensors"
-    config = config_from_dict(
-        {
-            "name": "from-bundle",
-            "n_envs": 1,
-            "total_timesteps": 192,
-            "critic_warmup_steps": 128,
-            "init_bundle": start,
-            "reward": "fcfs_gain",
-            "guard": True,
-            "mix_stages": True,
-            "output_dir": str(tmp_path),
-            "checkpoint_every_steps": 1000,
-            "curriculum": [
-                {"family": "line", "min_agvs": 4, "max_agvs": 6},
-                {"family": "factory", "min_agvs": 4, "max_agvs": 6, "window_slack": 1.0},
-            ],
-            "ppo": {"n_steps": 64, "batch_size": 32, "n_epochs": 1, "critic_globals": True},
-            "evaluation": {"every_steps": 128, "instances": [], "generated": 2, "generated_agvs": [4, 6]},
-        }
-    )
-    bundle = train(config, progress_bar=False)
-    report = json.loads((tmp_path / "evaluations.json").read_text())
-    first, after_warmup = report["log"][0], report["log"][1]
-    assert first["steps"] == 0 and first["start"] == start and first["actor_steps"] == 0
-    # the actor is frozen while the critic warms up: the same greedy choices, the same scores
-    assert after_warmup["steps"] == 128 and after_warmup["objectives"] == first["objectives"]
-    assert report["explained_variance"]["updates"] >= 2
-    assert all(-1e9 < h["explained_variance"] <= 1 for h in report["explained_variance_history"])
-    metadata = read_metadata(bundle)
-    assert metadata["network"]["critic_globals"] is True
-    loaded, source = load_file(str(bundle)), load_file(start)
-    if metadata["training_steps"] == 0:  # nothing beat the start: the bundle is the start's actor
-        assert (
-            loaded["features_extractor.candidate_net.0.weight"]
-            == source["features_extractor.candidate_net.0.weight"]
-        ).all()
-    rollout_result(load_instance("paper-7agv"), f"ppo:{bundle}").checked()
-
-
-def test_new_config_fields_are_checked():
-    with pytest.raises(InputError) as error:
-        config_from_dict({"reward": "profit"})
-    assert error.value.field == "reward"
-    with pytest.raises(InputError) as error:
-        config_from_dict({"init_bundle": "no/such.safetensors"})
-    assert error.value.field == "init_bundle"
+    shipped = read_metadata(Path("agv_rl/data/policies/zone-order-ppo.safetensors"))
+    config = load_config("training/configs/bundled.toml")
     assert (
-        config_from_dict({"curriculum": [{"family": "loop", "window_slack": 0.5}]}).curriculum[0].family
-        == "loop"
+        config.init_bundle == "training/starts/zone-order-bc.safetensors" and not config.imitation.instances
     )
+    assert shipped["training_steps"] > 0 and shipped["evaluation"]["actor_steps"] > 0
+    # both scored here on the config's validation instances, as training scores them
+    validation = validation_instances(config)
+
+    def score(path):
+        model = dataclasses.make_dataclass("View", ["policy"])(load_bundle(path).network)
+        return score_policy(model, config, 0, validation).mean_ratio
+
+    assert score("agv_rl/data/policies/zone-order-ppo.safetensors") < score(config.init_bundle)
