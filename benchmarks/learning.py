@@ -44,7 +44,7 @@ from agv_rl.catalog import load_instance
 from agv_rl.generators import generate
 from agv_rl.instance import Instance
 from agv_rl.policies import rule_names
-from agv_rl.proposers import propose, rollout_result
+from agv_rl.proposers import rollout_result
 
 HELD_OUT_SEED = 10_000_000
 LOOP_SEED = 11_000_000
@@ -82,29 +82,32 @@ def policies(policy: str, samples: int) -> list[str]:
 
 def run_instance(instance: Instance, methods: list[str], cpsat_seconds: float, known: float | None) -> dict:
     row: dict = {"instance": instance.name, "agvs": len(instance.agvs), "objectives": {}, "seconds": {}}
+    orders = {}
     for method in methods:
         spec, _, best_of = method.partition(" best-of-")
         result = rollout_result(instance, spec, samples=int(best_of or 1))
         row["objectives"][method] = result.objective
         row["seconds"][method] = result.runtime
+        if result.schedule is not None:
+            orders[method] = result.schedule.zone_orders
     found = {m: v for m, v in row["objectives"].items() if v is not None}
     guarded = [row["objectives"][m] for m in heuristics() if row["objectives"].get(m) is not None]
     row["best_guarded"] = min(guarded) if guarded else None
     best = min(found.values()) if found else None
     if cpsat_seconds > 0 and found:
         best_method = min(found, key=found.get)
-        best = min(best, _hinted_cpsat(instance, best_method, cpsat_seconds) or best)
+        row["cpsat_hint"] = best_method
+        best = min(best, _hinted_cpsat(instance, best_method, orders[best_method], cpsat_seconds) or best)
     if known is not None:
         best = known if best is None else min(best, known)
     row["best_known"] = best
     return row
 
 
-def _hinted_cpsat(instance: Instance, method: str, seconds: float) -> float | None:
-    from agv_rl.warmstart import solve_warm
+def _hinted_cpsat(instance: Instance, method: str, orders: dict, seconds: float) -> float | None:
+    from agv_rl.warmstart import Proposal, solve_warm
 
-    spec, _, best_of = method.partition(" best-of-")
-    proposal = propose(spec, instance, samples=int(best_of or 1))
+    proposal = Proposal(method, orders)
     return solve_warm(instance, proposal, mode="hint", time_limit=seconds, workers=1).checked().objective
 
 
@@ -160,12 +163,17 @@ def main() -> None:
     parser.add_argument("--window-slack", type=float, default=1.0)
     parser.add_argument("--samples", type=int, default=8, help="K of the best-of-K policy rollouts")
     parser.add_argument("--policy", default="ppo", help="ppo (the shipped bundle) or ppo:PATH")
+    parser.add_argument(
+        "--compare-policy", default=None, help="another bundle (ppo:PATH), greedy raw and guarded only"
+    )
     parser.add_argument("--cpsat-seconds", type=float, default=0.0, help="hinted CP-SAT for the best known")
     parser.add_argument("--no-paper", action="store_true")
     parser.add_argument("--seed", type=int, default=0, help="draws the sizes of the instances")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/learning.json"))
     args = parser.parse_args()
     methods = policies(args.policy, args.samples) + heuristics()
+    if args.compare_policy:
+        methods += policies(args.compare_policy, 1)
     groups = {
         "paper": [] if args.no_paper else [load_instance(n) for n in BEST_KNOWN],
         "generated": generated_instances(args.instances, tuple(args.agvs), args.window_slack, args.seed),
