@@ -158,7 +158,8 @@ class EvaluateAndKeepBest(BaseCallback):
 
     def _on_step(self) -> bool:
         if self.num_timesteps >= self.next_at:
-            self.next_at += self.config.evaluation.every_steps
+            every = self.config.evaluation.every_steps  # the next multiple (a resume starts late)
+            self.next_at = (self.num_timesteps // every + 1) * every
             self.evaluate()
         return True
 
