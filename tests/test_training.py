@@ -111,15 +111,17 @@ def test_the_shipped_bundle_was_trained_by_the_shipped_config():
     assert trained == load_config("training/configs/bundled.toml").to_dict()
 
 
-def test_the_shipped_config_is_the_raw_one_under_the_guard_with_generated_validation():
+def test_the_behaviour_cloned_start_is_the_raw_config_under_the_guard_with_generated_validation():
     raw = load_config("training/configs/raw.toml")
-    shipped = load_config("training/configs/bundled.toml")
-    assert shipped.guard and not raw.guard
-    assert shipped.evaluation.instances == () and shipped.evaluation.generated > 0  # paper held out
+    cloned = load_config("training/configs/bc-guarded.toml")
+    assert cloned.guard and not raw.guard
+    assert cloned.evaluation.instances == () and cloned.evaluation.generated > 0  # paper held out
     same = dataclasses.replace(
-        shipped, guard=False, name=raw.name, output_dir=raw.output_dir, evaluation=raw.evaluation
+        cloned, guard=False, name=raw.name, output_dir=raw.output_dir, evaluation=raw.evaluation
     )
     assert same == raw
+    start = read_metadata(Path("training/starts/zone-order-bc.safetensors"))
+    assert start["training_steps"] == 0 and config_from_dict(start["config"]) == cloned  # new keys: defaults
 
 
 def test_validation_yardsticks_are_matched_by_content(tmp_path):
@@ -137,3 +139,23 @@ def test_validation_yardsticks_are_matched_by_content(tmp_path):
     assert published == 17.625
     # no published figure for the edited problem: FCFS's objective on it, as for generated ones
     assert yardstick == rollout_result(changed, "rule:fcfs").objective != 17.625
+
+
+@pytest.mark.slow
+def test_the_shipped_bundle_is_ppo_from_the_cloned_start_and_beats_it_on_validation():
+    from training.train import score_policy, validation_instances
+
+    shipped = read_metadata(Path("agv_rl/data/policies/zone-order-ppo.safetensors"))
+    config = load_config("training/configs/bundled.toml")
+    assert (
+        config.init_bundle == "training/starts/zone-order-bc.safetensors" and not config.imitation.instances
+    )
+    assert shipped["training_steps"] > 0 and shipped["evaluation"]["actor_steps"] > 0
+    # both scored here on the config's validation instances, as training scores them
+    validation = validation_instances(config)
+
+    def score(path):
+        model = dataclasses.make_dataclass("View", ["policy"])(load_bundle(path).network)
+        return score_policy(model, config, 0, validation).mean_ratio
+
+    assert score("agv_rl/data/policies/zone-order-ppo.safetensors") < score(config.init_bundle)
