@@ -41,6 +41,7 @@ conflict-free ordering of them can be dispatched, and
 from __future__ import annotations
 
 import copy
+import math
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -54,6 +55,14 @@ from agv_rl.timetable import earliest_timetable
 Track = tuple[str, str]  # a single track, its zones sorted
 Claim = tuple[Track, int]  # a track and the direction it is used in (+1: sorted order)
 Leg = tuple[str, str]  # (from zone, to zone) in travel direction
+
+
+_TOLERANCE = 1e-9  # as the first-come guard compares window excess
+
+
+def _arrival_order(candidate: Candidate) -> tuple[int, int]:
+    """How a decision's candidates are sorted: earliest arrival first, ties by instance order."""
+    return candidate.arrival, candidate.index
 
 
 class IllegalAction(AgvRlError, ValueError):
@@ -228,7 +237,9 @@ class Step:
 class DispatchProcess:
     """One episode of dispatching an instance; see the module docstring."""
 
-    def __init__(self, instance: Instance | DispatchPlan) -> None:
+    def __init__(self, instance: Instance | DispatchPlan, *, bounds: bool = True) -> None:
+        """``bounds=False``: no finish bounds are kept (see :meth:`clone`), for callers that read
+        only candidates and the final timetable, such as the dispatching rules."""
         self.plan = instance if isinstance(instance, DispatchPlan) else DispatchPlan.of(instance)
         self.instance = self.plan.instance
         self._zone_time = self.instance.zone_time
@@ -243,16 +254,23 @@ class DispatchProcess:
         self._lane_queue: dict[Leg, deque[int]] = {}  # AGVs on each lane, front first
         self._track_use: dict[Track, tuple[int, int]] = {}  # track -> (direction, holders)
         self._remaining_at: dict[str, set[int]] = {zone: set() for zone in self.instance.zones}
+        # AGVs not yet started, by first zone: with the heads of the lane queues into a zone, the
+        # only AGVs whose candidate a passage through that zone can change (see _mark_stale)
+        self._starting: dict[str, set[int]] = {zone: set() for zone in self.instance.zones}
         for plan in agvs:
             for zone in plan.route:
                 self._remaining_at[zone].add(plan.index)
+            self._starting[plan.route[0]].add(plan.index)
         self._deferred: dict[str, frozenset[int]] = {}  # waiting zone -> candidates it passed up
         self._finish_bound = [float(plan.finish_low) for plan in agvs]
         self._bound_cache: float | None = None  # lower_bound(), until the next passage
-        self._tracks_bounds = True  # False in look-ahead copies (see clone), which need no bounds
-        # each unfinished AGV's next passage if ready (None if not), recomputed only for the AGVs
-        # in _stale: a passage changes the candidates of few AGVs (see _mark_stale)
-        self._ready: dict[int, Candidate | None] = {}
+        self._tracks_bounds = bounds  # False in look-ahead copies (see clone), which need no bounds
+        # the ready passages by zone (AGV index -> candidate), recomputed only for the AGVs in
+        # _stale: a passage changes the candidates of few AGVs (see _mark_stale). Kept by zone,
+        # so that taking the next decision never scans every AGV.
+        self._ready_at: dict[str, dict[int, Candidate]] = {zone: {} for zone in self.instance.zones}
+        self._ready_zone: dict[int, str] = {}  # AGV index -> the zone it is ready at
+        self._zone_enter: dict[str, int] = {}  # zones with a ready passage -> its earliest enter
         self._stale: set[int] = {plan.index for plan in agvs}
         self._overrun = [0.0] * len(agvs)  # latest window excess per AGV, in windows
         self.log: list[Step] = []
@@ -278,10 +296,13 @@ class DispatchProcess:
         twin._lane_queue = {leg: deque(queue) for leg, queue in self._lane_queue.items()}
         twin._track_use = dict(self._track_use)
         twin._remaining_at = {zone: set(agvs) for zone, agvs in self._remaining_at.items()}
+        twin._starting = {zone: set(agvs) for zone, agvs in self._starting.items()}
         twin._deferred = dict(self._deferred)
         twin._finish_bound = list(self._finish_bound)
         twin._overrun = list(self._overrun)
-        twin._ready = dict(self._ready)
+        twin._ready_at = {zone: dict(ready) for zone, ready in self._ready_at.items()}
+        twin._ready_zone = dict(self._ready_zone)
+        twin._zone_enter = dict(self._zone_enter)
         twin._stale = set(self._stale)
         twin.log = list(self.log)
         return twin
@@ -401,38 +422,87 @@ class DispatchProcess:
             self._pass(decision.candidates[0], decided=False)
 
     def _next_decision(self) -> Decision | None:
-        ready = self._ready_by_zone()
+        found = self._next_zone()
+        if found is None:
+            return None
+        zone, open_zones = found
+        candidates = tuple(sorted(self._ready_at[zone].values(), key=_arrival_order))
+        waitable = self._waitable(zone, candidates)
+        return Decision(zone, candidates, waitable, can_wait=bool(waitable) and open_zones > 1)
+
+    def _next_zone(self) -> tuple[str, int] | None:
+        """The zone of the next decision and how many zones are open (not waiting); None at the end."""
+        self._refresh_ready()
+        ready = self._zone_enter
         if not ready:
             if self.passed < self.plan.total_passages:  # the module docstring proves otherwise
                 raise RuntimeError(f"dispatch deadlock with AGVs at positions {self.position}")
             return None
         for zone, passed_up in list(self._deferred.items()):
-            if not {c.index for c in ready.get(zone, ())} <= passed_up:
+            if not self._ready_at[zone].keys() <= passed_up:
                 del self._deferred[zone]  # a new candidate arrived: decide again
         open_zones = [zone for zone in ready if zone not in self._deferred]
         if not open_zones:  # everyone left is waiting: look again at every zone
             self._deferred.clear()
             open_zones = list(ready)
         rank = self.plan.zone_rank
-        zone = min(open_zones, key=lambda z: (min(c.enter for c in ready[z]), rank[z]))
-        candidates = tuple(sorted(ready[zone], key=lambda c: (c.arrival, c.index)))
-        waitable = self._waitable(zone, candidates)
-        return Decision(zone, candidates, waitable, can_wait=bool(waitable) and len(open_zones) > 1)
+        return min(open_zones, key=lambda z: (ready[z], rank[z])), len(open_zones)
+
+    def _refresh_ready(self) -> None:
+        """Recompute the candidates of the AGVs in ``_stale``, and the earliest enter of each
+        zone whose candidates changed."""
+        if not self._stale:
+            return
+        changed: set[str] = set()
+        for index in self._stale:
+            listed = self._ready_zone.pop(index, None)
+            if listed is not None:
+                del self._ready_at[listed][index]
+                changed.add(listed)
+            position = self.position[index]
+            if position < len(self.plan.agvs[index].route):
+                candidate = self._candidate(index, position)
+                if candidate is not None:
+                    self._ready_at[candidate.zone][index] = candidate
+                    self._ready_zone[index] = candidate.zone
+                    changed.add(candidate.zone)
+        self._stale.clear()
+        for zone in changed:
+            ready = self._ready_at[zone]
+            if ready:
+                self._zone_enter[zone] = min(c.enter for c in ready.values())
+            else:
+                self._zone_enter.pop(zone, None)
+
+    def finish_first_come(self, give_up_above: float = math.inf) -> bool:
+        """Finish the process first come, first served, exactly as ``dispatch(0)`` repeated would
+        (same orders, times and window excess), but without building each decision: for the
+        look-ahead copies of the first-come guard, where that is nearly all the time.
+
+        The log records no steps from here on. Returns False, leaving the process unfinished at
+        its next decision, as soon as its window excess passes ``give_up_above`` (excess only
+        grows).
+        """
+        pending = self.decision
+        self.decision = None
+        while pending is not None or (found := self._next_zone()) is not None:
+            if pending is not None:
+                candidate, pending = pending.candidates[0], None
+            else:
+                candidate = min(self._ready_at[found[0]].values(), key=_arrival_order)
+            before = self._overrun[candidate.index]
+            self._pass(candidate, decided=False, logged=False)
+            if self._overrun[candidate.index] != before and self.window_excess > give_up_above + _TOLERANCE:
+                self.decision = self._next_decision()  # a consistent, unfinished process
+                return False
+        return True
 
     def _ready_by_zone(self) -> dict[str, list[Candidate]]:
-        for index in self._stale:
-            position = self.position[index]
-            if position == len(self.plan.agvs[index].route):
-                self._ready.pop(index, None)
-            else:
-                self._ready[index] = self._candidate(index, position)
-        self._stale.clear()
-        ready: dict[str, list[Candidate]] = {}
-        for index in sorted(self._ready):  # instance order, as a full scan would give
-            candidate = self._ready[index]
-            if candidate is not None:
-                ready.setdefault(candidate.zone, []).append(candidate)
-        return ready
+        """The ready passages by zone, each zone's in instance order (what a full scan gives)."""
+        self._refresh_ready()
+        return {
+            zone: [found[index] for index in sorted(found)] for zone, found in self._ready_at.items() if found
+        }
 
     def _mark_stale(self, plan: AgvPlan, zone: str, position: int) -> None:
         """Mark the AGVs whose next passage the passage of ``plan`` through ``zone`` can change.
@@ -440,13 +510,16 @@ class DispatchProcess:
         A candidate reads its AGV's position and arrival, the zone's free time, the lane into it
         (who is at its head) and out of it (when it is free), and the single tracks it claims.
         Passing ``zone`` changes the first two for the moving AGV only, the next three for AGVs
-        whose next zone is ``zone``, and the tracks for AGVs about to claim a track it claimed
-        or came off.
+        whose next zone is ``zone`` (of those, only AGVs not yet started and the heads of the lane
+        queues into ``zone`` can be ready: an AGV behind another on a lane is not), and the tracks
+        for AGVs about to claim a track it claimed or came off.
         """
         self._stale.add(plan.index)
-        for index in self._remaining_at[zone]:
-            if self.plan.agvs[index].route[self.position[index]] == zone:
-                self._stale.add(index)
+        self._stale.update(self._starting[zone])
+        for leg in self.plan.legs_into.get(zone, ()):  # a new head of a lane queue, a new zone free time
+            queue = self._lane_queue.get(leg)
+            if queue:
+                self._stale.add(queue[0])
         tracks = [track for track, _ in plan.claims[position]]
         if plan.releases[position] is not None:
             tracks.append(plan.releases[position])
@@ -495,7 +568,7 @@ class DispatchProcess:
         return tuple(sorted(found - ready))
 
     # ----- passing a zone ------------------------------------------------------------------
-    def _pass(self, candidate: Candidate, decided: bool) -> None:
+    def _pass(self, candidate: Candidate, decided: bool, logged: bool = True) -> None:
         index, zone, position = candidate.index, candidate.zone, candidate.position
         plan = self.plan.agvs[index]
         self.enter[index].append(candidate.enter)
@@ -503,6 +576,7 @@ class DispatchProcess:
         self.orders[zone].append(plan.id)
         self._zone_free[zone] = candidate.leave
         self._remaining_at[zone].discard(index)
+        self._starting[zone].discard(index)
         if position > 0:
             self._lane_queue[(plan.route[position - 1], zone)].popleft()
         self._update_tracks(plan, position)
@@ -516,7 +590,8 @@ class DispatchProcess:
         self._note_overrun(plan, candidate, position)
         if self._tracks_bounds:
             self._refresh_bounds(zone, index)
-        self.log.append(Step(zone, plan.id, decided))
+        if logged:
+            self.log.append(Step(zone, plan.id, decided))
 
     def _update_tracks(self, plan: AgvPlan, position: int) -> None:
         released = plan.releases[position]

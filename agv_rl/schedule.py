@@ -157,10 +157,15 @@ class Schedule:
                             f"{self.leave[(second, zone)]}] are in {zone} at the same time",
                         )
 
+    @cached_property
+    def _zone_rank(self) -> dict[str, dict[AgvId, int]]:
+        """Each AGV's place in each derived zone order (a look-up, not a scan, per pair)."""
+        return {zone: {a: i for i, a in enumerate(order)} for zone, order in self.zone_orders.items()}
+
     def _first_at(self, zone: str, a: AgvId, b: AgvId) -> bool:
         """Whether ``a`` passes ``zone`` before ``b``, by the derived zone order."""
-        order = self.zone_orders[zone]
-        return order.index(a) < order.index(b)
+        rank = self._zone_rank[zone]
+        return rank[a] < rank[b]
 
     def _headway_violations(self) -> Iterable[Violation]:
         for one, other, from_zone, to_zone in self.instance.same_direction_pairs():

@@ -316,3 +316,46 @@ def test_the_candidate_cache_always_equals_a_fresh_scan(agvs, seed, single_track
         while twin is not None and not twin.done:
             assert twin._ready_by_zone() == fresh_scan(twin)
             twin.dispatch(0)
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    agvs=st.integers(2, 30),
+    seed=st.integers(0, 10_000),
+    single_track_share=st.sampled_from([0.0, 0.5, 1.0]),
+    choices=st.randoms(use_true_random=False),
+)
+def test_the_fast_first_come_finish_equals_dispatching_the_first_candidate(
+    agvs, seed, single_track_share, choices
+):
+    layout = FactoryLayout(3, 3, 0.4, single_track_share)
+    for instance in (line_instance(agvs, seed), factory_instance(agvs, seed, layout)):
+        process = DispatchProcess(instance)
+        for _ in range(choices.randrange(0, 8)):  # some random choices, waits included, first
+            if process.done:
+                break
+            decision = process.decision
+            if decision.can_wait and choices.random() < 0.3:
+                process.wait()
+            else:
+                process.dispatch(choices.randrange(len(decision.candidates)))
+        slow, fast = process.clone(bounds=False), process.clone(bounds=False)
+        while not slow.done:
+            assert slow._zone_enter == {z: min(c.enter for c in f) for z, f in fresh_scan(slow).items()}
+            slow.dispatch(0)
+        assert fast.finish_first_come() is True and fast.done
+        assert fast.zone_orders() == slow.zone_orders()
+        assert (fast.enter, fast.leave) == (slow.enter, slow.leave)
+        assert fast.window_excess == slow.window_excess and fast.objective() == slow.objective()
+
+
+def test_the_fast_first_come_finish_gives_up_once_past_the_excess_allowed():
+    instance = line_instance(30, 3)
+    tight = Instance.from_dict({**instance.to_dict(), "d_max": 4})  # FCFS breaks windows here
+    process = DispatchProcess(tight)
+    full = process.clone(bounds=False)
+    assert full.finish_first_come() and full.window_excess > 0
+    partial = process.clone(bounds=False)
+    assert partial.finish_first_come(give_up_above=0.0) is False
+    assert not partial.done and 0 < partial.window_excess <= full.window_excess
+    assert partial.decision is not None  # left at its next decision, usable

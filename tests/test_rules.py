@@ -10,6 +10,7 @@ from agv_rl.cli import main
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
 from agv_rl.errors import InputError
+from agv_rl.generators import factory_instance, line_instance
 from agv_rl.policies import RandomPolicy, make_policy, rollout, rule_names
 from agv_rl.solvers import solve
 from tests.conftest import lane, make_instance
@@ -141,3 +142,20 @@ def test_solve_command_with_a_rule(capsys):
     assert "no timetable found" in capsys.readouterr().out
     assert main(["solve", "paper-6agv", "--solver", "rule:nearest"]) == 2
     assert "agv-rl: error: solver: unknown rule" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("rule", rule_names())
+def test_a_rule_choosing_from_the_process_takes_the_action_its_predict_takes(rule):
+    """The rules' fast path (no observation) must agree with predict on the observation,
+    ties included, on instances with many simultaneous candidates."""
+    policy = make_policy(rule)
+    rng = np.random.default_rng(5)
+    for instance in (line_instance(40, 1), factory_instance(40, 2)):
+        encoder = Encoder(64)
+        process = DispatchProcess(instance)
+        while not process.done:
+            observation = encoder.encode(process)
+            expected, _ = policy.predict(observation, action_masks=observation["action_mask"])
+            assert policy.choose(process) == expected
+            decision = process.decision
+            process.dispatch(int(rng.integers(len(decision.candidates))))  # visit varied states

@@ -89,15 +89,21 @@ def rollout(
     encoder = Encoder(max_agvs or max(DEFAULT_MAX_AGVS, len(instance.agvs)))
     encoder.check_fits(instance)
     start = time.perf_counter()
-    process = DispatchProcess(instance)
+    # a policy with choose(process) (the rules) reads the candidates directly: no observation is
+    # built and no finish bounds are kept, which is most of the cost on large fleets
+    direct = getattr(policy, "choose", None)
+    process = DispatchProcess(instance, bounds=direct is None)
     vetting = FirstComeGuard(process, encoder) if guard else None
     actions: list[int] = []
     chosen: dict[OrderPair, float] = {}
     while not process.done:
-        observation = encoder.encode(process)
-        mask = observation["action_mask"].astype(bool)
         decision = process.decision
-        action, probabilities = _choose(policy, observation, mask, rng)
+        if direct is not None:
+            action, probabilities = direct(process), None
+        else:
+            observation = encoder.encode(process)
+            mask = observation["action_mask"].astype(bool)
+            action, probabilities = _choose(policy, observation, mask, rng)
         if vetting is not None:
             action = vetting.vet(process, action)
         probability = 1.0 if probabilities is None else float(probabilities[action])

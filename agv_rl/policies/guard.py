@@ -53,18 +53,19 @@ class Outcome:
 def finish_first_come(process: DispatchProcess) -> Outcome:
     """Finish a copy of ``process`` first come, first served (``process`` itself is untouched)."""
     twin = process.clone(bounds=False)
-    while not twin.done:
-        twin.dispatch(FIRST_COME)
+    twin.finish_first_come()
     return Outcome(twin.window_excess, twin.objective())
 
 
 def _finish_within(twin: DispatchProcess, give_up_above: float) -> Outcome | None:
     """Finish ``twin`` first come, first served; None as soon as its window excess passes
-    ``give_up_above`` (excess only grows, so it can no longer match a completion with that)."""
-    while not twin.done:
-        twin.dispatch(FIRST_COME)
-        if twin.window_excess > give_up_above + TOLERANCE:
-            return None
+    ``give_up_above`` (excess only grows, so it can no longer match a completion with that).
+
+    :meth:`DispatchProcess.finish_first_come` does what ``dispatch(FIRST_COME)`` repeated does,
+    without building the decisions nobody reads here (most of the guard's cost).
+    """
+    if not twin.finish_first_come(give_up_above=give_up_above):
+        return None
     return Outcome(twin.window_excess, twin.objective())
 
 

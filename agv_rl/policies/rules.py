@@ -25,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from agv_rl.encoding import CANDIDATE_FEATURES
+from agv_rl.dispatch import Candidate, DispatchProcess
+from agv_rl.encoding import CANDIDATE_FEATURES, FEATURE_LIMIT
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
 from agv_rl.policies.base import Policy, rollout, rollout_result
@@ -57,6 +58,37 @@ class RulePolicy:
         legal = mask[..., : column.shape[-1]].astype(bool)  # the wait action is never taken
         choice = np.argmin(np.where(legal, column, np.inf), axis=-1)  # first of equals
         return (int(choice) if choice.ndim == 0 else choice), state
+
+    def choose(self, process: DispatchProcess) -> int:
+        """The action :meth:`predict` takes on ``process``'s observation, read off the candidates
+        alone (no observation is built: that is most of a rollout's time on large fleets).
+
+        Each value is computed as :class:`agv_rl.encoding.Encoder` computes its column, clipped
+        and rounded to float32 alike, so that ties fall the same way (tests compare the two).
+        """
+        decision = process.decision
+        if decision is None:
+            raise ValueError("the process is finished: there is nothing to choose")
+        value = _CANDIDATE_VALUES[self.feature]
+        now, scale = decision.time, process.plan.time_scale
+        column = np.array([value(process, c, now, scale) for c in decision.candidates], dtype=np.float64)
+        column = np.clip(column, -FEATURE_LIMIT, FEATURE_LIMIT).astype(np.float32).astype(np.float64)
+        return int(np.argmin(-column if self.highest_first else column))  # first of equals
+
+
+# The candidate features the rules rank by, as Encoder._candidate_rows computes them.
+_CANDIDATE_VALUES = {
+    "arrival": lambda p, c, now, scale: (c.arrival - now) / scale,
+    "release": lambda p, c, now, scale: (p.plan.agvs[c.index].release - now) / scale,
+    "weight": lambda p, c, now, scale: p.plan.agvs[c.index].weight / p.plan.max_weight,
+    "slack": lambda p, c, now, scale: _slack(p, c) / scale,
+    "remaining_time": lambda p, c, now, scale: p.plan.agvs[c.index].remaining[c.position] / scale,
+}
+
+
+def _slack(process: DispatchProcess, candidate: Candidate) -> int:
+    agv = process.plan.agvs[candidate.index]
+    return agv.enter_low[candidate.position] + agv.window - candidate.enter
 
 
 @dataclass(frozen=True)
