@@ -57,7 +57,7 @@ class Method:
         raise InputError(
             "methods",
             name,
-            "unknown method; use cold, rule:NAME, rule:NAME+hint|fix, ppo, ppo+hint|fix, "
+            "unknown method; use cold, rule:NAME, rule:NAME+hint|fix|lns, ppo, ppo+hint|fix|lns, "
             f"a solver ({', '.join(sorted(SOLVERS))}) or SOLVER+PROPOSER",
         )
 

@@ -150,23 +150,46 @@ class Instance:
                 at[zone].append(agv.id)
         return {zone: tuple(ids) for zone, ids in at.items()}
 
+    @cached_property
+    def _travellers(self) -> dict[tuple[str, str], tuple[int, ...]]:
+        """The AGVs (instance positions, ascending) that travel each lane in each direction."""
+        found: dict[tuple[str, str], list[int]] = {}
+        for index, agv in enumerate(self.agvs):
+            for leg in agv.legs:
+                found.setdefault(leg, []).append(index)
+        return {leg: tuple(indices) for leg, indices in found.items()}
+
+    def _pairs_by_leg(self, partner_leg: Any) -> Iterator[tuple[Agv, Agv, str, str]]:
+        """(first, second, from, to) for i < j, j's leg (from, to) paired with i's leg
+        ``partner_leg((from, to))`` (None: no pair): in the order a scan of all pairs gives
+        (first by i, then second by j, then j's legs in route order), at the cost of the
+        pairs found rather than of all pairs of AGVs."""
+        travellers = self._travellers
+        for i, first in enumerate(self.agvs):
+            partners: set[int] = set()
+            for leg in first.legs:
+                for other in (leg, (leg[1], leg[0])):
+                    if partner_leg(other) == leg:
+                        partners.update(j for j in travellers.get(other, ()) if j > i)
+            legs = set(first.legs)
+            for j in sorted(partners):
+                second = self.agvs[j]
+                for leg in second.legs:
+                    paired = partner_leg(leg)
+                    if paired is not None and paired in legs:
+                        yield first, second, leg[0], leg[1]
+
     def same_direction_pairs(self) -> Iterator[tuple[Agv, Agv, str, str]]:
         """Unordered pairs of AGVs that travel one lane in the same direction (i < j)."""
-        for i, first in enumerate(self.agvs):
-            legs = set(first.legs)
-            for second in self.agvs[i + 1 :]:
-                for from_zone, to_zone in second.legs:
-                    if (from_zone, to_zone) in legs:
-                        yield first, second, from_zone, to_zone
+        return self._pairs_by_leg(lambda leg: leg)
 
     def opposite_single_track_pairs(self) -> Iterator[tuple[Agv, Agv, str, str]]:
         """Unordered pairs meeting head-on on a single track: first travels from->to."""
-        for i, first in enumerate(self.agvs):
-            legs = set(first.legs)
-            for second in self.agvs[i + 1 :]:
-                for from_zone, to_zone in second.legs:
-                    if (to_zone, from_zone) in legs and self.lane(from_zone, to_zone).single_track:
-                        yield first, second, to_zone, from_zone
+        for first, second, from_zone, to_zone in self._pairs_by_leg(self._reverse_if_single):
+            yield first, second, to_zone, from_zone
+
+    def _reverse_if_single(self, leg: tuple[str, str]) -> tuple[str, str] | None:
+        return (leg[1], leg[0]) if self.lane(*leg).single_track else None
 
     def objective_of(self, last_leave: Mapping[AgvId, float]) -> float:
         """``sum_j weight_j * leave(j, last zone) / d_max_j`` (MODEL.md).

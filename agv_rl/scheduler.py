@@ -32,7 +32,7 @@ from agv_rl.solvers import resolve_solver, solve
 from agv_rl.solvers.cpsat import pairs_of_orders
 from agv_rl.timetable import earliest_timetable
 
-WARM_STARTS = ("hint", "fix", None)
+WARM_STARTS = ("hint", "fix", "lns", None)  # lns: agv_rl.lns for plans; re-plans take it as hint
 
 
 class PolicyUnavailable(AgvRlError):
@@ -117,7 +117,7 @@ class Scheduler:
         **solver_options: Any,
     ) -> None:
         if warm_start not in WARM_STARTS:
-            raise InputError("warm_start", warm_start, "must be 'hint', 'fix' or None")
+            raise InputError("warm_start", warm_start, "must be 'hint', 'fix', 'lns' or None")
         if isinstance(time_limit, bool) or not isinstance(time_limit, int | float) or not time_limit > 0:
             raise InputError("time_limit", time_limit, "must be a positive number of seconds")
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
@@ -216,7 +216,7 @@ class Scheduler:
         fixed = replan.fixed_times
         if self.warm_start is None or replan.hint is None:
             return self._solve(replan.instance, budget, fixed_times=fixed)
-        if self.warm_start == "hint":
+        if self.warm_start in ("hint", "lns"):  # the LNS keeps no frozen past: re-plans hint
             return self._solve(replan.instance, budget, fixed_times=fixed, hint=replan.hint)
         return self._fix_then_release(replan, budget)
 

@@ -3,6 +3,9 @@
 * ``hint`` mode: the proposal's earliest timetable becomes a complete hint (every variable,
   times and orders). Times past a window are clipped into it, so the hint is an honest
   starting point that CP-SAT repairs rather than one it silently ignores.
+* ``lns`` mode: large-neighbourhood search from the proposal's timetable, re-optimising a few
+  AGVs at a time with the rest fixed (:mod:`agv_rl.lns`); for large fleets, where the whole
+  model is slow to build and to search.
 * ``fix`` mode: the order pairs the proposer is most confident about (a fraction of them)
   are fixed and CP-SAT searches the rest for part of the time; then the fixings are released
   and the search goes on from the best timetable so far, so the final answer is the best
@@ -28,7 +31,7 @@ from agv_rl.schedule import Schedule
 from agv_rl.solvers.cpsat import solve_cpsat
 from agv_rl.timetable import earliest_timetable
 
-MODES = ("hint", "fix")
+MODES = ("hint", "fix", "lns")
 
 
 @dataclass(frozen=True)
@@ -108,6 +111,18 @@ def solve_warm(
         raise InputError("mode", mode, f"must be one of {', '.join(MODES)}")
     if not 0 <= fix_fraction <= 1:
         raise InputError("fix_fraction", fix_fraction, "must lie between 0 and 1")
+    if mode == "lns":
+        from agv_rl.lns import solve_lns
+
+        return solve_lns(
+            instance,
+            proposal,
+            time_limit=time_limit,
+            workers=workers,
+            seed=seed,
+            formulation=formulation,
+            log=log,
+        )
     start = time.perf_counter()
     common = {"workers": workers, "seed": seed, "formulation": formulation, "log": log}
     try:

@@ -121,3 +121,30 @@ def test_per_agv_window_overrides_instance_window():
     assert instance.window(instance.agvs[0]) == 7
     assert instance.leave_bounds(instance.agvs[0], "b") == (1 + 2 + 3 + 2, 1 + 2 + 3 + 2 + 7)
     assert Instance.from_json(instance.to_json()) == instance
+
+
+def test_the_indexed_pair_generators_give_what_a_scan_of_all_pairs_gives():
+    """same_direction_pairs and opposite_single_track_pairs look pairs up by lane (large fleets
+    need that); a scan of every pair of AGVs must give the same tuples in the same order."""
+    from agv_rl.catalog import bundled_names, load_instance
+    from agv_rl.generators import FactoryLayout, factory_instance, line_instance
+
+    def scan(instance, opposite):
+        for i, first in enumerate(instance.agvs):
+            legs = set(first.legs)
+            for second in instance.agvs[i + 1 :]:
+                for a, b in second.legs:
+                    if opposite and (b, a) in legs and instance.lane(a, b).single_track:
+                        yield first, second, b, a
+                    elif not opposite and (a, b) in legs:
+                        yield first, second, a, b
+
+    instances = [load_instance(name) for name in bundled_names()]
+    for seed in range(6):
+        instances += [line_instance(25, seed), factory_instance(30, seed, FactoryLayout(3, 3, 0.4, 0.6))]
+    found = 0
+    for instance in instances:
+        assert list(instance.same_direction_pairs()) == list(scan(instance, False))
+        assert list(instance.opposite_single_track_pairs()) == list(scan(instance, True))
+        found += len(list(instance.opposite_single_track_pairs()))
+    assert found > 0

@@ -144,10 +144,10 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--mode",
-        choices=("hint", "fix"),
+        choices=("hint", "fix", "lns"),
         default=None,
         help="CP-SAT warm start: hint = complete hint (default); fix = fix the most confident orders, "
-        "then release them",
+        "then release them; lns = large-neighbourhood search from the proposal (large fleets)",
     )
     parser.add_argument(
         "--fix-fraction",

@@ -1,0 +1,291 @@
+"""Large-neighbourhood search (LNS) on CP-SAT, starting from a proposer's timetable.
+
+The loop: free a neighbourhood of AGVs (:mod:`agv_rl.lns.neighbourhoods`), keep every other AGV
+where the incumbent has it, let CP-SAT re-optimise the small sub-model of the freed AGVs
+(:mod:`agv_rl.solvers.submodel`, built from their variables and the constraints touching them
+only), then take the earliest timetable of the resulting zone orders (which can only move the
+fixed AGVs earlier too) and keep it only if our validator accepts it and it is better. The search
+stops at the time limit and returns the best timetable, with the history of improvements and
+per-kind figures in ``info["lns"]``.
+
+Which kind of neighbourhood to try next is an epsilon-greedy bandit rewarded by improvement per
+second (each kind is tried once first). The neighbourhood size adapts: it grows while CP-SAT
+proves sub-models optimal well within the step limit and shrinks when it runs out of time.
+
+Dominance (issue 14): sub-models are built WITHOUT the tight model's release-order fixing
+between freed and fixed AGVs (see :mod:`agv_rl.solvers.submodel`), so no incumbent, whatever
+order it puts identical AGVs in, is contradicted; nothing needs relabelling here.
+
+An LNS result never claims optimality: its status is ``feasible`` and its bound is None (the
+benchmark ``benchmarks/scale.py`` reports gaps against a separate whole-model bound).
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from agv_rl.errors import InputError, OrdersInfeasible
+from agv_rl.instance import Instance
+from agv_rl.lns.neighbourhoods import Context, Neighbourhood, default_neighbourhoods
+from agv_rl.result import Result
+from agv_rl.schedule import Schedule
+from agv_rl.solvers.submodel import InstanceIndex, Timeline, build_submodel, solve_submodel
+from agv_rl.timetable import earliest_timetable
+from agv_rl.warmstart import Proposal, clipped_to_windows, evaluate_proposal
+
+IMPROVEMENT = 1e-9  # smaller objective changes are not improvements
+
+
+@dataclass(frozen=True)
+class LnsSettings:
+    """How the search runs; the defaults suit 100 to 500 AGVs on two cores."""
+
+    step_time: float = 1.0  # CP-SAT's limit per sub-model, seconds
+    size: int = 16  # AGVs freed at first
+    min_size: int = 4
+    max_size: int = 60
+    epsilon: float = 0.15  # share of steps that try a kind at random
+    # freed times stay within this many time units of the incumbent's (None: the whole window);
+    # fewer pairs can then meet, so sub-models are smaller and many more of them fit the time
+    band: int | None = 30
+
+    def __post_init__(self) -> None:
+        if not self.step_time > 0:
+            raise InputError("step_time", self.step_time, "must be a positive number of seconds")
+        if not 1 <= self.min_size <= self.size <= self.max_size:
+            raise InputError("size", self.size, "needs 1 <= min_size <= size <= max_size")
+        if self.band is not None and self.band < 0:
+            raise InputError("band", self.band, "must be a non-negative number of time units, or None")
+        if not 0 <= self.epsilon <= 1:
+            raise InputError("epsilon", self.epsilon, "must lie between 0 and 1")
+
+
+@dataclass
+class KindStats:
+    tries: int = 0
+    improvements: int = 0
+    gain: float = 0.0  # objective gained in total
+    seconds: float = 0.0  # building, solving and checking its sub-models
+    build_s: float = 0.0
+    solve_s: float = 0.0
+    literals: int = 0
+    forced_keys: int = 0
+
+    @property
+    def rate(self) -> float:
+        """Improvement per second: the bandit's estimate of this kind's value."""
+        return self.gain / self.seconds if self.seconds > 0 else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        tries = max(1, self.tries)
+        return {
+            "tries": self.tries,
+            "improvements": self.improvements,
+            "gain": self.gain,
+            "seconds": round(self.seconds, 4),
+            "gain_per_s": self.rate,
+            "mean_build_s": round(self.build_s / tries, 5),
+            "mean_solve_s": round(self.solve_s / tries, 5),
+            "mean_literals": self.literals / tries,
+            "mean_forced_keys": self.forced_keys / tries,
+        }
+
+
+class Bandit:
+    """Epsilon-greedy over neighbourhood kinds, by improvement per second; untried kinds first."""
+
+    def __init__(self, kinds: Sequence[Neighbourhood], epsilon: float, rng: random.Random) -> None:
+        self.kinds = list(kinds)
+        self.epsilon = epsilon
+        self.rng = rng
+        self.stats = {kind.name: KindStats() for kind in kinds}
+
+    def pick(self) -> Neighbourhood:
+        untried = [kind for kind in self.kinds if self.stats[kind.name].tries == 0]
+        if untried:
+            return untried[0]
+        if self.rng.random() < self.epsilon:
+            return self.rng.choice(self.kinds)
+        return max(self.kinds, key=lambda kind: (self.stats[kind.name].rate, self.rng.random()))
+
+
+@dataclass
+class _Search:
+    instance: Instance
+    incumbent: Schedule
+    confidence: Any
+    settings: LnsSettings
+    workers: int
+    seed: int
+    deadline: float
+    started: float
+    offset: float  # seconds spent before the search (proposing), for the history's clock
+    history: list[tuple[float, float]] = field(default_factory=list)
+    steps: int = 0
+    rejected_invalid: int = 0  # sub-solutions our validator refused (a bug if ever > 0)
+
+    def run(self, kinds: Sequence[Neighbourhood]) -> Bandit:
+        rng = random.Random(self.seed)
+        index = InstanceIndex.of(self.instance)
+        size = min(self.settings.size, len(self.instance.agvs))
+        context = Context(self.instance, self.incumbent, self.confidence)
+        timeline = Timeline.of(index, self.incumbent)
+        bandit = Bandit([k for k in kinds if k.available(context)], self.settings.epsilon, rng)
+        while bandit.kinds and time.perf_counter() < self.deadline - 0.02:
+            kind = bandit.pick()
+            stats = bandit.stats[kind.name]
+            began = time.perf_counter()
+            freed = kind.choose(context, size, rng)
+            sub = build_submodel(index, self.incumbent, freed, band=self.settings.band, timeline=timeline)
+            left = self.deadline - time.perf_counter()
+            solution = solve_submodel(
+                sub,
+                self.incumbent,
+                time_limit=min(self.settings.step_time, max(0.01, left)),
+                workers=self.workers,
+                seed=rng.randrange(2**31),
+            )
+            gain = self._accept(solution.schedule)
+            self.steps += 1
+            stats.tries += 1
+            stats.build_s += sub.stats.build_s
+            stats.solve_s += solution.seconds
+            stats.literals += sub.stats.literals
+            stats.forced_keys += sub.stats.forced_keys
+            stats.seconds += time.perf_counter() - began
+            if gain > 0:
+                stats.improvements += 1
+                stats.gain += gain
+                context = Context(self.instance, self.incumbent, self.confidence)
+                timeline = Timeline.of(index, self.incumbent)
+            size = self._next_size(size, solution.status, solution.seconds)
+        return bandit
+
+    def _accept(self, candidate: Schedule | None) -> float:
+        """The gain if ``candidate``'s earliest timetable is valid and better, else 0."""
+        if candidate is None or candidate.objective >= self.incumbent.objective - IMPROVEMENT:
+            return 0.0
+        try:  # the same orders, every AGV as early as they allow (never later than candidate)
+            shifted = earliest_timetable(self.instance, candidate.zone_orders)
+        except OrdersInfeasible:
+            shifted = candidate
+        if shifted.violations():
+            self.rejected_invalid += 1
+            return 0.0
+        gain = self.incumbent.objective - shifted.objective
+        if gain <= IMPROVEMENT:
+            return 0.0
+        self.incumbent = shifted
+        self.history.append((self.offset + time.perf_counter() - self.started, shifted.objective))
+        return gain
+
+    def _next_size(self, size: int, status: str, seconds: float) -> int:
+        cap = min(self.settings.max_size, len(self.instance.agvs))
+        if status == "optimal" and seconds < 0.5 * self.settings.step_time:
+            return min(cap, size + 2)
+        if status != "optimal":
+            return max(self.settings.min_size, size - 3)
+        return size
+
+
+def solve_lns(
+    instance: Instance,
+    proposal: Proposal,
+    *,
+    time_limit: float = 10.0,
+    workers: int = 2,
+    seed: int = 0,
+    settings: LnsSettings | None = None,
+    kinds: Sequence[Neighbourhood] | None = None,
+    formulation: str = "tight",
+    log: bool = False,
+) -> Result:
+    """LNS from ``proposal``'s timetable for ``time_limit`` seconds; a validated Result.
+
+    A proposal that breaks the windows cannot be an incumbent: the whole model, hinted with it,
+    then searches for a first timetable (up to half the time), and the LNS goes on from there.
+    """
+    from agv_rl.solvers.cpsat import solve_cpsat
+
+    if not time_limit > 0:
+        raise InputError("time_limit", time_limit, "must be a positive number of seconds")
+    if workers < 1:
+        raise InputError("workers", workers, "must be at least 1")
+    settings = settings or LnsSettings()
+    started = time.perf_counter()
+    deadline = started + time_limit
+    evaluated = evaluate_proposal(instance, proposal)
+    start_info: dict[str, Any] = {
+        "objective": evaluated.objective,
+        "window_violations": evaluated.window_violations,
+    }
+    incumbent = evaluated.schedule if evaluated.objective is not None else None
+    offset = proposal.seconds
+    history: list[tuple[float, float]] = []
+    if incumbent is None:
+        common = {"workers": workers, "seed": seed, "formulation": formulation, "log": log}
+        repair = solve_cpsat(
+            instance,
+            time_limit=max(0.05, time_limit / 2),
+            hint=clipped_to_windows(evaluated.schedule),
+            **common,
+        ).checked()
+        start_info["repair"] = {
+            "status": repair.status,
+            "objective": repair.objective,
+            "runtime_s": repair.runtime,
+        }
+        if repair.schedule is None:
+            return repair.with_info(lns={"start": start_info, "steps": 0})
+        incumbent = repair.schedule
+        history += [(offset + s, v) for s, v in repair.history]
+    else:
+        history.append((offset + time.perf_counter() - started, incumbent.objective))
+    search = _Search(
+        instance, incumbent, proposal.confidence, settings, workers, seed, deadline, started, offset
+    )
+    search.history = history
+    bandit = search.run(kinds if kinds is not None else default_neighbourhoods())
+    return _result(search, bandit, proposal, evaluated.objective, start_info, time.perf_counter() - started)
+
+
+def _result(
+    search: _Search,
+    bandit: Bandit,
+    proposal: Proposal,
+    proposed_objective: float | None,
+    start_info: dict[str, Any],
+    runtime: float,
+) -> Result:
+    best = search.incumbent
+    history = search.history
+    lns = {
+        "start": start_info,
+        "steps": search.steps,
+        "improvements": len(history) - 1,
+        "rejected_invalid": search.rejected_invalid,
+        "kinds": {name: stats.to_dict() for name, stats in bandit.stats.items()},
+    }
+    warm = {
+        "source": proposal.source,
+        "mode": "lns",
+        "objective": proposed_objective,
+        "propose_s": proposal.seconds,
+        "first_objective": history[0][1] if history else None,
+        "first_s": history[0][0] if history else None,
+        "final_objective": best.objective,
+        "final_s": history[-1][0] if history else None,
+    }
+    return Result(
+        status="feasible",
+        solver=f"lns+{proposal.source}",
+        runtime=proposal.seconds + runtime,
+        objective=best.objective,
+        schedule=best.with_status("feasible", solver=f"lns+{proposal.source}"),
+        history=tuple(history),
+        info={"lns": lns, "warm_start": warm},
+    ).checked()

@@ -1,0 +1,478 @@
+"""CP-SAT sub-models for large-neighbourhood search: a few AGVs free, the rest fixed.
+
+Given a valid timetable (the incumbent) and a set of *freed* AGVs, the sub-model has variables
+only for the freed AGVs (their enter and leave times and the order literals of the pairs they
+are in) and only the constraints that touch them; every other AGV's times are the incumbent's,
+as constants. Any timetable of the sub-model, with the fixed AGVs kept where they are, is a
+valid timetable of the whole instance, and the incumbent itself is one (it is handed to CP-SAT
+as a hint), so the sub-model's optimum is never worse than the incumbent.
+
+Building it never touches the whole model:
+
+* the pairs a freed AGV is in are looked up through per-zone and per-lane indexes, never by
+  enumerating all pairs of the instance;
+* a pair whose windows cannot meet is *pruned*: if one of the two cannot leave a zone before
+  the latest time the other may enter it, the order is forced (the tight model's window-forced
+  orders, with the fixed AGVs' windows shrunk to their incumbent times). A forced order needs
+  no literal, and its constraints are added plainly, or not at all when the bounds imply them;
+* order literals that the model's equalities declare equal (no overtaking on a shared lane,
+  one order along a single track) are merged with a union-find, as in the tight formulation.
+
+Dominance: this sub-model does NOT carry the tight model's fixing "identical AGVs pass every
+zone in release order" against fixed AGVs, so an incumbent with identical AGVs the other way
+round is never contradicted (issue 14). Among the *freed* AGVs it does fix that order: two
+identical AGVs that are both free can swap trajectories without any fixed AGV noticing (the
+exchange argument of :mod:`agv_rl.formulations.tight` applies to them alone), so the fixing
+loses no optimum of the sub-model.
+"""
+
+from __future__ import annotations
+
+import bisect
+import itertools
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from ortools.sat.python import cp_model
+
+from agv_rl.instance import AgvId, Instance
+from agv_rl.schedule import Schedule
+from agv_rl.solvers.cpsat import objective_weights
+
+_STATUS = {cp_model.OPTIMAL: "optimal", cp_model.FEASIBLE: "feasible", cp_model.INFEASIBLE: "infeasible"}
+PairKey = tuple[int, int, str]  # (lower AGV index, higher AGV index, zone)
+Literal = Any  # a CP-SAT Boolean, or a Python bool when the order is forced
+
+
+@dataclass(frozen=True)
+class InstanceIndex:
+    """Look-ups the sub-models need, built once per instance (linear in its size)."""
+
+    instance: Instance
+    position: Mapping[AgvId, int]
+    legs: tuple[frozenset[tuple[str, str]], ...]  # each AGV's lanes in travel direction
+    weights: Mapping[AgvId, int]  # integer objective coefficients (see objective_weights)
+    scale: int
+    reach: int  # the longest headway: how far apart two visits can still constrain each other
+
+    @classmethod
+    def of(cls, instance: Instance) -> InstanceIndex:
+        weights, scale = objective_weights(instance)
+        return cls(
+            instance,
+            {agv.id: i for i, agv in enumerate(instance.agvs)},
+            tuple(frozenset(agv.legs) for agv in instance.agvs),
+            weights,
+            scale,
+            max((lane.headway for lane in instance.lanes), default=0),
+        )
+
+
+@dataclass(frozen=True)
+class Timeline:
+    """Each zone's visits in the incumbent, by time: which fixed AGVs a freed one may meet is
+    then a binary search, not a scan (visits at a zone never overlap, so enter and leave times
+    sort alike)."""
+
+    enters: Mapping[str, list[int]]
+    leaves: Mapping[str, list[int]]
+    agvs: Mapping[str, list[int]]  # AGV indices, in the same order
+
+    @classmethod
+    def of(cls, index: InstanceIndex, incumbent: Schedule) -> Timeline:
+        enters, leaves, agvs = {}, {}, {}
+        for zone, ids in index.instance.agvs_at.items():
+            ordered = sorted(ids, key=lambda a: (incumbent.enter[(a, zone)], incumbent.leave[(a, zone)]))
+            enters[zone] = [incumbent.enter[(a, zone)] for a in ordered]
+            leaves[zone] = [incumbent.leave[(a, zone)] for a in ordered]
+            agvs[zone] = [index.position[a] for a in ordered]
+        return cls(enters, leaves, agvs)
+
+    def meeting(self, zone: str, low: int, high: int) -> list[int]:
+        """The AGVs whose visit of ``zone`` ends at or after ``low`` and starts at or before ``high``."""
+        first = bisect.bisect_left(self.leaves[zone], low)
+        last = bisect.bisect_right(self.enters[zone], high)
+        return self.agvs[zone][first:last]
+
+
+@dataclass
+class SubModelStats:
+    freed: int = 0
+    literals: int = 0  # order literals created (after merging)
+    pair_keys: int = 0  # (pair, zone) keys with at least one freed AGV
+    forced_keys: int = 0  # keys whose order the windows force (pruned: no literal)
+    constraints: int = 0
+    build_s: float = 0.0
+
+
+@dataclass
+class SubModel:
+    """A built sub-model: the CP-SAT model, the freed AGVs' time variables, and its figures."""
+
+    model: cp_model.CpModel
+    enter: dict[tuple[AgvId, str], cp_model.IntVar]
+    leave: dict[tuple[AgvId, str], cp_model.IntVar]
+    stats: SubModelStats = field(default_factory=SubModelStats)
+
+
+class _Builder:
+    def __init__(
+        self,
+        index: InstanceIndex,
+        incumbent: Schedule,
+        freed: Iterable[AgvId],
+        band: int | None,
+        timeline: Timeline | None,
+    ) -> None:
+        self.band = band
+        self.timeline = timeline or Timeline.of(index, incumbent)
+        self.index = index
+        self.instance = index.instance
+        self.incumbent = incumbent
+        self.freed_ids = sorted(set(freed), key=lambda a: index.position[a])
+        self.freed = {index.position[a] for a in self.freed_ids}
+        self.model = cp_model.CpModel()
+        self.enter: dict[tuple[AgvId, str], cp_model.IntVar] = {}
+        self.leave: dict[tuple[AgvId, str], cp_model.IntVar] = {}
+        self.stats = SubModelStats(freed=len(self.freed))
+        self._parent: dict[PairKey, PairKey] = {}
+        self._forced: dict[PairKey, bool] = {}  # root -> "lower index first" when forced
+        self._literal: dict[PairKey, Literal] = {}
+        self._range: dict[tuple[AgvId, str, bool], tuple[int, int]] = {}  # freed: (low, high)
+        self._partners: dict[int, set[int]] = {}  # freed AGV -> the AGVs it has pairs with
+
+    # ----- times: a variable for a freed AGV, the incumbent's constant otherwise ------------
+    def t_enter(self, agv: int, zone: str) -> Any:
+        key = (self.instance.agvs[agv].id, zone)
+        return self.enter[key] if agv in self.freed else self.incumbent.enter[key]
+
+    def t_leave(self, agv: int, zone: str) -> Any:
+        key = (self.instance.agvs[agv].id, zone)
+        return self.leave[key] if agv in self.freed else self.incumbent.leave[key]
+
+    def enter_range(self, agv: int, zone: str) -> tuple[int, int]:
+        agv_id = self.instance.agvs[agv].id
+        if agv in self.freed:
+            return self._range[(agv_id, zone, False)]
+        value = self.incumbent.enter[(agv_id, zone)]
+        return value, value
+
+    def leave_range(self, agv: int, zone: str) -> tuple[int, int]:
+        agv_id = self.instance.agvs[agv].id
+        if agv in self.freed:
+            return self._range[(agv_id, zone, True)]
+        value = self.incumbent.leave[(agv_id, zone)]
+        return value, value
+
+    def _banded(self, bounds: tuple[int, int], incumbent: int) -> tuple[int, int]:
+        """The window, cut to ``band`` around the incumbent's time (which stays inside)."""
+        if self.band is None:
+            return bounds
+        return max(bounds[0], incumbent - self.band), min(bounds[1], incumbent + self.band)
+
+    def ge(self, left: tuple[int, str, bool], right: tuple[int, str, bool], offset: int = 0) -> Any:
+        """``time(left) >= time(right) + offset`` for (AGV index, zone, is_leave) terms: True when
+        the bounds already imply it (nothing to add), a bool between constants, else a constraint."""
+        left_range = self.leave_range(*left[:2]) if left[2] else self.enter_range(*left[:2])
+        right_range = self.leave_range(*right[:2]) if right[2] else self.enter_range(*right[:2])
+        if left_range[0] >= right_range[1] + offset:
+            return True
+        if left_range[0] == left_range[1] and right_range[0] == right_range[1]:
+            return False  # two constants that break it: the other side of the order must hold
+        term = {False: self.t_enter, True: self.t_leave}
+        return term[left[2]](*left[:2]) >= term[right[2]](*right[:2]) + offset
+
+    # ----- building ------------------------------------------------------------------------
+    def build(self) -> SubModel:
+        began = time.perf_counter()
+        self._time_variables()
+        keys = self._pair_keys()
+        self._merge(keys)
+        self._make_literals(keys)
+        self._zone_exclusivity(keys)
+        self._lanes()
+        self._no_overlap()
+        self._dominance_among_freed()
+        self._objective()
+        self.stats.pair_keys = len(keys)
+        self.stats.build_s = time.perf_counter() - began
+        return SubModel(self.model, self.enter, self.leave, self.stats)
+
+    def _time_variables(self) -> None:
+        inst = self.instance
+        for agv_id in self.freed_ids:
+            agv = inst.agv_by_id[agv_id]
+            for zone in agv.route:
+                key = (agv_id, zone)
+                enter = self._banded(inst.enter_bounds(agv, zone), self.incumbent.enter[key])
+                leave = self._banded(inst.leave_bounds(agv, zone), self.incumbent.leave[key])
+                self._range[(agv_id, zone, False)], self._range[(agv_id, zone, True)] = enter, leave
+                self.enter[key] = self.model.new_int_var(*enter, f"enter[{key}]")
+                self.leave[key] = self.model.new_int_var(*leave, f"leave[{key}]")
+                self._add(self.leave[key] >= self.enter[key] + inst.zone_time)
+            for from_zone, to_zone in agv.legs:
+                length = inst.lane(from_zone, to_zone).length
+                self._add(self.enter[(agv_id, to_zone)] >= self.leave[(agv_id, from_zone)] + length)
+
+    def _pair_keys(self) -> list[PairKey]:
+        """Every (pair, zone) of a freed AGV and an AGV it may meet, each once.
+
+        A fixed AGV whose visit of every zone the two share lies more than the longest headway
+        before or after all the freed AGV's (banded) times there is left out entirely: at each
+        such zone the order is forced, consistently with the incumbent (which keeps every
+        equality between them), and every constraint of the pair is implied by the bounds.
+        """
+        keys: dict[PairKey, None] = {}
+        agvs = self.instance.agvs
+        reach = self.index.reach
+        for i in sorted(self.freed):
+            partners = self._partners.setdefault(i, set())
+            for zone in agvs[i].route:
+                low = self.enter_range(i, zone)[0] - reach
+                high = self.leave_range(i, zone)[1] + reach
+                partners.update(self.timeline.meeting(zone, low, high))
+            partners.update(
+                j for j in self.freed if j != i and not set(agvs[j].route).isdisjoint(agvs[i].route)
+            )
+            partners.discard(i)
+            route = set(agvs[i].route)
+            for j in partners:
+                for zone in agvs[j].route:
+                    if zone in route:
+                        keys[(min(i, j), max(i, j), zone)] = None
+        return list(keys)
+
+    def _find(self, key: PairKey) -> PairKey:
+        root = self._parent.setdefault(key, key)
+        while root != self._parent[root]:
+            root = self._parent[root]
+        while key != root:
+            self._parent[key], key = root, self._parent[key]
+        return root
+
+    def _merge(self, keys: list[PairKey]) -> None:
+        """Union the keys the model's equalities tie together, and note forced orders."""
+        for key in keys:
+            self._find(key)
+        agvs = self.instance.agvs
+        for a, b, zone in keys:
+            for first, second in ((a, b), (b, a)):
+                route = agvs[first].route
+                at = route.index(zone)
+                if at + 1 == len(route):
+                    continue
+                leg = (zone, route[at + 1])
+                second_legs = self.index.legs[second]
+                # same lane, same direction: no overtaking; head-on on a single track: one order
+                if leg in second_legs or ((leg[1], zone) in second_legs and self._single(leg)):
+                    self._union((a, b, zone), (a, b, leg[1]))
+        for key in keys:
+            forced = self._forced_order(key)
+            if forced is None:
+                continue
+            root = self._find(key)
+            if self._forced.get(root, forced) != forced:
+                raise ValueError(f"the incumbent contradicts the windows at {key}")  # cannot happen
+            self._forced[root] = forced
+
+    def _single(self, leg: tuple[str, str]) -> bool:
+        return self.instance.lane(*leg).single_track
+
+    def _union(self, first: PairKey, second: PairKey) -> None:
+        self._parent[self._find(first)] = self._find(second)
+
+    def _forced_order(self, key: PairKey) -> bool | None:
+        """True when the lower-index AGV must pass first, False when the other must, else None."""
+        a, b, zone = key
+        a_cannot_lead = self.leave_range(a, zone)[0] > self.enter_range(b, zone)[1]
+        b_cannot_lead = self.leave_range(b, zone)[0] > self.enter_range(a, zone)[1]
+        if a_cannot_lead and not b_cannot_lead:
+            return False
+        if b_cannot_lead and not a_cannot_lead:
+            return True
+        return None
+
+    def _make_literals(self, keys: list[PairKey]) -> None:
+        agvs = self.instance.agvs
+        for key in keys:
+            root = self._find(key)
+            if root in self._literal:
+                continue
+            if root in self._forced:
+                self._literal[root] = self._forced[root]
+                continue
+            a, b, zone = root
+            self._literal[root] = self.model.new_bool_var(f"before[{agvs[a].id},{agvs[b].id},{zone}]")
+            self.stats.literals += 1
+        self.stats.forced_keys = sum(1 for key in keys if isinstance(self._literal[self._find(key)], bool))
+
+    def first(self, a: int, b: int, zone: str) -> Literal:
+        """The literal "``a`` passes ``zone`` before ``b``" (a bool when forced)."""
+        literal = self._literal[self._find((min(a, b), max(a, b), zone))]
+        if a < b:
+            return literal
+        return (not literal) if isinstance(literal, bool) else ~literal
+
+    def _either(self, literal: Literal, if_true: Any, if_false: Any) -> None:
+        """``literal => if_true`` and ``not literal => if_false`` (plain when forced)."""
+        if isinstance(literal, bool):
+            self._add(if_true if literal else if_false)
+            return
+        for enforce, constraint in ((literal, if_true), (~literal, if_false)):
+            if constraint is False:  # that order is impossible
+                self.model.add_bool_or([~enforce])
+            elif constraint is not True:
+                self.model.add(constraint).only_enforce_if(enforce)
+                self.stats.constraints += 1
+
+    def _add(self, constraint: Any) -> None:
+        """A constraint; one between constants only (both AGVs fixed) is checked, not added."""
+        if isinstance(constraint, bool):
+            if not constraint:
+                raise ValueError("the incumbent breaks a constraint between fixed AGVs")
+            return
+        self.model.add(constraint)
+        self.stats.constraints += 1
+
+    def _zone_exclusivity(self, keys: list[PairKey]) -> None:
+        for a, b, zone in keys:
+            literal = self.first(a, b, zone)
+            self._either(
+                literal,
+                self.ge((b, zone, False), (a, zone, True)),
+                self.ge((a, zone, False), (b, zone, True)),
+            )
+
+    def _lanes(self) -> None:
+        """Headway on shared lanes, and the single-track constraint for head-on pairs."""
+        inst = self.instance
+        for i in sorted(self.freed):
+            agv = inst.agvs[i]
+            partners = sorted(j for j in self._partners[i] if not (j in self.freed and j < i))  # pairs once
+            for from_zone, to_zone in agv.legs:
+                lane = inst.lane(from_zone, to_zone)
+                for j in partners:
+                    if (from_zone, to_zone) not in self.index.legs[j]:
+                        continue
+                    literal = self.first(i, j, from_zone)
+                    self._either(
+                        literal,
+                        self.ge((j, from_zone, True), (i, from_zone, True), lane.headway),
+                        self.ge((i, from_zone, True), (j, from_zone, True), lane.headway),
+                    )
+                if not lane.single_track:
+                    continue
+                for j in partners:
+                    if (to_zone, from_zone) not in self.index.legs[j]:
+                        continue
+                    # i travels from -> to, j the other way: whoever enters the track first has
+                    # come off it before the other gets on
+                    literal = self.first(i, j, from_zone)
+                    self._either(
+                        literal,
+                        self.ge((j, to_zone, True), (i, to_zone, False)),
+                        self.ge((i, from_zone, True), (j, from_zone, False)),
+                    )
+
+    def _no_overlap(self) -> None:
+        """Per zone, the freed visits and the fixed ones they may meet cannot overlap; implied
+        by the pairs, added for CP-SAT's stronger propagation (as in the tight model)."""
+        inst = self.instance
+        freed_at: dict[str, list[AgvId]] = {}
+        for agv_id in self.freed_ids:
+            for zone in inst.agv_by_id[agv_id].route:
+                freed_at.setdefault(zone, []).append(agv_id)
+        for zone, ids in freed_at.items():
+            intervals = []
+            for agv_id in ids:
+                agv, key = inst.agv_by_id[agv_id], (agv_id, zone)
+                size = self.model.new_int_var(inst.zone_time, inst.zone_time + inst.window(agv), "")
+                self._add(size == self.leave[key] - self.enter[key])
+                intervals.append(self.model.new_interval_var(self.enter[key], size, self.leave[key], ""))
+            low = min(self._range[(a, zone, False)][0] for a in ids)
+            high = max(self._range[(a, zone, True)][1] for a in ids)
+            for j in self.timeline.meeting(zone, low + 1, high - 1):  # the rest cannot meet them
+                if j not in self.freed:
+                    agv_id = inst.agvs[j].id
+                    start, end = self.incumbent.enter[(agv_id, zone)], self.incumbent.leave[(agv_id, zone)]
+                    intervals.append(self.model.new_fixed_size_interval_var(start, end - start, ""))
+            if len(intervals) > 1:
+                self.model.add_no_overlap(intervals)
+
+    def _dominance_among_freed(self) -> None:
+        inst = self.instance
+        groups: dict[tuple[Any, ...], list[int]] = {}
+        for i in sorted(self.freed):
+            agv = inst.agvs[i]
+            groups.setdefault((agv.route, agv.weight, inst.window(agv)), []).append(i)
+        for members in groups.values():
+            members.sort(key=lambda i: (inst.agvs[i].release, i))
+            for leader, follower in itertools.pairwise(members):
+                for zone in inst.agvs[leader].route:
+                    literal = self.first(leader, follower, zone)
+                    if not isinstance(literal, bool):  # a forced one agrees: the windows are equal
+                        self.model.add(literal == 1)
+
+    def _objective(self) -> None:
+        weights = self.index.weights
+        inst = self.instance
+        self.model.minimize(
+            sum(
+                weights[agv_id] * self.leave[(agv_id, inst.agv_by_id[agv_id].route[-1])]
+                for agv_id in self.freed_ids
+            )
+        )
+
+
+def build_submodel(
+    index: InstanceIndex,
+    incumbent: Schedule,
+    freed: Iterable[AgvId],
+    *,
+    band: int | None = None,
+    timeline: Timeline | None = None,
+) -> SubModel:
+    """The sub-model of ``incumbent`` with ``freed`` AGVs free; see the module docstring.
+
+    ``band``: each freed time stays within ``band`` of the incumbent's (and in its window), so
+    that fewer pairs can meet; None leaves the whole window.
+    """
+    return _Builder(index, incumbent, freed, band, timeline).build()
+
+
+def hint_incumbent(sub: SubModel, incumbent: Schedule) -> None:
+    """Hint the freed AGVs' times with the incumbent's (order literals follow in presolve)."""
+    for key, variable in sub.enter.items():
+        sub.model.add_hint(variable, incumbent.enter[key])
+    for key, variable in sub.leave.items():
+        sub.model.add_hint(variable, incumbent.leave[key])
+
+
+@dataclass(frozen=True)
+class SubSolution:
+    status: str  # optimal / feasible / infeasible / unknown (CP-SAT's word for the sub-model)
+    schedule: Schedule | None  # the whole timetable: freed AGVs re-timed, the rest as before
+    seconds: float
+
+
+def solve_submodel(
+    sub: SubModel, incumbent: Schedule, *, time_limit: float, workers: int = 1, seed: int = 0
+) -> SubSolution:
+    """Solve the sub-model, hinted with the incumbent; the whole timetable if it found one."""
+    hint_incumbent(sub, incumbent)
+    solver = cp_model.CpSolver()
+    solver.parameters.max_time_in_seconds = max(0.01, float(time_limit))
+    solver.parameters.num_workers = int(workers)
+    solver.parameters.random_seed = int(seed)
+    began = time.perf_counter()
+    status = _STATUS.get(solver.solve(sub.model), "unknown")  # type: ignore[call-overload]
+    seconds = time.perf_counter() - began
+    if status not in ("optimal", "feasible"):
+        return SubSolution(status, None, seconds)
+    enter = dict(incumbent.enter)
+    leave = dict(incumbent.leave)
+    enter.update({key: solver.value(var) for key, var in sub.enter.items()})
+    leave.update({key: solver.value(var) for key, var in sub.leave.items()})
+    return SubSolution(status, Schedule(incumbent.instance, enter, leave, "feasible"), seconds)

@@ -1,0 +1,158 @@
+"""Large-neighbourhood search: sub-models against the whole model, accepted steps, wiring."""
+
+from __future__ import annotations
+
+import json
+import random
+
+import pytest
+
+from agv_rl.catalog import load_instance
+from agv_rl.cli import main
+from agv_rl.evaluation import Method, run_method
+from agv_rl.generators import FactoryLayout, factory_instance, line_instance
+from agv_rl.instance import Instance
+from agv_rl.lns import solve_lns
+from agv_rl.lns.neighbourhoods import Context, default_neighbourhoods
+from agv_rl.lns.search import LnsSettings
+from agv_rl.policies.rules import solve_with_rule
+from agv_rl.proposers import propose
+from agv_rl.scheduler import Scheduler
+from agv_rl.solvers.cpsat import solve_cpsat
+from agv_rl.solvers.submodel import InstanceIndex, build_submodel, solve_submodel
+from agv_rl.timetable import earliest_timetable
+from agv_rl.warmstart import Proposal, solve_warm
+
+
+def single_track_factory(agvs: int, seed: int) -> Instance:
+    return factory_instance(agvs, seed, FactoryLayout(3, 3, 0.4, 0.6))
+
+
+def fcfs_incumbent(instance: Instance):
+    result = solve_with_rule(instance, "fcfs")
+    assert result.schedule is not None
+    return result.schedule
+
+
+@pytest.mark.parametrize(
+    "instance",
+    [
+        pytest.param(load_instance("paper-12agv"), marks=pytest.mark.slow),
+        single_track_factory(14, 3),
+        line_instance(14, 4),
+    ],
+    ids=lambda i: i.name,
+)
+def test_a_sub_model_is_exactly_the_whole_model_with_the_rest_fixed_in_time(instance):
+    """Free a few AGVs: the sub-model's optimum equals CP-SAT's on the whole model with every
+    other AGV's times fixed (which turns the dominance fixing off), and freeing everyone gives
+    the whole model's optimum."""
+    incumbent = fcfs_incumbent(instance)
+    index = InstanceIndex.of(instance)
+    rng = random.Random(1)
+    ids = [agv.id for agv in instance.agvs]
+    for freed in (rng.sample(ids, 4), rng.sample(ids, 6), ids):
+        sub = solve_submodel(build_submodel(index, incumbent, freed), incumbent, time_limit=20)
+        assert sub.status == "optimal" and sub.schedule is not None
+        assert sub.schedule.violations() == []
+        fixed = {
+            (agv.id, zone, which): times[(agv.id, zone)]
+            for agv in instance.agvs
+            if agv.id not in freed
+            for zone in agv.route
+            for which, times in (("enter", incumbent.enter), ("leave", incumbent.leave))
+        }
+        whole = solve_cpsat(instance, fixed_times=fixed or None, time_limit=20, workers=1)
+        assert whole.status == "optimal"
+        assert sub.schedule.objective == pytest.approx(whole.objective, abs=1e-9)
+
+
+def test_pruned_pairs_and_time_bands_keep_the_incumbent_feasible_and_never_worsen_it():
+    """Every accepted LNS step on a small instance is valid and no worse than the one before."""
+    instance = single_track_factory(30, 11)
+    incumbent = fcfs_incumbent(instance)
+    index = InstanceIndex.of(instance)
+    rng = random.Random(2)
+    kinds = default_neighbourhoods()
+    accepted = 0
+    for step in range(24):
+        context = Context(instance, incumbent, {})
+        kind = kinds[step % len(kinds)]
+        if not kind.available(context):
+            continue
+        band = (None, 0, 3, 12)[step % 4]
+        freed = kind.choose(context, 8, rng)
+        sub = build_submodel(index, incumbent, freed, band=band)
+        solution = solve_submodel(sub, incumbent, time_limit=5)
+        assert solution.status == "optimal"  # the incumbent is always a solution
+        assert solution.schedule.violations() == []
+        assert solution.schedule.objective <= incumbent.objective + 1e-9
+        shifted = earliest_timetable(instance, solution.schedule.zone_orders)
+        assert shifted.violations() == [] and shifted.objective <= solution.schedule.objective + 1e-9
+        if shifted.objective < incumbent.objective - 1e-9:
+            accepted += 1
+            incumbent = shifted
+    assert accepted > 0
+
+
+@pytest.mark.slow
+def test_the_search_history_only_improves_and_its_result_passes_the_validator():
+    instance = single_track_factory(40, 5)
+    proposal = propose("rule:fcfs", instance)
+    result = solve_lns(instance, proposal, time_limit=4, workers=1, settings=LnsSettings(step_time=0.3))
+    assert result.status == "feasible" and result.schedule.violations() == []
+    objectives = [value for _, value in result.history]
+    assert objectives == sorted(objectives, reverse=True) and len(set(objectives)) == len(objectives)
+    assert result.objective == objectives[-1] <= solve_with_rule(instance, "fcfs").objective
+    info = result.info["lns"]
+    assert info["rejected_invalid"] == 0 and info["improvements"] == len(objectives) - 1
+    assert sum(kind["tries"] for kind in info["kinds"].values()) == info["steps"] > 0
+
+
+@pytest.mark.slow
+def test_a_start_that_breaks_windows_is_repaired_by_the_whole_model_first():
+    instance = load_instance("paper-21agv")
+    reversed_orders = {zone: list(reversed(order)) for zone, order in instance.agvs_at.items() if order}
+    bad = Proposal("reversed", reversed_orders)
+    try:
+        result = solve_lns(instance, bad, time_limit=3, workers=1)
+    except Exception as error:  # reversed orders may not be conflict-free at all
+        pytest.skip(f"not a usable proposal here: {error}")
+    assert result.schedule is not None and result.schedule.violations() == []
+    assert "repair" in result.info["lns"]["start"]
+
+
+def test_identical_agvs_out_of_release_order_are_not_contradicted():
+    """Issue 14: an incumbent with identical AGVs the other way round is a valid start."""
+    instance = load_instance("paper-12agv")
+    fcfs = solve_with_rule(instance, "fcfs").schedule.zone_orders
+    swapped = {zone: [1 if a == 0 else 0 if a == 1 else a for a in order] for zone, order in fcfs.items()}
+    start = earliest_timetable(instance, swapped, check_windows=False)
+    assert start.violations() == []  # AGVs 0 and 1 swapped: still valid (issue 14's example)
+    result = solve_lns(instance, Proposal("swapped", swapped), time_limit=2, workers=1)
+    assert result.schedule.violations() == [] and result.objective <= start.objective
+
+
+@pytest.mark.slow
+def test_lns_is_a_warm_start_mode_a_method_a_scheduler_option_and_a_cli_mode(tmp_path):
+    instance = load_instance("paper-7agv")
+    warm = solve_warm(instance, propose("rule:fcfs", instance), mode="lns", time_limit=1, workers=1)
+    assert warm.solver == "lns+rule:fcfs" and warm.schedule.violations() == []
+    method = Method.parse("rule:fcfs+lns")
+    assert (method.proposer, method.solver, method.mode) == ("rule:fcfs", "cpsat", "lns")
+    evaluated = run_method(method, instance, time_limit=1, workers=1, seed=0, samples=1)
+    assert evaluated.schedule.violations() == []
+    planned = Scheduler(policy="rule:fcfs", warm_start="lns", time_limit=1, workers=1).schedule(instance)
+    assert planned.schedule.violations() == [] and planned.info["warm_start"]["mode"] == "lns"
+    out = tmp_path / "plan.json"
+    argv = ["solve", "paper-12agv", "--warm-start", "rule:fcfs@guard", "--mode", "lns", "--time-limit", "2"]
+    assert main([*argv, "--workers", "1", "--out", str(out)]) == 0
+    written = json.loads(out.read_text())
+    assert written["violations"] == [] and written["solver"] == "lns+rule:fcfs@guard"
+    assert main(["solve", "paper-12agv", "--mode", "lns"]) == 2  # lns needs --warm-start
+
+
+@pytest.mark.parametrize("bad", [{"step_time": 0}, {"size": 2, "min_size": 4}, {"band": -1}, {"epsilon": 2}])
+def test_bad_settings_name_the_field(bad):
+    with pytest.raises(Exception, match=next(iter(bad)).split("_")[0]):
+        LnsSettings(**bad)
