@@ -145,17 +145,21 @@ class Schedule:
     def _exclusivity_violations(self) -> Iterable[Violation]:
         for zone, order in self.zone_orders.items():
             for i, first in enumerate(order):
-                for second in order[i + 1 :]:
-                    # sorted by enter time, so `second` may not enter before `first` leaves
-                    if self.enter[(second, zone)] < self.leave[(first, zone)]:
-                        yield Violation(
-                            "zone_exclusivity",
-                            (first, second),
-                            zone,
-                            f"AGVs {first} [{self.enter[(first, zone)]}, {self.leave[(first, zone)]}]"
-                            f" and {second} [{self.enter[(second, zone)]}, "
-                            f"{self.leave[(second, zone)]}] are in {zone} at the same time",
-                        )
+                leaves = self.leave[(first, zone)]
+                for k in range(i + 1, len(order)):
+                    second = order[k]
+                    # sorted by enter time, so `second` may not enter before `first` leaves; once
+                    # one enters after `first` has left, every later one does too
+                    if self.enter[(second, zone)] >= leaves:
+                        break
+                    yield Violation(
+                        "zone_exclusivity",
+                        (first, second),
+                        zone,
+                        f"AGVs {first} [{self.enter[(first, zone)]}, {leaves}]"
+                        f" and {second} [{self.enter[(second, zone)]}, "
+                        f"{self.leave[(second, zone)]}] are in {zone} at the same time",
+                    )
 
     @cached_property
     def _zone_rank(self) -> dict[str, dict[AgvId, int]]:

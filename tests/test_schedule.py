@@ -107,3 +107,36 @@ def test_schedule_from_dict_names_bad_fields():
         Schedule.from_dict({**good, "agvs": good["agvs"][:1]}, instance)
     with pytest.raises(ScheduleError, match="not for 'paper-2agv'"):
         Schedule.from_dict({**good, "instance": "paper-4agv"}, instance)
+
+
+def test_the_exclusivity_check_stops_early_yet_reports_every_overlapping_pair():
+    """The check leaves a zone's order at the first AGV entering after the current one left;
+    on timetables with random overlaps it must report what a check of every pair reports."""
+    import random
+
+    from agv_rl.generators import factory_instance
+    from agv_rl.policies.rules import solve_with_rule
+    from agv_rl.schedule import Schedule, Violation
+
+    instance = factory_instance(40, 3)
+    base = solve_with_rule(instance, "fcfs").schedule
+    rng = random.Random(0)
+    for _ in range(10):
+        enter = {key: time + rng.choice((0, 0, -3, 2)) for key, time in base.enter.items()}
+        leave = {key: max(enter[key], time + rng.choice((0, 0, 4))) for key, time in base.leave.items()}
+        broken = Schedule(instance, enter, leave)
+        every_pair = [
+            Violation(
+                "zone_exclusivity",
+                (a, b),
+                zone,
+                f"AGVs {a} [{enter[(a, zone)]}, {leave[(a, zone)]}] and {b} [{enter[(b, zone)]}, "
+                f"{leave[(b, zone)]}] are in {zone} at the same time",
+            )
+            for zone, order in broken.zone_orders.items()
+            for i, a in enumerate(order)
+            for b in order[i + 1 :]
+            if enter[(b, zone)] < leave[(a, zone)]
+        ]
+        assert list(broken._exclusivity_violations()) == every_pair
+        assert every_pair

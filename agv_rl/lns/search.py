@@ -44,11 +44,14 @@ IMPROVEMENT = 1e-9  # smaller objective changes are not improvements
 class LnsSettings:
     """How the search runs; the defaults suit 100 to 500 AGVs on two cores."""
 
-    step_time: float = 1.0  # CP-SAT's limit per sub-model, seconds
+    step_time: float = 0.4  # CP-SAT's limit per sub-model, seconds
     size: int = 16  # AGVs freed at first
     min_size: int = 4
     max_size: int = 60
     epsilon: float = 0.15  # share of steps that try a kind at random
+    # CP-SAT workers per sub-model: a sub-model is small, and one worker solves more of them in
+    # the same time than a portfolio does (measured on factory-200: 41 steps in 15 s against 22)
+    sub_workers: int = 1
     # freed times stay within this many time units of the incumbent's (None: the whole window);
     # fewer pairs can then meet, so sub-models are smaller and many more of them fit the time
     band: int | None = 30
@@ -60,6 +63,8 @@ class LnsSettings:
             raise InputError("size", self.size, "needs 1 <= min_size <= size <= max_size")
         if self.band is not None and self.band < 0:
             raise InputError("band", self.band, "must be a non-negative number of time units, or None")
+        if self.sub_workers < 1:
+            raise InputError("sub_workers", self.sub_workers, "must be at least 1")
         if not 0 <= self.epsilon <= 1:
             raise InputError("epsilon", self.epsilon, "must lie between 0 and 1")
 
@@ -146,7 +151,7 @@ class _Search:
                 sub,
                 self.incumbent,
                 time_limit=min(self.settings.step_time, max(0.01, left)),
-                workers=self.workers,
+                workers=min(self.workers, self.settings.sub_workers),
                 seed=rng.randrange(2**31),
             )
             gain = self._accept(solution.schedule)
