@@ -1,0 +1,171 @@
+"""Large fleets: cold CP-SAT, hinted CP-SAT and LNS on generated 100- to 500-AGV instances.
+
+One process runs every method once per instance for the longest time limit and reads the
+objective at each shorter limit off that run's history (the best validated objective it had by
+then), so a row at 5 s and one at 30 s come from the same run. Per instance and limit it reports
+the objective, the ratios to ``cold`` and to ``rule:fcfs+hint`` at the same limit (below 1:
+better), the time to the first validated timetable, the time to within 1% of the best known (the
+best of all methods at the longest limit, in this run), and the gap to the best bound available
+(the best of the CP-SAT runs' own bounds and the no-waiting bound).
+
+Methods run through :func:`agv_rl.evaluation.run_method`, the code of ``agv-rl evaluate``;
+``ppo+...`` methods are listed as n/a while the policy cannot propose for the size.
+
+    nice -n 10 python benchmarks/scale.py --sizes 100 200 500 --seeds 1 --limits 5 10 30
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from agv_rl.dispatch import DispatchPlan
+from agv_rl.errors import AgvRlError
+from agv_rl.evaluation import Method, run_method
+from agv_rl.generators import generate
+from agv_rl.instance import Instance
+from agv_rl.result import Result
+
+METHODS = ["cold", "rule:fcfs+hint", "rule:fcfs+lns", "ppo+hint", "ppo+lns"]
+
+
+@dataclass
+class Run:
+    instance: str
+    method: str
+    result: Result | None
+    wall_s: float
+    note: str = ""
+
+    def objective_at(self, seconds: float) -> float | None:
+        value = None
+        for at, objective in self.result.history if self.result else ():
+            if at <= seconds:
+                value = objective
+        return value
+
+    @property
+    def first_s(self) -> float | None:
+        return self.result.history[0][0] if self.result and self.result.history else None
+
+    def time_to(self, target: float) -> float | None:
+        for at, objective in self.result.history if self.result else ():
+            if objective <= target:
+                return at
+        return None
+
+
+def run_all(instance: Instance, methods: list[str], limit: float, workers: int, seed: int) -> list[Run]:
+    runs = []
+    for name in methods:
+        began = time.perf_counter()
+        try:
+            result = run_method(
+                Method.parse(name), instance, time_limit=limit, workers=workers, seed=seed, samples=1
+            )
+            note = ""
+        except AgvRlError as error:  # e.g. the policy's AGV cap: reported, not hidden
+            result, note = None, f"n/a: {error}"
+        run = Run(instance.name, name, result, time.perf_counter() - began, note)
+        runs.append(run)
+        print(
+            f"  {name}: {run.objective_at(limit)} (first at {run.first_s}, wall {run.wall_s:.1f} s) {note}",
+            flush=True,
+        )
+    return runs
+
+
+def best_bound(instance: Instance, runs: list[Run]) -> float:
+    """The best lower bound at hand: CP-SAT's own bounds, or the objective if nobody waited."""
+    bounds = [DispatchPlan.of(instance).initial_bound]
+    bounds += [r.result.bound for r in runs if r.result is not None and r.result.bound is not None]
+    return max(bounds)
+
+
+def table(instance: Instance, runs: list[Run], limits: list[float]) -> list[str]:
+    done = [r for r in runs if r.result is not None and r.result.history]
+    best = min(
+        (r.objective_at(limits[-1]) for r in done if r.objective_at(limits[-1]) is not None), default=None
+    )
+    bound = best_bound(instance, runs)
+    rows = []
+    for limit in limits:
+        by_method = {r.method: r.objective_at(limit) for r in runs}
+        cold, hint = by_method.get("cold"), by_method.get("rule:fcfs+hint")
+        for run in runs:
+            value = by_method[run.method]
+            if run.result is None:
+                rows.append(f"| {instance.name} | {limit:g} | {run.method} | {run.note[:60]} | | | | | |")
+                continue
+            reach = run.time_to(best * 1.01) if best is not None else None
+            rows.append(
+                f"| {instance.name} | {limit:g} | {run.method} | {_f(value)} | {_ratio(value, cold)} | "
+                f"{_ratio(value, hint)} | {_f(run.first_s, 2)} | {_f(reach, 1)} | "
+                f"{_gap(value, bound)} |"
+            )
+    return rows
+
+
+def _f(value: float | None, digits: int = 2) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def _ratio(value: float | None, base: float | None) -> str:
+    return "-" if value is None or not base else f"{value / base:.3f}"
+
+
+def _gap(value: float | None, bound: float) -> str:
+    return "-" if value is None else f"{100 * (value - bound) / value:.1f}%"
+
+
+HEADER = [
+    "| instance | limit (s) | method | objective | / cold | / fcfs+hint | first timetable (s) "
+    "| within 1% of best (s) | gap to best bound |",
+    "|---|---|---|---|---|---|---|---|---|",
+]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("--families", nargs="*", default=["factory", "line"])
+    parser.add_argument("--sizes", nargs="*", type=int, default=[100, 200, 500])
+    parser.add_argument("--seeds", nargs="*", type=int, default=[1, 2, 3, 4, 5])
+    parser.add_argument("--limits", nargs="*", type=float, default=[5, 10, 30])
+    parser.add_argument("--methods", nargs="*", default=METHODS)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/scale"))
+    args = parser.parse_args()
+    limits = sorted(args.limits)
+    lines = list(HEADER)
+    raw = []
+    for family in args.families:
+        for size in args.sizes:
+            for seed in args.seeds:
+                instance = generate(family, size, seed)
+                print(f"{instance.name} (d_max {instance.d_max})", flush=True)
+                runs = run_all(instance, args.methods, limits[-1], args.workers, seed)
+                lines += table(instance, runs, limits)
+                raw += [
+                    {
+                        "instance": r.instance,
+                        "method": r.method,
+                        "note": r.note,
+                        "wall_s": r.wall_s,
+                        "history": list(r.result.history) if r.result else [],
+                        "bound": r.result.bound if r.result else None,
+                        "lns": r.result.info.get("lns") if r.result else None,
+                    }
+                    for r in runs
+                ]
+    text = "\n".join(lines)
+    print(text)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "table.md").write_text(text + "\n")
+    (args.out / "runs.json").write_text(json.dumps(raw, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()
