@@ -12,6 +12,11 @@ Methods run through :func:`agv_rl.evaluation.run_method`, the code of ``agv-rl e
 ``ppo+...`` methods are listed as n/a while the policy cannot propose for the size.
 
     nice -n 10 python benchmarks/scale.py --sizes 100 200 500 --seeds 1 --limits 5 10 30
+
+``--first-only`` times the first validated timetable alone: ``rule:fcfs`` as rules now run (reading
+the candidates directly), the same rule through the full observation (how every policy without a
+direct path runs, and how rules ran before), and ``rule:least_slack@guard``, each rollout plus
+our validator.
 """
 
 from __future__ import annotations
@@ -27,6 +32,8 @@ from agv_rl.errors import AgvRlError
 from agv_rl.evaluation import Method, run_method
 from agv_rl.generators import generate
 from agv_rl.instance import Instance
+from agv_rl.policies.base import rollout
+from agv_rl.policies.rules import make_policy
 from agv_rl.result import Result
 
 METHODS = ["cold", "rule:fcfs+hint", "rule:fcfs+lns", "ppo+hint", "ppo+lns"]
@@ -121,6 +128,34 @@ def _gap(value: float | None, bound: float) -> str:
     return "-" if value is None else f"{100 * (value - bound) / value:.1f}%"
 
 
+class ThroughObservation:
+    """A rule behind ``predict`` only, so that rollouts build every observation for it."""
+
+    def __init__(self, name: str) -> None:
+        self._rule = make_policy(name)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True, action_masks=None):  # type: ignore[no-untyped-def]
+        return self._rule.predict(observation, state, episode_start, deterministic, action_masks)
+
+
+def first_timetables(instance: Instance) -> list[str]:
+    """Seconds to a validated timetable by a rule, its slow path and a guarded rule."""
+    rows = []
+    cases = [
+        ("rule:fcfs", make_policy("fcfs"), False),
+        ("rule:fcfs via observations", ThroughObservation("fcfs"), False),
+        ("rule:least_slack@guard", make_policy("least_slack"), True),
+    ]
+    for name, policy, guard in cases:
+        began = time.perf_counter()
+        outcome = rollout(policy, instance, guard=guard)
+        valid = not outcome.schedule.violations()
+        seconds = time.perf_counter() - began
+        rows.append(f"| {instance.name} | {name} | {seconds:.2f} | {outcome.objective:.2f} | {valid} |")
+        print(rows[-1], flush=True)
+    return rows
+
+
 HEADER = [
     "| instance | limit (s) | method | objective | / cold | / fcfs+hint | first timetable (s) "
     "| within 1% of best (s) | gap to best bound |",
@@ -137,7 +172,19 @@ def main() -> None:
     parser.add_argument("--methods", nargs="*", default=METHODS)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/scale"))
+    parser.add_argument("--first-only", action="store_true", help="time the first timetable only")
     args = parser.parse_args()
+    if args.first_only:
+        rows = [
+            "| instance | how | seconds (rollout + validator) | objective | valid |",
+            "|---|---|---|---|---|",
+        ]
+        for family in args.families:
+            for size in args.sizes:
+                for seed in args.seeds:
+                    rows += first_timetables(generate(family, size, seed))
+        print("\n".join(rows))
+        return
     limits = sorted(args.limits)
     lines = list(HEADER)
     raw = []
