@@ -6,7 +6,8 @@ then), so a row at 5 s and one at 30 s come from the same run. Per instance and 
 the objective, the ratios to ``cold`` and to ``rule:fcfs+hint`` at the same limit (below 1:
 better), the time to the first validated timetable, the time to within 1% of the best known (the
 best of all methods at the longest limit, in this run), and the gap to the best bound available
-(the best of the CP-SAT runs' own bounds and the no-waiting bound).
+(the best of: a separate CP-SAT run's bound on the whole model, the CP-SAT runs' own bounds, and
+the objective if no AGV ever waited).
 
 Methods run through :func:`agv_rl.evaluation.run_method`, the code of ``agv-rl evaluate``;
 ``ppo+...`` methods are listed as n/a while the policy cannot propose for the size.
@@ -78,26 +79,46 @@ def run_all(instance: Instance, methods: list[str], limit: float, workers: int, 
             result, note = None, f"n/a: {error}"
         run = Run(instance.name, name, result, time.perf_counter() - began, note)
         runs.append(run)
-        print(
-            f"  {name}: {run.objective_at(limit)} (first at {run.first_s}, wall {run.wall_s:.1f} s) {note}",
-            flush=True,
-        )
+        status = result.status if result else "-"
+        found = f"{status} {run.objective_at(limit)} (first at {run.first_s})"
+        print(f"  {name}: {found}, wall {run.wall_s:.1f} s {note}", flush=True)
     return runs
 
 
-def best_bound(instance: Instance, runs: list[Run]) -> float:
-    """The best lower bound at hand: CP-SAT's own bounds, or the objective if nobody waited."""
-    bounds = [DispatchPlan.of(instance).initial_bound]
+def whole_model_bound(instance: Instance, limit: float, workers: int) -> float | None:
+    """CP-SAT's lower bound on the whole tight model after ``limit`` seconds, found or not (the
+    library reports a bound only with a timetable, so the benchmark asks CP-SAT itself)."""
+    from ortools.sat.python import cp_model
+
+    from agv_rl.formulations.tight import TightFormulation
+    from agv_rl.solvers.cpsat import objective_weights
+
+    model = cp_model.CpModel()
+    built = TightFormulation(instance, model).build()
+    weights, scale = objective_weights(instance)
+    model.minimize(sum(weights[a.id] * built.leave[(a.id, a.route[-1])] for a in instance.agvs))
+    solver = cp_model.CpSolver()
+    solver.parameters.max_time_in_seconds = limit
+    solver.parameters.num_workers = workers
+    status = solver.solve(model)
+    if status == cp_model.MODEL_INVALID:
+        return None
+    return solver.best_objective_bound / scale
+
+
+def best_bound(instance: Instance, runs: list[Run], whole: float | None) -> float:
+    """The best lower bound at hand: CP-SAT's, or the objective if nobody waited."""
+    bounds = [DispatchPlan.of(instance).initial_bound] + ([whole] if whole is not None else [])
     bounds += [r.result.bound for r in runs if r.result is not None and r.result.bound is not None]
     return max(bounds)
 
 
-def table(instance: Instance, runs: list[Run], limits: list[float]) -> list[str]:
+def table(instance: Instance, runs: list[Run], limits: list[float], whole: float | None) -> list[str]:
     done = [r for r in runs if r.result is not None and r.result.history]
     best = min(
         (r.objective_at(limits[-1]) for r in done if r.objective_at(limits[-1]) is not None), default=None
     )
-    bound = best_bound(instance, runs)
+    bound = best_bound(instance, runs, whole)
     rows = []
     for limit in limits:
         by_method = {r.method: r.objective_at(limit) for r in runs}
@@ -171,8 +192,17 @@ def main() -> None:
     parser.add_argument("--limits", nargs="*", type=float, default=[5, 10, 30])
     parser.add_argument("--methods", nargs="*", default=METHODS)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument(
+        "--window-slack",
+        type=float,
+        default=None,
+        help="own window per AGV (agv_rl.generators); default: one window sized to FCFS",
+    )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/scale"))
     parser.add_argument("--first-only", action="store_true", help="time the first timetable only")
+    parser.add_argument(
+        "--bound-limit", type=float, default=None, help="CP-SAT's bound run (default: longest limit)"
+    )
     args = parser.parse_args()
     if args.first_only:
         rows = [
@@ -182,7 +212,7 @@ def main() -> None:
         for family in args.families:
             for size in args.sizes:
                 for seed in args.seeds:
-                    rows += first_timetables(generate(family, size, seed))
+                    rows += first_timetables(generate(family, size, seed, window_slack=args.window_slack))
         print("\n".join(rows))
         return
     limits = sorted(args.limits)
@@ -191,18 +221,23 @@ def main() -> None:
     for family in args.families:
         for size in args.sizes:
             for seed in args.seeds:
-                instance = generate(family, size, seed)
+                instance = generate(family, size, seed, window_slack=args.window_slack)
                 print(f"{instance.name} (d_max {instance.d_max})", flush=True)
                 runs = run_all(instance, args.methods, limits[-1], args.workers, seed)
-                lines += table(instance, runs, limits)
+                whole = whole_model_bound(instance, args.bound_limit or limits[-1], args.workers)
+                no_wait = DispatchPlan.of(instance).initial_bound
+                print(f"  whole-model bound: {whole} (no-waiting bound {no_wait})", flush=True)
+                lines += table(instance, runs, limits, whole)
                 raw += [
                     {
                         "instance": r.instance,
                         "method": r.method,
+                        "status": r.result.status if r.result else None,
                         "note": r.note,
                         "wall_s": r.wall_s,
                         "history": list(r.result.history) if r.result else [],
                         "bound": r.result.bound if r.result else None,
+                        "whole_model_bound": whole,
                         "lns": r.result.info.get("lns") if r.result else None,
                     }
                     for r in runs
