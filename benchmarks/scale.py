@@ -18,6 +18,9 @@ Methods run through :func:`agv_rl.evaluation.run_method`, the code of ``agv-rl e
 the candidates directly), the same rule through the full observation (how every policy without a
 direct path runs, and how rules ran before), and ``rule:least_slack@guard``, each rollout plus
 our validator.
+
+``--diagram FILE`` draws the space-time diagram of a 100-AGV line plan by ``rule:fcfs+lns``
+(agv_rl.plot's figure, without its per-AGV legend and labels, which 100 AGVs crowd out).
 """
 
 from __future__ import annotations
@@ -177,6 +180,29 @@ def first_timetables(instance: Instance) -> list[str]:
     return rows
 
 
+def diagram(path: Path, limit: float, window_slack: float | None) -> None:
+    from agv_rl import plot
+    from agv_rl.proposers import propose
+    from agv_rl.warmstart import solve_warm
+
+    instance = generate("line", 100, 1, window_slack=window_slack)
+    result = solve_warm(instance, propose("rule:fcfs", instance), mode="lns", time_limit=limit, workers=1)
+    result = result.checked()
+    start = result.info["warm_start"]["objective"]
+    title = (
+        f"{instance.name}: rule:fcfs+lns, {limit:g} s, objective {result.objective:.2f} (FCFS {start:.2f})"
+    )
+    fig = plot.figure(result.schedule, title=title)
+    ax = fig.axes[0]
+    if ax.get_legend() is not None:
+        ax.get_legend().remove()  # one entry per AGV leaves no room for the diagram
+    for text in list(ax.texts):
+        text.remove()  # the AGV numbers at every stroke are unreadable at 100 AGVs
+    fig.set_size_inches(16, 5.5)
+    fig.savefig(path, dpi=110)
+    print(f"{title}: {path}")
+
+
 HEADER = [
     "| instance | limit (s) | method | objective | / cold | / fcfs+hint | first timetable (s) "
     "| within 1% of best (s) | gap to best bound |",
@@ -203,7 +229,11 @@ def main() -> None:
     parser.add_argument(
         "--bound-limit", type=float, default=None, help="CP-SAT's bound run (default: longest limit)"
     )
+    parser.add_argument("--diagram", type=Path, default=None, help="draw a 100-AGV LNS plan here and stop")
     args = parser.parse_args()
+    if args.diagram is not None:
+        diagram(args.diagram, max(args.limits), args.window_slack)
+        return
     if args.first_only:
         rows = [
             "| instance | how | seconds (rollout + validator) | objective | valid |",
