@@ -137,22 +137,31 @@ class Schedule:
     def _exclusivity_violations(self) -> Iterable[Violation]:
         for zone, order in self.zone_orders.items():
             for i, first in enumerate(order):
-                for second in order[i + 1 :]:
-                    # sorted by enter time, so `second` may not enter before `first` leaves
-                    if self.enter[(second, zone)] < self.leave[(first, zone)]:
-                        yield Violation(
-                            "zone_exclusivity",
-                            (first, second),
-                            zone,
-                            f"AGVs {first} [{self.enter[(first, zone)]}, {self.leave[(first, zone)]}]"
-                            f" and {second} [{self.enter[(second, zone)]}, "
-                            f"{self.leave[(second, zone)]}] are in {zone} at the same time",
-                        )
+                leaves = self.leave[(first, zone)]
+                for k in range(i + 1, len(order)):
+                    second = order[k]
+                    # sorted by enter time, so `second` may not enter before `first` leaves; once
+                    # one enters after `first` has left, every later one does too
+                    if self.enter[(second, zone)] >= leaves:
+                        break
+                    yield Violation(
+                        "zone_exclusivity",
+                        (first, second),
+                        zone,
+                        f"AGVs {first} [{self.enter[(first, zone)]}, {leaves}]"
+                        f" and {second} [{self.enter[(second, zone)]}, "
+                        f"{self.leave[(second, zone)]}] are in {zone} at the same time",
+                    )
+
+    @cached_property
+    def _zone_rank(self) -> dict[str, dict[AgvId, int]]:
+        """Each AGV's place in each derived zone order (a look-up, not a scan, per pair)."""
+        return {zone: {a: i for i, a in enumerate(order)} for zone, order in self.zone_orders.items()}
 
     def _first_at(self, zone: str, a: AgvId, b: AgvId) -> bool:
         """Whether ``a`` passes ``zone`` before ``b``, by the derived zone order."""
-        order = self.zone_orders[zone]
-        return order.index(a) < order.index(b)
+        rank = self._zone_rank[zone]
+        return rank[a] < rank[b]
 
     def _headway_violations(self) -> Iterable[Violation]:
         for one, other, from_zone, to_zone in self.instance.same_direction_pairs():

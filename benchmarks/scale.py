@@ -1,0 +1,283 @@
+"""Large fleets: cold CP-SAT, hinted CP-SAT and LNS on generated 100- to 500-AGV instances.
+
+One process runs every method once per instance for the longest time limit and reads the
+objective at each shorter limit off that run's history (the best validated objective it had by
+then), so a row at 5 s and one at 30 s come from the same run. Per instance and limit it reports
+the objective, the ratios to ``cold`` and to ``rule:fcfs+hint`` at the same limit (below 1:
+better), the time to the first validated timetable, the time to within 1% of the best known (the
+best of all methods at the longest limit, in this run), and the gap to the best bound available
+(the best of: a separate CP-SAT run's bound on the whole model, the CP-SAT runs' own bounds, and
+the objective if no AGV ever waited).
+
+Methods run through :func:`agv_rl.evaluation.run_method`, the code of ``agv-rl evaluate``;
+``ppo+...`` methods are listed as n/a while the policy cannot propose for the size.
+
+    nice -n 10 python benchmarks/scale.py --sizes 100 200 500 --seeds 1 --limits 5 10 30
+
+``--first-only`` times the first validated timetable alone: ``rule:fcfs`` as rules now run (reading
+the candidates directly), the same rule through the full observation (how every policy without a
+direct path runs, and how rules ran before), and ``rule:least_slack@guard``, each rollout plus
+our validator.
+
+``--diagram FILE`` draws the space-time diagram of a 100-AGV line plan by ``rule:fcfs+lns``
+(agv_rl.plot's figure, without its per-AGV legend and labels, which 100 AGVs crowd out).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from agv_rl.dispatch import DispatchPlan
+from agv_rl.errors import AgvRlError
+from agv_rl.evaluation import Method, run_method
+from agv_rl.generators import generate
+from agv_rl.instance import Instance
+from agv_rl.policies.base import rollout
+from agv_rl.policies.rules import make_policy
+from agv_rl.result import Result
+
+METHODS = ["cold", "rule:fcfs+hint", "rule:fcfs+lns", "ppo+hint", "ppo+lns"]
+
+
+@dataclass
+class Run:
+    instance: str
+    method: str
+    result: Result | None
+    wall_s: float
+    note: str = ""
+
+    def objective_at(self, seconds: float) -> float | None:
+        value = None
+        for at, objective in self.result.history if self.result else ():
+            if at <= seconds:
+                value = objective
+        return value
+
+    @property
+    def first_s(self) -> float | None:
+        return self.result.history[0][0] if self.result and self.result.history else None
+
+    def time_to(self, target: float) -> float | None:
+        for at, objective in self.result.history if self.result else ():
+            if objective <= target:
+                return at
+        return None
+
+
+def run_all(instance: Instance, methods: list[str], limit: float, workers: int, seed: int) -> list[Run]:
+    runs = []
+    for name in methods:
+        began = time.perf_counter()
+        try:
+            result = run_method(
+                Method.parse(name), instance, time_limit=limit, workers=workers, seed=seed, samples=1
+            )
+            note = ""
+        except AgvRlError as error:  # e.g. the policy's AGV cap: reported, not hidden
+            result, note = None, f"n/a: {error}"
+        run = Run(instance.name, name, result, time.perf_counter() - began, note)
+        runs.append(run)
+        status = result.status if result else "-"
+        found = f"{status} {run.objective_at(limit)} (first at {run.first_s})"
+        print(f"  {name}: {found}, wall {run.wall_s:.1f} s {note}", flush=True)
+    return runs
+
+
+def whole_model_bound(instance: Instance, limit: float, workers: int) -> float | None:
+    """CP-SAT's lower bound on the whole tight model after ``limit`` seconds, found or not (the
+    library reports a bound only with a timetable, so the benchmark asks CP-SAT itself)."""
+    from ortools.sat.python import cp_model
+
+    from agv_rl.formulations.tight import TightFormulation
+    from agv_rl.solvers.cpsat import objective_weights
+
+    model = cp_model.CpModel()
+    built = TightFormulation(instance, model).build()
+    weights, scale = objective_weights(instance)
+    model.minimize(sum(weights[a.id] * built.leave[(a.id, a.route[-1])] for a in instance.agvs))
+    solver = cp_model.CpSolver()
+    solver.parameters.max_time_in_seconds = limit
+    solver.parameters.num_workers = workers
+    status = solver.solve(model)
+    if status == cp_model.MODEL_INVALID:
+        return None
+    return solver.best_objective_bound / scale
+
+
+def best_bound(instance: Instance, runs: list[Run], whole: float | None) -> float:
+    """The best lower bound at hand: CP-SAT's, or the objective if nobody waited."""
+    bounds = [DispatchPlan.of(instance).initial_bound] + ([whole] if whole is not None else [])
+    bounds += [r.result.bound for r in runs if r.result is not None and r.result.bound is not None]
+    return max(bounds)
+
+
+def table(instance: Instance, runs: list[Run], limits: list[float], whole: float | None) -> list[str]:
+    done = [r for r in runs if r.result is not None and r.result.history]
+    best = min(
+        (r.objective_at(limits[-1]) for r in done if r.objective_at(limits[-1]) is not None), default=None
+    )
+    bound = best_bound(instance, runs, whole)
+    rows = []
+    for limit in limits:
+        by_method = {r.method: r.objective_at(limit) for r in runs}
+        cold, hint = by_method.get("cold"), by_method.get("rule:fcfs+hint")
+        for run in runs:
+            value = by_method[run.method]
+            if run.result is None:
+                rows.append(f"| {instance.name} | {limit:g} | {run.method} | {run.note[:60]} | | | | | |")
+                continue
+            reach = run.time_to(best * 1.01) if best is not None else None
+            rows.append(
+                f"| {instance.name} | {limit:g} | {run.method} | {_f(value)} | {_ratio(value, cold)} | "
+                f"{_ratio(value, hint)} | {_f(run.first_s, 2)} | {_f(reach, 1)} | "
+                f"{_gap(value, bound)} |"
+            )
+    return rows
+
+
+def _f(value: float | None, digits: int = 2) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def _ratio(value: float | None, base: float | None) -> str:
+    return "-" if value is None or not base else f"{value / base:.3f}"
+
+
+def _gap(value: float | None, bound: float) -> str:
+    return "-" if value is None else f"{100 * (value - bound) / value:.1f}%"
+
+
+class ThroughObservation:
+    """A rule behind ``predict`` only, so that rollouts build every observation for it."""
+
+    def __init__(self, name: str) -> None:
+        self._rule = make_policy(name)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True, action_masks=None):  # type: ignore[no-untyped-def]
+        return self._rule.predict(observation, state, episode_start, deterministic, action_masks)
+
+
+def first_timetables(instance: Instance) -> list[str]:
+    """Seconds to a validated timetable by a rule, its slow path and a guarded rule."""
+    rows = []
+    cases = [
+        ("rule:fcfs", make_policy("fcfs"), False),
+        ("rule:fcfs via observations", ThroughObservation("fcfs"), False),
+        ("rule:least_slack@guard", make_policy("least_slack"), True),
+    ]
+    for name, policy, guard in cases:
+        began = time.perf_counter()
+        outcome = rollout(policy, instance, guard=guard)
+        valid = not outcome.schedule.violations()
+        seconds = time.perf_counter() - began
+        rows.append(f"| {instance.name} | {name} | {seconds:.2f} | {outcome.objective:.2f} | {valid} |")
+        print(rows[-1], flush=True)
+    return rows
+
+
+def diagram(path: Path, limit: float, window_slack: float | None) -> None:
+    from agv_rl import plot
+    from agv_rl.proposers import propose
+    from agv_rl.warmstart import solve_warm
+
+    instance = generate("line", 100, 1, window_slack=window_slack)
+    result = solve_warm(instance, propose("rule:fcfs", instance), mode="lns", time_limit=limit, workers=1)
+    result = result.checked()
+    start = result.info["warm_start"]["objective"]
+    title = (
+        f"{instance.name}: rule:fcfs+lns, {limit:g} s, objective {result.objective:.2f} (FCFS {start:.2f})"
+    )
+    fig = plot.figure(result.schedule, title=title)
+    ax = fig.axes[0]
+    if ax.get_legend() is not None:
+        ax.get_legend().remove()  # one entry per AGV leaves no room for the diagram
+    for text in list(ax.texts):
+        text.remove()  # the AGV numbers at every stroke are unreadable at 100 AGVs
+    fig.set_size_inches(16, 5.5)
+    fig.savefig(path, dpi=110)
+    print(f"{title}: {path}")
+
+
+HEADER = [
+    "| instance | limit (s) | method | objective | / cold | / fcfs+hint | first timetable (s) "
+    "| within 1% of best (s) | gap to best bound |",
+    "|---|---|---|---|---|---|---|---|---|",
+]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("--families", nargs="*", default=["factory", "line"])
+    parser.add_argument("--sizes", nargs="*", type=int, default=[100, 200, 500])
+    parser.add_argument("--seeds", nargs="*", type=int, default=[1, 2, 3, 4, 5])
+    parser.add_argument("--limits", nargs="*", type=float, default=[5, 10, 30])
+    parser.add_argument("--methods", nargs="*", default=METHODS)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument(
+        "--window-slack",
+        type=float,
+        default=None,
+        help="own window per AGV (agv_rl.generators); default: one window sized to FCFS",
+    )
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/scale"))
+    parser.add_argument("--first-only", action="store_true", help="time the first timetable only")
+    parser.add_argument(
+        "--bound-limit", type=float, default=None, help="CP-SAT's bound run (default: longest limit)"
+    )
+    parser.add_argument("--diagram", type=Path, default=None, help="draw a 100-AGV LNS plan here and stop")
+    args = parser.parse_args()
+    if args.diagram is not None:
+        diagram(args.diagram, max(args.limits), args.window_slack)
+        return
+    if args.first_only:
+        rows = [
+            "| instance | how | seconds (rollout + validator) | objective | valid |",
+            "|---|---|---|---|---|",
+        ]
+        for family in args.families:
+            for size in args.sizes:
+                for seed in args.seeds:
+                    rows += first_timetables(generate(family, size, seed, window_slack=args.window_slack))
+        print("\n".join(rows))
+        return
+    limits = sorted(args.limits)
+    lines = list(HEADER)
+    raw = []
+    for family in args.families:
+        for size in args.sizes:
+            for seed in args.seeds:
+                instance = generate(family, size, seed, window_slack=args.window_slack)
+                print(f"{instance.name} (d_max {instance.d_max})", flush=True)
+                runs = run_all(instance, args.methods, limits[-1], args.workers, seed)
+                whole = whole_model_bound(instance, args.bound_limit or limits[-1], args.workers)
+                no_wait = DispatchPlan.of(instance).initial_bound
+                print(f"  whole-model bound: {whole} (no-waiting bound {no_wait})", flush=True)
+                lines += table(instance, runs, limits, whole)
+                raw += [
+                    {
+                        "instance": r.instance,
+                        "method": r.method,
+                        "status": r.result.status if r.result else None,
+                        "note": r.note,
+                        "wall_s": r.wall_s,
+                        "history": list(r.result.history) if r.result else [],
+                        "bound": r.result.bound if r.result else None,
+                        "whole_model_bound": whole,
+                        "lns": r.result.info.get("lns") if r.result else None,
+                    }
+                    for r in runs
+                ]
+    text = "\n".join(lines)
+    print(text)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "table.md").write_text(text + "\n")
+    (args.out / "runs.json").write_text(json.dumps(raw, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()
