@@ -128,8 +128,9 @@ def run_method(
         return solve(instance, method.solver, warm_start=method.proposer, **options)
     proposal = propose(method.proposer, instance, seed=seed, samples=samples)
     budget = max(0.05, time_limit - proposal.seconds)  # proposing counts against the limit
+    work = {} if deterministic_time is None else {"deterministic_time": deterministic_time}
     return solve_warm(
-        instance, proposal, mode=method.mode or "hint", time_limit=budget, workers=workers, seed=seed
+        instance, proposal, mode=method.mode or "hint", time_limit=budget, workers=workers, seed=seed, **work
     ).checked()
 
 
@@ -196,15 +197,15 @@ def evaluate(
 
     ``map_records`` runs the tasks (default: one after another here); ``agv_rl.cluster`` has
     one for Ray. ``deterministic_time`` bounds CP-SAT in work units (reproducible with one
-    worker); PROPOSER+hint|fix runs have a wall-clock budget only, so they refuse it.
+    worker); PROPOSER+lns runs have a wall-clock budget only, so they refuse it.
     """
     parsed = [Method.parse(name) for name in methods]
     _check_names(instances)
     if deterministic_time is not None:
         for method in parsed:
-            if method.mode in MODES:
+            if method.mode == "lns":
                 raise InputError(
-                    "deterministic_time", method.name, "PROPOSER+hint|fix runs take a wall-clock limit only"
+                    "deterministic_time", method.name, "PROPOSER+lns runs take a wall-clock limit only"
                 )
     yardsticks = {instance.name: published_objective(instance) for instance in instances}
     tasks = [

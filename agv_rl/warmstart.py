@@ -105,10 +105,14 @@ def solve_warm(
     seed: int = 0,
     formulation: str = "tight",
     log: bool = False,
+    deterministic_time: float | None = None,
 ) -> Result:
     """CP-SAT warm-started by ``proposal``; ``info["warm_start"]`` says what it contributed.
 
-    The result has passed our validator, like every phase's.
+    ``deterministic_time`` bounds CP-SAT's work units as in :func:`solve_cpsat` (in fix mode
+    split between the phases like the time); with one worker the hint and fix modes are then
+    reproducible whatever the machine's load. The LNS mode has a wall-clock budget only. The
+    result has passed our validator, like every phase's.
     """
     if mode not in MODES:
         raise InputError("mode", mode, f"must be one of {', '.join(MODES)}")
@@ -117,6 +121,10 @@ def solve_warm(
     if mode == "lns":
         from agv_rl.lns import solve_lns
 
+        if deterministic_time is not None:
+            raise InputError(
+                "deterministic_time", deterministic_time, "the lns mode takes a wall-clock limit only"
+            )
         return solve_lns(
             instance,
             proposal,
@@ -137,11 +145,14 @@ def solve_warm(
         proposal, evaluated = _in_dominance_order(proposal, evaluated)
     hint = clipped_to_windows(evaluated.schedule)
     if mode == "hint":
-        phases = [solve_cpsat(instance, time_limit=time_limit, hint=hint, **common)]
+        work = {} if deterministic_time is None else {"deterministic_time": deterministic_time}
+        phases = [solve_cpsat(instance, time_limit=time_limit, hint=hint, **common, **work)]
         fixed: list[OrderPair] = []
     else:
         fixed = confident_pairs(proposal, fix_fraction)
-        phases = _fix_then_release(instance, hint, fixed, time_limit, fix_share_of_time, common)
+        phases = _fix_then_release(
+            instance, hint, fixed, time_limit, fix_share_of_time, common, deterministic_time
+        )
     return _combined(instance, proposal, evaluated, phases, mode, fixed, start)
 
 
@@ -168,17 +179,27 @@ def _fix_then_release(
     time_limit: float,
     share: float,
     common: dict[str, Any],
+    deterministic_time: float | None = None,
 ) -> list[Result]:
     began = time.perf_counter()
+    fixed_work, free_work = {}, {}
+    if deterministic_time is not None:
+        fixed_work = {"deterministic_time": max(1e-3, share * deterministic_time)}
+        free_work = {"deterministic_time": max(1e-3, (1 - share) * deterministic_time)}
     fixed_run = solve_cpsat(
-        instance, time_limit=max(0.05, share * time_limit), hint=hint, fixed_pairs=fixed, **common
+        instance,
+        time_limit=max(0.05, share * time_limit),
+        hint=hint,
+        fixed_pairs=fixed,
+        **common,
+        **fixed_work,
     )
     left = time_limit - (time.perf_counter() - began)
     if left <= 0.05:
         return [fixed_run]
     # Released: the best timetable under the fixings (if any) is the new hint.
     release_hint = fixed_run.schedule if fixed_run.schedule is not None else hint
-    return [fixed_run, solve_cpsat(instance, time_limit=left, hint=release_hint, **common)]
+    return [fixed_run, solve_cpsat(instance, time_limit=left, hint=release_hint, **common, **free_work)]
 
 
 def _combined(

@@ -72,7 +72,7 @@ def test_without_ray_the_error_says_what_to_install(monkeypatch):
 
 
 def test_deterministic_time_is_refused_for_wall_clock_warm_starts(tmp_path, capsys):
-    args = ["evaluate", "--instances", "paper-4agv", "--methods", "rule:fcfs+hint"]
+    args = ["evaluate", "--instances", "paper-4agv", "--methods", "rule:fcfs+lns"]
     assert main([*args, "--deterministic-time", "1", "--out", str(tmp_path)]) == 2
     assert "deterministic_time" in capsys.readouterr().err
 

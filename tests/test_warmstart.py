@@ -3,6 +3,7 @@
 import pytest
 
 from agv_rl.catalog import load_instance
+from agv_rl.errors import InputError
 from agv_rl.solvers import solve
 from agv_rl.warmstart import Proposal, confident_pairs, evaluate_proposal, solve_warm
 from tests.conftest import agv, lane, make_instance
@@ -96,3 +97,23 @@ def test_a_valid_proposal_is_the_answer_when_the_solver_finds_nothing(monkeypatc
     assert result.status == "feasible" and result.objective == pytest.approx(18.325)
     assert result.schedule.violations() == [] and result.history == ((0.02, result.objective),)
     assert "proposal" in result.info["warm_start"]["answer"]
+
+
+@pytest.mark.parametrize("mode", ["hint", "fix"])
+def test_a_deterministic_budget_makes_warm_starts_reproducible(mode):
+    instance = load_instance("paper-15agv")
+    proposal = Proposal("rule:fcfs", solve(instance, solver="rule:fcfs").schedule.zone_orders)
+    budget = {"mode": mode, "time_limit": 60, "workers": 1, "deterministic_time": 0.3}
+    first, second = (solve_warm(instance, proposal, **budget) for _ in range(2))
+    assert first.objective == second.objective
+    assert [v for _, v in first.history] == [v for _, v in second.history]
+    assert [p["status"] for p in first.info["warm_start"]["phases"]] == [
+        p["status"] for p in second.info["warm_start"]["phases"]
+    ]
+
+
+def test_the_lns_mode_refuses_a_deterministic_budget():
+    instance = load_instance("paper-4agv")
+    proposal = Proposal("rule:fcfs", solve(instance, solver="rule:fcfs").schedule.zone_orders)
+    with pytest.raises(InputError, match="deterministic_time"):
+        solve_warm(instance, proposal, mode="lns", deterministic_time=1.0)

@@ -75,7 +75,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=positive_float,
         metavar="UNITS",
         help="also bound CP-SAT by its deterministic work units: with --workers 1 the objectives "
-        "are reproducible under any load, here or on Ray (not for PROPOSER+hint|fix)",
+        "are reproducible under any load, here or on Ray (not for PROPOSER+lns)",
     )
     parser.add_argument(
         "--ray",
