@@ -22,7 +22,7 @@ from agv_rl.catalog import load_instance
 from agv_rl.cli.serve import rl_installed
 from agv_rl.errors import InputError
 from agv_rl.instance import MAX_TIME, Instance
-from agv_rl.policies.ppo import bundled_policy_path
+from agv_rl.policies.ppo import bundled_policy_path, read_metadata
 from agv_rl.schedule import Schedule
 from agv_rl.service import HttpError, Settings, SolvePool, create_app, warm_start_of
 from agv_rl.solvers import SOLVERS
@@ -38,6 +38,8 @@ SETTINGS = Settings(
 )
 PAPER7 = load_instance("paper-7agv").to_dict()
 RL = rl_installed()  # the policy's tests need the rl extra; the rest run without it
+# the shipped bundle's name as its own metadata gives it (the config's name)
+SHIPPED = read_metadata(bundled_policy_path())["config"]["name"] if RL else None
 needs_rl = pytest.mark.skipif(not RL, reason="needs the rl extra (torch, safetensors, stable-baselines3)")
 
 
@@ -98,7 +100,7 @@ def test_health_and_docs(client):
 @needs_rl
 def test_health_names_the_loaded_policy(client):
     policy = client.get("/health").json()["policy"]
-    assert policy["name"] == "zone-order-ppo-guarded" and policy["format"] == "agv-rl-policy/1"
+    assert policy["name"] == SHIPPED and policy["format"] == "agv-rl-policy/1"
     assert policy["file"] == bundled_policy_path().name and isinstance(policy["training_steps"], int)
     assert policy["sha256"] == hashlib.sha256(bundled_policy_path().read_bytes()).hexdigest()
 
@@ -118,7 +120,7 @@ def test_schedule_is_warm_started_by_the_loaded_policy_by_default(client):
     document = client.post("/schedule", params={"time_limit": 2}, json=PAPER7).json()
     warm = document["info"]["warm_start"]
     assert warm["source"] == "ppo" and warm["mode"] == "hint"
-    assert warm["policy"] == "zone-order-ppo-guarded" and len(warm["policy_sha256"]) == 64
+    assert warm["policy"] == SHIPPED and len(warm["policy_sha256"]) == 64
     assert warm["propose_s"] > 0 and warm["objective"] is not None  # the policy's own timetable
     assert warm["first_objective"] >= warm["final_objective"] == document["objective"]
     assert 0 < warm["first_s"] <= warm["final_s"] <= document["runtime_s"]
@@ -510,12 +512,12 @@ def test_agv_rl_serve_command(tmp_path: Path):
                     pytest.fail(f"agv-rl serve did not start: {process.stderr.read().decode()[-500:]}")
                 time.sleep(0.2)
         assert health.json()["pool_size"] == 1 and health.json()["limits"]["max_agvs"] == 21
-        assert health.json()["policy"]["name"] == "zone-order-ppo-guarded"  # the default: bundled
+        assert health.json()["policy"]["name"] == SHIPPED  # the default: bundled
         paper21 = load_instance("paper-21agv").to_dict()
         answer = httpx.post(f"{url}/schedule", params={"time_limit": 2}, json=paper21, timeout=30)
         assert answer.status_code == 200, answer.text
         warm = answer.json()["info"]["warm_start"]
-        assert warm["source"] == "ppo" and warm["policy"] == "zone-order-ppo-guarded"
+        assert warm["source"] == "ppo" and warm["policy"] == SHIPPED
         assert warm["first_objective"] is not None and answer.json()["objective"] <= warm["first_objective"]
         validated(answer.json(), paper21)
         too_many = {**paper21, "agvs": paper21["agvs"] + [{**paper21["agvs"][0], "id": 99}]}
