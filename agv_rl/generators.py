@@ -169,17 +169,7 @@ def factory_instance(agvs: int, seed: int, layout: FactoryLayout | None = None) 
     lanes = _factory_lanes(rng, layout, zones)
     ports = _ports(rng, layout, zones)
     neighbours = _neighbours(lanes)
-    fleet = []
-    for index in range(agvs):
-        origin, destination = (ports[int(k)] for k in rng.choice(len(ports), size=2, replace=False))
-        fleet.append(
-            Agv(
-                id=index,
-                route=quickest_path(neighbours, origin, destination),
-                release=int(rng.integers(agvs + 1)),
-                weight=layout.weights[int(rng.integers(len(layout.weights)))],
-            )
-        )
+    fleet = _fleet_on_quickest_paths(rng, agvs, ports, neighbours, layout.weights)
     draft = Instance(
         name=f"factory-{agvs}agv-seed{seed}",
         description=(
@@ -193,6 +183,29 @@ def factory_instance(agvs: int, seed: int, layout: FactoryLayout | None = None) 
         agvs=tuple(fleet),
     )
     return feasible(draft)
+
+
+def _fleet_on_quickest_paths(
+    rng: np.random.Generator,
+    agvs: int,
+    ends: Sequence[str],
+    neighbours: Mapping[str, list[tuple[str, int]]],
+    weights: Sequence[float],
+) -> list[Agv]:
+    """``agvs`` AGVs, each between two distinct ``ends`` on a quickest path, released in
+    ``[0, agvs]`` with a weight drawn from ``weights`` (the draws in this order, per AGV)."""
+    fleet = []
+    for index in range(agvs):
+        origin, destination = (ends[int(k)] for k in rng.choice(len(ends), size=2, replace=False))
+        fleet.append(
+            Agv(
+                id=index,
+                route=quickest_path(neighbours, origin, destination),
+                release=int(rng.integers(agvs + 1)),
+                weight=weights[int(rng.integers(len(weights)))],
+            )
+        )
+    return fleet
 
 
 def _factory_lanes(rng: np.random.Generator, layout: FactoryLayout, zones: Sequence[str]) -> list[Lane]:
@@ -295,17 +308,7 @@ def loop_instance(agvs: int, seed: int, layout: LoopLayout | None = None) -> Ins
     rng = np.random.default_rng(seed)
     lanes, stations = _loop_lanes(rng, layout)
     neighbours = _neighbours(lanes)
-    fleet = []
-    for index in range(agvs):
-        origin, destination = (stations[int(k)] for k in rng.choice(len(stations), size=2, replace=False))
-        fleet.append(
-            Agv(
-                id=index,
-                route=quickest_path(neighbours, origin, destination),
-                release=int(rng.integers(agvs + 1)),
-                weight=layout.weights[int(rng.integers(len(layout.weights)))],
-            )
-        )
+    fleet = _fleet_on_quickest_paths(rng, agvs, stations, neighbours, layout.weights)
     draft = Instance(
         name=f"loop-{agvs}agv-seed{seed}",
         description=(
