@@ -569,3 +569,92 @@ def _hint(instance: Instance, repaired: Mapping[Node, int] | None) -> tuple[Sche
     if schedule.is_feasible():
         return schedule, True
     return clipped_to_windows(schedule), False
+
+
+# ----- a proposer's orders for the future --------------------------------------------------
+@dataclass(frozen=True)
+class ProposedHint:
+    """A proposer's zone orders made to agree with the frozen past, and their timetable.
+
+    ``schedule`` is the earliest timetable of the merged orders that keeps every fixed time,
+    clipped into the windows when it breaks them (``feasible`` False); None, with ``unusable``
+    saying why, when the orders cannot be made to agree with the past.
+    """
+
+    schedule: Schedule | None
+    feasible: bool
+    unusable: str | None = None
+
+    @property
+    def objective(self) -> float | None:
+        return self.schedule.objective if self.schedule is not None and self.feasible else None
+
+
+def proposed_hint(replan: Replan, zone_orders: Mapping[str, Sequence[AgvId]]) -> ProposedHint:
+    """The proposer's orders for what has not happened, behind the frozen past's, as a hint.
+
+    At each zone, the AGVs that entered it before ``now`` keep their place (in the order they
+    entered), then come those committed to enter it next (by their committed times), then the
+    rest in the proposer's order. A proposer that knows nothing of the past may order AGVs on a
+    lane against the order in which they already left its start; such orders are put back in
+    leaving order (no overtaking). The earliest timetable then starts every time from its fixed
+    value or bound; one that would move a fixed time is unusable.
+    """
+    instance = replan.instance
+    fixed = {_node(key): value for key, value in replan.fixed_times.items()}
+    lower = {**{_node(key): value for key, value in replan.earliest.items()}, **fixed}
+    try:
+        orders = _lanes_in_leaving_order(instance, _merged_orders(replan, zone_orders))
+        times = _earliest_with_bounds(instance, orders, lower)
+        _check_past_kept(times, fixed)
+    except OrdersInfeasible as reason:
+        return ProposedHint(None, False, f"the proposer's orders do not fit the frozen past ({reason})")
+    schedule, feasible = _hint(instance, times)
+    if feasible and replan.check(schedule):  # the bounds above imply the checks; belt and braces
+        feasible = False
+    return ProposedHint(schedule, feasible)
+
+
+def _node(key: TimeKey) -> Node:
+    agv_id, zone, which = key
+    return (agv_id, zone, which == "leave")
+
+
+def _merged_orders(replan: Replan, zone_orders: Mapping[str, Sequence[AgvId]]) -> dict[str, list[AgvId]]:
+    """Per zone: who entered before now, who is committed to enter next, then the proposer's."""
+    instance = replan.instance
+    fixed = replan.fixed_times
+    orders: dict[str, list[AgvId]] = {}
+    for zone, ids in instance.agvs_at.items():
+        if not ids:
+            continue
+        entered = sorted((fixed[(a, zone, "enter")], a) for a in ids if (a, zone, "enter") in fixed)
+        first = [a for _, a in entered]
+        rest = [a for a in zone_orders.get(zone, ()) if a in ids and a not in first]
+        orders[zone] = first + rest + [a for a in ids if a not in first and a not in rest]
+    return orders
+
+
+def _lanes_in_leaving_order(instance: Instance, orders: dict[str, list[AgvId]]) -> dict[str, list[AgvId]]:
+    """Orders in which AGVs reach each lane's end in the order they left its start.
+
+    The AGVs of one lane direction are re-sorted among the places they hold at its end; a
+    frozen prefix stays put (the past kept the order, so its AGVs are the first to leave).
+    Repeated until nothing changes, as one repair can disturb a lane further on.
+    """
+    for _ in range(len(instance.zones) + 1):
+        changed = False
+        for lane in instance.lanes:
+            for start, end in ((lane.from_zone, lane.to_zone), (lane.to_zone, lane.from_zone)):
+                travellers = [a for a in orders.get(start, ()) if (start, end) in instance.agv_by_id[a].legs]
+                if len(travellers) < 2:
+                    continue
+                members = set(travellers)
+                places = [i for i, a in enumerate(orders[end]) if a in members]
+                if [orders[end][i] for i in places] != travellers:
+                    for place, agv_id in zip(places, travellers, strict=True):
+                        orders[end][place] = agv_id
+                    changed = True
+        if not changed:
+            return orders
+    raise OrdersInfeasible("their lane orders keep contradicting each other")

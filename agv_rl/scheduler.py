@@ -8,6 +8,9 @@ policy and how it warm-starts the solver) and applies them to every plan and re-
   with a policy returns the policy's own earliest timetable, no solver involved.
 * ``reschedule(result, now=T, changes=[...])``: the past before ``T`` is frozen, the changes
   applied and the previous timetable, repaired, warm-starts the solve (see :mod:`agv_rl.replan`).
+  With a policy (the Scheduler's or ``policy=`` for one call), the policy also orders the
+  future behind the frozen past (:func:`agv_rl.replan.proposed_hint`), and the better valid of
+  the two plans is the hint; ``info["warm_start"]`` says which.
 
 Every timetable returned has passed our validator, and a re-plan also :meth:`Replan.check`.
 """
@@ -32,6 +35,7 @@ from agv_rl.solvers import resolve_solver, solve
 from agv_rl.solvers.cpsat import pairs_of_orders
 from agv_rl.timetable import earliest_timetable
 
+SAME_POLICY: Any = object()  # reschedule(policy=...) not given: the Scheduler's own policy
 WARM_STARTS = ("hint", "fix", "lns", None)  # lns: agv_rl.lns for plans; re-plans take it as hint
 
 
@@ -162,13 +166,7 @@ class Scheduler:
 
     def _proposal(self, instance: Instance) -> Any:
         """The policy's proposal: its own (with pair confidences) or built from its zone orders."""
-        from agv_rl.warmstart import Proposal
-
-        if callable(getattr(self.policy, "proposal", None)):
-            return self.policy.proposal(instance)
-        began = time.perf_counter()
-        orders = self.policy.zone_orders(instance)
-        return Proposal(self._policy_name(), orders, seconds=time.perf_counter() - began)
+        return _proposal_of(self.policy, instance)
 
     def _solve_warm(self, instance: Instance, proposal: Any) -> Result:
         if self.solver != "cpsat":
@@ -188,19 +186,57 @@ class Scheduler:
         return str(getattr(self.policy, "name", type(self.policy).__name__))
 
     # ----- re-planning -----------------------------------------------------------------
-    def reschedule(self, result: Result | Schedule, now: int, changes: Sequence[Change] = ()) -> Result:
-        """Re-plan from ``result`` at time ``now`` after ``changes``; the past is kept as it was."""
+    def reschedule(
+        self,
+        result: Result | Schedule,
+        now: int,
+        changes: Sequence[Change] = (),
+        *,
+        policy: Any = SAME_POLICY,
+    ) -> Result:
+        """Re-plan from ``result`` at time ``now`` after ``changes``; the past is kept as it was.
+
+        With a policy (the Scheduler's, or ``policy=`` for this call only; None for none), the
+        policy's orders for the future, behind the frozen past's, are a second candidate hint;
+        the better of it and the repaired previous plan warm-starts the solve (``info["warm_start"]``).
+        """
         began = time.perf_counter()
         previous = result.schedule if isinstance(result, Result) else result
         if not isinstance(previous, Schedule):
             raise InputError("result", getattr(result, "status", result), "has no timetable to re-plan from")
         self._check_replan_solver()
+        proposer = self.policy if policy is SAME_POLICY else resolve_policy(policy)
         replan = build_replan(previous, now, changes, elastic_windows=self.elastic_windows)
+        warm = None
+        if self.warm_start is not None and proposer is not None:
+            warm = self._replan_warm_start(replan, proposer)
         prepared = time.perf_counter() - began
         # time_limit bounds the whole re-plan: the solve gets what the preparation left
-        solved = self._solve_replan(replan, max(0.05, self.time_limit - prepared))
+        hint = warm.hint if warm is not None else _ReplanHint.repaired(replan)
+        solved = self._solve_replan(replan, hint, max(0.05, self.time_limit - prepared))
         use_hint = self.warm_start is not None  # warm_start=None: the solver's answer alone
-        return _replanned(replan, solved, prepared, time.perf_counter() - began, use_hint).checked()
+        total = time.perf_counter() - began
+        answer = _replanned(replan, hint, solved, prepared, total, use_hint)
+        if warm is not None:
+            answer = answer.with_info(warm_start=warm.info(answer, self.warm_start))
+        return answer.checked()
+
+    def _replan_warm_start(self, replan: Replan, proposer: Policy) -> _ReplanWarmStart:
+        """The proposer's plan for the future, and which hint, it or the repaired plan, is better."""
+        from agv_rl.replan import proposed_hint
+
+        began = time.perf_counter()
+        name = str(getattr(proposer, "name", type(proposer).__name__))
+        try:
+            proposal = _proposal_of(proposer, replan.instance)
+        except InputError as error:  # e.g. a policy made for fewer AGVs: the repaired plan alone
+            seconds = time.perf_counter() - began
+            return _ReplanWarmStart(name, seconds, None, _ReplanHint.repaired(replan), error.problem)
+        proposed = proposed_hint(replan, proposal.zone_orders)
+        seconds = time.perf_counter() - began
+        repaired = _ReplanHint.repaired(replan)
+        mine = _ReplanHint(proposed.schedule, proposed.feasible, "proposer")
+        return _ReplanWarmStart(name, seconds, proposed.objective, _better(mine, repaired), proposed.unusable)
 
     def _check_replan_solver(self) -> None:
         if self.solver is None:
@@ -212,20 +248,20 @@ class Scheduler:
                 "solver", self.solver, "cannot re-plan: it takes no fixed_times to keep the past (use cpsat)"
             )
 
-    def _solve_replan(self, replan: Replan, budget: float) -> Result:
+    def _solve_replan(self, replan: Replan, hint: _ReplanHint, budget: float) -> Result:
         fixed = replan.fixed_times
-        if self.warm_start is None or replan.hint is None:
+        if self.warm_start is None or hint.schedule is None:
             return self._solve(replan.instance, budget, fixed_times=fixed)
         if self.warm_start in ("hint", "lns"):  # the LNS keeps no frozen past: re-plans hint
-            return self._solve(replan.instance, budget, fixed_times=fixed, hint=replan.hint)
-        return self._fix_then_release(replan, budget)
+            return self._solve(replan.instance, budget, fixed_times=fixed, hint=hint.schedule)
+        return self._fix_then_release(replan, hint.schedule, budget)
 
-    def _fix_then_release(self, replan: Replan, budget: float) -> Result:
-        """Half the time with the untouched AGVs' previous orders fixed, then all free again."""
+    def _fix_then_release(self, replan: Replan, start: Schedule, budget: float) -> Result:
+        """Half the time with the untouched AGVs' orders of the hint fixed, then all free again."""
         began = time.perf_counter()
         kept = [
             pair
-            for pair in pairs_of_orders(replan.hint.zone_orders if replan.hint else {})
+            for pair in pairs_of_orders(start.zone_orders)
             if pair[0] not in replan.changed and pair[1] not in replan.changed
         ]
         half = max(0.05, budget / 2)
@@ -235,14 +271,14 @@ class Scheduler:
             time_limit=half,
             workers=self.workers,
             fixed_times=replan.fixed_times,
-            hint=replan.hint,
+            hint=start,
             fixed_pairs=kept,
             **self.solver_options,
         )
         left = budget - (time.perf_counter() - began)
         if left <= 0.05:
             return first.with_info(fixed_pairs=len(kept), released=False)
-        hint = first.schedule if first.schedule is not None else replan.hint
+        hint = first.schedule if first.schedule is not None else start
         second = solve(
             replan.instance,
             self.solver,
@@ -256,6 +292,73 @@ class Scheduler:
         history = first.history + tuple((first.runtime + s, v) for s, v in second.history)
         released = {**best.info, "fixed_pairs": len(kept), "released": True}
         return replace(best, history=history, info=released).checked()
+
+
+def _proposal_of(policy: Policy, instance: Instance) -> Any:
+    """The policy's proposal: its own (with pair confidences) or built from its zone orders."""
+    from agv_rl.warmstart import Proposal
+
+    if callable(getattr(policy, "proposal", None)):
+        return policy.proposal(instance)  # type: ignore[attr-defined]
+    began = time.perf_counter()
+    orders = policy.zone_orders(instance)
+    name = str(getattr(policy, "name", type(policy).__name__))
+    return Proposal(name, orders, seconds=time.perf_counter() - began)
+
+
+@dataclass(frozen=True)
+class _ReplanHint:
+    """A re-plan's warm start: a complete timetable, whether it is valid, and where it is from."""
+
+    schedule: Schedule | None
+    feasible: bool
+    source: str  # "proposer" or "repaired-previous"
+
+    @classmethod
+    def repaired(cls, replan: Replan) -> _ReplanHint:
+        return cls(replan.hint, replan.hint_feasible and replan.hint is not None, "repaired-previous")
+
+    @property
+    def objective(self) -> float | None:
+        return self.schedule.objective if self.feasible and self.schedule is not None else None
+
+
+def _better(proposed: _ReplanHint, repaired: _ReplanHint) -> _ReplanHint:
+    """The valid hint with the lower objective (the repaired plan on a tie); else any hint at all."""
+    if proposed.objective is not None and (
+        repaired.objective is None or proposed.objective < repaired.objective - 1e-9
+    ):
+        return proposed
+    if repaired.schedule is None and proposed.schedule is not None:
+        return proposed  # neither is valid: a clipped hint is still better than none
+    return repaired
+
+
+@dataclass(frozen=True)
+class _ReplanWarmStart:
+    """What a policy contributed to a re-plan, for ``info["warm_start"]``."""
+
+    source: str
+    propose_s: float
+    objective: float | None  # of the proposer's plan merged with the past, if valid
+    hint: _ReplanHint
+    unusable: str | None
+
+    def info(self, answer: Result, mode: str | None) -> dict[str, Any]:
+        history = answer.history
+        return {
+            "source": self.source,
+            "mode": mode,
+            "objective": self.objective,
+            "propose_s": round(self.propose_s, 4),
+            "used_as_hint": self.hint.source == "proposer",
+            "hint": self.hint.source,
+            **({"unusable": self.unusable} if self.unusable else {}),
+            "first_objective": history[0][1] if history else None,
+            "first_s": history[0][0] if history else None,
+            "final_objective": answer.objective,
+            "final_s": history[-1][0] if history else None,
+        }
 
 
 def _loadable(solver: str) -> Any:
@@ -282,18 +385,21 @@ def _policy_result(
     ).checked()
 
 
-def _replanned(replan: Replan, solved: Result, prepared: float, total: float, use_hint: bool) -> Result:
-    """The solve's result, or the repaired hint if it is valid and better, with re-plan figures."""
+def _replanned(
+    replan: Replan, start: _ReplanHint, solved: Result, prepared: float, total: float, use_hint: bool
+) -> Result:
+    """The solve's result, or the hint if it is valid and better, with re-plan figures."""
     result = solved
     if (
         use_hint
-        and replan.hint_feasible
-        and replan.hint is not None
-        and (solved.objective is None or replan.hint.objective < solved.objective - 1e-9)
+        and start.objective is not None
+        and start.schedule is not None
+        and (solved.objective is None or start.objective < solved.objective - 1e-9)
     ):
-        # The repaired old plan is valid and better than what the solver found in its time (or
-        # the solver found nothing): it is the answer, and the solver's bound still applies.
-        hint = replan.hint.with_status("feasible", solver="replan-hint")
+        # The hint (the repaired old plan or the policy's) is valid and better than what the
+        # solver found in its time (or it found nothing): it is the answer, the bound still applies.
+        solver = "replan-hint" if start.source == "repaired-previous" else "replan-policy-hint"
+        hint = start.schedule.with_status("feasible", solver=solver)
         status = "feasible" if solved.status != "infeasible" else "unknown"
         result = replace(solved, status=status, objective=hint.objective, schedule=hint)
     if result.schedule is not None:
@@ -301,7 +407,9 @@ def _replanned(replan: Replan, solved: Result, prepared: float, total: float, us
         if problems:
             raise InvalidSolverOutput(f"re-plan broke its frozen past: {'; '.join(problems[:3])}")
     history = tuple((prepared + seconds, value) for seconds, value in result.history)
-    first_valid = _first_valid(replan, prepared, history, use_hint)
+    first_valid = (
+        prepared if use_hint and start.objective is not None else (history[0][0] if history else None)
+    )
     timings = {
         "prepare_s": round(prepared, 4),
         "first_valid_s": None if first_valid is None else round(first_valid, 4),
@@ -309,12 +417,3 @@ def _replanned(replan: Replan, solved: Result, prepared: float, total: float, us
     }
     info = {**result.info, "replan": replan.summary(), "timings": timings}
     return replace(result, runtime=total, history=history, info=info)
-
-
-def _first_valid(
-    replan: Replan, prepared: float, history: tuple[tuple[float, float], ...], use_hint: bool
-) -> float | None:
-    """When the first validated timetable existed: the repaired hint, or the solver's first."""
-    if use_hint and replan.hint_feasible:
-        return prepared
-    return history[0][0] if history else None
