@@ -335,3 +335,96 @@ def test_fix_mode_keeps_a_plan_that_has_identical_agvs_out_of_release_order():
     result = Scheduler(warm_start="fix", time_limit=4, workers=1).reschedule(previous, now=0)
     assert result.status in ("feasible", "optimal") and result.objective <= 9.4 + 1e-9
     assert result.schedule.violations() == []
+
+
+# ----- re-plans warm-started by a policy ---------------------------------------------------
+@pytest.fixture(scope="module")
+def random_plan7() -> Schedule:
+    """A poor but valid plan of paper-7agv (rule:random, objective 6.4): a policy does better."""
+    result = solve(load_instance("paper-7agv"), "rule:random")
+    assert result.schedule is not None and result.schedule.violations() == []
+    return result.schedule
+
+
+def assert_never_worse(result: Result) -> None:
+    """At least as good as each valid hint: the repaired previous plan and the policy's."""
+    warm = result.info["warm_start"]
+    for hint in (result.info["replan"]["hint_objective"], warm["objective"]):
+        if hint is not None:
+            assert result.objective <= hint + 1e-9
+
+
+@pytest.mark.parametrize("policy", ["rule:fcfs", "bundled"])
+@pytest.mark.parametrize("warm_start", ["hint", "fix"])
+def test_a_policy_warm_starts_a_replan_and_the_past_stays(plan7, policy, warm_start):
+    scheduler = Scheduler(policy=policy, warm_start=warm_start, **QUICK)
+    result = scheduler.reschedule(plan7, now=16, changes=[Delay(0, "s2", 30)])
+    schedule = assert_replanned(plan7.schedule, result, 16)
+    assert schedule.enter[(0, "s2")] >= 30
+    warm = result.info["warm_start"]
+    assert warm["source"] == ("ppo" if policy == "bundled" else policy) and warm["mode"] == warm_start
+    assert warm["objective"] is not None and warm["propose_s"] >= 0
+    assert warm["hint"] in ("proposer", "repaired-previous")
+    assert warm["used_as_hint"] == (warm["hint"] == "proposer")
+    assert_never_worse(result)
+
+
+@pytest.mark.parametrize("policy", ["rule:fcfs", "bundled"])
+def test_a_better_policy_plan_replaces_the_repaired_one_as_hint(random_plan7, policy):
+    result = Scheduler(policy=policy, **QUICK).reschedule(random_plan7, now=10)
+    assert_replanned(random_plan7, result, 10)
+    warm = result.info["warm_start"]
+    assert warm["objective"] < result.info["replan"]["hint_objective"]  # 6.4 repaired
+    assert warm["used_as_hint"] and warm["hint"] == "proposer"
+    assert_never_worse(result)
+
+
+def test_the_policy_plan_keeps_every_fixed_time(random_plan7):
+    from agv_rl.proposers import propose
+    from agv_rl.replan import proposed_hint
+
+    replan = build_replan(random_plan7, 10, [Delay(0, "s3", 40)])
+    proposed = proposed_hint(replan, propose("rule:fcfs", replan.instance).zone_orders)
+    assert proposed.feasible and proposed.unusable is None
+    assert replan.check(proposed.schedule) == [] and proposed.schedule.violations() == []
+    fixed = replan.fixed_times
+    assert fixed and all(
+        (proposed.schedule.leave if w == "leave" else proposed.schedule.enter)[(a, z)] == t
+        for (a, z, w), t in fixed.items()
+    )
+
+
+class Reversed:
+    """A stand-in policy that knows nothing of the past: the previous orders backwards."""
+
+    name = "reversed"
+
+    def __init__(self, schedule: Schedule) -> None:
+        self.schedule = schedule
+
+    def zone_orders(self, instance):
+        return {zone: list(reversed(order)) for zone, order in self.schedule.zone_orders.items()}
+
+
+@pytest.mark.parametrize("now", [8, 16, 24])
+def test_a_policy_against_the_past_is_put_back_in_order_or_refused(plan7, now):
+    """Reversed orders contradict the past and every lane; the re-plan still keeps the past."""
+    result = Scheduler(policy=Reversed(plan7.schedule), **QUICK).reschedule(plan7, now=now)
+    assert_replanned(plan7.schedule, result, now)
+    warm = result.info["warm_start"]
+    assert warm["source"] == "reversed"
+    assert warm["objective"] is not None or "frozen past" in warm.get("unusable", "frozen past")
+    assert_never_worse(result)
+
+
+def test_the_policy_of_one_replan_is_chosen_per_call(plan7):
+    plain = Scheduler(**QUICK)
+    with_rule = plain.reschedule(plan7, now=16, policy="rule:fcfs")
+    assert with_rule.info["warm_start"]["source"] == "rule:fcfs"
+    assert_replanned(plan7.schedule, with_rule, 16)
+    none = Scheduler(policy="rule:fcfs", **QUICK).reschedule(plan7, now=16, policy=None)
+    assert "warm_start" not in none.info
+    cold = Scheduler(policy="rule:fcfs", warm_start=None, **QUICK).reschedule(plan7, now=16)
+    assert "warm_start" not in cold.info
+    with pytest.raises(InputError, match="warm_start"):
+        plain.reschedule(plan7, now=16, policy="rule:nonsense")
