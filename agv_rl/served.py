@@ -195,30 +195,33 @@ class SolveOptions:
                 raise HttpError(422, f"{key}: is not an option of solver {solver}", key)
         return {key: value for key, value in options.items() if key in parameters}
 
-    def scheduler(self) -> Any:
-        """The Scheduler of a re-plan: the repaired previous plan warm-starts it (``mode``)."""
+    def scheduler(self, policy: ServedPolicy | None = None) -> Any:
+        """The Scheduler of a re-plan: ``warm_start`` and ``mode`` as /schedule's (default: the
+        loaded policy, hint). The policy orders the future behind the frozen past, and the better
+        of its plan and the repaired previous one warm-starts CP-SAT; ``none`` solves cold."""
         from agv_rl.scheduler import WARM_STARTS, Scheduler
 
-        if self.warm_start not in (None, NO_WARM_START):
-            raise HttpError(
-                422,
-                f"warm_start: a re-plan is warm-started by the repaired previous plan; "
-                f"{self.warm_start!r} applies to /schedule (here: none, or leave it out)",
-                "warm_start",
-            )
         modes = tuple(mode for mode in WARM_STARTS if mode is not None)
-        if self.mode is not None and self.mode not in modes:
-            raise HttpError(422, f"mode: must be one of {', '.join(modes)} (got {self.mode!r})", "mode")
-        warm = None if self.warm_start == NO_WARM_START else (self.mode or modes[0])
+        warm = warm_start_of(self.warm_start, self.mode, policy, modes)
+        cold = warm.requested and warm.spec is None  # warm_start=none: not even the repaired plan
         extra = {k: v for k, v in (("formulation", self.formulation), ("seed", self.seed)) if v is not None}
         return Scheduler(
+            policy=warm.spec,
             solver=self.solver,
             time_limit=self.time_limit,
             workers=self.workers,
-            warm_start=warm,
+            warm_start=None if cold else warm.mode,
             elastic_windows=self.elastic_windows,
             **extra,
         )
+
+
+def replanned(result: Result, policy: ServedPolicy | None) -> Result:
+    """A re-plan's answer, its warm start's info naming the loaded policy when that proposed."""
+    warm = result.info.get("warm_start")
+    if policy is None or not warm or not str(warm.get("source", "")).startswith(policy.spec):
+        return result
+    return result.with_info(warm_start={**warm, "policy": policy.name, "policy_sha256": policy.sha256})
 
 
 def _parameters(solver: str) -> set[str]:

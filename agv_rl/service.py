@@ -21,7 +21,9 @@ FastAPI on uvicorn (``agv-rl serve``). Design choices, and why:
   start-up (a broken bundle stops the start, not the first request) and every request shares
   it: inference only reads the network. ``/schedule`` warm-starts CP-SAT with it by default
   (``warm_start=ppo``, ``mode=hint``); ``warm_start=rule:NAME`` or ``none`` choose otherwise.
-  ``/reschedule`` is warm-started by the repaired previous plan (:mod:`agv_rl.replan`).
+  ``/reschedule`` takes the same ``warm_start`` and ``mode``: the policy orders the future
+  behind the frozen past, and the better of its plan and the repaired previous plan
+  (:mod:`agv_rl.replan`) is CP-SAT's hint; ``warm_start=none`` re-plans cold.
 * **Every registered solver.** A request's options go to a solver only if it takes them; an
   option it does not take is refused by name when the request gave it, and dropped when it is
   a service default (``time_limit``, ``workers``, the default warm start).
@@ -48,7 +50,15 @@ from agv_rl.instance import MAX_HORIZON, Instance
 from agv_rl.jsonio import decode
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
-from agv_rl.served import HttpError, ServedPolicy, SolveOptions, load_policy, plan, warm_start_of
+from agv_rl.served import (
+    HttpError,
+    ServedPolicy,
+    SolveOptions,
+    load_policy,
+    plan,
+    replanned,
+    warm_start_of,
+)
 
 __all__ = [
     "HttpError",
@@ -395,7 +405,9 @@ def create_app(settings: Settings | None = None, policy: "str | Path | ServedPol
         warm_start: str | None = fastapi.Query(
             None, description="ppo (the loaded policy; default), rule:NAME, or none; @guard/@raw"
         ),
-        mode: str | None = fastapi.Query(None, description="how CP-SAT uses the warm start: hint or fix"),
+        mode: str | None = fastapi.Query(
+            None, description="how CP-SAT uses the warm start: hint, fix or lns"
+        ),
     ) -> SolveOptions:
         named = {
             "time_limit": time_limit,
@@ -457,8 +469,10 @@ def create_app(settings: Settings | None = None, policy: "str | Path | ServedPol
         previous, now, changes = parse_replan_body(
             await read_json(request, settings.max_body_bytes), settings
         )
-        scheduler = _guarded(options.scheduler)()
-        result, waited = await solved(request, lambda: scheduler.reschedule(previous, now, changes))
+        scheduler = _guarded(lambda: options.scheduler(served))()
+        result, waited = await solved(
+            request, lambda: replanned(scheduler.reschedule(previous, now, changes), served)
+        )
         if plot:
             return await asyncio.get_running_loop().run_in_executor(None, image, result.schedule, plot, now)
         document = result_document(result, waited, began)

@@ -233,16 +233,69 @@ def test_every_registered_solver_is_reachable_with_the_defaults(client, monkeypa
             validated(answer.json(), data)
 
 
-def test_reschedule_takes_mode_and_refuses_a_policy_warm_start(client):
-    plan = client.post("/schedule", params={"time_limit": 1}, json=PAPER7).json()
-    body = {"instance": PAPER7, "schedule": plan, "now": 10, "changes": []}
-    for params in ({"mode": "fix"}, {"warm_start": "none"}):
-        answer = client.post("/reschedule", params={"time_limit": 1, **params}, json=body)
-        assert answer.status_code == 200, answer.text
-        validated(answer.json(), answer.json()["replan_instance"])
-    refused = client.post("/reschedule", params={"warm_start": "ppo"}, json=body)
-    assert refused.status_code == 422 and refused.json()["field"] == "warm_start"
-    far = client.post("/reschedule", json={**body, "now": 2**62})
+@pytest.fixture(scope="module")
+def replan_body(base_url) -> dict:
+    """A re-plan of paper-7agv at 16 with AGV 0 delayed to 30 on its way to s2."""
+    with httpx.Client(base_url=base_url, timeout=30) as session:
+        plan = session.post("/schedule", params={"time_limit": 1, "warm_start": "none"}, json=PAPER7).json()
+    delay = {"kind": "delay", "agv": 0, "zone": "s2", "earliest_enter": 30}
+    return {"instance": PAPER7, "schedule": plan, "now": 16, "changes": [delay]}
+
+
+def replanned_answer(client, body: dict, **params) -> dict:
+    """The answer of a /reschedule, validated, with the past before ``now`` kept."""
+    answer = client.post("/reschedule", params={"time_limit": 1, **params}, json=body)
+    assert answer.status_code == 200, answer.text
+    document = answer.json()
+    replanned = validated(document, document["replan_instance"])
+    previous = Schedule.from_dict(body["schedule"], Instance.from_dict(body["instance"]))
+    for key, time_in in previous.enter.items():
+        if time_in < body["now"]:
+            assert replanned.enter[key] == time_in
+    return document
+
+
+@pytest.mark.parametrize("mode", ["hint", "fix", "lns"])
+def test_reschedule_takes_a_rule_warm_start_and_every_mode(client, replan_body, mode):
+    document = replanned_answer(client, replan_body, warm_start="rule:fcfs", mode=mode)
+    warm = document["info"]["warm_start"]
+    assert warm["source"] == "rule:fcfs" and warm["mode"] == mode
+    assert warm["objective"] is not None and warm["propose_s"] >= 0
+    assert warm["used_as_hint"] == (warm["hint"] == "proposer")
+    assert document["objective"] <= warm["objective"] + 1e-9
+    assert document["objective"] <= document["info"]["replan"]["hint_objective"] + 1e-9
+
+
+@needs_rl
+@pytest.mark.parametrize("params", [{"warm_start": "ppo"}, {}])
+def test_reschedule_is_warm_started_by_the_loaded_policy(client, replan_body, params):
+    document = replanned_answer(client, replan_body, **params)
+    warm = document["info"]["warm_start"]
+    assert warm["source"] == "ppo" and warm["mode"] == "hint"
+    loaded = client.get("/health").json()["policy"]
+    assert warm["policy"] == loaded["name"] and warm["policy_sha256"] == loaded["sha256"]
+    assert warm["objective"] is not None and document["objective"] <= warm["objective"] + 1e-9
+
+
+def test_reschedule_warm_start_none_is_cold(client, replan_body):
+    document = replanned_answer(client, replan_body, warm_start="none")
+    assert "warm_start" not in document["info"]
+
+
+@pytest.mark.parametrize(
+    ("params", "field", "says"),
+    [
+        ({"warm_start": "rule:no-such"}, "warm_start", "unknown rule"),
+        ({"warm_start": "dqn"}, "warm_start", "ppo, rule:NAME or none"),
+        ({"warm_start": "ppo:/etc/passwd"}, "warm_start", "not taken over HTTP"),
+        ({"mode": "sometimes"}, "mode", "hint, fix, lns"),
+    ],
+)
+def test_reschedule_refuses_bad_warm_starts_by_name(client, replan_body, params, field, says):
+    answer = client.post("/reschedule", params=params, json=replan_body)
+    assert answer.status_code == 422, answer.text
+    assert answer.json()["field"] == field and says in answer.json()["detail"]
+    far = client.post("/reschedule", json={**replan_body, "now": 2**62})
     assert far.status_code == 422 and far.json()["field"] == "now"
 
 
