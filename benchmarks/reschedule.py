@@ -5,9 +5,12 @@ one AGV is delayed at the next zone it has not entered, and the plan is re-made 
 ``Scheduler(time_limit=..., workers=2).reschedule``. For each re-plan: the wall time of the
 whole call (the figure that must stay under 1 s), when the first validated timetable existed
 (the repaired previous plan, or else the solver's first solution), its objective, and the final
-objective. A cold re-plan (no warm start) runs alongside for comparison.
+objective. A cold re-plan (no warm start) runs alongside for comparison, and with ``--policy``
+(``rule:fcfs``, ``bundled``, ...) a re-plan whose policy also proposes the future (the better of
+its plan and the repaired one is the hint): how often its plan was valid and was the hint.
 
     python benchmarks/reschedule.py --time-limit 0.7 --workers 2 --out reschedule.json
+    python benchmarks/reschedule.py --policy rule:fcfs bundled
 
 ``--time-limit`` is the re-plan's whole budget (preparation included); building the CP-SAT
 model comes on top, which is why 0.7 s leaves margin under the 1 s target on a loaded machine.
@@ -47,10 +50,11 @@ def measure(scheduler: Scheduler, plan: Result, now: int, delay: Delay) -> dict:
     valid = result.schedule is not None and not result.schedule.violations()
     timings = result.info["timings"]
     replan = result.info["replan"]
-    from_hint = scheduler.warm_start is not None and replan["hint_feasible"]  # cold runs ignore it
-    first_objective = (
-        replan["hint_objective"] if from_hint else (result.history[0][1] if result.history else None)
-    )
+    warm = result.info.get("warm_start") or {}
+    hints = [replan["hint_objective"] if replan["hint_feasible"] else None, warm.get("objective")]
+    valid_hints = [h for h in hints if h is not None]
+    from_hint = scheduler.warm_start is not None and valid_hints  # cold runs ignore the hints
+    first_objective = min(valid_hints) if from_hint else (result.history[0][1] if result.history else None)
     return {
         "now": now,
         "delay": delay.to_dict(),
@@ -61,6 +65,10 @@ def measure(scheduler: Scheduler, plan: Result, now: int, delay: Delay) -> dict:
         "first_objective": first_objective,
         "final_objective": result.objective,
         "committed": len(replan["committed"]),
+        "repaired_objective": replan["hint_objective"],
+        "policy_objective": warm.get("objective"),
+        "policy_hint": warm.get("used_as_hint"),
+        "policy_s": warm.get("propose_s"),
     }
 
 
@@ -69,10 +77,14 @@ def run(args: argparse.Namespace) -> list[dict]:
     print(f"base plan: {base.status}, objective {base.objective:.6g} ({args.base_time_limit} s)")
     warm = Scheduler(time_limit=args.time_limit, workers=args.workers, warm_start="hint")
     cold = Scheduler(time_limit=args.time_limit, workers=args.workers, warm_start=None)
+    starts = [("warm", warm), ("cold", cold)] + [
+        (policy, Scheduler(policy=policy, time_limit=args.time_limit, workers=args.workers))
+        for policy in args.policy
+    ]
     records = []
     for now in args.now:
         for delay in delays_at(base.schedule, now, args.per_moment, args.amount):
-            for name, scheduler in (("warm", warm), ("cold", cold)):
+            for name, scheduler in starts:
                 record = {"start": name, **measure(scheduler, base, now, delay)}
                 records.append(record)
                 print(
@@ -84,9 +96,9 @@ def run(args: argparse.Namespace) -> list[dict]:
     return records
 
 
-def summary(records: list[dict]) -> dict:
+def summary(records: list[dict], policies: list[str]) -> dict:
     out = {}
-    for start in ("warm", "cold"):
+    for start in ["warm", "cold", *policies]:
         rows = [r for r in records if r["start"] == start]
         firsts = [r["first_valid_s"] for r in rows if r["first_valid_s"] is not None]
         out[start] = {
@@ -97,6 +109,16 @@ def summary(records: list[dict]) -> dict:
             "max_first_valid_s": max(firsts) if firsts else None,
             "median_final_objective": statistics.median(r["final_objective"] for r in rows),
         }
+        if start in policies:
+            out[start].update(
+                policy_plan_valid=sum(r["policy_objective"] is not None for r in rows),
+                policy_plan_was_hint=sum(bool(r["policy_hint"]) for r in rows),
+                median_policy_s=statistics.median(r["policy_s"] for r in rows),
+                final_no_worse_than_warm=sum(
+                    r["final_objective"] <= w["final_objective"] + 1e-9
+                    for r, w in zip(rows, [q for q in records if q["start"] == "warm"], strict=True)
+                ),
+            )
     return out
 
 
@@ -113,10 +135,13 @@ def main() -> int:
     parser.add_argument("--now", type=int, nargs="+", default=[5, 10, 15, 20])
     parser.add_argument("--per-moment", type=int, default=3, help="delayed AGVs tried per moment")
     parser.add_argument("--amount", type=int, default=8, help="delay in time units")
+    parser.add_argument(
+        "--policy", nargs="*", default=[], help="policies that also propose the future (rule:NAME, bundled)"
+    )
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     records = run(args)
-    figures = summary(records)
+    figures = summary(records, args.policy)
     print(json.dumps(figures, indent=2))
     if args.out:
         args.out.write_text(json.dumps({"summary": figures, "runs": records}, indent=2) + "\n")
