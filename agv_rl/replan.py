@@ -593,23 +593,37 @@ class ProposedHint:
 def proposed_hint(replan: Replan, zone_orders: Mapping[str, Sequence[AgvId]]) -> ProposedHint:
     """The proposer's orders for what has not happened, behind the frozen past's, as a hint.
 
-    At each zone, the AGVs that entered it before ``now`` keep their place (in the order they
-    entered), then come those committed to enter it next (by their committed times), then the
-    rest in the proposer's order. A proposer that knows nothing of the past may order AGVs on a
-    lane against the order in which they already left its start; such orders are put back in
-    leaving order (no overtaking). The earliest timetable then starts every time from its fixed
-    value or bound; one that would move a fixed time is unusable.
+    Candidates, per zone: (1) the AGVs that entered it before ``now`` keep their places (in the
+    order they entered), the rest follow in the proposer's order; (2) as (1), with the AGVs
+    committed to enter it next right after the past (an AGV the proposer puts first may
+    otherwise push a commitment back); (3) the AGVs under way keep the repaired previous plan's
+    order and the proposer orders only those not started. A proposer that knows nothing of the
+    past may order AGVs on a lane against the order in which they already left its start; such
+    orders are put back in leaving order (no overtaking). Each candidate's earliest timetable
+    starts every time from its fixed value or bound; one that would move a fixed time is
+    unusable. The best usable one is kept: within the windows, then cheapest.
     """
     instance = replan.instance
     fixed = {_node(key): value for key, value in replan.fixed_times.items()}
     lower = {**{_node(key): value for key, value in replan.earliest.items()}, **fixed}
-    try:
-        orders = _lanes_in_leaving_order(instance, _merged_orders(replan, zone_orders))
-        times = _earliest_with_bounds(instance, orders, lower)
-        _check_past_kept(times, fixed)
-    except OrdersInfeasible as reason:
-        return ProposedHint(None, False, f"the proposer's orders do not fit the frozen past ({reason})")
-    schedule, feasible = _hint(instance, times)
+    candidates = []
+    reasons = []
+    prefixes = (replan.frozen, replan.fixed_times) if replan.committed else (replan.frozen,)
+    merged = [_merged_orders(instance, prefix, zone_orders) for prefix in prefixes]
+    if replan.hint is not None:
+        merged.append(_behind_those_under_way(replan, replan.hint.zone_orders, zone_orders))
+    for orders in merged:
+        try:
+            orders = _lanes_in_leaving_order(instance, orders)
+            times = _earliest_with_bounds(instance, orders, lower)
+            _check_past_kept(times, fixed)
+        except OrdersInfeasible as reason:
+            reasons.append(str(reason))
+            continue
+        candidates.append((_window_excess(instance, times), _objective(instance, times), times))
+    if not candidates:
+        return ProposedHint(None, False, f"the proposer's orders do not fit the frozen past ({reasons[0]})")
+    schedule, feasible = _hint(instance, min(candidates, key=lambda c: (c[0], c[1]))[2])
     if feasible and replan.check(schedule):  # the bounds above imply the checks; belt and braces
         feasible = False
     return ProposedHint(schedule, feasible)
@@ -620,16 +634,33 @@ def _node(key: TimeKey) -> Node:
     return (agv_id, zone, which == "leave")
 
 
-def _merged_orders(replan: Replan, zone_orders: Mapping[str, Sequence[AgvId]]) -> dict[str, list[AgvId]]:
-    """Per zone: who entered before now, who is committed to enter next, then the proposer's."""
-    instance = replan.instance
-    fixed = replan.fixed_times
+def _merged_orders(
+    instance: Instance, prefix: Mapping[TimeKey, int], zone_orders: Mapping[str, Sequence[AgvId]]
+) -> dict[str, list[AgvId]]:
+    """Per zone: the AGVs with a time in ``prefix`` for entering it, by that time; then the
+    proposer's order for the rest (any AGV it left out last)."""
     orders: dict[str, list[AgvId]] = {}
     for zone, ids in instance.agvs_at.items():
         if not ids:
             continue
-        entered = sorted((fixed[(a, zone, "enter")], a) for a in ids if (a, zone, "enter") in fixed)
+        entered = sorted((prefix[(a, zone, "enter")], a) for a in ids if (a, zone, "enter") in prefix)
         first = [a for _, a in entered]
+        rest = [a for a in zone_orders.get(zone, ()) if a in ids and a not in first]
+        orders[zone] = first + rest + [a for a in ids if a not in first and a not in rest]
+    return orders
+
+
+def _behind_those_under_way(
+    replan: Replan, repaired: Mapping[str, Sequence[AgvId]], zone_orders: Mapping[str, Sequence[AgvId]]
+) -> dict[str, list[AgvId]]:
+    """Per zone: the AGVs under way (or done) in the repaired previous plan's order, then those
+    that have not started in the proposer's: the proposer only orders what has not begun."""
+    started = {agv_id for agv_id, _, _ in replan.frozen}
+    orders: dict[str, list[AgvId]] = {}
+    for zone, ids in replan.instance.agvs_at.items():
+        if not ids:
+            continue
+        first = [a for a in repaired.get(zone, ()) if a in started and a in ids]
         rest = [a for a in zone_orders.get(zone, ()) if a in ids and a not in first]
         orders[zone] = first + rest + [a for a in ids if a not in first and a not in rest]
     return orders

@@ -408,12 +408,14 @@ class Reversed:
 
 @pytest.mark.parametrize("now", [8, 16, 24])
 def test_a_policy_against_the_past_is_put_back_in_order_or_refused(plan7, now):
-    """Reversed orders contradict the past and every lane; the re-plan still keeps the past."""
+    """Reversed orders contradict the past and every lane (at 8 they cannot be mended, at 16
+    and 24 they can); either way the re-plan keeps the past."""
     result = Scheduler(policy=Reversed(plan7.schedule), **QUICK).reschedule(plan7, now=now)
     assert_replanned(plan7.schedule, result, now)
     warm = result.info["warm_start"]
     assert warm["source"] == "reversed"
-    assert warm["objective"] is not None or "frozen past" in warm.get("unusable", "frozen past")
+    if warm["objective"] is None:  # its orders contradict themselves, or the past: said so
+        assert "do not fit the frozen past" in warm["unusable"] and warm["hint"] == "repaired-previous"
     assert_never_worse(result)
 
 
