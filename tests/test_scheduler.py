@@ -430,3 +430,28 @@ def test_the_policy_of_one_replan_is_chosen_per_call(plan7):
     assert "warm_start" not in cold.info
     with pytest.raises(InputError, match="warm_start"):
         plain.reschedule(plan7, now=16, policy="rule:nonsense")
+
+
+# ----- agv-rl reschedule -------------------------------------------------------------------
+def test_cli_reschedule_with_a_warm_start_keeps_the_past(plan7, tmp_path, capsys):
+    import json
+
+    from agv_rl.cli import main
+    from agv_rl.instance import Instance
+
+    previous = tmp_path / "plan.json"
+    previous.write_text(json.dumps(plan7.to_dict()))
+    changes = tmp_path / "changes.json"
+    changes.write_text(json.dumps([{"kind": "delay", "agv": 0, "zone": "s2", "earliest_enter": 30}]))
+    out, instance_out = tmp_path / "replan.json", tmp_path / "replan-instance.json"
+    common = ["reschedule", "paper-7agv", str(previous), "--now", "16", "--time-limit", "1", "--workers", "1"]
+    assert main([*common, "--changes", str(changes), "--warm-start", "rule:fcfs", "--mode", "fix",
+                 "--out", str(out), "--instance-out", str(instance_out)]) == 0  # fmt: skip
+    assert "rule:fcfs's plan" in capsys.readouterr().out
+
+    replanned = Schedule.from_json(out.read_text(), Instance.from_json(instance_out.read_text()))
+    assert_replanned(plan7.schedule, Result("feasible", "cli", 0, replanned.objective, None, replanned), 16)
+    assert replanned.enter[(0, "s2")] >= 30
+    for bad, field in (("rule:nope", "--warm-start: unknown rule"), ("dqn", "--warm-start: must be")):
+        assert main([*common, "--warm-start", bad]) == 2
+        assert field in capsys.readouterr().err

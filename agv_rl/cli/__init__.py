@@ -17,6 +17,7 @@ from agv_rl.errors import AgvRlError
 # Each module defines register(subparsers); a subcommand's parser sets `handler`.
 COMMAND_MODULES = (
     "agv_rl.cli.core",
+    "agv_rl.cli.replan",
     "agv_rl.cli.quantum",
     "agv_rl.cli.generate",
     "agv_rl.cli.plot",
