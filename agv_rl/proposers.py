@@ -10,6 +10,8 @@ A suffix chooses whether the rollout runs under the first-come guard
 (:mod:`agv_rl.policies.guard`): ``@guard`` or ``@raw``. PPO proposals are guarded unless they
 say ``@raw``, since that is how the shipped policy is meant to be used; rules are raw unless they
 say ``@guard``, since a rule's name promises the classic rule (the baselines stay baselines).
+A PPO proposal may instead say ``@selfguard`` or ``@bestguard``: guards whose look-ahead finishes
+with the policy's own choices (:mod:`agv_rl.policies.policy_guard`).
 """
 
 from __future__ import annotations
@@ -27,10 +29,25 @@ from agv_rl.errors import InputError
 from agv_rl.instance import AgvId, Instance, OrderPair
 from agv_rl.policies.base import Policy, Rollout, rollout
 from agv_rl.policies.base import rollout_result as as_result
-from agv_rl.policies.guard import split_guard_suffix
+from agv_rl.policies.guard import GUARD_SUFFIXES, split_guard_suffix
+from agv_rl.policies.policy_guard import policy_guarded_rollout
 from agv_rl.policies.rules import make_policy
 from agv_rl.result import Result
 from agv_rl.warmstart import Proposal
+
+# suffixes that put a policy under a guard finishing with the policy itself -> its base
+POLICY_GUARD_SUFFIXES = {"@selfguard": "self", "@bestguard": "best"}
+SUFFIXES = (*GUARD_SUFFIXES, *POLICY_GUARD_SUFFIXES)
+
+
+def split_suffix(name: str) -> tuple[str, bool | None, str | None]:
+    """``(source, guarded, policy_guard)``: ``("ppo", True, "self")`` for ``ppo@selfguard``,
+    ``("rule:x", True, None)`` for ``rule:x@guard``, ``(name, None, None)`` without a suffix."""
+    for suffix, base in POLICY_GUARD_SUFFIXES.items():
+        if name.endswith(suffix):
+            return name.removesuffix(suffix), True, base
+    source, guarded = split_guard_suffix(name)
+    return source, guarded, None
 
 
 @dataclass(frozen=True)
@@ -39,29 +56,46 @@ class ProposerSpec:
 
     source: str  # rule:NAME, ppo or ppo:PATH
     guard: bool
+    policy_guard: str | None = None  # "self" or "best": agv_rl.policies.policy_guard's guards
 
     @classmethod
     def parse(cls, spec: str) -> ProposerSpec:
         if not isinstance(spec, str):
             raise InputError("warm_start", spec, "must be a string such as ppo or rule:NAME")
-        source, guard = split_guard_suffix(spec)
+        source, guard, policy_guard = split_suffix(spec)
         if not _names_a_policy(source):
-            raise InputError(
-                "warm_start", spec, "must be rule:NAME, ppo or ppo:PATH, optionally with @guard or @raw"
-            )
+            raise InputError("warm_start", spec, _unknown(source))
         if source.startswith("rule:"):
+            if policy_guard is not None:
+                raise InputError(
+                    "warm_start", spec, "@selfguard and @bestguard take ppo or ppo:PATH, not a rule"
+                )
             try:  # an unknown rule is the warm start's fault here, not the solver's
                 make_policy(source.removeprefix("rule:"))
             except InputError as error:
                 raise InputError("warm_start", spec, error.problem) from None
         if guard is None:
             guard = not source.startswith("rule:")
-        return cls(source, guard)
+        return cls(source, guard, policy_guard)
+
+
+def _unknown(source: str) -> str:
+    """Why ``source`` names no policy: an unknown suffix by name, else the forms that do."""
+    forms = (
+        "must be rule:NAME, ppo or ppo:PATH, optionally with @guard or @raw "
+        "(ppo also @selfguard or @bestguard)"
+    )
+    head, at, suffix = source.rpartition("@")
+    if at and f"@{suffix}" in SUFFIXES:
+        return f"takes one suffix at most, one of {', '.join(SUFFIXES)}"
+    if at and _names_a_policy(head):
+        return f"has an unknown suffix @{suffix}; use one of {', '.join(SUFFIXES)}"
+    return forms
 
 
 def is_proposer(text: str) -> bool:
     """Whether ``text`` names a proposer (its guard suffix, if any, removed)."""
-    return _names_a_policy(split_guard_suffix(text)[0])
+    return _names_a_policy(split_suffix(text)[0])
 
 
 def _names_a_policy(source: str) -> bool:
@@ -69,16 +103,28 @@ def _names_a_policy(source: str) -> bool:
 
 
 def best_rollout(
-    policy: Policy, instance: Instance, *, max_agvs: int, samples: int, seed: int, guard: bool = False
+    policy: Policy,
+    instance: Instance,
+    *,
+    max_agvs: int,
+    samples: int,
+    seed: int,
+    guard: bool = False,
+    policy_guard: str | None = None,
 ) -> Rollout:
-    """The greedy rollout, or the best of it and ``samples - 1`` seeded sampled ones."""
+    """The greedy rollout, or the best of it and ``samples - 1`` seeded sampled ones; with
+    ``policy_guard``, under that guard of :mod:`agv_rl.policies.policy_guard`."""
     limit = max_agvs or None
-    rollouts = [rollout(policy, instance, max_agvs=limit, guard=guard)]
+
+    def one(rng: np.random.Generator | None) -> Rollout:
+        if policy_guard is not None:
+            return policy_guarded_rollout(policy, instance, base=policy_guard, max_agvs=limit, rng=rng)
+        return rollout(policy, instance, max_agvs=limit, rng=rng, guard=guard)
+
+    rollouts = [one(None)]
     rng = np.random.default_rng(seed)
     if hasattr(policy, "probabilities"):
-        rollouts += [
-            rollout(policy, instance, max_agvs=limit, rng=rng, guard=guard) for _ in range(samples - 1)
-        ]
+        rollouts += [one(rng) for _ in range(samples - 1)]
     return min(rollouts, key=lambda r: r.score)
 
 
@@ -128,8 +174,16 @@ def rollout_result(instance: Instance, spec: str, *, seed: int = 0, samples: int
 def _timed_best_rollout(spec: str, instance: Instance, *, seed: int, samples: int) -> tuple[Rollout, float]:
     """The named proposer's best rollout, and the seconds it took (not counting loading a bundle,
     a one-off cost, not the proposal's)."""
-    guard = ProposerSpec.parse(spec).guard
+    parsed = ProposerSpec.parse(spec)
     policy, max_agvs = resolve(spec, seed=seed)
     start = time.perf_counter()
-    best = best_rollout(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed, guard=guard)
+    best = best_rollout(
+        policy,
+        instance,
+        max_agvs=max_agvs,
+        samples=samples,
+        seed=seed,
+        guard=parsed.guard,
+        policy_guard=parsed.policy_guard,
+    )
     return best, time.perf_counter() - start

@@ -14,7 +14,10 @@ validation from 20_000_000 on; these start at 10_000_000):
 Methods: the policy greedy and best-of-K, raw (``ppo@raw``) and under the first-come guard
 (``ppo``); the FCFS hint (``rule:fcfs``, which is also every guarded rollout's floor); every
 other rule under the same guard (``rule:NAME@guard``) and guarded uniform random choices
-(``rule:random@guard``). A rollout that breaks a window counts as infeasible.
+(``rule:random@guard``); and the policy greedy under the guards that finish with the policy
+itself (``ppo@selfguard``, ``ppo@bestguard``: agv_rl/policies/policy_guard.py; greedy only,
+their look-aheads make best-of-K too slow here). A rollout that breaks a window counts as
+infeasible.
 
 Yardsticks, per instance: the *best guarded heuristic* (the best of ``rule:fcfs``, every
 ``rule:NAME@guard`` and ``rule:random@guard``) and the *best known*: the best objective of any
@@ -78,6 +81,10 @@ def heuristics() -> list[str]:
 def policies(policy: str, samples: int) -> list[str]:
     names = [f"{policy}@raw", policy]
     return names + ([f"{name} best-of-{samples}" for name in names] if samples > 1 else [])
+
+
+def policy_guards(policy: str) -> list[str]:
+    return [f"{policy}@selfguard", f"{policy}@bestguard"]
 
 
 def run_instance(instance: Instance, methods: list[str], cpsat_seconds: float, known: float | None) -> dict:
@@ -168,10 +175,15 @@ def main() -> None:
     )
     parser.add_argument("--cpsat-seconds", type=float, default=0.0, help="hinted CP-SAT for the best known")
     parser.add_argument("--no-paper", action="store_true")
+    parser.add_argument(
+        "--no-policy-guards", action="store_true", help="leave out POLICY@selfguard and POLICY@bestguard"
+    )
     parser.add_argument("--seed", type=int, default=0, help="draws the sizes of the instances")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/learning.json"))
     args = parser.parse_args()
     methods = policies(args.policy, args.samples) + heuristics()
+    if not args.no_policy_guards:
+        methods += policy_guards(args.policy)
     if args.compare_policy:
         methods += policies(args.compare_policy, 1)
     groups = {
@@ -210,6 +222,8 @@ def main() -> None:
         print(criterion(rows, args.policy))
         if args.samples > 1:
             print(criterion(rows, f"{args.policy} best-of-{args.samples}"))
+        for name in [] if args.no_policy_guards else policy_guards(args.policy):
+            print(criterion(rows, name))
     print(f"\n(total {time.perf_counter() - started:.0f} s)")
 
 

@@ -62,9 +62,9 @@ def test_proposer_specs_default_to_guarded_ppo_and_raw_rules():
     assert ProposerSpec.parse(bundle) == ProposerSpec(bundle, True)
     assert ProposerSpec.parse("rule:least_slack") == ProposerSpec("rule:least_slack", False)
     assert ProposerSpec.parse("rule:least_slack@guard") == ProposerSpec("rule:least_slack", True)
-    with pytest.raises(InputError, match=r"warm_start: .*@guard or @raw \(got 'ppo@maybe'\)"):
+    with pytest.raises(InputError, match=r"warm_start: .*unknown suffix @maybe; .*\(got 'ppo@maybe'\)"):
         ProposerSpec.parse("ppo@maybe")
-    with pytest.raises(InputError, match=r"\(got 'ppo@raw@guard'\)"):  # one suffix at most
+    with pytest.raises(InputError, match=r"one suffix at most.*\(got 'ppo@raw@guard'\)"):
         ProposerSpec.parse("ppo@raw@guard")
     method = Method.parse("rule:random@guard+hint")
     assert (method.proposer, method.solver, method.mode) == ("rule:random@guard", "cpsat", "hint")

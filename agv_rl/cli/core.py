@@ -89,7 +89,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "--solver",
         default="cpsat",
         help="cpsat (default), rule:NAME (a dispatching rule), ppo / ppo:BUNDLE (the policy's own "
-        "rollout; guarded unless it ends in @raw; --samples K for the best of K), or another "
+        "rollout; guarded unless it ends in @raw, @selfguard/@bestguard for a guard that finishes "
+        "with the policy itself; --samples K for the best of K), or another "
         "registered solver",
     )
     parser.add_argument(
@@ -125,7 +126,7 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="warm-start the solver with an ordering: ppo (the shipped policy), ppo:BUNDLE, rule:NAME; "
         "suffix @guard or @raw to run it under the first-come guard or not (default: ppo guarded, "
-        "rules raw)",
+        "rules raw); ppo also takes @selfguard or @bestguard (look-ahead with the policy itself)",
     )
     parser.add_argument(
         "--mode",
@@ -246,10 +247,11 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
 
 
 def _is_policy_solver(solver: str) -> bool:
-    """``ppo``, ``ppo:BUNDLE``, with ``@raw`` or ``@guard``: the policy's rollout as the solver."""
-    from agv_rl.policies.guard import split_guard_suffix
+    """``ppo``, ``ppo:BUNDLE``, with ``@raw``, ``@guard``, ``@selfguard`` or ``@bestguard``: the
+    policy's rollout as the solver."""
+    from agv_rl.proposers import split_suffix
 
-    source = split_guard_suffix(solver)[0]
+    source = split_suffix(solver)[0]
     return source == "ppo" or source.startswith("ppo:")
 
 

@@ -1,0 +1,248 @@
+"""Guards whose look-ahead completes with the policy itself, not only first come, first served.
+
+The first-come guard (:mod:`agv_rl.policies.guard`) finishes every look-ahead FCFS: a choice
+stands if FCFS can finish it at least as well as the standing completion. That judges the
+policy's choice by what FCFS would make of it, not by what the policy itself would. Two guards
+here judge it by the policy's own continuation:
+
+``self`` (proposer suffix ``@selfguard``): the rollout algorithm with the policy as base
+    heuristic (Bertsekas). At each decision two choices are weighed, the driving policy's (its
+    greedy or sampled choice) and FCFS's; each is finished by the policy's own greedy choices.
+    A choice stands if that completion is at least as good as the standing one.
+``best`` (suffix ``@bestguard``): the driving policy's choice is finished both FCFS and by the
+    policy; it stands if the better of the two is at least as good as the standing one.
+
+In both, the standing completion starts as the better of the FCFS completion and the policy's
+greedy completion of the whole instance, and is kept as a list of actions (FCFS from here on,
+or the policy's recorded choices), so that following it costs nothing and needs no look-ahead.
+
+What that guarantees (the rollout argument, as for the first-come guard). The state after a
+choice is determined by the choices so far, so following the standing completion's next
+action keeps the standing outcome, and a choice that deviates replaces it only by a completion
+at least as good. The standing outcome therefore never gets worse, and the rollout ends on it.
+In the lexicographic order, window excess first and objective second, the rollout is hence
+never worse than plain FCFS *and* never worse than the policy's own greedy rollout: its window
+excess is no higher than either's, and when it equals FCFS's (in particular whenever FCFS keeps
+every window) its objective is no higher than FCFS's. Where FCFS breaks windows the guard may
+trade objective for less excess, as the first-come guard does.
+
+What it costs. A policy completion is one forward pass per remaining decision, far more than an
+FCFS completion. ``budget`` caps the policy completions of one rollout (the whole-instance one
+at the start not counted); once spent, look-aheads finish FCFS only, which keeps the guarantee
+(every replacement is still compared with the standing outcome) and the first-come guard's cost.
+A look-ahead gives up as soon as its window excess passes the standing one's (excess only grows).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from agv_rl.dispatch import DispatchProcess
+from agv_rl.encoding import Encoder
+from agv_rl.instance import Instance, OrderPair
+from agv_rl.policies.base import Policy, Rollout, rollout
+from agv_rl.policies.guard import FIRST_COME, Outcome
+
+BASES = ("self", "best")
+DEFAULT_BUDGET = 32  # policy completions per rollout; see the module docstring
+
+
+@dataclass
+class Completion:
+    """How a state can be finished: its outcome and the actions that reach it, in order; once
+    they run out, first come, first served (so an FCFS completion lists no actions at all)."""
+
+    outcome: Outcome
+    actions: deque[int]
+
+    def next_action(self) -> int:
+        return self.actions[0] if self.actions else FIRST_COME
+
+    def advance(self) -> None:
+        if self.actions:
+            self.actions.popleft()
+
+
+def _greedy(policy: Policy, encoder: Encoder, process: DispatchProcess) -> tuple[int, np.ndarray | None]:
+    """The policy's greedy action, and its probabilities when it offers them."""
+    choose = getattr(policy, "choose", None)
+    if choose is not None:
+        return int(choose(process)), None
+    observation = encoder.encode(process)
+    mask = observation["action_mask"].astype(bool)
+    probabilities = getattr(policy, "probabilities", None)
+    if probabilities is None:
+        action, _ = policy.predict(observation, deterministic=True, action_masks=mask)
+        return int(np.asarray(action).reshape(-1)[0]), None
+    probs = probabilities(observation, mask)
+    return int(np.argmax(probs)), probs
+
+
+def _reads_bounds(policy: Policy) -> bool:
+    """Whether the policy reads observations (which hold finish bounds), not the process itself."""
+    return getattr(policy, "choose", None) is None
+
+
+def finish_first_come_from(process: DispatchProcess, give_up_above: float) -> Completion | None:
+    """FCFS completion of a copy of ``process``; None once its excess passes ``give_up_above``."""
+    twin = process.clone(bounds=False)
+    if not twin.finish_first_come(give_up_above=give_up_above):
+        return None
+    return Completion(Outcome(twin.window_excess, twin.objective()), deque())
+
+
+def finish_with_policy(
+    policy: Policy, encoder: Encoder, process: DispatchProcess, give_up_above: float = float("inf")
+) -> Completion | None:
+    """The policy's greedy completion of a copy of ``process``, with its actions; None once its
+    window excess passes ``give_up_above``."""
+    twin = process.clone(bounds=_reads_bounds(policy))
+    actions: deque[int] = deque()
+    while not twin.done:
+        action, _ = _greedy(policy, encoder, twin)
+        encoder.apply(twin, action)
+        actions.append(action)
+        if twin.window_excess > give_up_above + 1e-9:
+            return None
+    return Completion(Outcome(twin.window_excess, twin.objective()), actions)
+
+
+def _better(first: Completion | None, second: Completion | None) -> Completion | None:
+    if first is None:
+        return second
+    if second is None:
+        return first
+    return first if first.outcome.at_least_as_good_as(second.outcome) else second
+
+
+class PolicyGuard:
+    """Vets each choice of one rollout against a standing completion that the policy can make."""
+
+    def __init__(
+        self,
+        process: DispatchProcess,
+        encoder: Encoder,
+        policy: Policy,
+        *,
+        base: str,
+        budget: int,
+        starts: Sequence[Completion] = (),
+    ) -> None:
+        if base not in BASES:
+            raise ValueError(f"base must be one of {BASES}, not {base!r}")
+        self._encoder, self._policy, self.base, self.budget = encoder, policy, base, budget
+        standing = _better(
+            finish_first_come_from(process, float("inf")), finish_with_policy(policy, encoder, process)
+        )
+        for start in starts:
+            standing = _better(standing, start)
+        assert standing is not None  # neither completion gives up without a limit
+        self.standing = standing
+        self.checks = 0  # look-aheads run
+        self.policy_checks = 0  # of them, policy completions (counted against the budget)
+        self.overruled = 0  # driving choices not carried out
+
+    def vet(self, process: DispatchProcess, action: int) -> int:
+        """The action to carry out (the standing completion then follows from it)."""
+        standing_next = self.standing.next_action()
+        if action == standing_next or self._try(process, action):
+            chosen = action
+        else:
+            self.overruled += 1
+            chosen = standing_next
+        # the rollout algorithm weighs FCFS's choice too; it replaces the chosen one only if the
+        # policy finishes it strictly better (a tie keeps the driving policy's choice)
+        if self.base == "self" and chosen != FIRST_COME and self._try(process, FIRST_COME, strictly=True):
+            chosen = FIRST_COME
+        self.standing.advance()
+        return chosen
+
+    def _try(self, process: DispatchProcess, action: int, *, strictly: bool = False) -> bool:
+        """Whether ``action`` can be finished at least as well as the standing completion (better,
+        with ``strictly``); if so, that completion (``action`` first) becomes the standing one."""
+        # the policy reads finish bounds in its observation, so its look-aheads keep them
+        twin = process.clone(bounds=_reads_bounds(self._policy))
+        self._encoder.apply(twin, action)
+        limit = self.standing.outcome.window_excess
+        found: Completion | None = None
+        if self.base == "best" or self.policy_checks >= self.budget:
+            found = finish_first_come_from(twin, limit)
+            self.checks += 1
+        if self.policy_checks < self.budget:
+            found = _better(found, finish_with_policy(self._policy, self._encoder, twin, limit))
+            self.checks += 1
+            self.policy_checks += 1
+        if found is None or not found.outcome.at_least_as_good_as(self.standing.outcome):
+            return False
+        if strictly and self.standing.outcome.at_least_as_good_as(found.outcome):
+            return False
+        found.actions.appendleft(action)
+        self.standing = found
+        return True
+
+
+def policy_guarded_rollout(
+    policy: Policy,
+    instance: Instance,
+    *,
+    base: str,
+    max_agvs: int | None = None,
+    rng: np.random.Generator | None = None,
+    budget: int = DEFAULT_BUDGET,
+) -> Rollout:
+    """``policy`` rolled out under a :class:`PolicyGuard` (greedy, or sampled with ``rng``).
+
+    The look-aheads always finish greedily; ``rng`` only samples the driving choices, so that a
+    best-of-K proposal explores around the policy while every rollout keeps the guarantee.
+    """
+    encoder = Encoder.for_instance(instance, max_agvs) if max_agvs else Encoder(max(64, len(instance.agvs)))
+    start = time.perf_counter()
+    process = DispatchProcess(instance, bounds=_reads_bounds(policy))
+    # today's first-come-guarded rollout is one more standing completion to start from, so that
+    # this rollout is never worse than it either
+    first_come_guarded = rollout(policy, instance, max_agvs=max_agvs, guard=True)
+    start_from = Completion(
+        Outcome(first_come_guarded.window_excess, first_come_guarded.objective),
+        deque(first_come_guarded.actions),
+    )
+    guard = PolicyGuard(process, encoder, policy, base=base, budget=budget, starts=[start_from])
+    actions: list[int] = []
+    chosen: dict[OrderPair, float] = {}
+    while not process.done:
+        decision = process.decision
+        action, probabilities = _greedy(policy, encoder, process)
+        if rng is not None and probabilities is not None:
+            action = int(rng.choice(len(probabilities), p=probabilities))
+        action = guard.vet(process, action)
+        _record_choice(chosen, decision, action, probabilities)
+        encoder.apply(process, action)
+        actions.append(action)
+    return Rollout(
+        instance=instance,
+        schedule=process.schedule(),
+        actions=tuple(actions),
+        window_excess=process.window_excess,
+        seconds=time.perf_counter() - start,
+        chosen=chosen,
+        guarded=True,
+        overruled=guard.overruled,
+    )
+
+
+def _record_choice(
+    chosen: dict[OrderPair, float], decision: Any, action: int, probabilities: np.ndarray | None
+) -> None:
+    """The order pairs a decision settled, with the probability the policy gave the choice."""
+    if decision is None or action >= len(decision.candidates):
+        return
+    probability = 1.0 if probabilities is None else float(probabilities[action])
+    first = decision.candidates[action].agv
+    for other in decision.candidates:
+        if other.agv != first:
+            chosen[(first, other.agv, decision.zone)] = probability

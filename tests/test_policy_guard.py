@@ -1,0 +1,101 @@
+"""Guards that finish with the policy itself: never worse than FCFS, the raw policy or today's guard."""
+
+from dataclasses import replace
+
+import pytest
+
+from agv_rl.catalog import load_instance
+from agv_rl.errors import InputError
+from agv_rl.evaluation import Method
+from agv_rl.generators import generate
+from agv_rl.policies import make_policy, rollout
+from agv_rl.policies.policy_guard import policy_guarded_rollout
+from agv_rl.proposers import ProposerSpec, resolve, rollout_result
+
+TOLERANCE = 1e-9
+
+
+def no_worse(candidate, other) -> bool:
+    """Lexicographic: window excess first, objective second."""
+    if abs(candidate.window_excess - other.window_excess) > TOLERANCE:
+        return candidate.window_excess < other.window_excess
+    return candidate.objective <= other.objective + TOLERANCE
+
+
+def shrunk(instance, factor: float):
+    return replace(instance, name=f"{instance.name}-shrunk", d_max=max(1, int(instance.d_max * factor)))
+
+
+def test_the_new_suffixes_parse_and_the_old_names_still_do():
+    assert ProposerSpec.parse("ppo@selfguard") == ProposerSpec("ppo", True, "self")
+    assert ProposerSpec.parse("ppo:b.safetensors@bestguard") == ProposerSpec(
+        "ppo:b.safetensors", True, "best"
+    )
+    assert ProposerSpec.parse("ppo") == ProposerSpec("ppo", True)
+    assert ProposerSpec.parse("ppo@raw") == ProposerSpec("ppo", False)
+    assert ProposerSpec.parse("rule:fcfs@guard") == ProposerSpec("rule:fcfs", True)
+    with pytest.raises(InputError, match=r"unknown suffix @otherguard; use one of @guard, @raw, @selfguard"):
+        ProposerSpec.parse("ppo@otherguard")
+    with pytest.raises(InputError, match="not a rule"):
+        ProposerSpec.parse("rule:least_slack@bestguard")
+    method = Method.parse("ppo@bestguard+hint")
+    assert (method.proposer, method.mode) == ("ppo@bestguard", "hint")
+
+
+@pytest.mark.parametrize("base", ["self", "best"])
+@pytest.mark.parametrize("factor", [1.0, 0.3])
+@pytest.mark.parametrize("seed", range(2))
+def test_a_policy_guarded_rollout_is_never_worse_than_fcfs_the_raw_policy_or_the_guard(base, factor, seed):
+    family = "line" if seed % 2 == 0 else "factory"
+    instance = shrunk(generate(family, 20 + 2 * seed, 900 + seed), factor)
+    policy, max_agvs = resolve("ppo")
+    fcfs = rollout(make_policy("fcfs"), instance)
+    if factor < 1:
+        assert fcfs.window_excess > 0, "shrunk windows should make FCFS late"
+    raw = rollout(policy, instance, max_agvs=max_agvs)
+    guarded = rollout(policy, instance, max_agvs=max_agvs, guard=True)
+    ours = policy_guarded_rollout(policy, instance, base=base, max_agvs=max_agvs, budget=8)
+    assert ours.guarded
+    for other in (fcfs, raw, guarded):
+        assert no_worse(ours, other)
+    assert ours.window_excess <= fcfs.window_excess + TOLERANCE
+    if abs(ours.window_excess - fcfs.window_excess) <= TOLERANCE:
+        assert ours.objective <= fcfs.objective + TOLERANCE
+
+
+@pytest.mark.parametrize("base", ["self", "best"])
+def test_a_rule_can_drive_and_finish_the_look_ahead_too(base):
+    """The guard takes any policy; a rule (which reads the process directly) keeps the promise."""
+    instance = shrunk(generate("line", 24, 31), 0.4)
+    rule = make_policy("least_slack")
+    ours = policy_guarded_rollout(rule, instance, base=base, budget=16)
+    for other in (
+        rollout(make_policy("fcfs"), instance),
+        rollout(rule, instance),
+        rollout(rule, instance, guard=True),
+    ):
+        assert no_worse(ours, other)
+
+
+def test_sampled_policy_guarded_rollouts_keep_the_promise_and_follow_the_seed():
+    import numpy as np
+
+    instance = generate("factory", 22, 5)
+    policy, max_agvs = resolve("ppo")
+    fcfs = rollout(make_policy("fcfs"), instance)
+    runs = [
+        policy_guarded_rollout(
+            policy, instance, base="best", max_agvs=max_agvs, rng=np.random.default_rng(s), budget=4
+        )
+        for s in (3, 3)
+    ]
+    assert runs[0].actions == runs[1].actions
+    assert no_worse(runs[0], fcfs)
+
+
+def test_the_policy_guards_are_solvers_with_validated_timetables():
+    instance = load_instance("paper-12agv")
+    for name in ("ppo@selfguard", "ppo@bestguard"):
+        result = rollout_result(instance, name).checked()
+        assert result.status == "feasible" and result.schedule.violations() == []
+        assert result.objective <= rollout_result(instance, "ppo").objective + TOLERANCE
