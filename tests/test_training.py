@@ -88,6 +88,9 @@ def test_resume_continues_from_a_checkpoint(tiny_bundle, tmp_path):
         ({"evaluation": {"generated_agvs": [5]}}, "evaluation.generated_agvs"),
         ({"window_penalty": -1.0}, "window_penalty"),
         ({"guard": "yes"}, "guard"),
+        ({"imitation": {"expert": "oracle"}}, "imitation.expert"),
+        ({"imitation": {"expert": "rollout"}}, "imitation.expert"),  # no init_bundle to roll out
+        ({"imitation": {"expert_samples": 0}}, "imitation.expert_samples"),
     ],
 )
 def test_bad_configs_name_the_field(data, field):
@@ -159,3 +162,33 @@ def test_the_shipped_bundle_is_ppo_from_the_cloned_start_and_beats_it_on_validat
         return score_policy(model, config, 0, validation).mean_ratio
 
     assert score("agv_rl/data/policies/zone-order-ppo.safetensors") < score(config.init_bundle)
+
+
+@pytest.mark.slow  # two expert rollouts in worker processes (torch loads in each)
+def test_expert_iteration_labels_are_the_guarded_best_rollouts_own_decisions():
+    """Replaying the labels reproduces the expert's rollout: its actions on the states it visits."""
+    from agv_rl.dispatch import DispatchProcess
+    from agv_rl.encoding import Encoder
+    from agv_rl.policies import make_policy, rollout
+    from training.imitation import collect, demonstration_instances
+
+    config = config_from_dict(
+        {
+            "init_bundle": "agv_rl/data/policies/zone-order-ppo.safetensors",
+            "curriculum": [{"family": "line", "min_agvs": 6, "max_agvs": 10}],
+            "imitation": {"instances": 2, "expert": "rollout", "expert_samples": 2},
+        }
+    )
+    data = collect(config, log=None)
+    assert data.instances == 2 and len(data) > 0
+    encoder = Encoder(config.max_agvs)
+    start = 0
+    for instance in demonstration_instances(config):
+        process = DispatchProcess(instance)
+        while not process.done:
+            assert data.observations["action_mask"][start][data.actions[start]] == 1  # a legal label
+            encoder.apply(process, int(data.actions[start]))
+            start += 1
+        fcfs = rollout(make_policy("fcfs"), instance)  # the guarded expert is never worse than FCFS
+        assert (process.window_excess, process.objective()) <= (fcfs.window_excess, fcfs.objective + 1e-9)
+    assert start == len(data)

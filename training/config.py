@@ -64,6 +64,10 @@ class ImitationSettings:
     # load, locally and on Ray
     deterministic_time: float = 0.0
     ray: str = ""  # "" = local processes; "local", "auto" or "ray://HOST:PORT": one Ray task a solve
+    # "cpsat": CP-SAT's orders; "rollout": expert iteration, the labels are the choices of the
+    # init_bundle policy's guarded best-of-``expert_samples`` rollout on the states it visits
+    expert: str = "cpsat"
+    expert_samples: int = 8
 
 
 @dataclass(frozen=True)
@@ -176,6 +180,12 @@ def _check(config: TrainingConfig) -> None:
             raise InputError(f"{where}.share", stage.share, "must be > 0")
     if config.imitation.instances < 0 or config.imitation.epochs < 0:
         raise InputError("imitation", config.imitation, "instances and epochs must be >= 0")
+    if config.imitation.expert not in ("cpsat", "rollout"):
+        raise InputError("imitation.expert", config.imitation.expert, "must be 'cpsat' or 'rollout'")
+    if config.imitation.expert == "rollout" and not config.init_bundle:
+        raise InputError("imitation.expert", "rollout", "needs init_bundle: the policy whose rollouts label")
+    if config.imitation.expert_samples < 1:
+        raise InputError("imitation.expert_samples", config.imitation.expert_samples, "must be at least 1")
     if config.imitation.time_limit <= 0:
         raise InputError("imitation.time_limit", config.imitation.time_limit, "must be > 0")
     if config.imitation.deterministic_time < 0:

@@ -7,6 +7,11 @@ decision becomes an (observation, expert action) pair. The policy is first train
 those choices by masked cross-entropy; PPO then improves on the imitation against the real
 objective. Instances are drawn with their own seeds, apart from the paper instances that
 evaluation holds out.
+
+With ``imitation.expert = "rollout"`` (expert iteration) the expert is instead the starting
+policy itself under the first-come guard, best of ``expert_samples`` rollouts (one greedy, the
+rest sampled): every decision of the best rollout, on the states that rollout visits, is a
+label. The policy thus learns to make greedily the choices its guarded search finds.
 """
 
 from __future__ import annotations
@@ -57,9 +62,43 @@ def demonstration_instances(config: TrainingConfig) -> list[Instance]:
     return instances
 
 
+def _rollout_actions(job: tuple[str, Instance, int, int, int]) -> list[int]:
+    """The actions of the bundle's best guarded rollout of ``samples`` (expert iteration)."""
+    from agv_rl.proposers import _ppo, best_rollout
+
+    bundle, instance, max_agvs, samples, seed = job
+    best = best_rollout(_ppo(bundle), instance, max_agvs=max_agvs, samples=samples, seed=seed, guard=True)
+    return list(best.actions)
+
+
+def collect_from_rollouts(config: TrainingConfig, log: object = print) -> Demonstrations:
+    """Expert iteration: label every decision of the starting policy's best guarded rollout."""
+    instances = demonstration_instances(config)
+    settings = config.imitation
+    jobs = [
+        (config.init_bundle, instance, config.max_agvs, settings.expert_samples, config.seed + index)
+        for index, instance in enumerate(instances)
+    ]
+    with ProcessPoolExecutor(max_workers=config.n_envs) as pool:
+        labels = list(pool.map(_rollout_actions, jobs))
+    encoder = Encoder(config.max_agvs)
+    rows: list[tuple[dict[str, np.ndarray], int]] = []
+    for instance, actions in zip(instances, labels, strict=True):
+        process = DispatchProcess(instance)
+        for action in actions:
+            rows.append((encoder.encode(process), action))
+            encoder.apply(process, action)
+    if callable(log):
+        log(f"imitation (expert iteration): {len(instances)} guarded best-of rollouts, {len(rows)} decisions")
+    observations = {key: np.stack([obs[key] for obs, _ in rows]) for key in rows[0][0]}
+    return Demonstrations(observations, np.array([a for _, a in rows], dtype=np.int64), len(instances))
+
+
 def collect(config: TrainingConfig, log: object = print) -> Demonstrations:
     """Solve the demonstration instances (one process per env slot, or one Ray task each when
     ``imitation.ray`` names a cluster) and replay their orders."""
+    if config.imitation.expert == "rollout":
+        return collect_from_rollouts(config, log)
     instances = demonstration_instances(config)
     settings = config.imitation
     budget = settings.deterministic_time or None  # 0: the wall-clock limit alone

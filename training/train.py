@@ -351,7 +351,7 @@ def train(
                 print(
                     f"start ({config.init_bundle}): held-out mean ratio {scores.mean_ratio:.4f}", flush=True
                 )
-            elif config.imitation.instances:
+            if config.imitation.instances:  # after the start: expert iteration labels with it
                 imitate(model, config, keeper, log)
         else:
             model.set_env(env)
