@@ -42,10 +42,13 @@ def test_the_new_suffixes_parse_and_the_old_names_still_do():
     assert (method.proposer, method.mode) == ("ppo@bestguard", "hint")
 
 
+@pytest.mark.parametrize("guarded_look_ahead", [True, False])
 @pytest.mark.parametrize("base", ["self", "best"])
 @pytest.mark.parametrize("factor", [1.0, 0.3])
 @pytest.mark.parametrize("seed", range(2))
-def test_a_policy_guarded_rollout_is_never_worse_than_fcfs_the_raw_policy_or_the_guard(base, factor, seed):
+def test_a_policy_guarded_rollout_is_never_worse_than_fcfs_the_raw_policy_or_the_guard(
+    base, factor, seed, guarded_look_ahead
+):
     family = "line" if seed % 2 == 0 else "factory"
     instance = shrunk(generate(family, 20 + 2 * seed, 900 + seed), factor)
     policy, max_agvs = resolve("ppo")
@@ -54,9 +57,11 @@ def test_a_policy_guarded_rollout_is_never_worse_than_fcfs_the_raw_policy_or_the
         assert fcfs.window_excess > 0, "shrunk windows should make FCFS late"
     raw = rollout(policy, instance, max_agvs=max_agvs)
     guarded = rollout(policy, instance, max_agvs=max_agvs, guard=True)
-    ours = policy_guarded_rollout(policy, instance, base=base, max_agvs=max_agvs, budget=8)
+    ours = policy_guarded_rollout(
+        policy, instance, base=base, max_agvs=max_agvs, budget=8, guarded_look_ahead=guarded_look_ahead
+    )
     assert ours.guarded
-    for other in (fcfs, raw, guarded):
+    for other in (fcfs, guarded) if guarded_look_ahead else (fcfs, raw, guarded):
         assert no_worse(ours, other)
     assert ours.window_excess <= fcfs.window_excess + TOLERANCE
     if abs(ours.window_excess - fcfs.window_excess) <= TOLERANCE:
@@ -99,3 +104,11 @@ def test_the_policy_guards_are_solvers_with_validated_timetables():
         result = rollout_result(instance, name).checked()
         assert result.status == "feasible" and result.schedule.violations() == []
         assert result.objective <= rollout_result(instance, "ppo").objective + TOLERANCE
+
+
+def test_on_paper_21agv_the_policy_guards_improve_on_the_first_come_guard():
+    """Measured, and the issue's bar (at most 17.65): ppo@guard gives 17.675 here."""
+    instance = load_instance("paper-21agv")
+    guarded = rollout_result(instance, "ppo").checked().objective
+    for name in ("ppo@selfguard", "ppo@bestguard"):
+        assert rollout_result(instance, name).checked().objective <= min(17.65, guarded - 0.02)

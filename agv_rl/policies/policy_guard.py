@@ -2,35 +2,45 @@
 
 The first-come guard (:mod:`agv_rl.policies.guard`) finishes every look-ahead FCFS: a choice
 stands if FCFS can finish it at least as well as the standing completion. That judges the
-policy's choice by what FCFS would make of it, not by what the policy itself would. Two guards
-here judge it by the policy's own continuation:
+policy's choice by what FCFS would make of it, not by what the policy itself would. The two
+guards here judge it by the policy's own continuation, its greedy choices, each of them vetted
+by the first-come guard (the policy as it is meant to run; ``guarded_look_ahead=False`` uses
+the raw policy's choices instead, see "measured" below):
 
 ``self`` (proposer suffix ``@selfguard``): the rollout algorithm with the policy as base
     heuristic (Bertsekas). At each decision two choices are weighed, the driving policy's (its
-    greedy or sampled choice) and FCFS's; each is finished by the policy's own greedy choices.
-    A choice stands if that completion is at least as good as the standing one.
+    greedy or sampled choice) and FCFS's; each is finished by the policy. A choice stands if
+    that completion is at least as good as the standing one (FCFS's choice only if strictly
+    better, so that a tie keeps the policy's).
 ``best`` (suffix ``@bestguard``): the driving policy's choice is finished both FCFS and by the
     policy; it stands if the better of the two is at least as good as the standing one.
 
-In both, the standing completion starts as the better of the FCFS completion and the policy's
-greedy completion of the whole instance, and is kept as a list of actions (FCFS from here on,
-or the policy's recorded choices), so that following it costs nothing and needs no look-ahead.
+The standing completion starts as the better of the FCFS completion and the policy's
+completion of the whole instance (with the guarded look-ahead that one *is* the first-come
+guarded rollout, ``ppo@guard``; with the raw one, that rollout is added as a third start), and
+is kept as a list of actions (FCFS once they run out), so that following it costs nothing.
 
 What that guarantees (the rollout argument, as for the first-come guard). The state after a
 choice is determined by the choices so far, so following the standing completion's next
 action keeps the standing outcome, and a choice that deviates replaces it only by a completion
 at least as good. The standing outcome therefore never gets worse, and the rollout ends on it.
 In the lexicographic order, window excess first and objective second, the rollout is hence
-never worse than plain FCFS *and* never worse than the policy's own greedy rollout: its window
-excess is no higher than either's, and when it equals FCFS's (in particular whenever FCFS keeps
-every window) its objective is no higher than FCFS's. Where FCFS breaks windows the guard may
-trade objective for less excess, as the first-come guard does.
+never worse than plain FCFS, than the policy's raw greedy rollout (raw look-ahead) and than
+the first-come guarded rollout: its window excess is no higher than any of theirs, and when it
+equals FCFS's (in particular whenever FCFS keeps every window) its objective is no higher than
+FCFS's. Where FCFS breaks windows the guard may trade objective for less excess, as the
+first-come guard does.
 
-What it costs. A policy completion is one forward pass per remaining decision, far more than an
-FCFS completion. ``budget`` caps the policy completions of one rollout (the whole-instance one
-at the start not counted); once spent, look-aheads finish FCFS only, which keeps the guarantee
+What it costs. A policy look-ahead is a guarded rollout of the rest of the instance, far more
+than an FCFS completion. ``budget`` caps the policy look-aheads of one rollout (the one from
+the root not counted); once spent, look-aheads finish FCFS only, which keeps the guarantee
 (every replacement is still compared with the standing outcome) and the first-come guard's cost.
 A look-ahead gives up as soon as its window excess passes the standing one's (excess only grows).
+
+Measured (benchmarks/learning.py, README "Where learning helps"): with the raw policy as the
+look-ahead both guards gave the first-come guarded rollout back on every generated and loop
+instance (the raw policy breaks windows on 9 of 10 of them, so its completions give up), at 4
+to 18 times its time; hence the guarded look-ahead is the default.
 """
 
 from __future__ import annotations
@@ -47,10 +57,10 @@ from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
 from agv_rl.instance import Instance, OrderPair
 from agv_rl.policies.base import Policy, Rollout, rollout
-from agv_rl.policies.guard import FIRST_COME, Outcome
+from agv_rl.policies.guard import FIRST_COME, TOLERANCE, FirstComeGuard, Outcome
 
 BASES = ("self", "best")
-DEFAULT_BUDGET = 32  # policy completions per rollout; see the module docstring
+DEFAULT_BUDGET = 16  # policy completions per rollout; see the module docstring
 
 
 @dataclass
@@ -98,17 +108,29 @@ def finish_first_come_from(process: DispatchProcess, give_up_above: float) -> Co
 
 
 def finish_with_policy(
-    policy: Policy, encoder: Encoder, process: DispatchProcess, give_up_above: float = float("inf")
+    policy: Policy,
+    encoder: Encoder,
+    process: DispatchProcess,
+    give_up_above: float = float("inf"),
+    *,
+    guarded: bool = True,
 ) -> Completion | None:
     """The policy's greedy completion of a copy of ``process``, with its actions; None once its
-    window excess passes ``give_up_above``."""
+    window excess passes ``give_up_above``. ``guarded``: each of those greedy choices passes the
+    first-come guard (the policy as it is meant to run), so the completion is never worse than
+    the FCFS completion of the same state; unguarded, the raw policy's choices."""
     twin = process.clone(bounds=_reads_bounds(policy))
+    vetting = FirstComeGuard(twin, encoder) if guarded else None
+    if vetting is not None and vetting.standing.window_excess > give_up_above + TOLERANCE:
+        return None  # the guarded completion ends on its standing one, never below it
     actions: deque[int] = deque()
     while not twin.done:
         action, _ = _greedy(policy, encoder, twin)
+        if vetting is not None:
+            action = vetting.vet(twin, action)
         encoder.apply(twin, action)
         actions.append(action)
-        if twin.window_excess > give_up_above + 1e-9:
+        if twin.window_excess > give_up_above + TOLERANCE:
             return None
     return Completion(Outcome(twin.window_excess, twin.objective()), actions)
 
@@ -133,12 +155,15 @@ class PolicyGuard:
         base: str,
         budget: int,
         starts: Sequence[Completion] = (),
+        guarded_look_ahead: bool = True,
     ) -> None:
         if base not in BASES:
             raise ValueError(f"base must be one of {BASES}, not {base!r}")
         self._encoder, self._policy, self.base, self.budget = encoder, policy, base, budget
+        self._guarded_look_ahead = guarded_look_ahead
         standing = _better(
-            finish_first_come_from(process, float("inf")), finish_with_policy(policy, encoder, process)
+            finish_first_come_from(process, float("inf")),
+            finish_with_policy(policy, encoder, process, guarded=guarded_look_ahead),
         )
         for start in starts:
             standing = _better(standing, start)
@@ -175,7 +200,10 @@ class PolicyGuard:
             found = finish_first_come_from(twin, limit)
             self.checks += 1
         if self.policy_checks < self.budget:
-            found = _better(found, finish_with_policy(self._policy, self._encoder, twin, limit))
+            completion = finish_with_policy(
+                self._policy, self._encoder, twin, limit, guarded=self._guarded_look_ahead
+            )
+            found = _better(found, completion)
             self.checks += 1
             self.policy_checks += 1
         if found is None or not found.outcome.at_least_as_good_as(self.standing.outcome):
@@ -195,6 +223,7 @@ def policy_guarded_rollout(
     max_agvs: int | None = None,
     rng: np.random.Generator | None = None,
     budget: int = DEFAULT_BUDGET,
+    guarded_look_ahead: bool = True,
 ) -> Rollout:
     """``policy`` rolled out under a :class:`PolicyGuard` (greedy, or sampled with ``rng``).
 
@@ -204,14 +233,27 @@ def policy_guarded_rollout(
     encoder = Encoder.for_instance(instance, max_agvs) if max_agvs else Encoder(max(64, len(instance.agvs)))
     start = time.perf_counter()
     process = DispatchProcess(instance, bounds=_reads_bounds(policy))
-    # today's first-come-guarded rollout is one more standing completion to start from, so that
-    # this rollout is never worse than it either
-    first_come_guarded = rollout(policy, instance, max_agvs=max_agvs, guard=True)
-    start_from = Completion(
-        Outcome(first_come_guarded.window_excess, first_come_guarded.objective),
-        deque(first_come_guarded.actions),
+    starts = []
+    if not guarded_look_ahead:
+        # today's first-come-guarded rollout is one more standing completion to start from, so
+        # that this rollout is never worse than it either (a guarded look-ahead from the root
+        # is that rollout already)
+        first_come_guarded = rollout(policy, instance, max_agvs=max_agvs, guard=True)
+        starts.append(
+            Completion(
+                Outcome(first_come_guarded.window_excess, first_come_guarded.objective),
+                deque(first_come_guarded.actions),
+            )
+        )
+    guard = PolicyGuard(
+        process,
+        encoder,
+        policy,
+        base=base,
+        budget=budget,
+        starts=starts,
+        guarded_look_ahead=guarded_look_ahead,
     )
-    guard = PolicyGuard(process, encoder, policy, base=base, budget=budget, starts=[start_from])
     actions: list[int] = []
     chosen: dict[OrderPair, float] = {}
     while not process.done:
