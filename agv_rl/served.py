@@ -111,17 +111,16 @@ def warm_start_of(
 
 
 def _proposer(text: str, policy: ServedPolicy | None) -> str:
-    """A requested proposer: ``ppo`` (the loaded policy) or ``rule:NAME``, ``@guard``/``@raw``."""
-    from agv_rl.policies.guard import split_guard_suffix
-    from agv_rl.proposers import ProposerSpec, resolve
+    """A requested proposer: ``ppo`` (the loaded policy) or ``rule:NAME``, with a guard suffix."""
+    from agv_rl.proposers import ProposerSpec, resolve, split_suffix
 
-    choices = "ppo, rule:NAME or none (ppo and rules take @guard or @raw)"
+    choices = "ppo, rule:NAME or none (both take @guard or @raw; ppo also @selfguard or @bestguard)"
     try:
         ProposerSpec.parse(text)
     except InputError as error:  # an unknown rule says so; anything else lists the choices
         problem = error.problem if text.startswith("rule:") else f"must be {choices}"
         raise HttpError(422, f"warm_start: {problem} (got {text!r})", "warm_start") from None
-    base, _ = split_guard_suffix(text)
+    base = split_suffix(text)[0]
     if base.startswith("ppo:"):  # a client must not make the server open files by name
         raise HttpError(
             422,

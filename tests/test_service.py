@@ -579,3 +579,13 @@ def test_agv_rl_serve_command(tmp_path: Path):
     finally:
         process.terminate()
         process.wait(timeout=15)
+
+
+@needs_rl
+def test_the_policy_guards_warm_start_with_the_loaded_policy(client):
+    document = client.post(
+        "/schedule", params={"time_limit": 2, "warm_start": "ppo@bestguard"}, json=PAPER7
+    ).json()
+    warm = document["info"]["warm_start"]
+    assert warm["source"] == "ppo@bestguard" and warm["policy"] == SHIPPED
+    validated(document, PAPER7)
