@@ -132,6 +132,15 @@ class DispatchPlan:
         )
 
     @cached_property
+    def starting_order(self) -> Mapping[str, tuple[int, ...]]:
+        """The AGVs starting at each zone, by release (ties by instance order): the order in
+        which first come, first served lets them in."""
+        found: dict[str, list[int]] = {}
+        for plan in sorted(self.agvs, key=lambda p: (p.release, p.index)):
+            found.setdefault(plan.route[0], []).append(plan.index)
+        return {zone: tuple(order) for zone, order in found.items()}
+
+    @cached_property
     def total_passages(self) -> int:
         return sum(len(plan.route) for plan in self.agvs)
 
@@ -272,6 +281,13 @@ class DispatchProcess:
         self._ready_zone: dict[int, str] = {}  # AGV index -> the zone it is ready at
         self._zone_enter: dict[str, int] = {}  # zones with a ready passage -> its earliest enter
         self._stale: set[int] = {plan.index for plan in agvs}
+        # first-come mode (see _start_first_come_mode): of the AGVs not yet started at a zone,
+        # only the first ready one is kept ready (its "representative"), recomputed for the
+        # zones in _stale_starts; _start_from skips the started prefix of starting_order
+        self._first_come_only = False
+        self._stale_starts: set[str] = set()
+        self._start_rep: dict[str, int] = {}
+        self._start_from: dict[str, int] = {}
         self._overrun = [0.0] * len(agvs)  # latest window excess per AGV, in windows
         self.log: list[Step] = []
         self.decision: Decision | None = None
@@ -304,6 +320,9 @@ class DispatchProcess:
         twin._ready_zone = dict(self._ready_zone)
         twin._zone_enter = dict(self._zone_enter)
         twin._stale = set(self._stale)
+        twin._stale_starts = set(self._stale_starts)
+        twin._start_rep = dict(self._start_rep)
+        twin._start_from = dict(self._start_from)
         twin.log = list(self.log)
         return twin
 
@@ -334,6 +353,16 @@ class DispatchProcess:
             self._bound_cache = sum(agvs[i].cost * bound for i, bound in enumerate(self._finish_bound))
         return self._bound_cache
 
+    @property
+    def finish_bounds(self) -> list[float]:
+        """Every AGV's :meth:`finish_bound`, in instance order (the process's own list: read only)."""
+        return self._finish_bound
+
+    @property
+    def overruns(self) -> list[float]:
+        """Every AGV's :meth:`overrun`, in instance order (the process's own list: read only)."""
+        return self._overrun
+
     def finish_bound(self, index: int) -> float:
         """Lower bound on when AGV ``index`` leaves its last zone (exact once it has)."""
         return self._finish_bound[index]
@@ -359,6 +388,10 @@ class DispatchProcess:
     def remaining_at(self, zone: str) -> frozenset[int]:
         """AGVs (instance positions) that have yet to pass ``zone``."""
         return frozenset(self._remaining_at[zone])
+
+    def remaining_at_view(self, zone: str) -> set[int]:
+        """:meth:`remaining_at` without the copy (the process's own set: read only)."""
+        return self._remaining_at[zone]
 
     def remaining_count(self, zone: str) -> int:
         """How many AGVs have yet to pass ``zone``."""
@@ -451,7 +484,7 @@ class DispatchProcess:
     def _refresh_ready(self) -> None:
         """Recompute the candidates of the AGVs in ``_stale``, and the earliest enter of each
         zone whose candidates changed."""
-        if not self._stale:
+        if not self._stale and not self._stale_starts:
             return
         changed: set[str] = set()
         for index in self._stale:
@@ -467,12 +500,70 @@ class DispatchProcess:
                     self._ready_zone[index] = candidate.zone
                     changed.add(candidate.zone)
         self._stale.clear()
+        if self._stale_starts:
+            for zone in self._stale_starts:
+                self._refresh_start(zone)
+                changed.add(zone)
+            self._stale_starts.clear()
         for zone in changed:
             ready = self._ready_at[zone]
             if ready:
                 self._zone_enter[zone] = min(c.enter for c in ready.values())
             else:
                 self._zone_enter.pop(zone, None)
+
+    def _refresh_start(self, zone: str) -> None:
+        """First-come mode: make the first ready AGV not yet started at ``zone`` its only ready
+        starter (the one first come, first served would let in; the others cannot change the
+        zone's earliest enter, which is the earliest arrival's)."""
+        old = self._start_rep.pop(zone, None)
+        if old is not None and self._ready_zone.get(old) == zone and self.position[old] == 0:
+            del self._ready_at[zone][old]
+            del self._ready_zone[old]
+        order = self.plan.starting_order.get(zone, ())
+        first = self._start_from.get(zone, 0)
+        while first < len(order) and self.position[order[first]] > 0:
+            first += 1
+        self._start_from[zone] = first
+        for index in order[first:]:
+            if self.position[index] > 0:
+                continue
+            candidate = self._candidate(index, 0)
+            if candidate is not None:
+                self._ready_at[zone][index] = candidate
+                self._ready_zone[index] = zone
+                self._start_rep[zone] = index
+                return
+
+    def _start_first_come_mode(self) -> bool:
+        """From here on only first come, first served: keep one ready starter per zone instead of
+        all (at 500 AGVs, dozens wait at an entry zone, and every passage through it would
+        recompute them all). Exact for FCFS as long as no zone is kept waiting (the subset test
+        of _deferred reads every ready AGV), so it is refused (False) while one is."""
+        self._refresh_ready()
+        if self._deferred:
+            return False
+        self._first_come_only = True
+        for zone, unstarted in self._starting.items():
+            if not unstarted:
+                continue
+            ready = self._ready_at[zone]
+            for index in unstarted:
+                if index in ready:
+                    del ready[index]
+                    del self._ready_zone[index]
+            self._stale_starts.add(zone)
+        self._refresh_ready()
+        return True
+
+    def _stop_first_come_mode(self) -> None:
+        """Back to every ready passage (for a process left unfinished)."""
+        self._first_come_only = False
+        self._stale_starts.clear()
+        self._start_rep.clear()
+        for unstarted in self._starting.values():
+            self._stale.update(unstarted)
+        self._refresh_ready()
 
     def finish_first_come(self, give_up_above: float = math.inf) -> bool:
         """Finish the process first come, first served, exactly as ``dispatch(0)`` repeated would
@@ -485,6 +576,7 @@ class DispatchProcess:
         """
         pending = self.decision
         self.decision = None
+        fast = self._start_first_come_mode()
         while pending is not None or (found := self._next_zone()) is not None:
             if pending is not None:
                 candidate, pending = pending.candidates[0], None
@@ -493,6 +585,8 @@ class DispatchProcess:
             before = self._overrun[candidate.index]
             self._pass(candidate, decided=False, logged=False)
             if self._overrun[candidate.index] != before and self.window_excess > give_up_above + _TOLERANCE:
+                if fast:
+                    self._stop_first_come_mode()
                 self.decision = self._next_decision()  # a consistent, unfinished process
                 return False
         return True
@@ -515,7 +609,11 @@ class DispatchProcess:
         for AGVs about to claim a track it claimed or came off.
         """
         self._stale.add(plan.index)
-        self._stale.update(self._starting[zone])
+        if self._first_come_only:
+            if self._starting[zone]:
+                self._stale_starts.add(zone)
+        else:
+            self._stale.update(self._starting[zone])
         for leg in self.plan.legs_into.get(zone, ()):  # a new head of a lane queue, a new zone free time
             queue = self._lane_queue.get(leg)
             if queue:
@@ -527,7 +625,10 @@ class DispatchProcess:
             for direction in (1, -1):
                 for rival in self.plan.rivals.get((track, direction), ()):
                     if self.position[rival.index] == rival.at:
-                        self._stale.add(rival.index)
+                        if rival.at == 0 and self._first_come_only:
+                            self._stale_starts.add(self.plan.agvs[rival.index].route[0])
+                        else:
+                            self._stale.add(rival.index)
 
     def _candidate(self, index: int, position: int) -> Candidate | None:
         """The AGV's next passage if it is ready, with its times; None if it is not."""
@@ -568,7 +669,8 @@ class DispatchProcess:
         return tuple(sorted(found - ready))
 
     # ----- passing a zone ------------------------------------------------------------------
-    def _pass(self, candidate: Candidate, decided: bool, logged: bool = True) -> None:
+    def _pass(self, candidate: Candidate, decided: bool, logged: bool = True) -> float:
+        """Dispatch ``candidate``; returns how late the passage is, in windows (0.0 if on time)."""
         index, zone, position = candidate.index, candidate.zone, candidate.position
         plan = self.plan.agvs[index]
         self.enter[index].append(candidate.enter)
@@ -587,11 +689,12 @@ class DispatchProcess:
             self.arrival[index] = candidate.leave + plan.lane_in[position + 1]
         self.position[index] = position + 1
         self._mark_stale(plan, zone, position)
-        self._note_overrun(plan, candidate, position)
+        late = self._note_overrun(plan, candidate, position)
         if self._tracks_bounds:
             self._refresh_bounds(zone, index)
         if logged:
             self.log.append(Step(zone, plan.id, decided))
+        return late
 
     def _update_tracks(self, plan: AgvPlan, position: int) -> None:
         released = plan.releases[position]
@@ -605,11 +708,14 @@ class DispatchProcess:
             _, holders = self._track_use.get(track, (direction, 0))
             self._track_use[track] = (direction, holders + 1)
 
-    def _note_overrun(self, plan: AgvPlan, candidate: Candidate, position: int) -> None:
+    def _note_overrun(self, plan: AgvPlan, candidate: Candidate, position: int) -> float:
         latest_enter = plan.enter_low[position] + plan.window
         late = max(candidate.enter - latest_enter, candidate.leave - latest_enter - self._zone_time)
         if late > 0:
-            self._overrun[plan.index] = max(self._overrun[plan.index], late / plan.window)
+            ratio = late / plan.window
+            self._overrun[plan.index] = max(self._overrun[plan.index], ratio)
+            return ratio
+        return 0.0
 
     def _refresh_bounds(self, zone: str, moved: int) -> None:
         """Recompute the finish bounds the last passage can have raised."""

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from agv_rl.dispatch import Candidate, Decision, DispatchProcess, IllegalAction
+from agv_rl.dispatch import Decision, DispatchPlan, DispatchProcess, IllegalAction
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
 
@@ -176,41 +176,48 @@ class Encoder:
         }
 
     def _agv_rows(self, process: DispatchProcess, decision: Decision | None, now: int) -> np.ndarray:
+        """One row per AGV, computed column by column over all AGVs at once (the same float
+        operations, in the same order, as a row-by-row loop: tests/test_encoding.py checks)."""
         plan = process.plan
+        static = _static(plan)
         scale = plan.time_scale
-        at_zone = process.remaining_at(decision.zone) if decision else frozenset()
-        candidates = {c.index for c in decision.candidates} if decision else set()
-        waitable = set(decision.waitable) if decision else set()
-        values = []
-        for agv in plan.agvs:
-            i = agv.index
-            position = process.position[i]
-            length = len(agv.route)
-            done = position == length
-            bound = process.finish_bound(i)
-            values.append(
-                (
-                    1.0,
-                    float(done),
-                    position / length,
-                    (length - position) / ROUTE_SCALE,
-                    0.0 if done else agv.remaining[position] / scale,
-                    0.0 if done else (process.arrival[i] - now) / scale,
-                    (bound - now) / scale,
-                    (bound - agv.finish_low) / scale,
-                    (agv.finish_low + agv.window - bound) / scale,
-                    agv.weight / plan.max_weight,
-                    agv.cost / plan.max_cost,
-                    float(i in at_zone),
-                    float(i in candidates),
-                    float(i in waitable),
-                    0.0 if done else (process.remaining_count(agv.route[position]) - 1) / self.count_scale,
-                    float(process.holds_track(i)),
-                    process.overrun(i),
-                )
-            )
+        count = static.count
+        position = np.fromiter(process.position, dtype=np.int64, count=count)
+        done = position == static.length
+        rows_of = np.arange(count)
+        bound = np.fromiter(process.finish_bounds, dtype=np.float64, count=count)
+        arrival = np.fromiter(process.arrival, dtype=np.int64, count=count)
+        indicators = np.zeros((3, count), dtype=np.float64)
+        if decision is not None:
+            at_zone = process.remaining_at_view(decision.zone)
+            if at_zone:
+                indicators[0, np.fromiter(at_zone, dtype=np.int64, count=len(at_zone))] = 1.0
+            indicators[1, [c.index for c in decision.candidates]] = 1.0
+            if decision.waitable:
+                indicators[2, list(decision.waitable)] = 1.0
+        zone_load = np.array([process.remaining_count(zone) for zone in static.zones] + [0], dtype=np.int64)
+        next_zone = static.zone_code[rows_of, position]  # -1 (the padding entry) once done
+        columns = (
+            np.ones(count),
+            done.astype(np.float64),
+            position / static.length,
+            (static.length - position) / ROUTE_SCALE,
+            static.remaining[rows_of, position] / scale,  # 0 once done
+            np.where(done, 0.0, (arrival - now) / scale),
+            (bound - now) / scale,
+            (bound - static.finish_low) / scale,
+            (static.finish_end - bound) / scale,
+            static.weight,
+            static.cost,
+            indicators[0],
+            indicators[1],
+            indicators[2],
+            np.where(done, 0.0, (zone_load[next_zone] - 1) / self.count_scale),
+            static.on_track[rows_of, position],
+            np.fromiter(process.overruns, dtype=np.float64, count=count),
+        )
         rows = np.zeros((self.max_agvs, len(AGV_FEATURES)), dtype=np.float64)
-        rows[: len(values)] = values
+        rows[:count] = np.stack(columns, axis=1)
         return _clipped(rows)
 
     def _candidate_rows(self, process: DispatchProcess, decision: Decision | None, now: int) -> np.ndarray:
@@ -218,25 +225,33 @@ class Encoder:
         if decision is None:
             return _clipped(rows)
         plan = process.plan
+        static = _static(plan)
         scale = plan.time_scale
-        for rank, candidate in enumerate(decision.candidates):
-            agv = plan.agvs[candidate.index]
-            position = candidate.position
-            rows[rank] = (
-                1.0,
-                (candidate.arrival - now) / scale,
-                (candidate.enter - now) / scale,
-                (candidate.leave - now) / scale,
-                (agv.release - now) / scale,
-                agv.weight / plan.max_weight,
-                agv.cost / plan.max_cost,
-                (agv.enter_low[position] + agv.window - candidate.enter) / scale,
-                agv.remaining[position] / scale,
-                (len(agv.route) - position) / ROUTE_SCALE,
-                _delay_to_others(process, decision, candidate) / (plan.max_cost * scale),
-                float(bool(candidate.claims)),
-                process.followers(candidate.index) / self.count_scale,
-            )
+        candidates = decision.candidates
+        found = len(candidates)
+        index = np.array([c.index for c in candidates], dtype=np.int64)
+        position = np.array([c.position for c in candidates], dtype=np.int64)
+        arrival = np.array([c.arrival for c in candidates], dtype=np.int64)
+        enter = np.array([c.enter for c in candidates], dtype=np.int64)
+        leave = np.array([c.leave for c in candidates], dtype=np.int64)
+        rows[:found] = np.stack(
+            (
+                np.ones(found),
+                (arrival - now) / scale,
+                (enter - now) / scale,
+                (leave - now) / scale,
+                (static.release[index] - now) / scale,
+                static.weight[index],
+                static.cost[index],
+                (static.enter_end[index, position] - enter) / scale,
+                static.remaining[index, position] / scale,
+                (static.length[index] - position) / ROUTE_SCALE,
+                _delays_to_others(static.raw_cost[index], enter, leave) / (plan.max_cost * scale),
+                np.array([float(bool(c.claims)) for c in candidates]),
+                np.array([process.followers(c.index) for c in candidates]) / self.count_scale,
+            ),
+            axis=1,
+        )
         return _clipped(rows)
 
     def _globals(
@@ -261,13 +276,75 @@ class Encoder:
         return _clipped(values)
 
 
-def _delay_to_others(process: DispatchProcess, decision: Decision, chosen: Candidate) -> float:
-    agvs = process.plan.agvs
-    return sum(
-        agvs[other.index].cost * max(0, chosen.leave - other.enter)
-        for other in decision.candidates
-        if other.index != chosen.index
+def _delays_to_others(cost: np.ndarray, enter: np.ndarray, leave: np.ndarray) -> np.ndarray:
+    """For each candidate, the cost-weighted wait going first imposes on the other candidates:
+    sum over the others o of cost[o] * max(0, leave - enter[o]), added in candidate order
+    (a cumulative sum, so the rounding is a plain loop's; the own term is an exact 0)."""
+    terms = cost[None, :] * np.maximum(0, leave[:, None] - enter[None, :])
+    np.fill_diagonal(terms, 0.0)
+    return np.cumsum(terms, axis=1)[:, -1]
+
+
+@dataclass(frozen=True)
+class _Static:
+    """What the encoding reads of a plan that never changes, as arrays (index: AGV, position)."""
+
+    count: int
+    zones: tuple[str, ...]
+    length: np.ndarray
+    remaining: np.ndarray  # undisturbed time from each position to the end; 0 past the end
+    zone_code: np.ndarray  # zone of each position as an index into zones; -1 past the end
+    on_track: np.ndarray  # 1.0 where an AGV at that next position is on a single track
+    enter_end: np.ndarray  # end of the enter window at each position
+    finish_low: np.ndarray
+    finish_end: np.ndarray  # finish_low + window
+    release: np.ndarray
+    weight: np.ndarray  # weight / largest weight
+    cost: np.ndarray  # cost / largest cost
+    raw_cost: np.ndarray
+
+
+_STATICS: dict[int, tuple[DispatchPlan, _Static]] = {}  # id(plan) -> (plan, arrays); a few kept
+
+
+def _static(plan: DispatchPlan) -> _Static:
+    kept = _STATICS.get(id(plan))
+    if kept is not None and kept[0] is plan:
+        return kept[1]
+    agvs = plan.agvs
+    width = max(len(agv.route) for agv in agvs) + 1
+    zones = tuple(plan.instance.zones)
+    code = {zone: k for k, zone in enumerate(zones)}
+    remaining = np.zeros((len(agvs), width), dtype=np.int64)
+    zone_code = np.full((len(agvs), width), -1, dtype=np.int64)
+    on_track = np.zeros((len(agvs), width), dtype=np.float64)
+    enter_end = np.zeros((len(agvs), width), dtype=np.int64)
+    for agv in agvs:
+        length = len(agv.route)
+        remaining[agv.index, :length] = agv.remaining
+        zone_code[agv.index, :length] = [code[zone] for zone in agv.route]
+        enter_end[agv.index, :length] = [low + agv.window for low in agv.enter_low]
+        for position in range(1, length):
+            on_track[agv.index, position] = float(agv.releases[position] is not None)
+    static = _Static(
+        count=len(agvs),
+        zones=zones,
+        length=np.array([len(agv.route) for agv in agvs], dtype=np.int64),
+        remaining=remaining,
+        zone_code=zone_code,
+        on_track=on_track,
+        enter_end=enter_end,
+        finish_low=np.array([agv.finish_low for agv in agvs], dtype=np.int64),
+        finish_end=np.array([agv.finish_low + agv.window for agv in agvs], dtype=np.int64),
+        release=np.array([agv.release for agv in agvs], dtype=np.int64),
+        weight=np.array([agv.weight / plan.max_weight for agv in agvs], dtype=np.float64),
+        cost=np.array([agv.cost / plan.max_cost for agv in agvs], dtype=np.float64),
+        raw_cost=np.array([agv.cost for agv in agvs], dtype=np.float64),
     )
+    if len(_STATICS) >= 8:
+        _STATICS.clear()
+    _STATICS[id(plan)] = (plan, static)
+    return static
 
 
 def _last_leave(process: DispatchProcess) -> int:

@@ -1,0 +1,208 @@
+"""The encoding's vectorised columns and the guard's rejoining look-ahead against the plain
+computations they replace (random states of random rollouts; exact equality, not approximate)."""
+
+import numpy as np
+import pytest
+
+from agv_rl.dispatch import DispatchProcess
+from agv_rl.encoding import (
+    AGV_FEATURES,
+    CANDIDATE_FEATURES,
+    ROUTE_SCALE,
+    Encoder,
+    _clipped,
+)
+from agv_rl.generators import generate
+from agv_rl.lookahead import trace_first_come
+from agv_rl.policies.guard import FirstComeGuard, Outcome, finish_first_come
+
+
+# ----- the plain computations (the encoder's code before it was vectorised) -------------------
+def reference_agv_rows(encoder, process, decision, now):
+    plan = process.plan
+    scale = plan.time_scale
+    at_zone = process.remaining_at(decision.zone) if decision else frozenset()
+    candidates = {c.index for c in decision.candidates} if decision else set()
+    waitable = set(decision.waitable) if decision else set()
+    values = []
+    for agv in plan.agvs:
+        i = agv.index
+        position = process.position[i]
+        length = len(agv.route)
+        done = position == length
+        bound = process.finish_bound(i)
+        values.append(
+            (
+                1.0,
+                float(done),
+                position / length,
+                (length - position) / ROUTE_SCALE,
+                0.0 if done else agv.remaining[position] / scale,
+                0.0 if done else (process.arrival[i] - now) / scale,
+                (bound - now) / scale,
+                (bound - agv.finish_low) / scale,
+                (agv.finish_low + agv.window - bound) / scale,
+                agv.weight / plan.max_weight,
+                agv.cost / plan.max_cost,
+                float(i in at_zone),
+                float(i in candidates),
+                float(i in waitable),
+                0.0 if done else (process.remaining_count(agv.route[position]) - 1) / encoder.count_scale,
+                float(process.holds_track(i)),
+                process.overrun(i),
+            )
+        )
+    rows = np.zeros((encoder.max_agvs, len(AGV_FEATURES)), dtype=np.float64)
+    rows[: len(values)] = values
+    return _clipped(rows)
+
+
+def reference_candidate_rows(encoder, process, decision, now):
+    rows = np.zeros((encoder.max_agvs, len(CANDIDATE_FEATURES)), dtype=np.float64)
+    if decision is None:
+        return _clipped(rows)
+    plan = process.plan
+    scale = plan.time_scale
+    agvs = plan.agvs
+    for rank, candidate in enumerate(decision.candidates):
+        agv = agvs[candidate.index]
+        position = candidate.position
+        delay = sum(
+            agvs[other.index].cost * max(0, candidate.leave - other.enter)
+            for other in decision.candidates
+            if other.index != candidate.index
+        )
+        rows[rank] = (
+            1.0,
+            (candidate.arrival - now) / scale,
+            (candidate.enter - now) / scale,
+            (candidate.leave - now) / scale,
+            (agv.release - now) / scale,
+            agv.weight / plan.max_weight,
+            agv.cost / plan.max_cost,
+            (agv.enter_low[position] + agv.window - candidate.enter) / scale,
+            agv.remaining[position] / scale,
+            (len(agv.route) - position) / ROUTE_SCALE,
+            delay / (plan.max_cost * scale),
+            float(bool(candidate.claims)),
+            process.followers(candidate.index) / encoder.count_scale,
+        )
+    return _clipped(rows)
+
+
+def _random_states(instance, seed, every=1):
+    """The states a random rollout (waits included) passes through."""
+    rng = np.random.default_rng(seed)
+    process = DispatchProcess(instance)
+    while not process.done:
+        yield process
+        decision = process.decision
+        options = len(decision.candidates) + int(decision.can_wait)
+        choice = int(rng.integers(options))
+        if choice == len(decision.candidates):
+            process.wait()
+        else:
+            process.dispatch(choice)
+    yield process
+
+
+CASES = [("factory", 40, 3), ("line", 30, 4), ("loop", 36, 5), ("factory", 90, 6)]
+
+
+@pytest.mark.parametrize(("family", "agvs", "seed"), CASES)
+def test_vectorised_observations_equal_the_row_by_row_ones(family, agvs, seed):
+    instance = generate(family, agvs, seed)
+    for encoder in (Encoder(max(64, agvs)), Encoder.for_instance(instance, 16)):
+        for process in _random_states(instance, seed):
+            decision = process.decision
+            now = decision.time if decision else max(leaves[-1] for leaves in process.leave)
+            observation = encoder.encode(process)
+            assert np.array_equal(observation["agvs"], reference_agv_rows(encoder, process, decision, now))
+            assert np.array_equal(
+                observation["candidates"], reference_candidate_rows(encoder, process, decision, now)
+            )
+
+
+def _plain_completion(process):
+    twin = process.clone(bounds=False)
+    while not twin.done:
+        twin.dispatch(0)
+    return Outcome(twin.window_excess, twin.objective())
+
+
+def test_the_first_come_mode_completes_as_dispatching_the_first_candidate():
+    for family, agvs, seed in CASES:
+        instance = generate(family, agvs, seed)
+        for process in _random_states(instance, seed):
+            if process.done or len(process.log) % 7:
+                continue
+            expected = _plain_completion(process)
+            twin = process.clone(bounds=False)
+            assert twin.finish_first_come()
+            assert Outcome(twin.window_excess, twin.objective()) == expected
+            assert finish_first_come(process) == expected
+
+
+def _plain_guard_actions(instance, seed):
+    """A guarded random rollout with the plain guard (a full FCFS completion per check)."""
+    rng = np.random.default_rng(seed)
+    process = DispatchProcess(instance, bounds=False)
+    standing = _plain_completion(process)
+    actions = []
+    while not process.done:
+        decision = process.decision
+        action = int(rng.integers(len(decision.candidates)))
+        if action != 0:
+            twin = process.clone(bounds=False)
+            twin.dispatch(action)
+            while not twin.done:  # the plainest FCFS completion: the first candidate, always
+                twin.dispatch(0)
+            outcome = Outcome(twin.window_excess, twin.objective())
+            if outcome.at_least_as_good_as(standing):
+                standing = outcome
+            else:
+                action = 0
+        actions.append(action)
+        process.dispatch(action)
+    return actions, standing
+
+
+@pytest.mark.parametrize(("family", "agvs", "seed"), CASES)
+def test_the_rejoining_guard_decides_as_the_plain_one(family, agvs, seed):
+    instance = generate(family, agvs, seed)
+    expected, standing = _plain_guard_actions(instance, seed)
+    rng = np.random.default_rng(seed)
+    process = DispatchProcess(instance, bounds=False)
+    guard = FirstComeGuard(process, Encoder(max(64, agvs)))
+    actions = []
+    while not process.done:
+        action = guard.vet(process, int(rng.integers(len(process.decision.candidates))))
+        actions.append(action)
+        process.dispatch(action)
+    assert actions == expected
+    assert guard.standing == standing  # exact: the same sums in the same order
+
+
+@pytest.mark.parametrize(("family", "agvs", "seed"), CASES)
+def test_a_rejoined_trace_ends_as_the_full_completion(family, agvs, seed):
+    """Every traced completion of a random choice, following the standing trace, has the
+    full completion's outcome, finish times and lateness."""
+    instance = generate(family, agvs, seed)
+    rng = np.random.default_rng(seed + 100)
+    process = DispatchProcess(instance, bounds=False)
+    standing = trace_first_come(process.clone(bounds=False))
+    joined = 0
+    while not process.done:
+        decision = process.decision
+        action = int(rng.integers(len(decision.candidates)))
+        twin = process.clone(bounds=False)
+        twin.dispatch(action)
+        full = trace_first_come(twin.clone(bounds=False))
+        assert standing.follows(process)
+        fast = trace_first_come(twin.clone(bounds=False), base=process, follow=standing)
+        joined += len(fast.steps) > 0 and fast.steps[-1] is standing.steps[-1]
+        assert (fast.window_excess, fast.objective) == (full.window_excess, full.objective)
+        assert (fast.finish, fast.overrun, fast.steps) == (full.finish, full.overrun, full.steps)
+        process.dispatch(action)
+        standing = fast
+    assert joined > 0  # the shortcut was taken
