@@ -669,8 +669,7 @@ class DispatchProcess:
         return tuple(sorted(found - ready))
 
     # ----- passing a zone ------------------------------------------------------------------
-    def _pass(self, candidate: Candidate, decided: bool, logged: bool = True) -> float:
-        """Dispatch ``candidate``; returns how late the passage is, in windows (0.0 if on time)."""
+    def _pass(self, candidate: Candidate, decided: bool, logged: bool = True) -> None:
         index, zone, position = candidate.index, candidate.zone, candidate.position
         plan = self.plan.agvs[index]
         self.enter[index].append(candidate.enter)
@@ -689,12 +688,11 @@ class DispatchProcess:
             self.arrival[index] = candidate.leave + plan.lane_in[position + 1]
         self.position[index] = position + 1
         self._mark_stale(plan, zone, position)
-        late = self._note_overrun(plan, candidate, position)
+        self._note_overrun(plan, candidate, position)
         if self._tracks_bounds:
             self._refresh_bounds(zone, index)
         if logged:
             self.log.append(Step(zone, plan.id, decided))
-        return late
 
     def _update_tracks(self, plan: AgvPlan, position: int) -> None:
         released = plan.releases[position]
@@ -708,14 +706,11 @@ class DispatchProcess:
             _, holders = self._track_use.get(track, (direction, 0))
             self._track_use[track] = (direction, holders + 1)
 
-    def _note_overrun(self, plan: AgvPlan, candidate: Candidate, position: int) -> float:
+    def _note_overrun(self, plan: AgvPlan, candidate: Candidate, position: int) -> None:
         latest_enter = plan.enter_low[position] + plan.window
         late = max(candidate.enter - latest_enter, candidate.leave - latest_enter - self._zone_time)
         if late > 0:
-            ratio = late / plan.window
-            self._overrun[plan.index] = max(self._overrun[plan.index], ratio)
-            return ratio
-        return 0.0
+            self._overrun[plan.index] = max(self._overrun[plan.index], late / plan.window)
 
     def _refresh_bounds(self, zone: str, moved: int) -> None:
         """Recompute the finish bounds the last passage can have raised."""

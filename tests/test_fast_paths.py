@@ -1,5 +1,5 @@
-"""The encoding's vectorised columns and the guard's rejoining look-ahead against the plain
-computations they replace (random states of random rollouts; exact equality, not approximate)."""
+"""The encoding's vectorised columns and the first-come mode of the guard's look-aheads against
+the plain computations they replace (random states of random rollouts; exact equality)."""
 
 import numpy as np
 import pytest
@@ -13,7 +13,6 @@ from agv_rl.encoding import (
     _clipped,
 )
 from agv_rl.generators import generate
-from agv_rl.lookahead import trace_first_come
 from agv_rl.policies.guard import FirstComeGuard, Outcome, finish_first_come
 
 
@@ -168,7 +167,7 @@ def _plain_guard_actions(instance, seed):
 
 
 @pytest.mark.parametrize(("family", "agvs", "seed"), CASES)
-def test_the_rejoining_guard_decides_as_the_plain_one(family, agvs, seed):
+def test_the_guard_decides_as_with_plain_completions(family, agvs, seed):
     instance = generate(family, agvs, seed)
     expected, standing = _plain_guard_actions(instance, seed)
     rng = np.random.default_rng(seed)
@@ -181,28 +180,3 @@ def test_the_rejoining_guard_decides_as_the_plain_one(family, agvs, seed):
         process.dispatch(action)
     assert actions == expected
     assert guard.standing == standing  # exact: the same sums in the same order
-
-
-@pytest.mark.parametrize(("family", "agvs", "seed"), CASES)
-def test_a_rejoined_trace_ends_as_the_full_completion(family, agvs, seed):
-    """Every traced completion of a random choice, following the standing trace, has the
-    full completion's outcome, finish times and lateness."""
-    instance = generate(family, agvs, seed)
-    rng = np.random.default_rng(seed + 100)
-    process = DispatchProcess(instance, bounds=False)
-    standing = trace_first_come(process.clone(bounds=False))
-    joined = 0
-    while not process.done:
-        decision = process.decision
-        action = int(rng.integers(len(decision.candidates)))
-        twin = process.clone(bounds=False)
-        twin.dispatch(action)
-        full = trace_first_come(twin.clone(bounds=False))
-        assert standing.follows(process)
-        fast = trace_first_come(twin.clone(bounds=False), base=process, follow=standing)
-        joined += len(fast.steps) > 0 and fast.steps[-1] is standing.steps[-1]
-        assert (fast.window_excess, fast.objective) == (full.window_excess, full.objective)
-        assert (fast.finish, fast.overrun, fast.steps) == (full.finish, full.overrun, full.steps)
-        process.dispatch(action)
-        standing = fast
-    assert joined > 0  # the shortcut was taken

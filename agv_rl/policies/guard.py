@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
-from agv_rl.lookahead import FirstComeTrace, trace_first_come
 
 FIRST_COME = 0  # candidates are sorted by arrival, so action 0 is always the FCFS choice
 TOLERANCE = 1e-9
@@ -74,19 +73,11 @@ def _finish_within(twin: DispatchProcess, give_up_above: float) -> Outcome | Non
 
 
 class FirstComeGuard:
-    """Vets each choice of one rollout against the standing FCFS completion.
-
-    The standing completion is kept as a trace (:mod:`agv_rl.lookahead`), so a check stops as
-    soon as the vetted choice's completion rejoins it, with the outcome the full completion
-    would have had.
-    """
+    """Vets each choice of one rollout against the standing FCFS completion."""
 
     def __init__(self, process: DispatchProcess, encoder: Encoder) -> None:
         self._encoder = encoder
-        trace = trace_first_come(process.clone(bounds=False))
-        assert trace is not None  # nothing to give up on without a limit
-        self._trace: FirstComeTrace | None = trace
-        self.standing = Outcome(trace.window_excess, trace.objective)
+        self.standing = finish_first_come(process)
         self.checks = 0  # FCFS completions run
         self.overruled = 0  # choices replaced by FCFS's
 
@@ -96,14 +87,10 @@ class FirstComeGuard:
             return action  # its FCFS completion is the standing one
         twin = process.clone(bounds=False)
         self._encoder.apply(twin, action)
-        follow = self._trace if self._trace is not None and self._trace.follows(process) else None
-        trace = trace_first_come(twin, base=process, follow=follow, give_up_above=self.standing.window_excess)
+        outcome = _finish_within(twin, give_up_above=self.standing.window_excess)
         self.checks += 1
-        if trace is not None:
-            outcome = Outcome(trace.window_excess, trace.objective)
-            if outcome.at_least_as_good_as(self.standing):
-                self.standing = outcome
-                self._trace = trace
-                return action
+        if outcome is not None and outcome.at_least_as_good_as(self.standing):
+            self.standing = outcome
+            return action
         self.overruled += 1
         return FIRST_COME
