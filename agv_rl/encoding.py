@@ -37,6 +37,8 @@ from agv_rl.errors import InputError
 from agv_rl.instance import Instance
 
 DEFAULT_MAX_AGVS = 64
+# the largest fleet served by default (the environment's rows, the service's cap): issue 11
+MAX_FLEET_AGVS = 500
 FEATURE_LIMIT = 1000.0
 ROUTE_SCALE = 10.0  # zones; routes of the paper have 2 to 5
 

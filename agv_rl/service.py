@@ -69,7 +69,7 @@ ENV_PREFIX = "AGV_RL_"
 class Settings:
     """Caps and pool sizes; each field can be set by ``AGV_RL_<FIELD>`` (e.g. AGV_RL_MAX_AGVS)."""
 
-    max_agvs: int = 64
+    max_agvs: int = 500  # as agv_rl.encoding.MAX_FLEET_AGVS; README, Large fleets: time and memory
     max_body_bytes: int = 1_000_000
     max_time_limit: float = 30.0
     default_time_limit: float = 5.0

@@ -56,6 +56,7 @@ from agv_rl.catalog import load_instance
 from agv_rl.dispatch import DispatchPlan, DispatchProcess, IllegalAction
 from agv_rl.encoding import (
     DEFAULT_MAX_AGVS,
+    MAX_FLEET_AGVS,
     Encoder,
     action_index,
 )
@@ -91,7 +92,7 @@ class ZoneOrderEnv(gym.Env):
     def __init__(
         self,
         instance: InstanceSource = "paper-21agv",
-        max_agvs: int = DEFAULT_MAX_AGVS,
+        max_agvs: int | None = None,
         window_penalty: float = 1.0,
         guard: bool = False,
         reward: str = "objective",
@@ -107,7 +108,12 @@ class ZoneOrderEnv(gym.Env):
         self.reward = reward
         self._standing: Outcome | None = None  # fcfs_gain: the standing FCFS completion
         self._gain_unit = 1.0
-        self.encoder = Encoder(max_agvs)
+        # by default rows for any fleet up to MAX_FLEET_AGVS, with counts scaled as the shipped
+        # policy was trained (DEFAULT_MAX_AGVS rows), which is how Encoder.for_instance reads a
+        # large instance; an explicit max_agvs (training does so) scales by itself, as before
+        self.encoder = (
+            Encoder(MAX_FLEET_AGVS, scale_agvs=DEFAULT_MAX_AGVS) if max_agvs is None else Encoder(max_agvs)
+        )
         self.window_penalty = float(window_penalty)
         self.guard = bool(guard)
         self._vetting: FirstComeGuard | None = None

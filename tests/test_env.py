@@ -14,7 +14,14 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import envs
 from agv_rl.catalog import bundled_names, load_instance
 from agv_rl.dispatch import IllegalAction
-from agv_rl.encoding import AGV_FEATURES, CANDIDATE_FEATURES, GLOBAL_FEATURES
+from agv_rl.encoding import (
+    AGV_FEATURES,
+    CANDIDATE_FEATURES,
+    DEFAULT_MAX_AGVS,
+    GLOBAL_FEATURES,
+    MAX_FLEET_AGVS,
+    Encoder,
+)
 from agv_rl.errors import InputError
 from agv_rl.generators import Generator
 from agv_rl.policies import choice_for_orders
@@ -90,14 +97,25 @@ def test_observations_have_one_shape_for_every_instance_size():
         shapes.add(tuple((key, value.shape) for key, value in observation.items()))
     assert shapes == {
         (
-            ("agvs", (64, len(AGV_FEATURES))),
-            ("candidates", (64, len(CANDIDATE_FEATURES))),
+            ("agvs", (MAX_FLEET_AGVS, len(AGV_FEATURES))),
+            ("candidates", (MAX_FLEET_AGVS, len(CANDIDATE_FEATURES))),
             ("globals", (len(GLOBAL_FEATURES),)),
-            ("action_mask", (65,)),
+            ("action_mask", (MAX_FLEET_AGVS + 1,)),
         )
     }
     with pytest.raises(ValueError, match="more than max_agvs=8"):
         make("paper-21agv", max_agvs=8)
+
+
+@pytest.mark.slow
+def test_the_default_env_takes_500_agvs_and_reads_counts_as_the_shipped_policy():
+    env = make(Generator("factory", MAX_FLEET_AGVS))
+    observation, _ = env.reset(seed=0)
+    assert observation["agvs"][:, 0].sum() == MAX_FLEET_AGVS  # every row a real AGV
+    assert env.encoder.count_scale == DEFAULT_MAX_AGVS  # as Encoder.for_instance(_, 64) reads it
+    assert make("paper-21agv", max_agvs=64).encoder == Encoder(64)  # explicit: as before
+    with pytest.raises(ValueError, match=f"more than max_agvs={MAX_FLEET_AGVS}"):
+        make(Generator("line", MAX_FLEET_AGVS + 1)).reset(seed=0)
 
 
 def test_mask_in_observation_matches_action_masks_and_candidates():
@@ -106,14 +124,15 @@ def test_mask_in_observation_matches_action_masks_and_candidates():
     mask = env.action_masks()
     assert mask.dtype == bool and np.array_equal(observation["action_mask"], mask.astype(np.int8))
     decision = env.process.decision
-    assert mask[: len(decision.candidates)].all() and not mask[len(decision.candidates) : 64].any()
-    assert mask[64] == decision.can_wait
+    wait = env.encoder.wait_action
+    assert mask[: len(decision.candidates)].all() and not mask[len(decision.candidates) : wait].any()
+    assert mask[wait] == decision.can_wait
     present = observation["candidates"][:, CANDIDATE_FEATURES.index("present")]
     assert present.sum() == len(decision.candidates) == 6
 
 
 def test_illegal_actions_raise():
-    env = make("paper-21agv")
+    env = make("paper-21agv", max_agvs=64)
     with pytest.raises(IllegalAction, match="call reset"):
         env.step(0)
     env.reset(seed=0)
@@ -205,9 +224,9 @@ def test_the_guarded_env_checks_out_and_never_ends_worse_than_fcfs():
         assert info["feasible"] and info["objective"] <= fcfs + 1e-9
         assert total == pytest.approx(-info["objective"], abs=1e-9)  # the return is still minus the objective
     assert overruled > 0  # random choices do get overruled on 21 AGVs
-    with pytest.raises(IllegalAction, match=r"outside 0\.\.64"):
+    with pytest.raises(IllegalAction, match=rf"outside 0\.\.{env.encoder.wait_action}"):
         env.reset(seed=0)
-        env.step(65)
+        env.step(env.encoder.wait_action + 1)
 
 
 # ----- agreement with the model --------------------------------------------------------------
@@ -222,7 +241,7 @@ def test_replaying_cpsat_orders_through_the_env_gives_cpsat_objective(name):
     total, terminated = 0.0, False
     while not terminated:
         rank = choice_for_orders(env.process, orders)
-        _, reward, terminated, _, info = env.step(64 if rank is None else rank)
+        _, reward, terminated, _, info = env.step(env.encoder.wait_action if rank is None else rank)
         total += reward
     assert env.process.zone_orders() == orders
     assert info["feasible"]
@@ -243,7 +262,9 @@ def test_maskable_ppo_trains_and_predicts_through_the_protocol():
     from agv_rl.policies import rollout
 
     torch.set_num_threads(1)
-    vec_env = DummyVecEnv([lambda: gym.make(envs.ZONE_ORDER_ID, instance=Generator("line", (3, 12)))] * 2)
+    vec_env = DummyVecEnv(
+        [lambda: gym.make(envs.ZONE_ORDER_ID, instance=Generator("line", (3, 12)), max_agvs=64)] * 2
+    )
     vec_env.seed(0)
     model = MaskablePPO(
         "MultiInputPolicy", vec_env, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu"

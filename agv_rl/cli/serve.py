@@ -51,7 +51,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="CP-SAT workers per solve (default 1)",
     )
     parser.add_argument(
-        "--max-agvs", type=positive_int, default=None, metavar="N", help="AGVs per instance (64)"
+        "--max-agvs", type=positive_int, default=None, metavar="N", help="AGVs per instance (500)"
     )
     parser.add_argument(
         "--max-body-bytes", type=positive_int, default=None, metavar="N", help="body size (1000000)"
