@@ -578,6 +578,9 @@ class DispatchProcess:
         self.decision = None
         fast = self._start_first_come_mode()
         while pending is not None or (found := self._next_zone()) is not None:
+            if not fast and not self._deferred:  # the last waiting zone has been let go
+                # (found stays right: the mode keeps each zone's earliest enter and first comer)
+                fast = self._start_first_come_mode()
             if pending is not None:
                 candidate, pending = pending.candidates[0], None
             else:
