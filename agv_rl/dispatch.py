@@ -288,6 +288,7 @@ class DispatchProcess:
         self._stale_starts: set[str] = set()
         self._start_rep: dict[str, int] = {}
         self._start_from: dict[str, int] = {}
+        self._deferred_outside: dict[str, list[int]] = {}  # waiting zone -> starters not passed up
         self._overrun = [0.0] * len(agvs)  # latest window excess per AGV, in windows
         self.log: list[Step] = []
         self.decision: Decision | None = None
@@ -323,6 +324,7 @@ class DispatchProcess:
         twin._stale_starts = set(self._stale_starts)
         twin._start_rep = dict(self._start_rep)
         twin._start_from = dict(self._start_from)
+        twin._deferred_outside = {zone: list(agvs) for zone, agvs in self._deferred_outside.items()}
         twin.log = list(self.log)
         return twin
 
@@ -472,7 +474,7 @@ class DispatchProcess:
                 raise RuntimeError(f"dispatch deadlock with AGVs at positions {self.position}")
             return None
         for zone, passed_up in list(self._deferred.items()):
-            if not self._ready_at[zone].keys() <= passed_up:
+            if not self._ready_at[zone].keys() <= passed_up or self._new_starter(zone):
                 del self._deferred[zone]  # a new candidate arrived: decide again
         open_zones = [zone for zone in ready if zone not in self._deferred]
         if not open_zones:  # everyone left is waiting: look again at every zone
@@ -535,15 +537,27 @@ class DispatchProcess:
                 self._start_rep[zone] = index
                 return
 
-    def _start_first_come_mode(self) -> bool:
+    def _new_starter(self, zone: str) -> bool:
+        """First-come mode, for a waiting zone: whether an AGV not yet started there is ready that
+        the wait did not pass up (the mode's ready set holds only the first ready starter; an
+        AGV outside the passed-up set can only have been unready then, so only those are read)."""
+        if not self._first_come_only:
+            return False
+        outside = self._deferred_outside.get(zone, ())
+        return any(self.position[i] == 0 and self._candidate(i, 0) is not None for i in outside)
+
+    def _start_first_come_mode(self) -> None:
         """From here on only first come, first served: keep one ready starter per zone instead of
         all (at 500 AGVs, dozens wait at an entry zone, and every passage through it would
-        recompute them all). Exact for FCFS as long as no zone is kept waiting (the subset test
-        of _deferred reads every ready AGV), so it is refused (False) while one is."""
+        recompute them all). FCFS reads only each zone's earliest enter and first comer, which
+        the first ready starter gives, and, for a waiting zone, whether a candidate arrived that
+        the wait passed up (:meth:`_new_starter` answers it for the starters)."""
         self._refresh_ready()
-        if self._deferred:
-            return False
         self._first_come_only = True
+        self._deferred_outside = {
+            zone: [i for i in self._starting[zone] if i not in passed_up]
+            for zone, passed_up in self._deferred.items()
+        }
         for zone, unstarted in self._starting.items():
             if not unstarted:
                 continue
@@ -559,6 +573,7 @@ class DispatchProcess:
     def _stop_first_come_mode(self) -> None:
         """Back to every ready passage (for a process left unfinished)."""
         self._first_come_only = False
+        self._deferred_outside = {}
         self._stale_starts.clear()
         self._start_rep.clear()
         for unstarted in self._starting.values():
@@ -576,11 +591,8 @@ class DispatchProcess:
         """
         pending = self.decision
         self.decision = None
-        fast = self._start_first_come_mode()
+        self._start_first_come_mode()
         while pending is not None or (found := self._next_zone()) is not None:
-            if not fast and not self._deferred:  # the last waiting zone has been let go
-                # (found stays right: the mode keeps each zone's earliest enter and first comer)
-                fast = self._start_first_come_mode()
             if pending is not None:
                 candidate, pending = pending.candidates[0], None
             else:
@@ -588,8 +600,7 @@ class DispatchProcess:
             before = self._overrun[candidate.index]
             self._pass(candidate, decided=False, logged=False)
             if self._overrun[candidate.index] != before and self.window_excess > give_up_above + _TOLERANCE:
-                if fast:
-                    self._stop_first_come_mode()
+                self._stop_first_come_mode()
                 self.decision = self._next_decision()  # a consistent, unfinished process
                 return False
         return True

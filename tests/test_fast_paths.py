@@ -180,3 +180,24 @@ def test_the_guard_decides_as_with_plain_completions(family, agvs, seed):
         process.dispatch(action)
     assert actions == expected
     assert guard.standing == standing  # exact: the same sums in the same order
+
+
+def test_a_completion_given_up_in_first_come_mode_is_left_consistent():
+    """After giving up, the process (back to every ready passage) goes on as the plain one."""
+    tried = 0
+    for family, agvs, seed in CASES:
+        instance = generate(family, agvs, seed)
+        for process in _random_states(instance, seed):
+            if process.done or len(process.log) % 5:
+                continue
+            expected = _plain_completion(process)
+            if expected.window_excess == 0:
+                continue
+            partial = process.clone(bounds=False)
+            if partial.finish_first_come(give_up_above=0.0):
+                continue
+            tried += 1
+            while not partial.done:
+                partial.dispatch(0)
+            assert Outcome(partial.window_excess, partial.objective()) == expected
+    assert tried > 0
