@@ -201,3 +201,23 @@ def test_a_completion_given_up_in_first_come_mode_is_left_consistent():
                 partial.dispatch(0)
             assert Outcome(partial.window_excess, partial.objective()) == expected
     assert tried > 0
+
+
+def test_the_policy_probabilities_equal_those_through_sb3s_feature_extraction():
+    import torch
+
+    from agv_rl.policies.ppo import load_bundle, masked_softmax
+
+    policy = load_bundle()
+    instance = generate("factory", 70, 8)
+    encoder = Encoder.for_instance(instance, policy.max_agvs)
+    for process in _random_states(instance, 8):
+        if process.done or len(process.log) % 3:
+            continue
+        observation = encoder.encode(process)
+        mask = observation["action_mask"].astype(bool)
+        with torch.no_grad():
+            tensors = {key: torch.as_tensor(value)[None] for key, value in observation.items()}
+            features = policy.network.extract_features(tensors, policy.network.pi_features_extractor)
+            logits = policy.network.mlp_extractor.forward_actor(features).numpy().reshape(-1)
+        assert np.array_equal(policy.probabilities(observation, mask), masked_softmax(logits, mask))

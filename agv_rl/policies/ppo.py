@@ -24,6 +24,7 @@ from agv_rl.errors import AgvRlError, InputError, MissingDependency
 BUNDLE_FORMAT = "agv-rl-policy/1"
 ENV_ID = "agv_rl/ZoneOrder-v0"
 BUNDLED_NAME = "zone-order-ppo.safetensors"
+_NETWORK_INPUTS = ("agvs", "candidates", "globals")  # what CandidateSetEncoder reads
 
 
 class IncompatibleBundle(AgvRlError):
@@ -149,9 +150,11 @@ class PpoPolicy:
         forward pass and a masked softmax, without SB3's distribution machinery.
         """
         torch = _torch()
-        with torch.no_grad():
-            tensors = {key: torch.as_tensor(value)[None] for key, value in observation.items()}
-            features = self.network.extract_features(tensors, self.network.pi_features_extractor)
+        with torch.inference_mode():
+            # straight to the features extractor: SB3's preprocessing only casts these float32
+            # tables to float32, and the extractor does not read the action mask
+            tensors = {key: torch.from_numpy(observation[key])[None] for key in _NETWORK_INPUTS}
+            features = self.network.pi_features_extractor(tensors)
             logits = self.network.mlp_extractor.forward_actor(features).numpy().reshape(-1)
         return masked_softmax(logits, mask.astype(bool))
 
