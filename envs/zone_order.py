@@ -32,6 +32,11 @@ Instances. ``instance`` is a bundled name, a path to ``agv-instance/1`` JSON, an
 returning an instance, called at every reset with a seed drawn from ``self.np_random`` (see
 :mod:`agv_rl.generators`). ``reset(options={"instance": ...})`` overrides it for one episode.
 
+Size. By default the observation has a row for each of up to 500 AGVs
+(:data:`agv_rl.encoding.MAX_FLEET_AGVS`) and counts are divided by 64, as the shipped policy reads
+any instance (:meth:`agv_rl.encoding.Encoder.for_instance`); ``max_agvs=N`` gives N rows with
+counts divided by N, as training uses it.
+
 An episode with nothing to decide (say, a single AGV) still takes one step: action 0, which
 finishes it, is then the only legal action.
 
