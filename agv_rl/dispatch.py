@@ -132,6 +132,15 @@ class DispatchPlan:
         )
 
     @cached_property
+    def starting_order(self) -> Mapping[str, tuple[int, ...]]:
+        """The AGVs starting at each zone, by release (ties by instance order): the order in
+        which first come, first served lets them in."""
+        found: dict[str, list[int]] = {}
+        for plan in sorted(self.agvs, key=lambda p: (p.release, p.index)):
+            found.setdefault(plan.route[0], []).append(plan.index)
+        return {zone: tuple(order) for zone, order in found.items()}
+
+    @cached_property
     def total_passages(self) -> int:
         return sum(len(plan.route) for plan in self.agvs)
 
@@ -272,6 +281,14 @@ class DispatchProcess:
         self._ready_zone: dict[int, str] = {}  # AGV index -> the zone it is ready at
         self._zone_enter: dict[str, int] = {}  # zones with a ready passage -> its earliest enter
         self._stale: set[int] = {plan.index for plan in agvs}
+        # first-come mode (see _start_first_come_mode): of the AGVs not yet started at a zone,
+        # only the first ready one is kept ready (its "representative"), recomputed for the
+        # zones in _stale_starts; _start_from skips the started prefix of starting_order
+        self._first_come_only = False
+        self._stale_starts: set[str] = set()
+        self._start_rep: dict[str, int] = {}
+        self._start_from: dict[str, int] = {}
+        self._deferred_outside: dict[str, list[int]] = {}  # waiting zone -> starters not passed up
         self._overrun = [0.0] * len(agvs)  # latest window excess per AGV, in windows
         self.log: list[Step] = []
         self.decision: Decision | None = None
@@ -304,6 +321,10 @@ class DispatchProcess:
         twin._ready_zone = dict(self._ready_zone)
         twin._zone_enter = dict(self._zone_enter)
         twin._stale = set(self._stale)
+        twin._stale_starts = set(self._stale_starts)
+        twin._start_rep = dict(self._start_rep)
+        twin._start_from = dict(self._start_from)
+        twin._deferred_outside = {zone: list(agvs) for zone, agvs in self._deferred_outside.items()}
         twin.log = list(self.log)
         return twin
 
@@ -334,6 +355,16 @@ class DispatchProcess:
             self._bound_cache = sum(agvs[i].cost * bound for i, bound in enumerate(self._finish_bound))
         return self._bound_cache
 
+    @property
+    def finish_bounds(self) -> list[float]:
+        """Every AGV's :meth:`finish_bound`, in instance order (the process's own list: read only)."""
+        return self._finish_bound
+
+    @property
+    def overruns(self) -> list[float]:
+        """Every AGV's :meth:`overrun`, in instance order (the process's own list: read only)."""
+        return self._overrun
+
     def finish_bound(self, index: int) -> float:
         """Lower bound on when AGV ``index`` leaves its last zone (exact once it has)."""
         return self._finish_bound[index]
@@ -359,6 +390,10 @@ class DispatchProcess:
     def remaining_at(self, zone: str) -> frozenset[int]:
         """AGVs (instance positions) that have yet to pass ``zone``."""
         return frozenset(self._remaining_at[zone])
+
+    def remaining_at_view(self, zone: str) -> set[int]:
+        """:meth:`remaining_at` without the copy (the process's own set: read only)."""
+        return self._remaining_at[zone]
 
     def remaining_count(self, zone: str) -> int:
         """How many AGVs have yet to pass ``zone``."""
@@ -439,7 +474,7 @@ class DispatchProcess:
                 raise RuntimeError(f"dispatch deadlock with AGVs at positions {self.position}")
             return None
         for zone, passed_up in list(self._deferred.items()):
-            if not self._ready_at[zone].keys() <= passed_up:
+            if not self._ready_at[zone].keys() <= passed_up or self._new_starter(zone):
                 del self._deferred[zone]  # a new candidate arrived: decide again
         open_zones = [zone for zone in ready if zone not in self._deferred]
         if not open_zones:  # everyone left is waiting: look again at every zone
@@ -451,7 +486,7 @@ class DispatchProcess:
     def _refresh_ready(self) -> None:
         """Recompute the candidates of the AGVs in ``_stale``, and the earliest enter of each
         zone whose candidates changed."""
-        if not self._stale:
+        if not self._stale and not self._stale_starts:
             return
         changed: set[str] = set()
         for index in self._stale:
@@ -467,12 +502,83 @@ class DispatchProcess:
                     self._ready_zone[index] = candidate.zone
                     changed.add(candidate.zone)
         self._stale.clear()
+        if self._stale_starts:
+            for zone in self._stale_starts:
+                self._refresh_start(zone)
+                changed.add(zone)
+            self._stale_starts.clear()
         for zone in changed:
             ready = self._ready_at[zone]
             if ready:
                 self._zone_enter[zone] = min(c.enter for c in ready.values())
             else:
                 self._zone_enter.pop(zone, None)
+
+    def _refresh_start(self, zone: str) -> None:
+        """First-come mode: make the first ready AGV not yet started at ``zone`` its only ready
+        starter (the one first come, first served would let in; the others cannot change the
+        zone's earliest enter, which is the earliest arrival's)."""
+        old = self._start_rep.pop(zone, None)
+        if old is not None and self._ready_zone.get(old) == zone and self.position[old] == 0:
+            del self._ready_at[zone][old]
+            del self._ready_zone[old]
+        order = self.plan.starting_order.get(zone, ())
+        first = self._start_from.get(zone, 0)
+        while first < len(order) and self.position[order[first]] > 0:
+            first += 1
+        self._start_from[zone] = first
+        for index in order[first:]:
+            if self.position[index] > 0:
+                continue
+            candidate = self._candidate(index, 0)
+            if candidate is not None:
+                self._ready_at[zone][index] = candidate
+                self._ready_zone[index] = zone
+                self._start_rep[zone] = index
+                return
+
+    def _new_starter(self, zone: str) -> bool:
+        """First-come mode, for a waiting zone: whether an AGV not yet started there is ready that
+        the wait did not pass up (the mode's ready set holds only the first ready starter; an
+        AGV outside the passed-up set can only have been unready then, so only those are read)."""
+        if not self._first_come_only:
+            return False
+        outside = self._deferred_outside.get(zone, ())
+        return any(self.position[i] == 0 and self._candidate(i, 0) is not None for i in outside)
+
+    def _start_first_come_mode(self) -> None:
+        """From here on only first come, first served: keep one ready starter per zone instead of
+        all (at 500 AGVs, dozens wait at an entry zone, and every passage through it would
+        recompute them all). FCFS reads only each zone's earliest enter and first comer, which
+        the first ready starter gives, and, for a waiting zone, whether a candidate arrived that
+        the wait passed up (:meth:`_new_starter` answers it for the starters)."""
+        self._refresh_ready()
+        self._first_come_only = True
+        self._deferred_outside = {
+            zone: [i for i in self._starting[zone] if i not in passed_up]
+            for zone, passed_up in self._deferred.items()
+        }
+        for zone, unstarted in self._starting.items():
+            if not unstarted:
+                continue
+            ready = self._ready_at[zone]
+            for index in unstarted:
+                if index in ready:
+                    del ready[index]
+                    del self._ready_zone[index]
+            self._stale_starts.add(zone)
+        self._refresh_ready()
+        return True
+
+    def _stop_first_come_mode(self) -> None:
+        """Back to every ready passage (for a process left unfinished)."""
+        self._first_come_only = False
+        self._deferred_outside = {}
+        self._stale_starts.clear()
+        self._start_rep.clear()
+        for unstarted in self._starting.values():
+            self._stale.update(unstarted)
+        self._refresh_ready()
 
     def finish_first_come(self, give_up_above: float = math.inf) -> bool:
         """Finish the process first come, first served, exactly as ``dispatch(0)`` repeated would
@@ -485,6 +591,7 @@ class DispatchProcess:
         """
         pending = self.decision
         self.decision = None
+        self._start_first_come_mode()
         while pending is not None or (found := self._next_zone()) is not None:
             if pending is not None:
                 candidate, pending = pending.candidates[0], None
@@ -493,6 +600,7 @@ class DispatchProcess:
             before = self._overrun[candidate.index]
             self._pass(candidate, decided=False, logged=False)
             if self._overrun[candidate.index] != before and self.window_excess > give_up_above + _TOLERANCE:
+                self._stop_first_come_mode()
                 self.decision = self._next_decision()  # a consistent, unfinished process
                 return False
         return True
@@ -515,7 +623,11 @@ class DispatchProcess:
         for AGVs about to claim a track it claimed or came off.
         """
         self._stale.add(plan.index)
-        self._stale.update(self._starting[zone])
+        if self._first_come_only:
+            if self._starting[zone]:
+                self._stale_starts.add(zone)
+        else:
+            self._stale.update(self._starting[zone])
         for leg in self.plan.legs_into.get(zone, ()):  # a new head of a lane queue, a new zone free time
             queue = self._lane_queue.get(leg)
             if queue:
@@ -527,7 +639,10 @@ class DispatchProcess:
             for direction in (1, -1):
                 for rival in self.plan.rivals.get((track, direction), ()):
                     if self.position[rival.index] == rival.at:
-                        self._stale.add(rival.index)
+                        if rival.at == 0 and self._first_come_only:
+                            self._stale_starts.add(self.plan.agvs[rival.index].route[0])
+                        else:
+                            self._stale.add(rival.index)
 
     def _candidate(self, index: int, position: int) -> Candidate | None:
         """The AGV's next passage if it is ready, with its times; None if it is not."""

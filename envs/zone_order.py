@@ -32,6 +32,11 @@ Instances. ``instance`` is a bundled name, a path to ``agv-instance/1`` JSON, an
 returning an instance, called at every reset with a seed drawn from ``self.np_random`` (see
 :mod:`agv_rl.generators`). ``reset(options={"instance": ...})`` overrides it for one episode.
 
+Size. By default the observation has a row for each of up to 500 AGVs
+(:data:`agv_rl.encoding.MAX_FLEET_AGVS`) and counts are divided by 64, as the shipped policy reads
+any instance (:meth:`agv_rl.encoding.Encoder.for_instance`); ``max_agvs=N`` gives N rows with
+counts divided by N, as training uses it.
+
 An episode with nothing to decide (say, a single AGV) still takes one step: action 0, which
 finishes it, is then the only legal action.
 
@@ -56,6 +61,7 @@ from agv_rl.catalog import load_instance
 from agv_rl.dispatch import DispatchPlan, DispatchProcess, IllegalAction
 from agv_rl.encoding import (
     DEFAULT_MAX_AGVS,
+    MAX_FLEET_AGVS,
     Encoder,
     action_index,
 )
@@ -91,7 +97,7 @@ class ZoneOrderEnv(gym.Env):
     def __init__(
         self,
         instance: InstanceSource = "paper-21agv",
-        max_agvs: int = DEFAULT_MAX_AGVS,
+        max_agvs: int | None = None,
         window_penalty: float = 1.0,
         guard: bool = False,
         reward: str = "objective",
@@ -107,7 +113,12 @@ class ZoneOrderEnv(gym.Env):
         self.reward = reward
         self._standing: Outcome | None = None  # fcfs_gain: the standing FCFS completion
         self._gain_unit = 1.0
-        self.encoder = Encoder(max_agvs)
+        # by default rows for any fleet up to MAX_FLEET_AGVS, with counts scaled as the shipped
+        # policy was trained (DEFAULT_MAX_AGVS rows), which is how Encoder.for_instance reads a
+        # large instance; an explicit max_agvs (training does so) scales by itself, as before
+        self.encoder = (
+            Encoder(MAX_FLEET_AGVS, scale_agvs=DEFAULT_MAX_AGVS) if max_agvs is None else Encoder(max_agvs)
+        )
         self.window_penalty = float(window_penalty)
         self.guard = bool(guard)
         self._vetting: FirstComeGuard | None = None
