@@ -152,10 +152,13 @@ def test_the_shipped_bundle_reads_any_fleet_size_with_its_training_scale():
 def test_solve_cli_with_the_policy_as_solver(tmp_path, capsys):
     out = tmp_path / "s.json"
     assert main(["solve", "paper-12agv", "--solver", "ppo", "--samples", "3", "--out", str(out)]) == 0
-    assert "feasible with solver ppo" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "feasible with solver ppo" in printed
+    overruled = json.loads(out.read_text())["info"]["guard"]["overruled"]
+    assert f"guarded: {overruled} of " in printed  # the summary says the guard ran, and how often
     assert main(["validate", "paper-12agv", str(out)]) == 0
     capsys.readouterr()
-    assert main(["solve", "paper-7agv", "--solver", "ppo@raw", "--json"]) in (0, 1)
+    assert main(["solve", "paper-7agv", "--solver", "ppo@raw", "--json"]) == 0  # keeps its windows here
     assert json.loads(capsys.readouterr().out)["solver"] == "ppo@raw"
     assert main(["solve", "paper-7agv", "--solver", "ppo:/no/such.safetensors"]) == 2
     assert "no such policy bundle" in capsys.readouterr().err

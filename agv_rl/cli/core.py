@@ -269,6 +269,9 @@ def print_summary(result: Result, instance: Instance) -> None:
     warm = result.info.get("warm_start")
     if warm:
         print("  " + warm_start_text(warm))
+    guard = result.info.get("guard")
+    if guard is not None and "decisions" in result.info:  # a guarded rollout was the solver
+        print(f"  guarded: {guard['overruled']} of {result.info['decisions']} choices overruled by the guard")
     if result.schedule is not None:
         print(timetable_text(result.schedule))
 
