@@ -111,12 +111,7 @@ def rollout(
             action, probabilities = _choose(policy, observation, mask, rng)
         if vetting is not None:
             action = vetting.vet(process, action)
-        probability = 1.0 if probabilities is None else float(probabilities[action])
-        if decision is not None and action < len(decision.candidates):
-            first = decision.candidates[action].agv
-            for other in decision.candidates:
-                if other.agv != first:
-                    chosen[(first, other.agv, decision.zone)] = probability
+        record_choice(chosen, decision, action, probabilities)
         encoder.apply(process, action)
         actions.append(action)
     return Rollout(
@@ -129,6 +124,19 @@ def rollout(
         guarded=guard,
         overruled=0 if vetting is None else vetting.overruled,
     )
+
+
+def record_choice(
+    chosen: dict[OrderPair, float], decision: Any, action: int, probabilities: np.ndarray | None
+) -> None:
+    """The order pairs a decision settled, with the probability the policy gave the choice."""
+    if decision is None or action >= len(decision.candidates):
+        return
+    probability = 1.0 if probabilities is None else float(probabilities[action])
+    first = decision.candidates[action].agv
+    for other in decision.candidates:
+        if other.agv != first:
+            chosen[(first, other.agv, decision.zone)] = probability
 
 
 def _choose(

@@ -49,14 +49,13 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
 from agv_rl.instance import Instance, OrderPair
-from agv_rl.policies.base import Policy, Rollout, rollout
+from agv_rl.policies.base import Policy, Rollout, record_choice, rollout
 from agv_rl.policies.guard import FIRST_COME, TOLERANCE, FirstComeGuard, Outcome
 
 BASES = ("self", "best")
@@ -262,7 +261,7 @@ def policy_guarded_rollout(
         if rng is not None and probabilities is not None:
             action = int(rng.choice(len(probabilities), p=probabilities))
         action = guard.vet(process, action)
-        _record_choice(chosen, decision, action, probabilities)
+        record_choice(chosen, decision, action, probabilities)
         encoder.apply(process, action)
         actions.append(action)
     return Rollout(
@@ -275,16 +274,3 @@ def policy_guarded_rollout(
         guarded=True,
         overruled=guard.overruled,
     )
-
-
-def _record_choice(
-    chosen: dict[OrderPair, float], decision: Any, action: int, probabilities: np.ndarray | None
-) -> None:
-    """The order pairs a decision settled, with the probability the policy gave the choice."""
-    if decision is None or action >= len(decision.candidates):
-        return
-    probability = 1.0 if probabilities is None else float(probabilities[action])
-    first = decision.candidates[action].agv
-    for other in decision.candidates:
-        if other.agv != first:
-            chosen[(first, other.agv, decision.zone)] = probability
