@@ -38,9 +38,10 @@ re-planned timetable against all of this, independently of the solver.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from fractions import Fraction
+from functools import partial
 from typing import Any
 
 from agv_rl.changes import AddAgv, Change, ChangeRoute, Delay, RemoveAgv
@@ -383,23 +384,43 @@ def _repaired(
     """
     lower = {**past, **bounds}
     cautious = unplanned | _changed_future_visits(previous, instance, past)
-    candidates = []
-    reasons = []
-    for visits in (unplanned, cautious):
+    order_sets = [
+        orders
+        for visits in (unplanned, cautious)
         for orders in (
             _adjusted_orders(previous, instance, visits),
             _orders_by_time(previous, instance, visits, past, events),
-        ):
-            try:
-                repaired = _earliest_with_bounds(instance, orders, lower)
-                _check_past_kept(repaired, past)
-            except OrdersInfeasible as reason:
-                reasons.append(str(reason))
-                continue
-            candidates.append((_window_excess(instance, repaired), _objective(instance, repaired), repaired))
+        )
+    ]
+    repaired, reason = _best_fitting(instance, order_sets, lower, past)
+    if repaired is None:
+        return None, (f"no warm start: the previous orders do not fit the changes ({reason})",)
+    return repaired, ()
+
+
+def _best_fitting(
+    instance: Instance,
+    order_sets: Sequence[Mapping[str, Sequence[AgvId]]],
+    lower: Mapping[Node, int],
+    kept: Mapping[Node, int],
+    prepare: Callable[[Mapping[str, Sequence[AgvId]]], Mapping[str, Sequence[AgvId]]] | None = None,
+) -> tuple[dict[Node, int] | None, str | None]:
+    """The best earliest timetable over ``order_sets`` (each ``prepare``d first) that keeps the
+    ``kept`` times: within the windows first, then cheapest. None, with the first reason, if no
+    candidate fits."""
+    candidates = []
+    reasons = []
+    for orders in order_sets:
+        try:
+            times = _earliest_with_bounds(instance, prepare(orders) if prepare else orders, lower)
+            _check_past_kept(times, kept)
+        except OrdersInfeasible as reason:
+            reasons.append(str(reason))
+            continue
+        candidates.append((_window_excess(instance, times), _objective(instance, times), times))
     if not candidates:
-        return None, (f"no warm start: the previous orders do not fit the changes ({reasons[0]})",)
-    return min(candidates, key=lambda c: (c[0], c[1]))[2], ()
+        return None, reasons[0]
+    return min(candidates, key=lambda c: (c[0], c[1]))[2], None
 
 
 def _changed_future_visits(
@@ -606,24 +627,15 @@ def proposed_hint(replan: Replan, zone_orders: Mapping[str, Sequence[AgvId]]) ->
     instance = replan.instance
     fixed = {_node(key): value for key, value in replan.fixed_times.items()}
     lower = {**{_node(key): value for key, value in replan.earliest.items()}, **fixed}
-    candidates = []
-    reasons = []
     prefixes = (replan.frozen, replan.fixed_times) if replan.committed else (replan.frozen,)
     merged = [_merged_orders(instance, prefix, zone_orders) for prefix in prefixes]
     if replan.hint is not None:
         merged.append(_behind_those_under_way(replan, replan.hint.zone_orders, zone_orders))
-    for orders in merged:
-        try:
-            orders = _lanes_in_leaving_order(instance, orders)
-            times = _earliest_with_bounds(instance, orders, lower)
-            _check_past_kept(times, fixed)
-        except OrdersInfeasible as reason:
-            reasons.append(str(reason))
-            continue
-        candidates.append((_window_excess(instance, times), _objective(instance, times), times))
-    if not candidates:
-        return ProposedHint(None, False, f"the proposer's orders do not fit the frozen past ({reasons[0]})")
-    schedule, feasible = _hint(instance, min(candidates, key=lambda c: (c[0], c[1]))[2])
+    prepare = partial(_lanes_in_leaving_order, instance)
+    times, reason = _best_fitting(instance, merged, lower, fixed, prepare)
+    if times is None:
+        return ProposedHint(None, False, f"the proposer's orders do not fit the frozen past ({reason})")
+    schedule, feasible = _hint(instance, times)
     if feasible and replan.check(schedule):  # the bounds above imply the checks; belt and braces
         feasible = False
     return ProposedHint(schedule, feasible)
