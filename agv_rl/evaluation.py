@@ -126,7 +126,8 @@ def run_method(
     if method.mode == "warm_start":
         options = supported_options(method.solver, common)
         return solve(instance, method.solver, warm_start=method.proposer, **options)
-    proposal = propose(method.proposer, instance, seed=seed, samples=samples)
+    lns = method.mode == "lns"
+    proposal = propose(method.proposer, instance, seed=seed, samples=samples, fallback=lns)
     budget = max(0.05, time_limit - proposal.seconds)  # proposing counts against the limit
     work = {} if deterministic_time is None else {"deterministic_time": deterministic_time}
     return solve_warm(

@@ -17,8 +17,8 @@ with the policy's own choices (:mod:`agv_rl.policies.policy_guard`).
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
 from functools import cache
 from itertools import combinations
 from typing import Any
@@ -156,13 +156,30 @@ def resolve(spec: str, *, seed: int = 0) -> tuple[Policy, int]:
     return policy, policy.max_agvs
 
 
-def propose(spec: str, instance: Instance, *, seed: int = 0, samples: int = 1) -> Proposal:
-    """Roll the named proposer out on ``instance`` as a warm-start proposal."""
+FALLBACK = "rule:fcfs"  # the quickest proposer: 0.1 s at 200 AGVs, 0.45 s at 500
+
+
+def propose(
+    spec: str, instance: Instance, *, seed: int = 0, samples: int = 1, fallback: bool = False
+) -> Proposal:
+    """Roll the named proposer out on ``instance`` as a warm-start proposal (``fallback``: see
+    :func:`with_fallback`; a ``rule:fcfs`` proposer needs none)."""
     if samples < 1:
         raise InputError("samples", samples, "must be at least 1")
+    if fallback and ProposerSpec.parse(spec) != ProposerSpec.parse(FALLBACK):
+        return with_fallback(lambda: propose(spec, instance, seed=seed, samples=samples), instance)
     best, seconds = _timed_best_rollout(spec, instance, seed=seed, samples=samples)
     orders = best.schedule.zone_orders
     return Proposal(spec, orders, _confidence(orders, best.chosen), seconds)
+
+
+def with_fallback(make: Callable[[], Proposal], instance: Instance) -> Proposal:
+    """``make()``'s proposal, made after a ``rule:fcfs`` one that it keeps as its ``fallback``:
+    a timetable then exists within a second however long ``make`` takes (the LNS starts from
+    the better of the two). The returned ``seconds`` count both."""
+    quick = propose(FALLBACK, instance)
+    main = make()
+    return replace(main, seconds=quick.seconds + main.seconds, fallback=quick)
 
 
 def rollout_result(instance: Instance, spec: str, *, seed: int = 0, samples: int = 1) -> Result:

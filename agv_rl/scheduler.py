@@ -165,7 +165,12 @@ class Scheduler:
         return solve(instance, self.solver, time_limit=limit, workers=self.workers, **options)
 
     def _proposal(self, instance: Instance) -> Any:
-        """The policy's proposal: its own (with pair confidences) or built from its zone orders."""
+        """The policy's proposal: its own (with pair confidences) or built from its zone orders;
+        for the LNS made after a ``rule:fcfs`` fallback (:func:`agv_rl.proposers.with_fallback`)."""
+        if self.warm_start == "lns" and self.solver == "cpsat":
+            from agv_rl.proposers import with_fallback
+
+            return with_fallback(lambda: _proposal_of(self.policy, instance), instance)
         return _proposal_of(self.policy, instance)
 
     def _solve_warm(self, instance: Instance, proposal: Any) -> Result:

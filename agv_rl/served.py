@@ -277,7 +277,7 @@ def _solve_warm(
 
     seed = int(values.get("seed", 0))
     try:
-        proposal = propose(str(warm.spec), instance, seed=seed)
+        proposal = propose(str(warm.spec), instance, seed=seed, fallback=warm.mode == "lns")
     except InputError as error:
         if warm.requested:
             raise InputError("warm_start", warm.spec, error.problem) from None

@@ -41,7 +41,10 @@ class Proposal:
     source: str
     zone_orders: Mapping[str, Sequence[AgvId]]
     confidence: Mapping[OrderPair, float] = field(default_factory=dict)
-    seconds: float = 0.0  # how long proposing took
+    seconds: float = 0.0  # how long proposing took (the fallback's time included)
+    # a quicker proposal made first (rule:fcfs), ready after its own ``seconds``: the LNS starts
+    # from it when it is better, and a large fleet has a timetable before the proposal is ready
+    fallback: Proposal | None = None
 
 
 @dataclass(frozen=True)

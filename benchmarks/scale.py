@@ -5,9 +5,17 @@ objective at each shorter limit off that run's history (the best validated objec
 then), so a row at 5 s and one at 30 s come from the same run. Per instance and limit it reports
 the objective, the ratios to ``cold`` and to ``rule:fcfs+hint`` at the same limit (below 1:
 better), the time to the first validated timetable, the time to within 1% of the best known (the
-best of all methods at the longest limit, in this run), and the gap to the best bound available
-(the best of: a separate CP-SAT run's bound on the whole model, the CP-SAT runs' own bounds, and
-the objective if no AGV ever waited).
+best of all methods at the longest limit, in this run), how far above the best known it is, and
+the gap to the best bound available (the best of: a separate CP-SAT run's bound on the whole
+model, the CP-SAT runs' own bounds, and the objective if no AGV ever waited).
+
+``--long-limit 300 --long-methods ppo+lns`` runs those methods for 300 s instead (their rows at
+5, 10 and 30 s are read off the same long run, whose first 30 s are what a 30-s run does: the
+LNS steps do not depend on the time left), and the best known becomes the best of every run at
+its own limit, as issue 11 asks ("the best of all methods at 300 s", here with the other methods
+at the longest of --limits, to fit the machine):
+
+    nice -n 10 python benchmarks/scale.py --sizes 200 --limits 5 10 30 --long-limit 300
 
 Methods run through :func:`agv_rl.evaluation.run_method`, the code of ``agv-rl evaluate``;
 ``ppo+...`` methods are listed as n/a while the policy cannot propose for the size.
@@ -49,6 +57,7 @@ class Run:
     method: str
     result: Result | None
     wall_s: float
+    limit: float  # the run's own time limit
     note: str = ""
 
     def objective_at(self, seconds: float) -> float | None:
@@ -69,9 +78,13 @@ class Run:
         return None
 
 
-def run_all(instance: Instance, methods: list[str], limit: float, workers: int, seed: int) -> list[Run]:
+def run_all(
+    instance: Instance, methods: list[str], limits: dict[str, float], workers: int, seed: int
+) -> list[Run]:
+    """Every method once, each for its own limit (``limits[method]``)."""
     runs = []
     for name in methods:
+        limit = limits[name]
         began = time.perf_counter()
         try:
             result = run_method(
@@ -80,7 +93,7 @@ def run_all(instance: Instance, methods: list[str], limit: float, workers: int, 
             note = ""
         except AgvRlError as error:  # e.g. the policy's AGV cap: reported, not hidden
             result, note = None, f"n/a: {error}"
-        run = Run(instance.name, name, result, time.perf_counter() - began, note)
+        run = Run(instance.name, name, result, time.perf_counter() - began, limit, note)
         runs.append(run)
         status = result.status if result else "-"
         found = f"{status} {run.objective_at(limit)} (first at {run.first_s})"
@@ -116,17 +129,24 @@ def best_bound(instance: Instance, runs: list[Run], whole: float | None) -> floa
     return max(bounds)
 
 
-def table(instance: Instance, runs: list[Run], limits: list[float], whole: float | None) -> list[str]:
-    done = [r for r in runs if r.result is not None and r.result.history]
-    best = min(
-        (r.objective_at(limits[-1]) for r in done if r.objective_at(limits[-1]) is not None), default=None
-    )
+def best_known(runs: list[Run]) -> float | None:
+    """The best objective of any run, each at its own (longest) limit."""
+    finals = [r.result.objective for r in runs if r.result is not None and r.result.history]
+    return min((v for v in finals if v is not None), default=None)
+
+
+def table(
+    instance: Instance, runs: list[Run], limits: list[float], whole: float | None, long_limit: float | None
+) -> list[str]:
+    best = best_known(runs)
     bound = best_bound(instance, runs, whole)
     rows = []
-    for limit in limits:
+    for limit in limits + ([long_limit] if long_limit else []):
         by_method = {r.method: r.objective_at(limit) for r in runs}
         cold, hint = by_method.get("cold"), by_method.get("rule:fcfs+hint")
         for run in runs:
+            if limit > run.limit:
+                continue  # only the long runs have a row at the long limit
             value = by_method[run.method]
             if run.result is None:
                 rows.append(f"| {instance.name} | {limit:g} | {run.method} | {run.note[:60]} | | | | | |")
@@ -135,7 +155,7 @@ def table(instance: Instance, runs: list[Run], limits: list[float], whole: float
             rows.append(
                 f"| {instance.name} | {limit:g} | {run.method} | {_f(value)} | {_ratio(value, cold)} | "
                 f"{_ratio(value, hint)} | {_f(run.first_s, 2)} | {_f(reach, 1)} | "
-                f"{_gap(value, bound)} |"
+                f"{_excess(value, best)} | {_gap(value, bound)} |"
             )
     return rows
 
@@ -146,6 +166,10 @@ def _f(value: float | None, digits: int = 2) -> str:
 
 def _ratio(value: float | None, base: float | None) -> str:
     return "-" if value is None or not base else f"{value / base:.3f}"
+
+
+def _excess(value: float | None, best: float | None) -> str:
+    return "-" if value is None or not best else f"{100 * (value / best - 1):+.2f}%"
 
 
 def _gap(value: float | None, bound: float) -> str:
@@ -205,8 +229,8 @@ def diagram(path: Path, limit: float, window_slack: float | None) -> None:
 
 HEADER = [
     "| instance | limit (s) | method | objective | / cold | / fcfs+hint | first timetable (s) "
-    "| within 1% of best (s) | gap to best bound |",
-    "|---|---|---|---|---|---|---|---|---|",
+    "| within 1% of best (s) | above best known | gap to best bound |",
+    "|---|---|---|---|---|---|---|---|---|---|",
 ]
 
 
@@ -218,6 +242,14 @@ def main() -> None:
     parser.add_argument("--limits", nargs="*", type=float, default=[5, 10, 30])
     parser.add_argument("--methods", nargs="*", default=METHODS)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument(
+        "--long-limit",
+        type=float,
+        default=None,
+        help="run --long-methods this long (the best known is then the best of all runs, each at "
+        "its own limit; their rows at the shorter limits are read off the same long run)",
+    )
+    parser.add_argument("--long-methods", nargs="*", default=["ppo+lns"])
     parser.add_argument(
         "--window-slack",
         type=float,
@@ -246,6 +278,8 @@ def main() -> None:
         print("\n".join(rows))
         return
     limits = sorted(args.limits)
+    long = set(args.long_methods) if args.long_limit else set()
+    run_limits = {m: (args.long_limit if m in long else limits[-1]) for m in args.methods}
     lines = list(HEADER)
     raw = []
     for family in args.families:
@@ -253,11 +287,12 @@ def main() -> None:
             for seed in args.seeds:
                 instance = generate(family, size, seed, window_slack=args.window_slack)
                 print(f"{instance.name} (d_max {instance.d_max})", flush=True)
-                runs = run_all(instance, args.methods, limits[-1], args.workers, seed)
+                runs = run_all(instance, args.methods, run_limits, args.workers, seed)
                 whole = whole_model_bound(instance, args.bound_limit or limits[-1], args.workers)
                 no_wait = DispatchPlan.of(instance).initial_bound
                 print(f"  whole-model bound: {whole} (no-waiting bound {no_wait})", flush=True)
-                lines += table(instance, runs, limits, whole)
+                lines += table(instance, runs, limits, whole, args.long_limit)
+                print("\n".join(lines[-len(runs) * (len(limits) + 1) :]), flush=True)
                 raw += [
                     {
                         "instance": r.instance,
@@ -265,6 +300,7 @@ def main() -> None:
                         "status": r.result.status if r.result else None,
                         "note": r.note,
                         "wall_s": r.wall_s,
+                        "limit_s": r.limit,
                         "history": list(r.result.history) if r.result else [],
                         "bound": r.result.bound if r.result else None,
                         "whole_model_bound": whole,

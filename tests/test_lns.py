@@ -10,7 +10,7 @@ import pytest
 from agv_rl.catalog import load_instance
 from agv_rl.cli import main
 from agv_rl.evaluation import Method, run_method
-from agv_rl.generators import FactoryLayout, factory_instance, line_instance
+from agv_rl.generators import FactoryLayout, factory_instance, generate, line_instance
 from agv_rl.instance import Instance
 from agv_rl.lns import solve_lns
 from agv_rl.lns.neighbourhoods import Context, default_neighbourhoods
@@ -22,6 +22,8 @@ from agv_rl.solvers.cpsat import solve_cpsat
 from agv_rl.solvers.submodel import InstanceIndex, build_submodel, solve_submodel
 from agv_rl.timetable import earliest_timetable
 from agv_rl.warmstart import Proposal, solve_warm
+
+SEARCH_ONLY = LnsSettings(whole_model_agvs=0)  # LNS steps even on small instances
 
 
 def single_track_factory(agvs: int, seed: int) -> Instance:
@@ -99,7 +101,8 @@ def test_pruned_pairs_and_time_bands_keep_the_incumbent_feasible_and_never_worse
 def test_the_search_history_only_improves_and_its_result_passes_the_validator():
     instance = single_track_factory(40, 5)
     proposal = propose("rule:fcfs", instance)
-    result = solve_lns(instance, proposal, time_limit=4, workers=1, settings=LnsSettings(step_time=0.3))
+    settings = LnsSettings(step_time=0.3, whole_model_agvs=0)  # the search itself, not the whole model
+    result = solve_lns(instance, proposal, time_limit=4, workers=1, settings=settings)
     assert result.status == "feasible" and result.schedule.violations() == []
     objectives = [value for _, value in result.history]
     assert objectives == sorted(objectives, reverse=True) and len(set(objectives)) == len(objectives)
@@ -115,7 +118,7 @@ def test_a_start_that_breaks_windows_is_repaired_by_the_whole_model_first():
     reversed_orders = {zone: list(reversed(order)) for zone, order in instance.agvs_at.items() if order}
     bad = Proposal("reversed", reversed_orders)
     try:
-        result = solve_lns(instance, bad, time_limit=3, workers=1)
+        result = solve_lns(instance, bad, time_limit=3, workers=1, settings=SEARCH_ONLY)
     except Exception as error:  # reversed orders may not be conflict-free at all
         pytest.skip(f"not a usable proposal here: {error}")
     assert result.schedule is not None and result.schedule.violations() == []
@@ -129,8 +132,47 @@ def test_identical_agvs_out_of_release_order_are_not_contradicted():
     swapped = {zone: [1 if a == 0 else 0 if a == 1 else a for a in order] for zone, order in fcfs.items()}
     start = earliest_timetable(instance, swapped, check_windows=False)
     assert start.violations() == []  # AGVs 0 and 1 swapped: still valid (issue 14's example)
-    result = solve_lns(instance, Proposal("swapped", swapped), time_limit=2, workers=1)
-    assert result.schedule.violations() == [] and result.objective <= start.objective
+    for settings in (SEARCH_ONLY, LnsSettings()):  # the LNS steps, and the whole model
+        result = solve_lns(instance, Proposal("swapped", swapped), time_limit=2, workers=1, settings=settings)
+        assert result.schedule.violations() == [] and result.objective <= start.objective
+
+
+@pytest.mark.slow
+def test_a_small_instance_is_one_neighbourhood_the_whole_hinted_model():
+    """Paper sizes: LNS steps reached 17.55 on paper-21agv later than the hinted whole model."""
+    instance = load_instance("paper-12agv")
+    proposal = propose("rule:fcfs", instance)
+    result = solve_lns(instance, proposal, time_limit=10, workers=1)
+    assert result.info["lns"]["whole_model"] is True and result.solver == "lns+rule:fcfs"
+    assert result.status == "optimal" and result.objective == pytest.approx(9.175)
+    assert (
+        result.schedule.violations() == []
+        and result.history[0][1] == solve_with_rule(instance, "fcfs").objective
+    )
+    assert [v for _, v in result.history] == sorted((v for _, v in result.history), reverse=True)
+
+
+def test_a_slow_proposal_comes_after_a_first_come_fallback_that_the_search_may_start_from():
+    instance = generate("factory", 60, 3)
+    proposal = propose("rule:least_slack@guard", instance, fallback=True)
+    assert proposal.fallback is not None and proposal.fallback.source == "rule:fcfs"
+    assert proposal.seconds >= proposal.fallback.seconds
+    assert propose("rule:fcfs", instance, fallback=True).fallback is None  # it is its own fallback
+    fcfs = solve_with_rule(instance, "fcfs").objective
+    result = solve_lns(instance, proposal, time_limit=0.5, workers=1, settings=SEARCH_ONLY)
+    assert result.history[0] == (proposal.fallback.seconds, fcfs)  # a timetable before the proposal
+    start = result.info["lns"]["start"]
+    assert start["fallback"]["objective"] == fcfs and start["from"] in ("proposal", "fallback")
+    reversed_orders = {zone: list(reversed(order)) for zone, order in instance.agvs_at.items() if order}
+    bad = Proposal("reversed", reversed_orders, fallback=proposal.fallback)
+    try:
+        repaired = solve_lns(instance, bad, time_limit=0.5, workers=1, settings=SEARCH_ONLY)
+    except Exception as error:  # reversed orders may not be conflict-free at all
+        pytest.skip(f"not a usable proposal here: {error}")
+    assert (
+        repaired.info["lns"]["start"]["from"] == "fallback" and "repair" not in repaired.info["lns"]["start"]
+    )
+    assert repaired.schedule.violations() == [] and repaired.objective <= fcfs
 
 
 @pytest.mark.slow

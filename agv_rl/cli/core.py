@@ -234,7 +234,13 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
     from agv_rl.proposers import propose
     from agv_rl.warmstart import solve_warm
 
-    proposal = propose(args.warm_start, instance, seed=options.get("seed", 0), samples=args.samples or 1)
+    proposal = propose(
+        args.warm_start,
+        instance,
+        seed=options.get("seed", 0),
+        samples=args.samples or 1,
+        fallback=args.mode == "lns",
+    )
     time_limit = float(options.pop("time_limit", 10.0))
     return solve_warm(
         instance,

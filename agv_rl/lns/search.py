@@ -25,7 +25,7 @@ from __future__ import annotations
 import random
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from agv_rl.errors import InputError, OrdersInfeasible
@@ -35,7 +35,7 @@ from agv_rl.result import Result
 from agv_rl.schedule import Schedule
 from agv_rl.solvers.submodel import InstanceIndex, Timeline, build_submodel, solve_submodel
 from agv_rl.timetable import earliest_timetable
-from agv_rl.warmstart import Proposal, clipped_to_windows, evaluate_proposal
+from agv_rl.warmstart import Evaluated, Proposal, clipped_to_windows, evaluate_proposal
 
 IMPROVEMENT = 1e-9  # smaller objective changes are not improvements
 
@@ -55,6 +55,9 @@ class LnsSettings:
     # freed times stay within this many time units of the incumbent's (None: the whole window);
     # fewer pairs can then meet, so sub-models are smaller and many more of them fit the time
     band: int | None = 30
+    # up to this many AGVs the whole model is the neighbourhood: hinted CP-SAT on it beats
+    # freeing part of it (paper-21agv: 17.55 reached slower by LNS steps than by the hinted model)
+    whole_model_agvs: int = 40
 
     def __post_init__(self) -> None:
         if not self.step_time > 0:
@@ -211,8 +214,12 @@ def solve_lns(
 ) -> Result:
     """LNS from ``proposal``'s timetable for ``time_limit`` seconds; a validated Result.
 
-    A proposal that breaks the windows cannot be an incumbent: the whole model, hinted with it,
-    then searches for a first timetable (up to half the time), and the LNS goes on from there.
+    The incumbent is the better of the proposal and its ``fallback`` (a quicker proposal made
+    first, whose timetable the history records at the time it was ready). A proposal that breaks
+    the windows cannot be an incumbent: when neither keeps them, the whole model, hinted with the
+    proposal, searches for a first timetable (up to half the time), and the LNS goes on from
+    there. An instance of at most ``settings.whole_model_agvs`` AGVs is one neighbourhood: the
+    whole model is solved, hinted with the incumbent, for the whole time (it may prove optimality).
     """
     from agv_rl.solvers.cpsat import solve_cpsat
 
@@ -223,53 +230,116 @@ def solve_lns(
     settings = settings or LnsSettings()
     started = time.perf_counter()
     deadline = started + time_limit
-    evaluated = evaluate_proposal(instance, proposal)
-    start_info: dict[str, Any] = {
-        "objective": evaluated.objective,
-        "window_violations": evaluated.window_violations,
-    }
-    incumbent = evaluated.schedule if evaluated.objective is not None else None
     offset = proposal.seconds
-    history: list[tuple[float, float]] = []
+    start = _Start.of(instance, proposal, started)
+    if len(instance.agvs) <= settings.whole_model_agvs:
+        options = {"workers": workers, "seed": seed, "formulation": formulation, "log": log}
+        return _whole_model(instance, proposal, start, started, deadline, options)
+    incumbent, history = start.incumbent, list(start.history)
     if incumbent is None:
         common = {"workers": workers, "seed": seed, "formulation": formulation, "log": log}
         repair = solve_cpsat(
             instance,
             time_limit=max(0.05, time_limit / 2),
-            hint=clipped_to_windows(evaluated.schedule),
+            hint=clipped_to_windows(start.evaluated.schedule),
             **common,
         ).checked()
-        start_info["repair"] = {
+        start.info["repair"] = {
             "status": repair.status,
             "objective": repair.objective,
             "runtime_s": repair.runtime,
         }
         if repair.schedule is None:
-            return repair.with_info(lns={"start": start_info, "steps": 0})
+            return repair.with_info(lns={"start": start.info, "steps": 0})
         incumbent = repair.schedule
         history += [(offset + s, v) for s, v in repair.history]
-    else:
-        history.append((offset + time.perf_counter() - started, incumbent.objective))
     search = _Search(
         instance, incumbent, proposal.confidence, settings, workers, seed, deadline, started, offset
     )
     search.history = history
     bandit = search.run(kinds if kinds is not None else default_neighbourhoods())
-    return _result(search, bandit, proposal, evaluated.objective, start_info, time.perf_counter() - started)
+    return _result(search, bandit, proposal, start, time.perf_counter() - started)
 
 
-def _result(
-    search: _Search,
-    bandit: Bandit,
+@dataclass
+class _Start:
+    """Where the search starts: the better valid one of the proposal and its fallback."""
+
+    evaluated: Evaluated  # the proposal's own earliest timetable
+    incumbent: Schedule | None
+    history: list[tuple[float, float]]  # when each start was ready, as validated timetables
+    info: dict[str, Any]
+
+    @classmethod
+    def of(cls, instance: Instance, proposal: Proposal, started: float) -> _Start:
+        evaluated = evaluate_proposal(instance, proposal)
+        info: dict[str, Any] = {
+            "objective": evaluated.objective,
+            "window_violations": evaluated.window_violations,
+        }
+        incumbent, history = None, []
+        quick = proposal.fallback
+        if quick is not None:
+            fallback = evaluate_proposal(instance, quick)
+            info["fallback"] = {"source": quick.source, "objective": fallback.objective, "s": quick.seconds}
+            if fallback.objective is not None:
+                incumbent = fallback.schedule
+                history.append((quick.seconds, fallback.objective))
+        if evaluated.objective is not None and (
+            incumbent is None or evaluated.objective < incumbent.objective - IMPROVEMENT
+        ):
+            incumbent = evaluated.schedule
+            history.append((proposal.seconds + time.perf_counter() - started, evaluated.objective))
+        info["from"] = (
+            "none" if incumbent is None else ("proposal" if incumbent is evaluated.schedule else "fallback")
+        )
+        return cls(evaluated, incumbent, history, info)
+
+
+def _whole_model(
+    instance: Instance,
     proposal: Proposal,
-    proposed_objective: float | None,
-    start_info: dict[str, Any],
-    runtime: float,
+    start: _Start,
+    started: float,
+    deadline: float,
+    options: dict[str, Any],
 ) -> Result:
+    """A small instance's one neighbourhood, the whole model, hinted as ``solve_warm`` hints."""
+    from agv_rl.warmstart import solve_warm
+
+    hint = proposal
+    if start.info["from"] == "fallback" and proposal.fallback is not None:
+        hint = proposal.fallback
+    # solve_warm's history counts from the hint's seconds: everything before it, on one clock
+    hint = replace(hint, seconds=proposal.seconds + time.perf_counter() - started)
+    left = max(0.05, deadline - time.perf_counter())
+    result = solve_warm(instance, hint, mode="hint", time_limit=left, **options)
+    history = list(start.history)
+    for at, objective in result.history:
+        if not history or objective < history[-1][1] - IMPROVEMENT:
+            history.append((at, objective))
+    solver = f"lns+{proposal.source}"
+    warm = dict(result.info.get("warm_start", {}), mode="lns", source=proposal.source)
+    schedule = result.schedule.with_status(result.status, solver=solver) if result.schedule else None
+    return replace(
+        result,
+        solver=solver,
+        schedule=schedule,
+        runtime=proposal.seconds + time.perf_counter() - started,
+        history=tuple(history),
+        info={
+            **result.info,
+            "lns": {"start": start.info, "whole_model": True, "steps": 0},
+            "warm_start": warm,
+        },
+    ).checked()
+
+
+def _result(search: _Search, bandit: Bandit, proposal: Proposal, start: _Start, runtime: float) -> Result:
     best = search.incumbent
     history = search.history
     lns = {
-        "start": start_info,
+        "start": start.info,
         "steps": search.steps,
         "improvements": len(history) - 1,
         "rejected_invalid": search.rejected_invalid,
@@ -278,7 +348,7 @@ def _result(
     warm = {
         "source": proposal.source,
         "mode": "lns",
-        "objective": proposed_objective,
+        "objective": start.evaluated.objective,
         "propose_s": proposal.seconds,
         "first_objective": history[0][1] if history else None,
         "first_s": history[0][0] if history else None,
