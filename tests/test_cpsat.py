@@ -131,3 +131,27 @@ def test_objective_weights_are_exact_integers():
     weights, scale = objective_weights(instance)
     assert weights[0] / scale == pytest.approx(0.1 / 40) and weights[1] / scale == pytest.approx(3 / 40)
     assert all(isinstance(w, int) for w in weights.values())
+
+
+@pytest.mark.slow
+def test_the_time_limit_counts_building_the_model(monkeypatch):
+    """On large fleets building the model takes seconds (10 s at 500 AGVs); the limit is for the
+    whole solve, so CP-SAT searches only for what is left (at least MIN_SEARCH_S)."""
+    import time
+
+    from agv_rl.generators import generate
+    from agv_rl.solvers import cpsat
+
+    slow_build = 1.0
+    original = cpsat._fix_times
+
+    def slow_fix_times(*args, **kwargs):  # a stand-in for a model that takes long to build
+        time.sleep(slow_build)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(cpsat, "_fix_times", slow_fix_times)
+    instance = generate("factory", 100, 1)
+    result = cpsat.solve_cpsat(instance, time_limit=1.2, workers=1)
+    assert result.info["build_s"] >= slow_build
+    # without the deadline CP-SAT would search 1.2 s after the build: about 2.5 s in all
+    assert result.runtime < result.info["build_s"] + cpsat.MIN_SEARCH_S + 0.5

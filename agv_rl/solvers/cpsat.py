@@ -35,6 +35,9 @@ _STATUS = {
 }
 # Above this common denominator the objective is left to CP-SAT's floating-point scaling.
 _MAX_SCALE = 10**9
+# the least search CP-SAT gets when building the model used up the time limit (it can still
+# take up a hint then, or prove a small model); the whole run overruns the limit by this at most
+MIN_SEARCH_S = 0.2
 
 
 class _PaperModel:
@@ -171,7 +174,7 @@ def solve_cpsat(
     pairs = _checked_pairs(instance, fixed_orders, fixed_pairs)
     times = dict(fixed_times or {})
     named = {agv for first, second, _ in pairs for agv in (first, second)} | {key[0] for key in times}
-    run = _Run(instance, formulation, pairs, times, hint)
+    run = _Run(instance, formulation, pairs, times, hint, deadline=start + time_limit)
     result = run.solve(solver, start, exempt=named)
     if result.status == "infeasible" and formulation == "tight" and named:
         result = _confirmed_infeasible(run, result, start, time_limit, workers, seed, deterministic_time)
@@ -188,9 +191,11 @@ class _Run:
         pairs: list[OrderPair],
         times: Mapping[tuple[AgvId, str, str], int],
         hint: Schedule | None,
+        deadline: float,
     ) -> None:
         self.instance, self.formulation = instance, formulation
         self.pairs, self.times, self.hint = pairs, times, hint
+        self.deadline = deadline  # time_limit counts building the model (10 s at 500 AGVs) too
 
     def solve(
         self, solver: cp_model.CpSolver, start: float, exempt: set[AgvId], dominance: bool = True
@@ -210,9 +215,12 @@ class _Run:
         if self.hint is not None:
             _add_hint(built, model, self.hint)
         history = _History(scale, start)
+        built_at = time.perf_counter()
+        left = max(MIN_SEARCH_S, self.deadline - built_at)
+        solver.parameters.max_time_in_seconds = min(solver.parameters.max_time_in_seconds, left)
         status = solver.solve(model, history)
         runtime = time.perf_counter() - start
-        return _result(
+        result = _result(
             instance,
             built,
             solver,
@@ -224,6 +232,7 @@ class _Run:
             len(self.pairs),
             self.hint,
         )
+        return result.with_info(build_s=round(built_at - start, 4))
 
 
 def _confirmed_infeasible(
