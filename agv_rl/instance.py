@@ -196,12 +196,21 @@ class Instance:
 
     def same_direction_pairs(self) -> Iterator[tuple[Agv, Agv, str, str]]:
         """Unordered pairs of AGVs that travel one lane in the same direction (i < j)."""
-        return self._pairs_by_leg(lambda leg: leg)
+        return iter(self._same_direction_pairs)
 
     def opposite_single_track_pairs(self) -> Iterator[tuple[Agv, Agv, str, str]]:
         """Unordered pairs meeting head-on on a single track: first travels from->to."""
-        for first, second, from_zone, to_zone in self._pairs_by_leg(self._reverse_if_single):
-            yield first, second, to_zone, from_zone
+        return iter(self._opposite_single_track_pairs)
+
+    # the pairs are asked for on every validation and sub-model: found once (an instance is immutable)
+    @cached_property
+    def _same_direction_pairs(self) -> tuple[tuple[Agv, Agv, str, str], ...]:
+        return tuple(self._pairs_by_leg(lambda leg: leg))
+
+    @cached_property
+    def _opposite_single_track_pairs(self) -> tuple[tuple[Agv, Agv, str, str], ...]:
+        pairs = self._pairs_by_leg(self._reverse_if_single)
+        return tuple((first, second, to_zone, from_zone) for first, second, from_zone, to_zone in pairs)
 
     def _reverse_if_single(self, leg: tuple[str, str]) -> tuple[str, str] | None:
         return (leg[1], leg[0]) if self.lane(*leg).single_track else None
@@ -212,11 +221,23 @@ class Instance:
         Summed exactly (weights read as the decimals they were written as), so that equal
         timetables give equal floats whatever produced them.
         """
-        total = sum(
-            Fraction(str(agv.weight)) * Fraction(str(last_leave[agv.id])) / self.window(agv)
-            for agv in self.agvs
+        coefficients, scale = self._objective_coefficients
+        leaves = [last_leave[agv.id] for agv in self.agvs]
+        if all(float(leave).is_integer() for leave in leaves):  # times are integers: one exact sum
+            total = sum(c * int(leave) for c, leave in zip(coefficients, leaves, strict=True))
+            return float(Fraction(total, scale))
+        exact = sum(
+            Fraction(str(agv.weight)) * Fraction(str(leave)) / self.window(agv)
+            for agv, leave in zip(self.agvs, leaves, strict=True)
         )
-        return float(total)
+        return float(exact)
+
+    @cached_property
+    def _objective_coefficients(self) -> tuple[tuple[int, ...], int]:
+        """Integer ``weight/d_max`` over one common denominator, per AGV in instance order."""
+        exact = [Fraction(str(agv.weight)) / self.window(agv) for agv in self.agvs]
+        scale = math.lcm(*(value.denominator for value in exact)) if exact else 1
+        return tuple(int(value * scale) for value in exact), scale
 
     # ----- JSON ------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

@@ -216,3 +216,23 @@ def test_the_indexed_pair_generators_give_what_a_scan_of_all_pairs_gives():
         assert list(instance.opposite_single_track_pairs()) == list(scan(instance, True))
         found += len(list(instance.opposite_single_track_pairs()))
     assert found > 0
+
+
+def test_the_objective_is_the_exact_sum_of_weight_times_leave_over_window():
+    """One integer sum over a common denominator (fast), equal to the sum of exact fractions."""
+    import random
+    from dataclasses import replace
+    from fractions import Fraction
+
+    from agv_rl.generators import generate
+
+    rng = random.Random(3)
+    base = generate("factory", 30, 2, window_slack=1)
+    weights = [0.1, 0.3, 1, 2.5, 7, 0.05]
+    instance = replace(base, agvs=tuple(replace(a, weight=rng.choice(weights)) for a in base.agvs))
+    for integers in (True, False):
+        last = {a.id: rng.randrange(10**6) + (0 if integers else 0.5) for a in instance.agvs}
+        exact = sum(
+            Fraction(str(a.weight)) * Fraction(str(last[a.id])) / instance.window(a) for a in instance.agvs
+        )
+        assert instance.objective_of(last) == float(exact)
