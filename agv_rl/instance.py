@@ -174,6 +174,11 @@ class Instance:
                 found.setdefault(leg, []).append(index)
         return {leg: tuple(indices) for leg, indices in found.items()}
 
+    @property
+    def travellers(self) -> Mapping[tuple[str, str], tuple[int, ...]]:
+        """The AGVs (instance positions, ascending) that travel each lane, per direction."""
+        return self._travellers
+
     def _pairs_by_leg(self, partner_leg: Any) -> Iterator[tuple[Agv, Agv, str, str]]:
         """(first, second, from, to) for i < j, j's leg (from, to) paired with i's leg
         ``partner_leg((from, to))`` (None: no pair): in the order a scan of all pairs gives

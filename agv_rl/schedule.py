@@ -11,6 +11,7 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
+from itertools import pairwise
 from typing import Any
 
 from agv_rl.errors import ScheduleError
@@ -81,8 +82,9 @@ class Schedule:
         found += self._zone_time_violations()
         found += self._passing_violations()
         found += self._exclusivity_violations()
-        found += self._headway_violations()
-        found += self._overtaking_violations()
+        if not self._lanes_in_order():  # else neither check can find anything (see there)
+            found += self._headway_violations()
+            found += self._overtaking_violations()
         found += self._single_track_violations()
         return found
 
@@ -162,6 +164,27 @@ class Schedule:
         """Whether ``a`` passes ``zone`` before ``b``, by the derived zone order."""
         rank = self._zone_rank[zone]
         return rank[a] < rank[b]
+
+    def _lanes_in_order(self) -> bool:
+        """Whether every lane's travellers (one direction) reach its far end in the order they
+        left, each leaving at least the headway after the one before: then no pair breaks the
+        headway (gaps between non-neighbours are sums of gaps >= headway >= 0) and none
+        overtakes, so the pairwise checks, quadratic per lane, can be skipped. When this says
+        False, the pairwise checks run and list every violation as before."""
+        rank = self._zone_rank
+        agvs = self.instance.agvs
+        for (from_zone, to_zone), indices in self.instance.travellers.items():
+            if len(indices) < 2:
+                continue
+            ids = [agvs[i].id for i in indices]
+            at_from = sorted(ids, key=rank[from_zone].__getitem__)
+            if at_from != sorted(ids, key=rank[to_zone].__getitem__):
+                return False
+            headway = self.instance.lane(from_zone, to_zone).headway
+            leaves = [self.leave[(agv, from_zone)] for agv in at_from]
+            if any(later - earlier < headway for earlier, later in pairwise(leaves)):
+                return False
+        return True
 
     def _headway_violations(self) -> Iterable[Violation]:
         for one, other, from_zone, to_zone in self.instance.same_direction_pairs():

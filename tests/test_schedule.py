@@ -148,3 +148,38 @@ def test_the_exclusivity_check_stops_early_yet_reports_every_overlapping_pair():
         ]
         assert list(broken._exclusivity_violations()) == every_pair
         assert every_pair
+
+
+def test_skipping_the_pairwise_lane_checks_never_hides_a_violation():
+    """violations() skips the quadratic headway and overtaking checks when every lane is in
+    order; on perturbed timetables it must list exactly what the full checks list."""
+    import random
+
+    from agv_rl.generators import generate
+    from agv_rl.policies.rules import solve_with_rule
+    rng = random.Random(5)
+    seen = {"headway": 0, "no_overtaking": 0}
+    for family, seed in [("factory", 1), ("line", 2), ("factory", 3), ("line", 4)]:
+        instance = generate(family, 25, seed, window_slack=1)
+        base = solve_with_rule(instance, "fcfs").schedule
+        for _ in range(40):
+            enter, leave = dict(base.enter), dict(base.leave)
+            for key in rng.sample(sorted(enter), rng.randint(0, 4)):
+                shift = rng.randint(-12, 12)
+                enter[key] += shift
+                leave[key] += shift + rng.randint(0, 2)
+            schedule = Schedule(instance, enter, leave)
+            full = [
+                *schedule._window_violations(),
+                *schedule._zone_time_violations(),
+                *schedule._passing_violations(),
+                *schedule._exclusivity_violations(),
+                *schedule._headway_violations(),
+                *schedule._overtaking_violations(),
+                *schedule._single_track_violations(),
+            ]
+            assert schedule.violations() == full
+            for violation in full:
+                if violation.family in seen:
+                    seen[violation.family] += 1
+    assert seen["headway"] > 0 and seen["no_overtaking"] > 0  # the perturbations reach both checks
