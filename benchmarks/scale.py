@@ -291,8 +291,9 @@ def main() -> None:
                 whole = whole_model_bound(instance, args.bound_limit or limits[-1], args.workers)
                 no_wait = DispatchPlan.of(instance).initial_bound
                 print(f"  whole-model bound: {whole} (no-waiting bound {no_wait})", flush=True)
-                lines += table(instance, runs, limits, whole, args.long_limit)
-                print("\n".join(lines[-len(runs) * (len(limits) + 1) :]), flush=True)
+                rows = table(instance, runs, limits, whole, args.long_limit)
+                lines += rows
+                print("\n".join(rows), flush=True)
                 raw += [
                     {
                         "instance": r.instance,
