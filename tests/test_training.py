@@ -91,6 +91,8 @@ def test_resume_continues_from_a_checkpoint(tiny_bundle, tmp_path):
         ({"imitation": {"expert": "oracle"}}, "imitation.expert"),
         ({"imitation": {"expert": "rollout"}}, "imitation.expert"),  # no init_bundle to roll out
         ({"imitation": {"expert_samples": 0}}, "imitation.expert_samples"),
+        ({"imitation": {"dagger_iterations": 0}}, "imitation.dagger_iterations"),
+        ({"imitation": {"dagger_beta": 1.5}}, "imitation.dagger_beta"),
     ],
 )
 def test_bad_configs_name_the_field(data, field):

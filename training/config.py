@@ -52,6 +52,9 @@ class EvaluationSettings:
     generated_agvs: tuple[int, ...] = (20, 40)  # inclusive size range
 
 
+EXPERTS = ("cpsat", "rollout", "guard_dagger")  # who labels the imitation data (training/imitation.py)
+
+
 @dataclass(frozen=True)
 class ImitationSettings:
     """Behaviour cloning from CP-SAT solutions before PPO (see training/imitation.py)."""
@@ -65,9 +68,14 @@ class ImitationSettings:
     deterministic_time: float = 0.0
     ray: str = ""  # "" = local processes; "local", "auto" or "ray://HOST:PORT": one Ray task a solve
     # "cpsat": CP-SAT's orders; "rollout": expert iteration, the labels are the choices of the
-    # init_bundle policy's guarded best-of-``expert_samples`` rollout on the states it visits
+    # init_bundle policy's guarded best-of-``expert_samples`` rollout on the states it visits;
+    # "guard_dagger": DAgger (training/dagger.py), the raw network's own rollouts (one greedy,
+    # ``expert_samples - 1`` sampled, on ``instances`` new instances a round) labelled with the
+    # first-come guard's verdict, pooled over ``dagger_iterations`` rounds of ``epochs`` each
     expert: str = "cpsat"
     expert_samples: int = 8
+    dagger_iterations: int = 3
+    dagger_beta: float = 0.0  # probability that a DAgger step carries out the label, not the raw choice
 
 
 @dataclass(frozen=True)
@@ -180,8 +188,13 @@ def _check(config: TrainingConfig) -> None:
             raise InputError(f"{where}.share", stage.share, "must be > 0")
     if config.imitation.instances < 0 or config.imitation.epochs < 0:
         raise InputError("imitation", config.imitation, "instances and epochs must be >= 0")
-    if config.imitation.expert not in ("cpsat", "rollout"):
-        raise InputError("imitation.expert", config.imitation.expert, "must be 'cpsat' or 'rollout'")
+    if config.imitation.expert not in EXPERTS:
+        raise InputError("imitation.expert", config.imitation.expert, f"must be one of {', '.join(EXPERTS)}")
+    if config.imitation.dagger_iterations < 1:
+        rounds = config.imitation.dagger_iterations
+        raise InputError("imitation.dagger_iterations", rounds, "must be at least 1")
+    if not 0 <= config.imitation.dagger_beta <= 1:
+        raise InputError("imitation.dagger_beta", config.imitation.dagger_beta, "must lie between 0 and 1")
     if config.imitation.expert == "rollout" and not config.init_bundle:
         raise InputError("imitation.expert", "rollout", "needs init_bundle: the policy whose rollouts label")
     if config.imitation.expert_samples < 1:

@@ -76,6 +76,12 @@ def imitate(
     """Clone CP-SAT's decisions before PPO; the cloned policy is scored and may be the bundle."""
     from training.imitation import clone, collect
 
+    if config.imitation.expert == "guard_dagger":  # rounds of its own rollouts, each scored
+        from training.dagger import run
+
+        run(model, config, keeper, log)
+        return
+
     data = collect(config)
     losses = clone(
         model.policy,
@@ -236,8 +242,14 @@ class ExplainedVariance(BaseCallback):
         }
 
 
-def write_bundle(model: MaskablePPO, config: TrainingConfig, path: Path, scores: EvaluationScores) -> Path:
-    evaluation = scores.to_dict()
+def write_bundle(
+    model: MaskablePPO,
+    config: TrainingConfig,
+    path: Path,
+    scores: EvaluationScores,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    evaluation = scores.to_dict() | (extra or {})
     evaluation["actor_steps"] = max(0, model.num_timesteps - config.critic_warmup_steps)
     return save_bundle(
         model.policy,

@@ -1,0 +1,90 @@
+"""DAgger on the first-come guard (training/dagger.py): the labels and the states they are on."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from agv_rl.dispatch import DispatchProcess
+from agv_rl.encoding import Encoder
+from agv_rl.generators import generate
+from agv_rl.policies import rollout
+from agv_rl.policies.guard import FirstComeGuard
+from agv_rl.policies.ppo import load_bundle
+from training.config import load_config
+from training.dagger import label_rollout
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return load_bundle()
+
+
+@pytest.fixture(scope="module")
+def tight():
+    # 12 AGVs on which the shipped network, raw, breaks a window, and the guard overrules it 8 times
+    return generate("factory", 12, 5, window_slack=1.0)
+
+
+def test_labels_are_the_guards_verdict_on_the_raw_choice_along_the_raw_rollout(shipped, tight):
+    encoder = Encoder(64)
+    labelled = label_rollout(shipped, tight, encoder)
+    process = DispatchProcess(tight)
+    for index, label in enumerate(labelled.labels):
+        observation = encoder.encode(process)
+        for key, table in observation.items():
+            assert np.array_equal(labelled.observations[key][index], table)
+        mask = observation["action_mask"].astype(bool)
+        raw = int(np.argmax(shipped.probabilities(observation, mask)))  # greedy network choice
+        assert labelled.raw[index] == raw
+        # a fresh guard at this very state: its standing completion is this state's FCFS one
+        assert label == FirstComeGuard(process, encoder).vet(process, raw)
+        assert labelled.followed[index] == raw  # the rollout stays the learner's own
+        encoder.apply(process, raw)
+    assert process.done and len(labelled.labels) == len(labelled.raw)
+    assert labelled.window_excess == process.window_excess > 0  # raw, it breaks a window here
+    assert labelled.overruled > 0 and set(labelled.labels[labelled.labels != labelled.raw]) == {0}
+
+
+def test_with_beta_one_the_rollout_is_the_guarded_one(shipped, tight):
+    labelled = label_rollout(shipped, tight, Encoder(64), beta=1.0, beta_rng=np.random.default_rng(0))
+    guarded = rollout(shipped, tight, max_agvs=64, guard=True)
+    assert tuple(labelled.followed) == tuple(labelled.labels) == guarded.actions
+    assert labelled.window_excess == guarded.window_excess == 0
+
+
+def test_sampled_rollouts_are_seeded(shipped, tight):
+    first, second = (
+        label_rollout(shipped, tight, Encoder(64), rng=np.random.default_rng(3)) for _ in range(2)
+    )
+    assert np.array_equal(first.followed, second.followed) and np.array_equal(first.labels, second.labels)
+
+
+@pytest.mark.slow  # worker processes load torch; a few seconds of rollouts and cloning
+def test_a_tiny_dagger_run_writes_every_rounds_bundle_with_its_scores(tmp_path):
+    from agv_rl.policies.ppo import read_metadata
+    from training.train import train
+
+    base = load_config("training/configs/tiny.toml")
+    config = dataclasses.replace(
+        base,
+        output_dir=str(tmp_path),
+        total_timesteps=64,
+        critic_warmup_steps=64,
+        init_bundle="agv_rl/data/policies/zone-order-ppo.safetensors",
+        guard=True,
+        ppo=dataclasses.replace(base.ppo, critic_globals=True),
+        imitation=dataclasses.replace(
+            base.imitation, instances=2, expert="guard_dagger", expert_samples=2, dagger_iterations=2
+        ),
+    )
+    train(config, progress_bar=False)
+    log = json.loads((tmp_path / "evaluations.json").read_text())["log"]
+    rounds = [entry for entry in log if "dagger_round" in entry]
+    assert [entry["dagger_round"] for entry in rounds] == [1, 2]
+    assert all(entry["rollouts"]["rollouts"] == 4 for entry in rounds)  # 2 instances x (greedy + 1)
+    for index in range(3):
+        metadata = read_metadata(tmp_path / f"dagger-{index}.safetensors")
+        assert metadata["evaluation"]["dagger_round"] == index
+        assert 0 <= metadata["evaluation"]["raw_windows_kept"] <= 4  # 2 paper + 2 generated

@@ -1,0 +1,204 @@
+"""DAgger on the first-come guard: teach the raw network what the guarded policy would do.
+
+The shipped network is trained with the first-come guard in the loop (agv_rl/policies/guard.py),
+so it is never taught to keep windows itself: a choice the guard overrules costs it nothing.
+Raw, it breaks a window on most held-out instances with windows not tuned to first come, first
+served. Here (``imitation.expert = "guard_dagger"``) the *raw* network is rolled out, greedy and
+sampled, on generated training instances, and every state it visits is labelled with the action
+the *guarded* policy would carry out there: the network's own choice if the guard lets it stand
+(its FCFS completion is at least as good as the standing one, the FCFS completion from that
+state), else FCFS's choice, action 0. The rollout itself carries on with the raw choice (with
+probability ``dagger_beta`` with the label instead), so the states are the learner's own, those
+where its mistakes lead, which the guarded rollouts of expert iteration never visit (DAgger,
+Ross, Gordon and Bagnell 2011). The labels of ``dagger_iterations`` rounds are pooled, each round
+rolling out the network cloned on the pool so far.
+
+Why the standing completion is resynchronised. Along a guarded rollout the guard's standing
+completion is always the FCFS completion of the current state (a choice that stands becomes it,
+and FCFS's own choice does not change it). Carrying out an overruled raw choice leaves that
+trajectory, so the standing completion is then recomputed from the new state: each label is
+exactly what a fresh :class:`FirstComeGuard` at that state returns for the raw choice.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agv_rl.dispatch import DispatchProcess
+from agv_rl.encoding import Encoder
+from agv_rl.instance import Instance
+from agv_rl.policies.base import Policy, _choose
+from agv_rl.policies.guard import FirstComeGuard, finish_first_come
+from training.config import TrainingConfig, stage_generator
+
+DAGGER_SEED = 6_000_000  # instance seeds of the DAgger rounds (validation: 20_000_000 on)
+ROUND_SEEDS = 10_000  # seeds per round, so that no two rounds share an instance
+
+
+@dataclass(frozen=True)
+class LabelledRollout:
+    """One raw rollout: the observation and guarded label of every state it visited."""
+
+    observations: dict[str, np.ndarray]
+    labels: np.ndarray  # what the guarded policy carries out in that state
+    raw: np.ndarray  # what the network chose there
+    followed: np.ndarray  # what the rollout carried out (raw, or the label with probability beta)
+    window_excess: float  # of the rollout's own timetable (0: every window kept)
+
+    @property
+    def overruled(self) -> int:
+        return int(np.sum(self.labels != self.raw))
+
+
+def label_rollout(
+    policy: Policy,
+    instance: Instance,
+    encoder: Encoder,
+    *,
+    rng: np.random.Generator | None = None,
+    beta: float = 0.0,
+    beta_rng: np.random.Generator | None = None,
+) -> LabelledRollout:
+    """Roll ``policy`` out raw (greedy, or sampled with ``rng``) and label each state it visits
+    with the guarded policy's action; with probability ``beta`` a step follows the label."""
+    process = DispatchProcess(instance)
+    guard = FirstComeGuard(process, encoder)
+    rows: list[dict[str, np.ndarray]] = []
+    labels, raws, followed = [], [], []
+    while not process.done:
+        observation = encoder.encode(process)
+        raw, _ = _choose(policy, observation, observation["action_mask"].astype(bool), rng)
+        label = guard.vet(process, raw)  # the standing completion is this state's (see above)
+        step = label if beta > 0 and beta_rng is not None and beta_rng.random() < beta else raw
+        encoder.apply(process, step)
+        if step != label:  # off the guarded trajectory: its FCFS completion is the new standing
+            guard.standing = finish_first_come(process)
+        rows.append(observation)
+        labels.append(label)
+        raws.append(raw)
+        followed.append(step)
+    observations = {key: np.stack([row[key] for row in rows]) for key in rows[0]}
+    as_array = lambda values: np.array(values, dtype=np.int64)  # noqa: E731
+    return LabelledRollout(
+        observations, as_array(labels), as_array(raws), as_array(followed), process.window_excess
+    )
+
+
+def round_instances(config: TrainingConfig, round_index: int) -> list[Instance]:
+    """The training instances of one round: the curriculum's stages in turn, own seeds (never
+    the loop family unless the config trains on it, never the validation seeds)."""
+    base = DAGGER_SEED + config.seed * 100_000 + round_index * ROUND_SEEDS
+    stages = config.curriculum
+    return [
+        stage_generator(stages[index % len(stages)])(base + index)
+        for index in range(config.imitation.instances)
+    ]
+
+
+def _label_job(job: tuple[str, Instance, int, int, float, int]) -> list[LabelledRollout]:
+    """All rollouts of one instance: one greedy, then ``samples - 1`` sampled."""
+    import torch
+
+    from agv_rl.policies.ppo import load_bundle
+
+    torch.set_num_threads(1)
+    bundle, instance, max_agvs, samples, beta, seed = job
+    policy = load_bundle(bundle)
+    encoder = Encoder(max_agvs)
+    rng = np.random.default_rng(seed)
+    beta_rng = np.random.default_rng([seed, 1])
+    rollouts = [label_rollout(policy, instance, encoder, beta=beta, beta_rng=beta_rng)]
+    for _ in range(samples - 1):
+        rollouts.append(label_rollout(policy, instance, encoder, rng=rng, beta=beta, beta_rng=beta_rng))
+    return rollouts
+
+
+def collect_round(config: TrainingConfig, bundle: Path, round_index: int) -> list[LabelledRollout]:
+    """One round's labelled rollouts of the network in ``bundle`` (n_envs worker processes)."""
+    settings = config.imitation
+    jobs = [
+        (str(bundle), instance, config.max_agvs, settings.expert_samples, settings.dagger_beta, seed)
+        for seed, instance in enumerate(round_instances(config, round_index), start=config.seed * 1000)
+    ]
+    with ProcessPoolExecutor(max_workers=config.n_envs) as pool:
+        return [rollout for rollouts in pool.map(_label_job, jobs) for rollout in rollouts]
+
+
+def pooled(rollouts: list[LabelledRollout]) -> Any:
+    """The labels of ``rollouts`` as imitation.Demonstrations (observation -> guarded action)."""
+    from training.imitation import Demonstrations
+
+    keys = rollouts[0].observations.keys()
+    observations = {key: np.concatenate([r.observations[key] for r in rollouts]) for key in keys}
+    labels = np.concatenate([r.labels for r in rollouts])
+    return Demonstrations(observations, labels, len(rollouts))
+
+
+def round_stats(rollouts: list[LabelledRollout]) -> dict[str, Any]:
+    decisions = sum(len(r.labels) for r in rollouts)
+    return {
+        "rollouts": len(rollouts),
+        "decisions": decisions,
+        "overruled": sum(r.overruled for r in rollouts),
+        "windows_kept": sum(r.window_excess == 0 for r in rollouts),
+    }
+
+
+def raw_windows_kept(model: Any, config: TrainingConfig, validation: list) -> int:
+    """On how many validation instances the raw greedy network keeps every window."""
+    from training.train import score_policy
+
+    raw = dataclasses.replace(config, guard=False)
+    scores = score_policy(model, raw, model.num_timesteps, validation)
+    return sum(ratio is not None for ratio in scores.ratios.values())
+
+
+def run(model: Any, config: TrainingConfig, keeper: Any, log: list[dict[str, Any]]) -> None:
+    """The DAgger rounds: roll out, label, pool, clone; each round's network scored (guarded
+    validation ratio and raw window keeping) and written as ``dagger-N.safetensors``."""
+    from training.imitation import clone
+    from training.train import write_bundle
+
+    settings = config.imitation
+    output = Path(config.output_dir)
+    if keeper.validation is None:  # no start was scored (no init_bundle)
+        keeper.model = model
+        keeper.evaluate()
+    kept = raw_windows_kept(model, config, keeper.validation)
+    log[-1]["raw_windows_kept"] = kept
+    start = output / "dagger-0.safetensors"
+    write_bundle(model, config, start, keeper.best, {"raw_windows_kept": kept, "dagger_round": 0})
+    print(f"start: raw greedy keeps every window on {kept}/{len(keeper.validation)} validation instances")
+    pool: list[LabelledRollout] = []
+    current = start
+    for index in range(settings.dagger_iterations):
+        fresh = collect_round(config, current, index)
+        pool += fresh
+        stats = round_stats(fresh)
+        print(f"dagger round {index + 1}: {stats}", flush=True)
+        losses = clone(
+            model.policy,
+            pooled(pool),
+            epochs=settings.epochs,
+            batch_size=settings.batch_size,
+            seed=config.seed + index,
+        )
+        keeper.model = model
+        scores = keeper.evaluate()
+        kept = raw_windows_kept(model, config, keeper.validation)
+        log[-1].update(
+            {"dagger_round": index + 1, "rollouts": stats, "losses": losses, "raw_windows_kept": kept}
+        )
+        current = output / f"dagger-{index + 1}.safetensors"
+        write_bundle(model, config, current, scores, {"raw_windows_kept": kept, "dagger_round": index + 1})
+        print(
+            f"dagger round {index + 1}: guarded validation mean ratio {scores.mean_ratio:.4f}, raw greedy "
+            f"keeps every window on {kept}/{len(keeper.validation)}",
+            flush=True,
+        )
