@@ -54,11 +54,20 @@ def test_with_beta_one_the_rollout_is_the_guarded_one(shipped, tight):
     assert labelled.window_excess == guarded.window_excess == 0
 
 
-def test_sampled_rollouts_are_seeded(shipped, tight):
-    first, second = (
-        label_rollout(shipped, tight, Encoder(64), rng=np.random.default_rng(3)) for _ in range(2)
-    )
-    assert np.array_equal(first.followed, second.followed) and np.array_equal(first.labels, second.labels)
+def test_a_sampled_rollout_is_labelled_with_the_guards_verdict_on_the_greedy_choice(shipped, tight):
+    encoder = Encoder(64)
+    labelled = label_rollout(shipped, tight, encoder, rng=np.random.default_rng(3))
+    process = DispatchProcess(tight)
+    for index, label in enumerate(labelled.labels):
+        observation = encoder.encode(process)
+        greedy = int(np.argmax(shipped.probabilities(observation, observation["action_mask"].astype(bool))))
+        assert labelled.raw[index] == greedy
+        assert label == FirstComeGuard(process, encoder).vet(process, greedy)
+        encoder.apply(process, int(labelled.followed[index]))  # the sample, whatever the guard says
+    assert process.done
+    assert not np.array_equal(labelled.followed, labelled.raw)  # it did leave the greedy path
+    again = label_rollout(shipped, tight, encoder, rng=np.random.default_rng(3))  # seeded
+    assert np.array_equal(again.followed, labelled.followed) and np.array_equal(again.labels, labelled.labels)
 
 
 @pytest.mark.slow  # worker processes load torch; a few seconds of rollouts and cloning

@@ -46,9 +46,10 @@ class LabelledRollout:
     """One raw rollout: the observation and guarded label of every state it visited."""
 
     observations: dict[str, np.ndarray]
-    labels: np.ndarray  # what the guarded policy carries out in that state
-    raw: np.ndarray  # what the network chose there
-    followed: np.ndarray  # what the rollout carried out (raw, or the label with probability beta)
+    labels: np.ndarray  # what the guarded greedy policy carries out in that state
+    raw: np.ndarray  # the network's greedy choice there
+    followed: np.ndarray  # what the rollout carried out: the raw choice (greedy or sampled), or
+    # with probability beta the label
     window_excess: float  # of the rollout's own timetable (0: every window kept)
 
     @property
@@ -66,16 +67,22 @@ def label_rollout(
     beta_rng: np.random.Generator | None = None,
 ) -> LabelledRollout:
     """Roll ``policy`` out raw (greedy, or sampled with ``rng``) and label each state it visits
-    with the guarded policy's action; with probability ``beta`` a step follows the label."""
+    with the guarded greedy policy's action; with probability ``beta`` a step follows the label.
+
+    A sampled rollout only picks the states: its label is still the guard's verdict on the
+    network's greedy choice, not on the sample (a sampled choice that happens to stand would
+    teach the network its own noise)."""
     process = DispatchProcess(instance)
     guard = FirstComeGuard(process, encoder)
     rows: list[dict[str, np.ndarray]] = []
     labels, raws, followed = [], [], []
     while not process.done:
         observation = encoder.encode(process)
-        raw, _ = _choose(policy, observation, observation["action_mask"].astype(bool), rng)
+        mask = observation["action_mask"].astype(bool)
+        choice, probabilities = _choose(policy, observation, mask, rng)
+        raw = choice if probabilities is None else int(np.argmax(probabilities))  # greedy
         label = guard.vet(process, raw)  # the standing completion is this state's (see above)
-        step = label if beta > 0 and beta_rng is not None and beta_rng.random() < beta else raw
+        step = label if beta > 0 and beta_rng is not None and beta_rng.random() < beta else choice
         encoder.apply(process, step)
         if step != label:  # off the guarded trajectory: its FCFS completion is the new standing
             guard.standing = finish_first_come(process)
