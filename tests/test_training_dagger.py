@@ -97,3 +97,24 @@ def test_a_tiny_dagger_run_writes_every_rounds_bundle_with_its_scores(tmp_path):
         metadata = read_metadata(tmp_path / f"dagger-{index}.safetensors")
         assert metadata["evaluation"]["dagger_round"] == index
         assert 0 <= metadata["evaluation"]["raw_windows_kept"] <= 4  # 2 paper + 2 generated
+
+
+def test_with_alternatives_an_overruled_choice_is_labelled_with_the_first_runner_up_that_stands(shipped):
+    instance = generate("factory", 10, 0, window_slack=1.0)  # one overruled choice has such a runner-up
+    encoder = Encoder(64)
+    labelled = label_rollout(shipped, instance, encoder, alternatives=2)
+    process = DispatchProcess(instance)
+    runner_ups = 0
+    for index, label in enumerate(labelled.labels):
+        observation = encoder.encode(process)
+        probabilities = shipped.probabilities(observation, observation["action_mask"].astype(bool))
+        ranked = [int(a) for a in np.argsort(-probabilities, kind="stable") if probabilities[a] > 0]
+        expected = 0
+        for action in ranked[:3]:  # the greedy choice, then two runner-ups, each vetted afresh
+            if action == 0 or FirstComeGuard(process, encoder).vet(process, action) == action:
+                expected = action
+                break
+        assert label == expected
+        runner_ups += label not in (0, ranked[0])
+        encoder.apply(process, int(labelled.followed[index]))
+    assert process.done and runner_ups > 0  # some overruled choice had a runner-up that stands

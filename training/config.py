@@ -76,6 +76,9 @@ class ImitationSettings:
     expert_samples: int = 8
     dagger_iterations: int = 3
     dagger_beta: float = 0.0  # probability that a DAgger step carries out the label, not the raw choice
+    # > 0: an overruled choice's label is the first of the network's next this many choices that
+    # the guard lets stand (FCFS's if none), instead of FCFS's
+    dagger_alternatives: int = 0
 
 
 @dataclass(frozen=True)
@@ -193,6 +196,9 @@ def _check(config: TrainingConfig) -> None:
     if config.imitation.dagger_iterations < 1:
         rounds = config.imitation.dagger_iterations
         raise InputError("imitation.dagger_iterations", rounds, "must be at least 1")
+    if config.imitation.dagger_alternatives < 0:
+        alternatives = config.imitation.dagger_alternatives
+        raise InputError("imitation.dagger_alternatives", alternatives, "must be >= 0")
     if not 0 <= config.imitation.dagger_beta <= 1:
         raise InputError("imitation.dagger_beta", config.imitation.dagger_beta, "must lie between 0 and 1")
     if config.imitation.expert == "rollout" and not config.init_bundle:

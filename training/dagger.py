@@ -34,7 +34,7 @@ from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
 from agv_rl.instance import Instance
 from agv_rl.policies.base import Policy, _choose
-from agv_rl.policies.guard import FirstComeGuard, finish_first_come
+from agv_rl.policies.guard import FIRST_COME, FirstComeGuard, finish_first_come
 from training.config import TrainingConfig, stage_generator
 
 DAGGER_SEED = 6_000_000  # instance seeds of the DAgger rounds (validation: 20_000_000 on)
@@ -65,13 +65,16 @@ def label_rollout(
     rng: np.random.Generator | None = None,
     beta: float = 0.0,
     beta_rng: np.random.Generator | None = None,
+    alternatives: int = 0,
 ) -> LabelledRollout:
     """Roll ``policy`` out raw (greedy, or sampled with ``rng``) and label each state it visits
     with the guarded greedy policy's action; with probability ``beta`` a step follows the label.
 
     A sampled rollout only picks the states: its label is still the guard's verdict on the
     network's greedy choice, not on the sample (a sampled choice that happens to stand would
-    teach the network its own noise)."""
+    teach the network its own noise). With ``alternatives`` the label of an overruled choice is
+    instead the first of the network's next ``alternatives`` choices that the guard lets stand
+    (FCFS's if none does): what a guard that tries the runner-up before FCFS would carry out."""
     process = DispatchProcess(instance)
     guard = FirstComeGuard(process, encoder)
     rows: list[dict[str, np.ndarray]] = []
@@ -81,7 +84,8 @@ def label_rollout(
         mask = observation["action_mask"].astype(bool)
         choice, probabilities = _choose(policy, observation, mask, rng)
         raw = choice if probabilities is None else int(np.argmax(probabilities))  # greedy
-        label = guard.vet(process, raw)  # the standing completion is this state's (see above)
+        # the standing completion is this state's (see the module's docstring)
+        label = guarded_label(guard, process, raw, probabilities, alternatives)
         step = label if beta > 0 and beta_rng is not None and beta_rng.random() < beta else choice
         encoder.apply(process, step)
         if step != label:  # off the guarded trajectory: its FCFS completion is the new standing
@@ -97,6 +101,25 @@ def label_rollout(
     )
 
 
+def guarded_label(
+    guard: FirstComeGuard,
+    process: DispatchProcess,
+    raw: int,
+    probabilities: np.ndarray | None,
+    alternatives: int,
+) -> int:
+    """The guard's verdict on ``raw``; if it is overruled and ``alternatives`` > 0, the first of
+    the network's next-ranked legal choices that stands (FCFS's choice, action 0, if none does)."""
+    label = guard.vet(process, raw)
+    if label == raw or alternatives == 0 or probabilities is None:
+        return label
+    ranked = [int(a) for a in np.argsort(-probabilities, kind="stable") if probabilities[a] > 0]
+    for action in ranked[1 : 1 + alternatives]:
+        if action == FIRST_COME or guard.vet(process, action) == action:
+            return action  # vet has made a standing choice's completion the standing one
+    return FIRST_COME
+
+
 def round_instances(config: TrainingConfig, round_index: int) -> list[Instance]:
     """The training instances of one round: the curriculum's stages in turn, own seeds (never
     the loop family unless the config trains on it, never the validation seeds)."""
@@ -108,21 +131,22 @@ def round_instances(config: TrainingConfig, round_index: int) -> list[Instance]:
     ]
 
 
-def _label_job(job: tuple[str, Instance, int, int, float, int]) -> list[LabelledRollout]:
+def _label_job(job: tuple[str, Instance, int, int, float, int, int]) -> list[LabelledRollout]:
     """All rollouts of one instance: one greedy, then ``samples - 1`` sampled."""
     import torch
 
     from agv_rl.policies.ppo import load_bundle
 
     torch.set_num_threads(1)
-    bundle, instance, max_agvs, samples, beta, seed = job
+    bundle, instance, max_agvs, samples, beta, alternatives, seed = job
     policy = load_bundle(bundle)
     encoder = Encoder(max_agvs)
     rng = np.random.default_rng(seed)
     beta_rng = np.random.default_rng([seed, 1])
-    rollouts = [label_rollout(policy, instance, encoder, beta=beta, beta_rng=beta_rng)]
+    options = {"beta": beta, "beta_rng": beta_rng, "alternatives": alternatives}
+    rollouts = [label_rollout(policy, instance, encoder, **options)]
     for _ in range(samples - 1):
-        rollouts.append(label_rollout(policy, instance, encoder, rng=rng, beta=beta, beta_rng=beta_rng))
+        rollouts.append(label_rollout(policy, instance, encoder, rng=rng, **options))
     return rollouts
 
 
@@ -130,7 +154,15 @@ def collect_round(config: TrainingConfig, bundle: Path, round_index: int) -> lis
     """One round's labelled rollouts of the network in ``bundle`` (n_envs worker processes)."""
     settings = config.imitation
     jobs = [
-        (str(bundle), instance, config.max_agvs, settings.expert_samples, settings.dagger_beta, seed)
+        (
+            str(bundle),
+            instance,
+            config.max_agvs,
+            settings.expert_samples,
+            settings.dagger_beta,
+            settings.dagger_alternatives,
+            seed,
+        )
         for seed, instance in enumerate(round_instances(config, round_index), start=config.seed * 1000)
     ]
     with ProcessPoolExecutor(max_workers=config.n_envs) as pool:
