@@ -12,6 +12,10 @@ With ``imitation.expert = "rollout"`` (expert iteration) the expert is instead t
 policy itself under the first-come guard, best of ``expert_samples`` rollouts (one greedy, the
 rest sampled): every decision of the best rollout, on the states that rollout visits, is a
 label. The policy thus learns to make greedily the choices its guarded search finds.
+
+With ``imitation.expert = "guard_dagger"`` (DAgger, training/dagger.py) the states are the raw
+network's own and the labels the first-come guard's verdicts there, pooled over rounds; its
+rounds call :func:`clone` below on the pool.
 """
 
 from __future__ import annotations
