@@ -46,11 +46,15 @@ from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 from agv_rl.errors import AgvRlError
 from agv_rl.instance import AgvId, Instance
 from agv_rl.schedule import Schedule
 from agv_rl.timetable import earliest_timetable
+
+if TYPE_CHECKING:
+    from agv_rl.first_come import Tables
 
 Track = tuple[str, str]  # a single track, its zones sorted
 Claim = tuple[Track, int]  # a track and the direction it is used in (+1: sorted order)
@@ -151,6 +155,13 @@ class DispatchPlan:
     @cached_property
     def max_cost(self) -> float:
         return max(plan.cost for plan in self.agvs)
+
+    @cached_property
+    def first_come_tables(self) -> Tables:
+        """This plan flattened for :mod:`agv_rl.first_come` (built on first use)."""
+        from agv_rl.first_come import Tables
+
+        return Tables.of(self)
 
     @cached_property
     def initial_bound(self) -> float:
@@ -582,8 +593,8 @@ class DispatchProcess:
 
     def finish_first_come(self, give_up_above: float = math.inf) -> bool:
         """Finish the process first come, first served, exactly as ``dispatch(0)`` repeated would
-        (same orders, times and window excess), but without building each decision: for the
-        look-ahead copies of the first-come guard, where that is nearly all the time.
+        (same orders, times and window excess), but without building each decision. The guard's
+        look-aheads use :meth:`first_come_outcome`, faster still (and tested against this).
 
         The log records no steps from here on. Returns False, leaving the process unfinished at
         its next decision, as soon as its window excess passes ``give_up_above`` (excess only
@@ -604,6 +615,59 @@ class DispatchProcess:
                 self.decision = self._next_decision()  # a consistent, unfinished process
                 return False
         return True
+
+    def first_come_outcome(
+        self,
+        rank: int | None = None,
+        *,
+        excess_above: float = math.inf,
+        excess_floor: float = math.inf,
+        objective_above: float = math.inf,
+    ) -> tuple[float, float] | None:
+        """``(window excess, objective)`` of finishing the process first come, first served, after
+        letting candidate ``rank`` of the current decision pass (default: FCFS's own choice), as
+        :meth:`finish_first_come` on a copy would give them, bit for bit; the process itself is
+        untouched. None once the completion gives up: its window excess passes ``excess_above``,
+        or it has reached ``excess_floor`` and its objective is sure to pass ``objective_above``
+        (see :mod:`agv_rl.first_come`). Much faster than a copy and :meth:`finish_first_come`:
+        for the first-come guard's look-aheads.
+        """
+        from agv_rl.first_come import Snapshot, finish, snapshot_lists
+
+        decision = self.decision
+        if decision is None:
+            if rank is not None:
+                self._require_decision()
+            return self.window_excess, self.objective()
+        if rank is None:
+            rank = 0
+        if not 0 <= rank < len(decision.candidates):
+            self.dispatch(rank)  # raises the IllegalAction that dispatching it would
+        tables = self.plan.first_come_tables
+        first = decision.candidates[rank]
+        zone_free, lane_free, queues, directions, holders = snapshot_lists(
+            tables, self._zone_free, self._lane_free, self._lane_queue, self._track_use
+        )
+        state = Snapshot(
+            position=list(self.position),
+            arrival=list(self.arrival),
+            last_leave=[times[-1] if times else 0 for times in self.leave],
+            zone_free=zone_free,
+            lane_free=lane_free,
+            lane_queue=queues,
+            track_direction=directions,
+            track_holders=holders,
+            overrun=list(self._overrun),
+            deferred={tables.zone_ids[zone]: passed_up for zone, passed_up in self._deferred.items()},
+            first=(first.index, first.position, first.enter, first.leave),
+        )
+        return finish(
+            tables,
+            state,
+            excess_above=excess_above,
+            excess_floor=excess_floor,
+            objective_above=objective_above,
+        )
 
     def _ready_by_zone(self) -> dict[str, list[Candidate]]:
         """The ready passages by zone, each zone's in instance order (what a full scan gives)."""

@@ -1,6 +1,10 @@
 """The encoding's vectorised columns and the first-come mode of the guard's look-aheads against
 the plain computations they replace (random states of random rollouts; exact equality)."""
 
+import dataclasses
+import functools
+import math
+
 import numpy as np
 import pytest
 
@@ -221,3 +225,118 @@ def test_the_policy_probabilities_equal_those_through_sb3s_feature_extraction():
             features = policy.network.extract_features(tensors, policy.network.pi_features_extractor)
             logits = policy.network.mlp_extractor.forward_actor(features).numpy().reshape(-1)
         assert np.array_equal(policy.probabilities(observation, mask), masked_softmax(logits, mask))
+
+
+# ----- the flat FCFS completion (agv_rl.first_come) against the plainest one -------------------
+def _tightened(family, agvs, seed, windows):
+    """A generated instance; ``"tight"`` cuts the window in half (FCFS then breaks some), a
+    number is the generator's window slack."""
+    if windows != "tight":
+        return generate(family, agvs, seed, window_slack=windows)
+    base = generate(family, agvs, seed)
+    return dataclasses.replace(base, d_max=max(1, base.d_max // 2))
+
+
+def _random_actions(instance, seed):
+    """The states of a random rollout with waits, and the action (rank or "wait") taken in each."""
+    rng = np.random.default_rng(seed)
+    process = DispatchProcess(instance, bounds=False)
+    while not process.done:
+        decision = process.decision
+        options = len(decision.candidates) + int(decision.can_wait)
+        choice = int(rng.integers(options))
+        yield process, choice if choice < len(decision.candidates) else "wait"
+        if choice == len(decision.candidates):
+            process.wait()
+        else:
+            process.dispatch(choice)
+
+
+def _plain_after(process, choice):
+    twin = process.clone(bounds=False)
+    twin.wait() if choice == "wait" else twin.dispatch(choice)
+    return _plain_completion(twin)
+
+
+FLAT_CASES = [
+    (family, agvs, seed, windows)
+    for family, agvs, seed in (("factory", 36, 11), ("line", 30, 12), ("loop", 32, 13))
+    for windows in (None, 1.5, "tight")
+]
+
+
+@pytest.mark.parametrize(("family", "agvs", "seed", "windows"), FLAT_CASES)
+def test_the_flat_completion_equals_the_plain_one_and_gives_up_only_on_a_loser(family, agvs, seed, windows):
+    """Exact outcomes without limits; with the limits of an outcome it must keep (its own), never
+    a give-up; with limits it must lose to, a give-up or an outcome that indeed loses."""
+    instance = _tightened(family, agvs, seed, windows)
+    if windows == "tight":
+        assert _plain_completion(DispatchProcess(instance)).window_excess > 0  # FCFS breaks windows
+    tried = gave_up_on_objective = 0
+    for step, (process, choice) in enumerate(_random_actions(instance, seed)):
+        if step % 3:
+            continue
+        expected = _plain_after(process, choice)
+        if choice == "wait":
+            twin = process.clone(bounds=False)
+            twin.wait()
+            flat = twin.first_come_outcome
+            found = flat()
+        else:
+            flat = functools.partial(process.first_come_outcome, choice)
+            found = flat()
+        assert Outcome(*found) == expected
+        e, o = expected.window_excess, expected.objective
+        assert flat(excess_above=e, excess_floor=e, objective_above=o) == found  # a tie is kept
+        for excess_above, objective_above in ((e, o - 1e-3), (e - 1e-3, math.inf)):
+            beaten = flat(excess_above=excess_above, excess_floor=e, objective_above=objective_above)
+            assert beaten is None or beaten == found  # found really loses: e > e - 1e-3 or o > o - 1e-3
+            gave_up_on_objective += beaten is None and excess_above == e
+        tried += 1
+    assert tried > 0 and gave_up_on_objective > 0  # the objective bound did give up somewhere
+
+
+def _reference_guard_rollout(instance, seed, encoder):
+    """A guarded random rollout with the plainest guard: every choice other than FCFS's finished
+    by dispatching the first candidate, waits included, compared as the guard compares."""
+    rng = np.random.default_rng(seed)
+    process = DispatchProcess(instance, bounds=False)
+    standing = _plain_completion(process)
+    actions = []
+    while not process.done:
+        decision = process.decision
+        action = int(rng.integers(len(decision.candidates) + int(decision.can_wait)))
+        action = encoder.wait_action if action == len(decision.candidates) else action
+        if action != 0:
+            twin = process.clone(bounds=False)
+            encoder.apply(twin, action)
+            outcome = _plain_completion(twin)
+            if outcome.at_least_as_good_as(standing):
+                standing = outcome
+            else:
+                action = 0
+        actions.append(action)
+        encoder.apply(process, action)
+    return actions, standing, process.schedule()
+
+
+@pytest.mark.parametrize(("family", "agvs", "seed", "windows"), FLAT_CASES)
+def test_the_guard_with_the_flat_completion_decides_as_the_plain_guard(family, agvs, seed, windows):
+    instance = _tightened(family, agvs, seed, windows)
+    encoder = Encoder(max(64, agvs))
+    expected, standing, schedule = _reference_guard_rollout(instance, seed, encoder)
+    rng = np.random.default_rng(seed)
+    process = DispatchProcess(instance, bounds=False)
+    guard = FirstComeGuard(process, encoder)
+    actions = []
+    while not process.done:
+        decision = process.decision
+        action = int(rng.integers(len(decision.candidates) + int(decision.can_wait)))
+        action = encoder.wait_action if action == len(decision.candidates) else action
+        action = guard.vet(process, action)
+        actions.append(action)
+        encoder.apply(process, action)
+    assert actions == expected
+    assert guard.standing == standing
+    assert process.schedule().zone_orders == schedule.zone_orders
+    assert 0 < guard.overruled < guard.checks  # both answers were given

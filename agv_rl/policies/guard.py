@@ -16,13 +16,17 @@ heuristic): its window excess is no higher than FCFS's, and when the two are equ
 whenever FCFS keeps every window) its objective is no higher. When FCFS itself breaks a window,
 the guard trades objective for less excess, so the objective may then be higher than FCFS's.
 What it costs: one FCFS completion for every decision where the policy disagrees
-with FCFS. What it does not say is how much of the gain the policy brings: the benchmark
+with FCFS, run over flat arrays (:mod:`agv_rl.first_come`) and given up as soon as it is sure to
+be overruled (its excess passes the standing one, or its objective is bound to). What it does not say is how much of the gain the policy brings: the benchmark
 ``benchmarks/policy_vs_rules.py`` runs the same guard over random choices for that comparison.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+
+import numpy as np
 
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
@@ -54,22 +58,45 @@ class Outcome:
 
 
 def finish_first_come(process: DispatchProcess) -> Outcome:
-    """Finish a copy of ``process`` first come, first served (``process`` itself is untouched)."""
-    twin = process.clone(bounds=False)
-    twin.finish_first_come()
-    return Outcome(twin.window_excess, twin.objective())
+    """Finish ``process`` first come, first served, and say how it turned out (``process`` itself
+    is untouched)."""
+    found = process.first_come_outcome()
+    assert found is not None  # no give-up without limits
+    return Outcome(*found)
 
 
-def _finish_within(twin: DispatchProcess, give_up_above: float) -> Outcome | None:
-    """Finish ``twin`` first come, first served; None as soon as its window excess passes
-    ``give_up_above`` (excess only grows, so it can no longer match a completion with that).
+def _finish_within(
+    process: DispatchProcess,
+    action: int,
+    standing: Outcome,
+    apply_action: Callable[[DispatchProcess, int], None],
+) -> Outcome | None:
+    """The FCFS completion of ``process`` after ``action``; None as soon as it is sure not to be
+    at least as good as ``standing`` (an outcome only ever kept if it is).
 
-    :meth:`DispatchProcess.finish_first_come` does what ``dispatch(FIRST_COME)`` repeated does,
-    without building the decisions nobody reads here (most of the guard's cost).
+    It gives up once its window excess passes the standing one (excess only grows), or once its
+    excess has reached the standing one and its objective is sure to exceed the standing one's
+    by more than the tolerance (:mod:`agv_rl.first_come` bounds the objective from below): in
+    both cases :meth:`Outcome.at_least_as_good_as` would say no. A passage is finished from the
+    process itself, no copy needed; anything else (a wait) on a copy with the action applied.
     """
-    if not twin.finish_first_come(give_up_above=give_up_above):
-        return None
-    return Outcome(twin.window_excess, twin.objective())
+    limits = dict(
+        excess_above=standing.window_excess,
+        excess_floor=standing.window_excess,
+        objective_above=standing.objective + TOLERANCE,
+    )
+    decision = process.decision
+    if (
+        isinstance(action, int | np.integer)
+        and decision is not None
+        and 0 <= action < len(decision.candidates)
+    ):
+        found = process.first_come_outcome(int(action), **limits)
+    else:
+        twin = process.clone(bounds=False)
+        apply_action(twin, action)
+        found = twin.first_come_outcome(**limits)
+    return None if found is None else Outcome(*found)
 
 
 class FirstComeGuard:
@@ -85,9 +112,7 @@ class FirstComeGuard:
         """The action to carry out: ``action`` if it stands, else the FCFS choice."""
         if action == FIRST_COME:
             return action  # its FCFS completion is the standing one
-        twin = process.clone(bounds=False)
-        self._encoder.apply(twin, action)
-        outcome = _finish_within(twin, give_up_above=self.standing.window_excess)
+        outcome = _finish_within(process, action, self.standing, self._encoder.apply)
         self.checks += 1
         if outcome is not None and outcome.at_least_as_good_as(self.standing):
             self.standing = outcome

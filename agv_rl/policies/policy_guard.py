@@ -98,12 +98,21 @@ def _reads_bounds(policy: Policy) -> bool:
     return getattr(policy, "choose", None) is None
 
 
-def finish_first_come_from(process: DispatchProcess, give_up_above: float) -> Completion | None:
-    """FCFS completion of a copy of ``process``; None once its excess passes ``give_up_above``."""
-    twin = process.clone(bounds=False)
-    if not twin.finish_first_come(give_up_above=give_up_above):
-        return None
-    return Completion(Outcome(twin.window_excess, twin.objective()), deque())
+def finish_first_come_from(process: DispatchProcess, standing: Outcome | None = None) -> Completion | None:
+    """FCFS completion of ``process`` (left untouched); None once it is sure to lose to
+    ``standing``: its window excess passes the standing one, or equals it and its objective
+    exceeds the standing one's by more than twice the tolerance. Twice: so that a completion
+    given up would also have lost to any policy completion that :meth:`PolicyGuard._try` weighs
+    against it and that is at least as good as ``standing`` (the tolerance does not chain)."""
+    if standing is None:
+        found = process.first_come_outcome()
+    else:
+        found = process.first_come_outcome(
+            excess_above=standing.window_excess,
+            excess_floor=standing.window_excess,
+            objective_above=standing.objective + 2 * TOLERANCE,
+        )
+    return None if found is None else Completion(Outcome(*found), deque())
 
 
 def finish_with_policy(
@@ -161,7 +170,7 @@ class PolicyGuard:
         self._encoder, self._policy, self.base, self.budget = encoder, policy, base, budget
         self._guarded_look_ahead = guarded_look_ahead
         standing = _better(
-            finish_first_come_from(process, float("inf")),
+            finish_first_come_from(process),
             finish_with_policy(policy, encoder, process, guarded=guarded_look_ahead),
         )
         for start in starts:
@@ -196,7 +205,7 @@ class PolicyGuard:
         limit = self.standing.outcome.window_excess
         found: Completion | None = None
         if self.base == "best" or self.policy_checks >= self.budget:
-            found = finish_first_come_from(twin, limit)
+            found = finish_first_come_from(twin, self.standing.outcome)
             self.checks += 1
         if self.policy_checks < self.budget:
             completion = finish_with_policy(

@@ -1,0 +1,332 @@
+"""First come, first served finished over flat arrays: the first-come guard's look-ahead.
+
+:meth:`agv_rl.dispatch.DispatchProcess.finish_first_come` finishes a process FCFS through the
+process's own machinery (candidates as objects, ready sets by zone, a log), and the guard runs
+one such completion for every choice it vets: at 200 to 500 AGVs that was nearly all of a
+guarded rollout's time. :func:`finish` computes the same completion (the same orders, times,
+window excess and objective, to the last bit) from a snapshot of the process, over lists indexed
+by AGV, zone and lane, without touching the process and without building any candidate.
+
+Why it is the same completion. FCFS from any state repeatedly takes the zone whose ready
+passages could enter earliest (ties by zone rank, zones kept waiting skipped as the process skips
+them) and lets its earliest arrival pass (ties by instance order). A zone's ready passages are
+the heads of the lane queues into it and the AGVs starting there whose corridor is not held the
+other way, and of the starters only the first in ``starting_order`` can be the earliest arrival.
+Which passages are ready changes only at the zone passed, at the moving AGV's next zone and at
+the zones where AGVs wait to claim a track the passage claimed or came off (as
+``DispatchProcess._mark_stale`` argues), so only those zones are looked at again.
+
+Giving up early. A completion is abandoned as soon as it can no longer be kept: its window
+excess passes ``excess_above`` (excess only grows), or its window excess has reached
+``excess_floor`` and a lower bound on its objective passes ``objective_above``. The bound is what
+the finished AGVs cost plus, for every other AGV, its cost times its arrival at its next zone plus
+its undisturbed time from there to the end: no AGV can finish earlier (its enter times grow by at
+least the zone time and the lane between consecutive zones). The bound is summed incrementally,
+so it is compared with a margin far above its rounding error (:data:`BOUND_MARGIN`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+TOLERANCE = 1e-9  # as the first-come guard compares window excess
+# relative margin of the objective bound: its incremental sum drifts by a few thousand roundings
+# at most (about 1e-13 relative), far below this
+BOUND_MARGIN = 1e-8
+
+
+@dataclass(frozen=True)
+class Tables:
+    """The static part, flattened (built once per dispatch plan). Zones are numbered by rank,
+    lanes (in travel direction) and single tracks in order of first use."""
+
+    zone_time: int
+    zone_ids: Mapping[str, int]
+    lane_ids: Mapping[tuple[str, str], int]
+    track_ids: Mapping[tuple[str, str], int]
+    route: tuple[tuple[int, ...], ...]  # per AGV: zone ids
+    lane_into: tuple[tuple[int, ...], ...]  # per AGV and position: lane id into it (-1 at the first)
+    lane_out: tuple[tuple[int, ...], ...]  # per AGV and position: lane id out (-1 at the last)
+    lane_in: tuple[tuple[int, ...], ...]  # per AGV and position: length of the lane into it
+    headway_out: tuple[tuple[int, ...], ...]
+    claims: tuple[tuple[tuple[tuple[int, int], ...], ...], ...]  # per AGV and position: (track, dir)
+    releases: tuple[tuple[int, ...], ...]  # per AGV and position: track come off (-1: none)
+    latest_enter: tuple[tuple[int, ...], ...]  # per AGV and position: enter_low + window
+    remaining: tuple[tuple[int, ...], ...]
+    window: tuple[int, ...]
+    cost: tuple[float, ...]
+    lanes_into_zone: tuple[tuple[int, ...], ...]  # per zone: the lane ids into it
+    starting_order: tuple[tuple[int, ...], ...]  # per zone: AGVs starting there, by release
+    rivals: Mapping[tuple[int, int], tuple[tuple[int, int], ...]]  # (track, dir) -> (AGV, at)
+    total_passages: int
+
+    @classmethod
+    def of(cls, plan) -> Tables:  # plan: agv_rl.dispatch.DispatchPlan (imported by it)
+        instance = plan.instance
+        zone_ids = {zone: rank for zone, rank in plan.zone_rank.items()}
+        lane_ids: dict[tuple[str, str], int] = {}
+        track_ids: dict[tuple[str, str], int] = {}
+        for agv in plan.agvs:
+            for leg in zip(agv.route, agv.route[1:], strict=False):
+                lane_ids.setdefault(leg, len(lane_ids))
+            for claims in agv.claims:
+                for track, _ in claims:
+                    track_ids.setdefault(track, len(track_ids))
+            for track in agv.releases:
+                if track is not None:
+                    track_ids.setdefault(track, len(track_ids))
+
+        def legs(agv) -> list[tuple[str, str]]:
+            return list(zip(agv.route, agv.route[1:], strict=False))
+
+        lanes_into: list[list[int]] = [[] for _ in zone_ids]
+        for zone, into in plan.legs_into.items():
+            lanes_into[zone_ids[zone]] = [lane_ids[leg] for leg in into]
+        starting: list[tuple[int, ...]] = [() for _ in zone_ids]
+        for zone, order in plan.starting_order.items():
+            starting[zone_ids[zone]] = order
+        rivals = {
+            (track_ids[track], direction): tuple((rival.index, rival.at) for rival in found)
+            for (track, direction), found in plan.rivals.items()
+        }
+        return cls(
+            zone_time=instance.zone_time,
+            zone_ids=zone_ids,
+            lane_ids=lane_ids,
+            track_ids=track_ids,
+            route=tuple(tuple(zone_ids[z] for z in agv.route) for agv in plan.agvs),
+            lane_into=tuple((-1, *(lane_ids[leg] for leg in legs(agv))) for agv in plan.agvs),
+            lane_out=tuple((*(lane_ids[leg] for leg in legs(agv)), -1) for agv in plan.agvs),
+            lane_in=tuple(agv.lane_in for agv in plan.agvs),
+            headway_out=tuple(agv.headway_out for agv in plan.agvs),
+            claims=tuple(
+                tuple(tuple((track_ids[t], d) for t, d in claims) for claims in agv.claims)
+                for agv in plan.agvs
+            ),
+            releases=tuple(
+                tuple(-1 if t is None else track_ids[t] for t in agv.releases) for agv in plan.agvs
+            ),
+            latest_enter=tuple(tuple(low + agv.window for low in agv.enter_low) for agv in plan.agvs),
+            remaining=tuple(agv.remaining for agv in plan.agvs),
+            window=tuple(agv.window for agv in plan.agvs),
+            cost=tuple(agv.cost for agv in plan.agvs),
+            lanes_into_zone=tuple(tuple(lanes) for lanes in lanes_into),
+            starting_order=tuple(starting),
+            rivals=rivals,
+            total_passages=plan.total_passages,
+        )
+
+
+@dataclass
+class Snapshot:
+    """The dynamic state of a process that FCFS reads, in the tables' numbering (copied: the
+    completion never writes to the process)."""
+
+    position: list[int]
+    arrival: list[int]
+    last_leave: list[int]  # the latest leave of every AGV (0 before its first passage)
+    zone_free: list[int | None]  # per zone
+    lane_free: list[int | None]  # per lane
+    lane_queue: list[deque[int]]  # per lane
+    track_direction: list[int]  # per track (meaningless while nobody holds it)
+    track_holders: list[int]
+    overrun: list[float]
+    deferred: dict[int, frozenset[int]]  # waiting zone -> AGVs it passed up
+    first: tuple[int, int, int, int] | None = None  # a passage to make first: AGV, position, enter, leave
+
+
+def finish(
+    tables: Tables,
+    state: Snapshot,
+    *,
+    excess_above: float = math.inf,
+    excess_floor: float = math.inf,
+    objective_above: float = math.inf,
+) -> tuple[float, float] | None:
+    """``(window excess, objective)`` of the FCFS completion of ``state``, summed as the process
+    sums them; None once it gives up (see the module docstring). ``state`` is used up."""
+    route, lane_into, lane_out = tables.route, tables.lane_into, tables.lane_out
+    lane_in, headway_out, claims_of, releases_of = (
+        tables.lane_in,
+        tables.headway_out,
+        tables.claims,
+        tables.releases,
+    )
+    latest_enter, remaining, window, cost = tables.latest_enter, tables.remaining, tables.window, tables.cost
+    lanes_into_zone, starting_order, rivals = tables.lanes_into_zone, tables.starting_order, tables.rivals
+    zone_time = tables.zone_time
+    position, arrival, last_leave = state.position, state.arrival, state.last_leave
+    zone_free, lane_free, lane_queue = state.zone_free, state.lane_free, state.lane_queue
+    direction_of, holders_of = state.track_direction, state.track_holders
+    overrun, deferred = state.overrun, state.deferred
+    zones = len(lanes_into_zone)
+    start_from = [0] * zones
+
+    def ready(index: int, at: int) -> bool:
+        for track, direction in claims_of[index][at]:
+            if holders_of[track] and direction_of[track] != direction:
+                return False  # the corridor is held the other way
+        return True
+
+    def first_starter(zone: int) -> int:
+        """The first AGV of ``starting_order`` not yet started at ``zone`` that is ready; -1."""
+        order = starting_order[zone]
+        first = start_from[zone]
+        while first < len(order) and position[order[first]] > 0:
+            first += 1
+        start_from[zone] = first
+        for index in order[first:]:
+            if position[index] == 0 and ready(index, 0):
+                return index
+        return -1
+
+    def best_at(zone: int) -> tuple[int, int] | None:
+        """The zone's earliest ready arrival as ``(arrival, AGV)``, None if nothing is ready."""
+        best = None
+        for lane in lanes_into_zone[zone]:
+            queue = lane_queue[lane]
+            if queue:
+                head = queue[0]
+                if ready(head, position[head]) and (best is None or (arrival[head], head) < best):
+                    best = (arrival[head], head)
+        starter = first_starter(zone)
+        if starter >= 0 and (best is None or (arrival[starter], starter) < best):
+            best = (arrival[starter], starter)
+        return best
+
+    def passes_up_nobody_new(zone: int, passed_up: frozenset[int]) -> bool:
+        """Whether every ready passage at waiting ``zone`` is one the wait passed up."""
+        for lane in lanes_into_zone[zone]:
+            queue = lane_queue[lane]
+            if queue and queue[0] not in passed_up and ready(queue[0], position[queue[0]]):
+                return False
+        for index in starting_order[zone]:
+            if position[index] == 0 and index not in passed_up and ready(index, 0):
+                return False
+        return True
+
+    bests: dict[int, tuple[int, int]] = {}  # zones with a ready passage -> their earliest arrival
+    for zone in range(zones):
+        found = best_at(zone)
+        if found is not None:
+            bests[zone] = found
+    bound = sum(
+        cost[i] * (last_leave[i] if p == len(route[i]) else arrival[i] + remaining[i][p])
+        for i, p in enumerate(position)
+    )
+    objective_limit = objective_above + BOUND_MARGIN * max(1.0, abs(objective_above))
+    excess = sum(overrun)
+    passed = sum(position)
+    total = tables.total_passages
+    pending = state.first
+    while True:
+        if pending is not None:
+            index, at, enter, leave = pending
+            pending = None
+            zone = route[index][at]
+        else:
+            if not bests:
+                if passed < total:
+                    raise RuntimeError(f"dispatch deadlock with AGVs at positions {position}")
+                break
+            if deferred:
+                for waiting, passed_up in list(deferred.items()):
+                    if not passes_up_nobody_new(waiting, passed_up):
+                        del deferred[waiting]  # a new candidate arrived: decide again
+            zone, chosen, enter = -1, None, 0
+            for candidate_zone, best in bests.items():
+                if candidate_zone in deferred:
+                    continue
+                free = zone_free[candidate_zone]
+                at_enter = best[0] if free is None or free < best[0] else free
+                if chosen is None or at_enter < enter or (at_enter == enter and candidate_zone < zone):
+                    zone, chosen, enter = candidate_zone, best, at_enter
+            if chosen is None:  # everyone left is waiting: look again at every zone
+                deferred.clear()
+                continue
+            index = chosen[1]
+            at = position[index]
+            leave = enter + zone_time
+            out = lane_out[index][at]
+            if out >= 0:
+                free = lane_free[out]
+                if free is not None:
+                    leave = max(leave, free + headway_out[index][at])
+        # pass: AGV ``index`` through ``zone`` (its route position ``at``) from enter to leave
+        last_leave[index] = leave
+        zone_free[zone] = leave
+        dirty = {zone}
+        if at > 0:
+            lane_queue[lane_into[index][at]].popleft()
+        released = releases_of[index][at]
+        touched = [] if released < 0 else [released]
+        if released >= 0:
+            holders_of[released] -= 1
+        for track, direction in claims_of[index][at]:
+            direction_of[track] = direction
+            holders_of[track] += 1
+            touched.append(track)
+        old_bound = arrival[index] + remaining[index][at]
+        out = lane_out[index][at]
+        if out >= 0:
+            lane_free[out] = leave
+            lane_queue[out].append(index)
+            arrival[index] = leave + lane_in[index][at + 1]
+            new_bound = arrival[index] + remaining[index][at + 1]
+            dirty.add(route[index][at + 1])
+        else:
+            new_bound = leave
+        position[index] = at + 1
+        passed += 1
+        for track in touched:
+            for direction in (1, -1):
+                for rival, rival_at in rivals.get((track, direction), ()):
+                    if position[rival] == rival_at:
+                        dirty.add(route[rival][rival_at])
+        late = max(enter - latest_enter[index][at], leave - latest_enter[index][at] - zone_time)
+        if late > 0:
+            before = overrun[index]
+            overrun[index] = max(before, late / window[index])
+            if overrun[index] != before:
+                excess = sum(overrun)
+                if excess > excess_above + TOLERANCE:
+                    return None
+        bound += cost[index] * (new_bound - old_bound)
+        if excess >= excess_floor and bound > objective_limit:
+            return None  # the objective can no longer come in at or under ``objective_above``
+        for zone in dirty:
+            found = best_at(zone)
+            if found is None:
+                bests.pop(zone, None)
+            else:
+                bests[zone] = found
+    objective = sum(c * float(leave) for c, leave in zip(cost, last_leave, strict=True))
+    return excess, objective
+
+
+def snapshot_lists(
+    tables: Tables,
+    zone_free: Mapping[str, int],
+    lane_free: Mapping[tuple[str, str], int],
+    lane_queue: Mapping[tuple[str, str], Sequence[int]],
+    track_use: Mapping[tuple[str, str], tuple[int, int]],
+) -> tuple[list[int | None], list[int | None], list[deque[int]], list[int], list[int]]:
+    """The process's dicts keyed by names as the tables' lists."""
+    zones: list[int | None] = [None] * len(tables.zone_ids)
+    for zone, free in zone_free.items():
+        zones[tables.zone_ids[zone]] = free
+    lanes: list[int | None] = [None] * len(tables.lane_ids)
+    for leg, free in lane_free.items():
+        lanes[tables.lane_ids[leg]] = free
+    queues: list[deque[int]] = [deque() for _ in tables.lane_ids]
+    for leg, queue in lane_queue.items():
+        queues[tables.lane_ids[leg]].extend(queue)
+    directions = [0] * len(tables.track_ids)
+    holders = [0] * len(tables.track_ids)
+    for track, (direction, count) in track_use.items():
+        directions[tables.track_ids[track]] = direction
+        holders[tables.track_ids[track]] = count
+    return zones, lanes, queues, directions, holders
