@@ -16,18 +16,29 @@ Which passages are ready changes only at the zone passed, at the moving AGV's ne
 the zones where AGVs wait to claim a track the passage claimed or came off (as
 ``DispatchProcess._mark_stale`` argues), so only those zones are looked at again.
 
-Giving up early. A completion is abandoned as soon as it can no longer be kept: its window
-excess passes ``excess_above`` (excess only grows), or its window excess has reached
-``excess_floor`` and a lower bound on its objective passes ``objective_above``. The bound is what
-the finished AGVs cost plus, for every other AGV, its cost times its arrival at its next zone plus
-its undisturbed time from there to the end: no AGV can finish earlier (its enter times grow by at
-least the zone time and the lane between consecutive zones). The bound is summed incrementally,
-so it is compared with a margin far above its rounding error (:data:`BOUND_MARGIN`).
+Giving up early. A completion is abandoned as soon as it can no longer be kept: a lower bound
+on its window excess passes ``excess_above``, or that bound has reached ``excess_floor`` and a
+lower bound on its objective passes ``objective_above``.
+
+* The excess bound sums, per AGV, the larger of its overrun so far and the overrun it is already
+  sure to have: an AGV cannot enter a zone before it arrives there, nor before the last AGV
+  through the zone has left it, so once either passes its latest enter there, it overruns by at
+  least the difference (later zones give the same, its undisturbed trip having no slack). Each
+  term is computed as its overrun would be, so the bound never exceeds the final excess, to the
+  last bit; and it is checked whenever an overrun grows, so it gives up no later than the process.
+* The objective bound is what the finished AGVs cost plus, for every other AGV, its cost times
+  its arrival at its next zone plus its undisturbed time from there to the end. It is summed
+  incrementally, so it is compared with a margin far above its rounding error
+  (:data:`BOUND_MARGIN`).
+
+Measured (factory, 200 AGVs, the shipped policy guarded): the bounds give up late, saving only
+a few percent of the passages; the flat arrays are what makes the look-ahead cheap.
 """
 
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -62,6 +73,11 @@ class Tables:
     starting_order: tuple[tuple[int, ...], ...]  # per zone: AGVs starting there, by release
     rivals: Mapping[tuple[int, int], tuple[tuple[int, int], ...]]  # (track, dir) -> (AGV, at)
     total_passages: int
+    # per zone, every passage through it by latest enter (ascending): the latest enters, and the
+    # AGV and route position of each
+    deadlines: tuple[tuple[int, ...], ...]
+    deadline_agv: tuple[tuple[int, ...], ...]
+    deadline_at: tuple[tuple[int, ...], ...]
 
     @classmethod
     def of(cls, plan) -> Tables:  # plan: agv_rl.dispatch.DispatchPlan (imported by it)
@@ -88,6 +104,12 @@ class Tables:
         starting: list[tuple[int, ...]] = [() for _ in zone_ids]
         for zone, order in plan.starting_order.items():
             starting[zone_ids[zone]] = order
+        by_zone: list[list[tuple[int, int, int]]] = [[] for _ in zone_ids]
+        for agv in plan.agvs:
+            for at, zone in enumerate(agv.route):
+                by_zone[zone_ids[zone]].append((agv.enter_low[at] + agv.window, agv.index, at))
+        for passages in by_zone:
+            passages.sort()
         rivals = {
             (track_ids[track], direction): tuple((rival.index, rival.at) for rival in found)
             for (track, direction), found in plan.rivals.items()
@@ -117,6 +139,9 @@ class Tables:
             starting_order=tuple(starting),
             rivals=rivals,
             total_passages=plan.total_passages,
+            deadlines=tuple(tuple(d for d, _, _ in passages) for passages in by_zone),
+            deadline_agv=tuple(tuple(i for _, i, _ in passages) for passages in by_zone),
+            deadline_at=tuple(tuple(k for _, _, k in passages) for passages in by_zone),
         )
 
 
@@ -218,7 +243,11 @@ def finish(
         for i, p in enumerate(position)
     )
     objective_limit = objective_above + BOUND_MARGIN * max(1.0, abs(objective_above))
-    excess = sum(overrun)
+    deadlines, deadline_agv, deadline_at = tables.deadlines, tables.deadline_agv, tables.deadline_at
+    # per zone, how many of its deadlines its free time has passed (those already seen)
+    seen = [0 if free is None else bisect_left(deadlines[z], free) for z, free in enumerate(zone_free)]
+    foreseen = list(overrun)  # per AGV, a lower bound on its final overrun
+    excess_bound = sum(foreseen)  # a lower bound on the final window excess
     passed = sum(position)
     total = tables.total_passages
     pending = state.first
@@ -269,6 +298,7 @@ def finish(
             direction_of[track] = direction
             holders_of[track] += 1
             touched.append(track)
+        foresaw = False
         old_bound = arrival[index] + remaining[index][at]
         out = lane_out[index][at]
         if out >= 0:
@@ -277,10 +307,28 @@ def finish(
             arrival[index] = leave + lane_in[index][at + 1]
             new_bound = arrival[index] + remaining[index][at + 1]
             dirty.add(route[index][at + 1])
+            late = arrival[index] - latest_enter[index][at + 1]  # it cannot enter before arriving
+            if late > 0 and late / window[index] > foreseen[index]:
+                foreseen[index] = late / window[index]
+                foresaw = True
         else:
             new_bound = leave
         position[index] = at + 1
         passed += 1
+        # every AGV yet to pass ``zone`` enters it after ``leave``: those with an earlier latest
+        # enter will overrun by at least the difference
+        deadlines_here, first_unseen = deadlines[zone], seen[zone]
+        if first_unseen < len(deadlines_here) and deadlines_here[first_unseen] < leave:
+            agvs_here, ats_here = deadline_agv[zone], deadline_at[zone]
+            while first_unseen < len(deadlines_here) and deadlines_here[first_unseen] < leave:
+                late_agv = agvs_here[first_unseen]
+                if position[late_agv] <= ats_here[first_unseen]:
+                    late_by = (leave - deadlines_here[first_unseen]) / window[late_agv]
+                    if late_by > foreseen[late_agv]:
+                        foreseen[late_agv] = late_by
+                        foresaw = True
+                first_unseen += 1
+            seen[zone] = first_unseen
         for track in touched:
             for direction in (1, -1):
                 for rival, rival_at in rivals.get((track, direction), ()):
@@ -290,12 +338,15 @@ def finish(
         if late > 0:
             before = overrun[index]
             overrun[index] = max(before, late / window[index])
-            if overrun[index] != before:
-                excess = sum(overrun)
-                if excess > excess_above + TOLERANCE:
-                    return None
+            if overrun[index] != before:  # checked as the process checks it, whatever was foreseen
+                foreseen[index] = max(foreseen[index], overrun[index])
+                foresaw = True
+        if foresaw:
+            excess_bound = sum(foreseen)
+            if excess_bound > excess_above + TOLERANCE:
+                return None  # the window excess can no longer come in at or under ``excess_above``
         bound += cost[index] * (new_bound - old_bound)
-        if excess >= excess_floor and bound > objective_limit:
+        if excess_bound >= excess_floor and bound > objective_limit:
             return None  # the objective can no longer come in at or under ``objective_above``
         for zone in dirty:
             found = best_at(zone)
@@ -304,7 +355,7 @@ def finish(
             else:
                 bests[zone] = found
     objective = sum(c * float(leave) for c, leave in zip(cost, last_leave, strict=True))
-    return excess, objective
+    return sum(overrun), objective
 
 
 def snapshot_lists(
