@@ -208,8 +208,9 @@ def finish(
                 return index
         return -1
 
-    def best_at(zone: int) -> tuple[int, int] | None:
-        """The zone's earliest ready arrival as ``(arrival, AGV)``, None if nothing is ready."""
+    def best_at(zone: int) -> tuple[int, int, int] | None:
+        """``(earliest enter, zone, AGV)`` of the zone's first comer (the earliest ready arrival,
+        ties by instance order), None if nothing is ready: sorting these picks the next passage."""
         best = None
         for lane in lanes_into_zone[zone]:
             queue = lane_queue[lane]
@@ -220,7 +221,10 @@ def finish(
         starter = first_starter(zone)
         if starter >= 0 and (best is None or (arrival[starter], starter) < best):
             best = (arrival[starter], starter)
-        return best
+        if best is None:
+            return None
+        free = zone_free[zone]
+        return (best[0] if free is None or free < best[0] else free), zone, best[1]
 
     def passes_up_nobody_new(zone: int, passed_up: frozenset[int]) -> bool:
         """Whether every ready passage at waiting ``zone`` is one the wait passed up."""
@@ -233,7 +237,7 @@ def finish(
                 return False
         return True
 
-    bests: dict[int, tuple[int, int]] = {}  # zones with a ready passage -> their earliest arrival
+    bests: dict[int, tuple[int, int, int]] = {}  # zones with a ready passage -> best_at(zone)
     for zone in range(zones):
         found = best_at(zone)
         if found is not None:
@@ -265,18 +269,14 @@ def finish(
                 for waiting, passed_up in list(deferred.items()):
                     if not passes_up_nobody_new(waiting, passed_up):
                         del deferred[waiting]  # a new candidate arrived: decide again
-            zone, chosen, enter = -1, None, 0
-            for candidate_zone, best in bests.items():
-                if candidate_zone in deferred:
-                    continue
-                free = zone_free[candidate_zone]
-                at_enter = best[0] if free is None or free < best[0] else free
-                if chosen is None or at_enter < enter or (at_enter == enter and candidate_zone < zone):
-                    zone, chosen, enter = candidate_zone, best, at_enter
-            if chosen is None:  # everyone left is waiting: look again at every zone
-                deferred.clear()
-                continue
-            index = chosen[1]
+            if deferred:
+                open_zones = [best for zone, best in bests.items() if zone not in deferred]
+                if not open_zones:  # everyone left is waiting: look again at every zone
+                    deferred.clear()
+                    open_zones = list(bests.values())
+                enter, zone, index = min(open_zones)
+            else:
+                enter, zone, index = min(bests.values())
             at = position[index]
             leave = enter + zone_time
             out = lane_out[index][at]
