@@ -190,50 +190,56 @@ def finish(
     zones = len(lanes_into_zone)
     start_from = [0] * zones
 
-    def ready(index: int, at: int) -> bool:
-        for track, direction in claims_of[index][at]:
+    def free_to_claim(claims: tuple[tuple[int, int], ...]) -> bool:
+        for track, direction in claims:
             if holders_of[track] and direction_of[track] != direction:
                 return False  # the corridor is held the other way
         return True
 
-    def first_starter(zone: int) -> int:
-        """The first AGV of ``starting_order`` not yet started at ``zone`` that is ready; -1."""
-        order = starting_order[zone]
-        first = start_from[zone]
-        while first < len(order) and position[order[first]] > 0:
-            first += 1
-        start_from[zone] = first
-        for index in order[first:]:
-            if position[index] == 0 and ready(index, 0):
-                return index
-        return -1
-
     def best_at(zone: int) -> tuple[int, int, int] | None:
         """``(earliest enter, zone, AGV)`` of the zone's first comer (the earliest ready arrival,
-        ties by instance order), None if nothing is ready: sorting these picks the next passage."""
-        best = None
+        ties by instance order), None if nothing is ready: sorting these picks the next passage.
+        The ready passages are the heads of the lane queues into the zone, and of the AGVs yet to
+        start there, the first in ``starting_order`` (the earliest release) that is ready."""
+        best_arrival = best_agv = -1
         for lane in lanes_into_zone[zone]:
             queue = lane_queue[lane]
             if queue:
                 head = queue[0]
-                if ready(head, position[head]) and (best is None or (arrival[head], head) < best):
-                    best = (arrival[head], head)
-        starter = first_starter(zone)
-        if starter >= 0 and (best is None or (arrival[starter], starter) < best):
-            best = (arrival[starter], starter)
-        if best is None:
+                claims = claims_of[head][position[head]]
+                if claims and not free_to_claim(claims):
+                    continue
+                arrives = arrival[head]
+                if best_agv < 0 or arrives < best_arrival or (arrives == best_arrival and head < best_agv):
+                    best_arrival, best_agv = arrives, head
+        order = starting_order[zone]
+        first, starters = start_from[zone], len(order)
+        while first < starters and position[order[first]] > 0:
+            first += 1  # skip the started prefix for good
+        start_from[zone] = first
+        for k in range(first, starters):
+            index = order[k]
+            if position[index] == 0:
+                claims = claims_of[index][0]
+                if claims and not free_to_claim(claims):
+                    continue
+                arrives = arrival[index]
+                if best_agv < 0 or arrives < best_arrival or (arrives == best_arrival and index < best_agv):
+                    best_arrival, best_agv = arrives, index
+                break
+        if best_agv < 0:
             return None
         free = zone_free[zone]
-        return (best[0] if free is None or free < best[0] else free), zone, best[1]
+        return (best_arrival if free is None or free < best_arrival else free), zone, best_agv
 
     def passes_up_nobody_new(zone: int, passed_up: frozenset[int]) -> bool:
         """Whether every ready passage at waiting ``zone`` is one the wait passed up."""
         for lane in lanes_into_zone[zone]:
             queue = lane_queue[lane]
-            if queue and queue[0] not in passed_up and ready(queue[0], position[queue[0]]):
+            if queue and queue[0] not in passed_up and free_to_claim(claims_of[queue[0]][position[queue[0]]]):
                 return False
-        for index in starting_order[zone]:
-            if position[index] == 0 and index not in passed_up and ready(index, 0):
+        for index in starting_order[zone][start_from[zone] :]:
+            if position[index] == 0 and index not in passed_up and free_to_claim(claims_of[index][0]):
                 return False
         return True
 
@@ -287,7 +293,7 @@ def finish(
         # pass: AGV ``index`` through ``zone`` (its route position ``at``) from enter to leave
         last_leave[index] = leave
         zone_free[zone] = leave
-        dirty = {zone}
+        next_zone = -1  # the moving AGV's next zone, if it is the first comer there now
         if at > 0:
             lane_queue[lane_into[index][at]].popleft()
         released = releases_of[index][at]
@@ -303,10 +309,12 @@ def finish(
         out = lane_out[index][at]
         if out >= 0:
             lane_free[out] = leave
-            lane_queue[out].append(index)
+            queue = lane_queue[out]
+            queue.append(index)
+            if len(queue) == 1:  # behind another AGV, it changes nothing there
+                next_zone = route[index][at + 1]
             arrival[index] = leave + lane_in[index][at + 1]
             new_bound = arrival[index] + remaining[index][at + 1]
-            dirty.add(route[index][at + 1])
             late = arrival[index] - latest_enter[index][at + 1]  # it cannot enter before arriving
             if late > 0 and late / window[index] > foreseen[index]:
                 foreseen[index] = late / window[index]
@@ -329,11 +337,12 @@ def finish(
                         foresaw = True
                 first_unseen += 1
             seen[zone] = first_unseen
+        dirty = [zone] if next_zone < 0 or next_zone == zone else [zone, next_zone]
         for track in touched:
             for direction in (1, -1):
                 for rival, rival_at in rivals.get((track, direction), ()):
-                    if position[rival] == rival_at:
-                        dirty.add(route[rival][rival_at])
+                    if position[rival] == rival_at and route[rival][rival_at] not in dirty:
+                        dirty.append(route[rival][rival_at])
         late = max(enter - latest_enter[index][at], leave - latest_enter[index][at] - zone_time)
         if late > 0:
             before = overrun[index]
