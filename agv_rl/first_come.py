@@ -296,16 +296,18 @@ def finish(
         next_zone = -1  # the moving AGV's next zone, if it is the first comer there now
         if at > 0:
             lane_queue[lane_into[index][at]].popleft()
-        released = releases_of[index][at]
-        touched = [] if released < 0 else [released]
+        released, claims = releases_of[index][at], claims_of[index][at]
+        touched: list[int] = []  # single tracks claimed or come off
         if released >= 0:
             holders_of[released] -= 1
-        for track, direction in claims_of[index][at]:
+            touched.append(released)
+        for track, direction in claims:
             direction_of[track] = direction
             holders_of[track] += 1
             touched.append(track)
         foresaw = False
-        old_bound = arrival[index] + remaining[index][at]
+        remaining_here, latest_here, agv_window = remaining[index], latest_enter[index], window[index]
+        old_bound = arrival[index] + remaining_here[at]
         out = lane_out[index][at]
         if out >= 0:
             lane_free[out] = leave
@@ -313,11 +315,11 @@ def finish(
             queue.append(index)
             if len(queue) == 1:  # behind another AGV, it changes nothing there
                 next_zone = route[index][at + 1]
-            arrival[index] = leave + lane_in[index][at + 1]
-            new_bound = arrival[index] + remaining[index][at + 1]
-            late = arrival[index] - latest_enter[index][at + 1]  # it cannot enter before arriving
-            if late > 0 and late / window[index] > foreseen[index]:
-                foreseen[index] = late / window[index]
+            arrives = arrival[index] = leave + lane_in[index][at + 1]
+            new_bound = arrives + remaining_here[at + 1]
+            late = arrives - latest_here[at + 1]  # it cannot enter before arriving
+            if late > 0 and late / agv_window > foreseen[index]:
+                foreseen[index] = late / agv_window
                 foresaw = True
         else:
             new_bound = leave
@@ -343,10 +345,10 @@ def finish(
                 for rival, rival_at in rivals.get((track, direction), ()):
                     if position[rival] == rival_at and route[rival][rival_at] not in dirty:
                         dirty.append(route[rival][rival_at])
-        late = max(enter - latest_enter[index][at], leave - latest_enter[index][at] - zone_time)
+        late = max(enter - latest_here[at], leave - latest_here[at] - zone_time)
         if late > 0:
             before = overrun[index]
-            overrun[index] = max(before, late / window[index])
+            overrun[index] = max(before, late / agv_window)
             if overrun[index] != before:  # checked as the process checks it, whatever was foreseen
                 foreseen[index] = max(foreseen[index], overrun[index])
                 foresaw = True

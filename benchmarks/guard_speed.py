@@ -135,7 +135,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--repeats", type=int, default=3, help="runs of each guard (median)")
     parser.add_argument(
-        "--proposers", nargs="+", default=["ppo", "rule:fcfs@guard", "rule:shortest_remaining@guard"]
+        "--proposers", nargs="+", default=["ppo", "rule:fcfs@guard", "rule:least_slack@guard"]
     )
     args = parser.parse_args()
     rows = []
