@@ -620,12 +620,14 @@ class DispatchProcess:
         self,
         rank: int | None = None,
         *,
+        wait: bool = False,
         excess_above: float = math.inf,
         excess_floor: float = math.inf,
         objective_above: float = math.inf,
     ) -> tuple[float, float] | None:
         """``(window excess, objective)`` of finishing the process first come, first served, after
-        letting candidate ``rank`` of the current decision pass (default: FCFS's own choice), as
+        letting candidate ``rank`` of the current decision pass (default: FCFS's own choice), or
+        after keeping its zone waiting (``wait``), as
         :meth:`finish_first_come` on a copy would give them, bit for bit; the process itself is
         untouched. None once the completion gives up: its window excess passes ``excess_above``,
         or it has reached ``excess_floor`` and its objective is sure to pass ``objective_above``
@@ -636,15 +638,21 @@ class DispatchProcess:
 
         decision = self.decision
         if decision is None:
-            if rank is not None:
+            if rank is not None or wait:
                 self._require_decision()
             return self.window_excess, self.objective()
-        if rank is None:
-            rank = 0
-        if not 0 <= rank < len(decision.candidates):
-            self.dispatch(rank)  # raises the IllegalAction that dispatching it would
+        deferred = dict(self._deferred)
+        if wait:
+            if rank is not None or not decision.can_wait:
+                self.wait()  # raises the IllegalAction that waiting would
+            deferred[decision.zone] = frozenset(c.index for c in decision.candidates)
+            first = None
+        else:
+            rank = 0 if rank is None else rank
+            if not 0 <= rank < len(decision.candidates):
+                self.dispatch(rank)  # raises the IllegalAction that dispatching it would
+            first = decision.candidates[rank]
         tables = self.plan.first_come_tables
-        first = decision.candidates[rank]
         zone_free, lane_free, queues, directions, holders = snapshot_lists(
             tables, self._zone_free, self._lane_free, self._lane_queue, self._track_use
         )
@@ -658,8 +666,8 @@ class DispatchProcess:
             track_direction=directions,
             track_holders=holders,
             overrun=list(self._overrun),
-            deferred={tables.zone_ids[zone]: passed_up for zone, passed_up in self._deferred.items()},
-            first=(first.index, first.position, first.enter, first.leave),
+            deferred={tables.zone_ids[zone]: passed_up for zone, passed_up in deferred.items()},
+            first=None if first is None else (first.index, first.position, first.enter, first.leave),
         )
         return finish(
             tables,

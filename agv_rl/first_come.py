@@ -232,14 +232,21 @@ def finish(
         free = zone_free[zone]
         return (best_arrival if free is None or free < best_arrival else free), zone, best_agv
 
+    # per waiting zone, the AGVs yet to start there that the wait did not pass up (they were not
+    # ready then: their corridor was held); no other starter can be a new candidate
+    outside = {
+        zone: [i for i in starting_order[zone] if position[i] == 0 and i not in passed_up]
+        for zone, passed_up in deferred.items()
+    }
+
     def passes_up_nobody_new(zone: int, passed_up: frozenset[int]) -> bool:
         """Whether every ready passage at waiting ``zone`` is one the wait passed up."""
         for lane in lanes_into_zone[zone]:
             queue = lane_queue[lane]
             if queue and queue[0] not in passed_up and free_to_claim(claims_of[queue[0]][position[queue[0]]]):
                 return False
-        for index in starting_order[zone][start_from[zone] :]:
-            if position[index] == 0 and index not in passed_up and free_to_claim(claims_of[index][0]):
+        for index in outside[zone]:
+            if position[index] == 0 and free_to_claim(claims_of[index][0]):
                 return False
         return True
 
@@ -261,6 +268,9 @@ def finish(
     passed = sum(position)
     total = tables.total_passages
     pending = state.first
+    # the waiting zones to look at again: a zone's ready passages change only when it is dirty
+    # (see below), so a wait that stood stands until then
+    recheck = list(deferred)
     while True:
         if pending is not None:
             index, at, enter, leave = pending
@@ -271,10 +281,11 @@ def finish(
                 if passed < total:
                     raise RuntimeError(f"dispatch deadlock with AGVs at positions {position}")
                 break
-            if deferred:
-                for waiting, passed_up in list(deferred.items()):
-                    if not passes_up_nobody_new(waiting, passed_up):
+            if deferred and recheck:
+                for waiting in recheck:
+                    if waiting in deferred and not passes_up_nobody_new(waiting, deferred[waiting]):
                         del deferred[waiting]  # a new candidate arrived: decide again
+            recheck = []
             if deferred:
                 open_zones = [best for zone, best in bests.items() if zone not in deferred]
                 if not open_zones:  # everyone left is waiting: look again at every zone
@@ -359,6 +370,7 @@ def finish(
         bound += cost[index] * (new_bound - old_bound)
         if excess_bound >= excess_floor and bound > objective_limit:
             return None  # the objective can no longer come in at or under ``objective_above``
+        recheck = recheck + dirty if recheck else dirty
         for zone in dirty:
             found = best_at(zone)
             if found is None:

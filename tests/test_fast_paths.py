@@ -282,6 +282,7 @@ def test_the_flat_completion_equals_the_plain_one_and_gives_up_only_on_a_loser(f
             twin.wait()
             flat = twin.first_come_outcome
             found = flat()
+            assert process.first_come_outcome(wait=True) == found  # the wait made in the completion
         else:
             flat = functools.partial(process.first_come_outcome, choice)
             found = flat()

@@ -17,19 +17,17 @@ whenever FCFS keeps every window) its objective is no higher. When FCFS itself b
 the guard trades objective for less excess, so the objective may then be higher than FCFS's.
 What it costs: one FCFS completion for every decision where the policy disagrees
 with FCFS, run over flat arrays (:mod:`agv_rl.first_come`) and given up as soon as it is sure to
-be overruled (its excess passes the standing one, or its objective is bound to). What it does not say is how much of the gain the policy brings: the benchmark
+be overruled (its excess passes the standing one, or its objective is bound to). What it does
+not say is how much of the gain the policy brings: the benchmark
 ``benchmarks/policy_vs_rules.py`` runs the same guard over random choices for that comparison.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
-
 from agv_rl.dispatch import DispatchProcess
-from agv_rl.encoding import Encoder
+from agv_rl.encoding import Encoder, action_index
 
 FIRST_COME = 0  # candidates are sorted by arrival, so action 0 is always the FCFS choice
 TOLERANCE = 1e-9
@@ -66,35 +64,31 @@ def finish_first_come(process: DispatchProcess) -> Outcome:
 
 
 def _finish_within(
-    process: DispatchProcess,
-    action: int,
-    standing: Outcome,
-    apply_action: Callable[[DispatchProcess, int], None],
+    process: DispatchProcess, action: int, standing: Outcome, encoder: Encoder
 ) -> Outcome | None:
     """The FCFS completion of ``process`` after ``action``; None as soon as it is sure not to be
     at least as good as ``standing`` (an outcome only ever kept if it is).
 
-    It gives up once its window excess passes the standing one (excess only grows), or once its
-    excess has reached the standing one and its objective is sure to exceed the standing one's
-    by more than the tolerance (:mod:`agv_rl.first_come` bounds the objective from below): in
-    both cases :meth:`Outcome.at_least_as_good_as` would say no. A passage is finished from the
-    process itself, no copy needed; anything else (a wait) on a copy with the action applied.
+    It gives up once its window excess is sure to pass the standing one (excess only grows), or
+    once its excess has reached the standing one and its objective is sure to exceed the standing
+    one's by more than the tolerance (:mod:`agv_rl.first_come` bounds both from below): in both
+    cases :meth:`Outcome.at_least_as_good_as` would say no. The completion starts from the
+    process itself, no copy needed; an action the encoder would refuse is refused as it would.
     """
     limits = dict(
         excess_above=standing.window_excess,
         excess_floor=standing.window_excess,
         objective_above=standing.objective + TOLERANCE,
     )
+    index = action_index(action)
     decision = process.decision
-    if (
-        isinstance(action, int | np.integer)
-        and decision is not None
-        and 0 <= action < len(decision.candidates)
-    ):
-        found = process.first_come_outcome(int(action), **limits)
+    if decision is not None and 0 <= index < len(decision.candidates):
+        found = process.first_come_outcome(index, **limits)
+    elif decision is not None and index == encoder.wait_action and decision.can_wait:
+        found = process.first_come_outcome(wait=True, **limits)
     else:
         twin = process.clone(bounds=False)
-        apply_action(twin, action)
+        encoder.apply(twin, action)  # raises IllegalAction
         found = twin.first_come_outcome(**limits)
     return None if found is None else Outcome(*found)
 
@@ -112,7 +106,7 @@ class FirstComeGuard:
         """The action to carry out: ``action`` if it stands, else the FCFS choice."""
         if action == FIRST_COME:
             return action  # its FCFS completion is the standing one
-        outcome = _finish_within(process, action, self.standing, self._encoder.apply)
+        outcome = _finish_within(process, action, self.standing, self._encoder)
         self.checks += 1
         if outcome is not None and outcome.at_least_as_good_as(self.standing):
             self.standing = outcome
