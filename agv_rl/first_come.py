@@ -299,8 +299,8 @@ def finish(
             out = lane_out[index][at]
             if out >= 0:
                 free = lane_free[out]
-                if free is not None:
-                    leave = max(leave, free + headway_out[index][at])
+                if free is not None and free + headway_out[index][at] > leave:
+                    leave = free + headway_out[index][at]
         # pass: AGV ``index`` through ``zone`` (its route position ``at``) from enter to leave
         last_leave[index] = leave
         zone_free[zone] = leave
@@ -356,13 +356,13 @@ def finish(
                 for rival, rival_at in rivals.get((track, direction), ()):
                     if position[rival] == rival_at and route[rival][rival_at] not in dirty:
                         dirty.append(route[rival][rival_at])
-        late = max(enter - latest_here[at], leave - latest_here[at] - zone_time)
-        if late > 0:
-            before = overrun[index]
-            overrun[index] = max(before, late / agv_window)
-            if overrun[index] != before:  # checked as the process checks it, whatever was foreseen
-                foreseen[index] = max(foreseen[index], overrun[index])
-                foresaw = True
+        # the process's max(enter - latest, leave - latest - zone time): leave >= enter + zone time
+        late = leave - latest_here[at] - zone_time
+        if late > 0 and late / agv_window > overrun[index]:  # as max(overrun, late / window)
+            overrun[index] = late / agv_window
+            if overrun[index] > foreseen[index]:  # checked as the process checks it, foreseen or not
+                foreseen[index] = overrun[index]
+            foresaw = True
         if foresaw:
             excess_bound = sum(foreseen)
             if excess_bound > excess_above + TOLERANCE:
