@@ -643,14 +643,16 @@ class DispatchProcess:
             return self.window_excess, self.objective()
         deferred = dict(self._deferred)
         if wait:
-            if rank is not None or not decision.can_wait:
-                self.wait()  # raises the IllegalAction that waiting would
+            if rank is not None:
+                raise ValueError("a completion starts with a passage (rank) or a wait, not both")
+            if not decision.can_wait:
+                self.wait()  # raises the IllegalAction that waiting would, changing nothing
             deferred[decision.zone] = frozenset(c.index for c in decision.candidates)
             first = None
         else:
             rank = 0 if rank is None else rank
             if not 0 <= rank < len(decision.candidates):
-                self.dispatch(rank)  # raises the IllegalAction that dispatching it would
+                self.dispatch(rank)  # raises the IllegalAction that dispatching it would, changing nothing
             first = decision.candidates[rank]
         tables = self.plan.first_come_tables
         zone_free, lane_free, queues, directions, holders = snapshot_lists(

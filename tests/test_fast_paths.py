@@ -341,3 +341,19 @@ def test_the_guard_with_the_flat_completion_decides_as_the_plain_guard(family, a
     assert guard.standing == standing
     assert process.schedule().zone_orders == schedule.zone_orders
     assert 0 < guard.overruled < guard.checks  # both answers were given
+
+
+def test_the_flat_completion_refuses_what_the_process_refuses_and_changes_nothing():
+    from agv_rl.dispatch import IllegalAction
+
+    process = DispatchProcess(generate("factory", 30, 3), bounds=False)
+    while process.decision.can_wait:  # a decision where waiting is not allowed
+        process.dispatch(0)
+    log = list(process.log)
+    with pytest.raises(IllegalAction, match="does not exist"):
+        process.first_come_outcome(len(process.decision.candidates))
+    with pytest.raises(IllegalAction, match="waiting at zone"):
+        process.first_come_outcome(wait=True)
+    with pytest.raises(ValueError, match="not both"):
+        process.first_come_outcome(0, wait=True)
+    assert process.log == log and Outcome(*process.first_come_outcome()) == _plain_completion(process)
