@@ -147,16 +147,20 @@ def test_validation_yardsticks_are_matched_by_content(tmp_path):
 
 
 @pytest.mark.slow
-def test_the_shipped_bundle_is_ppo_from_the_cloned_start_and_beats_it_on_validation():
+def test_the_shipped_bundle_is_ppo_after_dagger_and_beats_its_start_on_validation():
+    """The chain of bundled.toml's header: cloned start -> PPO -> DAgger on the guard -> PPO."""
     from training.train import score_policy, validation_instances
 
     shipped = read_metadata(Path("agv_rl/data/policies/zone-order-ppo.safetensors"))
     config = load_config("training/configs/bundled.toml")
-    assert (
-        config.init_bundle == "training/starts/zone-order-bc.safetensors" and not config.imitation.instances
-    )
+    dagger = load_config("training/configs/dagger-guard-lr.toml")
+    before = load_config("training/configs/ppo-fcfs-gain.toml")
+    assert config.init_bundle == "training/starts/zone-order-dagger-guard.safetensors"
+    assert dagger.imitation.expert == "guard_dagger"
+    assert dagger.init_bundle == "training/starts/zone-order-ppo-fcfs-gain.safetensors"
+    assert before.init_bundle == "training/starts/zone-order-bc.safetensors"
     assert shipped["training_steps"] > 0 and shipped["evaluation"]["actor_steps"] > 0
-    # both scored here on the config's validation instances, as training scores them
+    # scored here on the config's validation instances, as training scores them
     validation = validation_instances(config)
 
     def score(path):
