@@ -17,26 +17,27 @@ from training.dagger import label_rollout
 
 
 @pytest.fixture(scope="module")
-def shipped():
-    return load_bundle()
+def learner():
+    # the bundle DAgger started from (learner before it), whose raw network breaks windows here
+    return load_bundle("training/starts/zone-order-ppo-fcfs-gain.safetensors")
 
 
 @pytest.fixture(scope="module")
 def tight():
-    # 12 AGVs on which the shipped network, raw, breaks a window, and the guard overrules it 8 times
+    # 12 AGVs on which that network, raw, breaks a window, and the guard overrules it 8 times
     return generate("factory", 12, 5, window_slack=1.0)
 
 
-def test_labels_are_the_guards_verdict_on_the_raw_choice_along_the_raw_rollout(shipped, tight):
+def test_labels_are_the_guards_verdict_on_the_raw_choice_along_the_raw_rollout(learner, tight):
     encoder = Encoder(64)
-    labelled = label_rollout(shipped, tight, encoder)
+    labelled = label_rollout(learner, tight, encoder)
     process = DispatchProcess(tight)
     for index, label in enumerate(labelled.labels):
         observation = encoder.encode(process)
         for key, table in observation.items():
             assert np.array_equal(labelled.observations[key][index], table)
         mask = observation["action_mask"].astype(bool)
-        raw = int(np.argmax(shipped.probabilities(observation, mask)))  # greedy network choice
+        raw = int(np.argmax(learner.probabilities(observation, mask)))  # greedy network choice
         assert labelled.raw[index] == raw
         # a fresh guard at this very state: its standing completion is this state's FCFS one
         assert label == FirstComeGuard(process, encoder).vet(process, raw)
@@ -47,26 +48,26 @@ def test_labels_are_the_guards_verdict_on_the_raw_choice_along_the_raw_rollout(s
     assert labelled.overruled > 0 and set(labelled.labels[labelled.labels != labelled.raw]) == {0}
 
 
-def test_with_beta_one_the_rollout_is_the_guarded_one(shipped, tight):
-    labelled = label_rollout(shipped, tight, Encoder(64), beta=1.0, beta_rng=np.random.default_rng(0))
-    guarded = rollout(shipped, tight, max_agvs=64, guard=True)
+def test_with_beta_one_the_rollout_is_the_guarded_one(learner, tight):
+    labelled = label_rollout(learner, tight, Encoder(64), beta=1.0, beta_rng=np.random.default_rng(0))
+    guarded = rollout(learner, tight, max_agvs=64, guard=True)
     assert tuple(labelled.followed) == tuple(labelled.labels) == guarded.actions
     assert labelled.window_excess == guarded.window_excess == 0
 
 
-def test_a_sampled_rollout_is_labelled_with_the_guards_verdict_on_the_greedy_choice(shipped, tight):
+def test_a_sampled_rollout_is_labelled_with_the_guards_verdict_on_the_greedy_choice(learner, tight):
     encoder = Encoder(64)
-    labelled = label_rollout(shipped, tight, encoder, rng=np.random.default_rng(3))
+    labelled = label_rollout(learner, tight, encoder, rng=np.random.default_rng(3))
     process = DispatchProcess(tight)
     for index, label in enumerate(labelled.labels):
         observation = encoder.encode(process)
-        greedy = int(np.argmax(shipped.probabilities(observation, observation["action_mask"].astype(bool))))
+        greedy = int(np.argmax(learner.probabilities(observation, observation["action_mask"].astype(bool))))
         assert labelled.raw[index] == greedy
         assert label == FirstComeGuard(process, encoder).vet(process, greedy)
         encoder.apply(process, int(labelled.followed[index]))  # the sample, whatever the guard says
     assert process.done
     assert not np.array_equal(labelled.followed, labelled.raw)  # it did leave the greedy path
-    again = label_rollout(shipped, tight, encoder, rng=np.random.default_rng(3))  # seeded
+    again = label_rollout(learner, tight, encoder, rng=np.random.default_rng(3))  # seeded
     assert np.array_equal(again.followed, labelled.followed) and np.array_equal(again.labels, labelled.labels)
 
 
@@ -99,15 +100,15 @@ def test_a_tiny_dagger_run_writes_every_rounds_bundle_with_its_scores(tmp_path):
         assert 0 <= metadata["evaluation"]["raw_windows_kept"] <= 4  # 2 paper + 2 generated
 
 
-def test_with_alternatives_an_overruled_choice_is_labelled_with_the_first_runner_up_that_stands(shipped):
+def test_with_alternatives_an_overruled_choice_is_labelled_with_the_first_runner_up_that_stands(learner):
     instance = generate("factory", 10, 0, window_slack=1.0)  # one overruled choice has such a runner-up
     encoder = Encoder(64)
-    labelled = label_rollout(shipped, instance, encoder, alternatives=2)
+    labelled = label_rollout(learner, instance, encoder, alternatives=2)
     process = DispatchProcess(instance)
     runner_ups = 0
     for index, label in enumerate(labelled.labels):
         observation = encoder.encode(process)
-        probabilities = shipped.probabilities(observation, observation["action_mask"].astype(bool))
+        probabilities = learner.probabilities(observation, observation["action_mask"].astype(bool))
         ranked = [int(a) for a in np.argsort(-probabilities, kind="stable") if probabilities[a] > 0]
         expected = 0
         for action in ranked[:3]:  # the greedy choice, then two runner-ups, each vetted afresh
