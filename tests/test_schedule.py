@@ -157,6 +157,7 @@ def test_skipping_the_pairwise_lane_checks_never_hides_a_violation():
 
     from agv_rl.generators import generate
     from agv_rl.policies.rules import solve_with_rule
+
     rng = random.Random(5)
     seen = {"headway": 0, "no_overtaking": 0}
     for family, seed in [("factory", 1), ("line", 2), ("factory", 3), ("line", 4)]:
