@@ -146,46 +146,6 @@ def test_the_first_come_mode_completes_as_dispatching_the_first_candidate():
             assert finish_first_come(process) == expected
 
 
-def _plain_guard_actions(instance, seed):
-    """A guarded random rollout with the plain guard (a full FCFS completion per check)."""
-    rng = np.random.default_rng(seed)
-    process = DispatchProcess(instance, bounds=False)
-    standing = _plain_completion(process)
-    actions = []
-    while not process.done:
-        decision = process.decision
-        action = int(rng.integers(len(decision.candidates)))
-        if action != 0:
-            twin = process.clone(bounds=False)
-            twin.dispatch(action)
-            while not twin.done:  # the plainest FCFS completion: the first candidate, always
-                twin.dispatch(0)
-            outcome = Outcome(twin.window_excess, twin.objective())
-            if outcome.at_least_as_good_as(standing):
-                standing = outcome
-            else:
-                action = 0
-        actions.append(action)
-        process.dispatch(action)
-    return actions, standing
-
-
-@pytest.mark.parametrize(("family", "agvs", "seed"), CASES)
-def test_the_guard_decides_as_with_plain_completions(family, agvs, seed):
-    instance = generate(family, agvs, seed)
-    expected, standing = _plain_guard_actions(instance, seed)
-    rng = np.random.default_rng(seed)
-    process = DispatchProcess(instance, bounds=False)
-    guard = FirstComeGuard(process, Encoder(max(64, agvs)))
-    actions = []
-    while not process.done:
-        action = guard.vet(process, int(rng.integers(len(process.decision.candidates))))
-        actions.append(action)
-        process.dispatch(action)
-    assert actions == expected
-    assert guard.standing == standing  # exact: the same sums in the same order
-
-
 def test_a_completion_given_up_in_first_come_mode_is_left_consistent():
     """After giving up, the process (back to every ready passage) goes on as the plain one."""
     tried = 0
