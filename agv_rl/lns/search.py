@@ -232,17 +232,16 @@ def solve_lns(
     deadline = started + time_limit
     offset = proposal.seconds
     start = _Start.of(instance, proposal, started)
+    options = {"workers": workers, "seed": seed, "formulation": formulation, "log": log}
     if len(instance.agvs) <= settings.whole_model_agvs:
-        options = {"workers": workers, "seed": seed, "formulation": formulation, "log": log}
         return _whole_model(instance, proposal, start, started, deadline, options)
     incumbent, history = start.incumbent, list(start.history)
     if incumbent is None:
-        common = {"workers": workers, "seed": seed, "formulation": formulation, "log": log}
         repair = solve_cpsat(
             instance,
             time_limit=max(0.05, time_limit / 2),
             hint=clipped_to_windows(start.evaluated.schedule),
-            **common,
+            **options,
         ).checked()
         start.info["repair"] = {
             "status": repair.status,
