@@ -226,7 +226,7 @@ class Instance:
         Summed exactly (weights read as the decimals they were written as), so that equal
         timetables give equal floats whatever produced them.
         """
-        coefficients, scale = self._objective_coefficients
+        coefficients, scale = self.objective_coefficients
         leaves = [last_leave[agv.id] for agv in self.agvs]
         if all(float(leave).is_integer() for leave in leaves):  # times are integers: one exact sum
             total = sum(c * int(leave) for c, leave in zip(coefficients, leaves, strict=True))
@@ -238,8 +238,9 @@ class Instance:
         return float(exact)
 
     @cached_property
-    def _objective_coefficients(self) -> tuple[tuple[int, ...], int]:
-        """Integer ``weight/d_max`` over one common denominator, per AGV in instance order."""
+    def objective_coefficients(self) -> tuple[tuple[int, ...], int]:
+        """Integer ``weight/d_max`` over one common denominator, per AGV in instance order, and
+        that denominator (weights read as the decimals they were written as)."""
         exact = [Fraction(str(agv.weight)) / self.window(agv) for agv in self.agvs]
         scale = math.lcm(*(value.denominator for value in exact)) if exact else 1
         return tuple(int(value * scale) for value in exact), scale

@@ -12,7 +12,6 @@ import sys
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import replace
-from fractions import Fraction
 from itertools import combinations
 from typing import Any
 
@@ -124,15 +123,14 @@ def objective_weights(instance: Instance) -> tuple[dict[AgvId, int], int]:
     Integer coefficients let CP-SAT prove optimality exactly; weights like 0.1 are read as the
     decimals they were written as.
     """
-    exact = {agv.id: Fraction(str(agv.weight)) / instance.window(agv) for agv in instance.agvs}
-    scale = math.lcm(*(value.denominator for value in exact.values()))
+    coefficients, scale = instance.objective_coefficients
     if scale > _MAX_SCALE:
         raise InputError(
             "agvs[].weight",
             [a.weight for a in instance.agvs][:5],
             "weights/d_max need too fine a common denominator for an exact objective",
         )
-    return {agv_id: int(value * scale) for agv_id, value in exact.items()}, scale
+    return {agv.id: c for agv, c in zip(instance.agvs, coefficients, strict=True)}, scale
 
 
 def pairs_of_orders(orders: Mapping[str, Sequence[AgvId]]) -> list[OrderPair]:
@@ -249,7 +247,7 @@ def _confirmed_infeasible(
     The exemption makes the two models agree; a disagreement is a bug and is raised, never
     answered. If the check runs out of time, infeasibility is not proven: "unknown".
     """
-    left = max(0.2, time_limit - (time.perf_counter() - start))
+    left = max(MIN_SEARCH_S, time_limit - (time.perf_counter() - start))
     solver = _configured_solver(left, workers, seed, False, deterministic_time)
     check = run.solve(solver, start, exempt=set(), dominance=False)
     if check.status == "infeasible":
