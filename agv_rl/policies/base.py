@@ -52,6 +52,28 @@ class Rollout:
     guarded: bool = False  # rolled out under the first-come guard (agv_rl.policies.guard)
     overruled: int = 0  # the policy's choices the guard replaced by FCFS's
 
+    @classmethod
+    def finished(
+        cls,
+        process: DispatchProcess,
+        actions: list[int],
+        chosen: dict[OrderPair, float],
+        started: float,
+        overruled: int | None,
+    ) -> Rollout:
+        """The rollout that drove ``process`` to its end, started at ``perf_counter()`` ``started``;
+        ``overruled``: the choices its guard replaced, or None when it ran unguarded."""
+        return cls(
+            instance=process.instance,
+            schedule=process.schedule(),
+            actions=tuple(actions),
+            window_excess=process.window_excess,
+            seconds=time.perf_counter() - started,
+            chosen=chosen,
+            guarded=overruled is not None,
+            overruled=overruled or 0,
+        )
+
     @property
     def zone_orders(self) -> dict[str, list[AgvId]]:
         return self.schedule.zone_orders
@@ -114,16 +136,7 @@ def rollout(
         record_choice(chosen, decision, action, probabilities)
         encoder.apply(process, action)
         actions.append(action)
-    return Rollout(
-        instance=instance,
-        schedule=process.schedule(),
-        actions=tuple(actions),
-        window_excess=process.window_excess,
-        seconds=time.perf_counter() - start,
-        chosen=chosen,
-        guarded=guard,
-        overruled=0 if vetting is None else vetting.overruled,
-    )
+    return Rollout.finished(process, actions, chosen, start, None if vetting is None else vetting.overruled)
 
 
 def record_choice(

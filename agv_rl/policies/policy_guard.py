@@ -273,13 +273,4 @@ def policy_guarded_rollout(
         record_choice(chosen, decision, action, probabilities)
         encoder.apply(process, action)
         actions.append(action)
-    return Rollout(
-        instance=instance,
-        schedule=process.schedule(),
-        actions=tuple(actions),
-        window_excess=process.window_excess,
-        seconds=time.perf_counter() - start,
-        chosen=chosen,
-        guarded=True,
-        overruled=guard.overruled,
-    )
+    return Rollout.finished(process, actions, chosen, start, guard.overruled)
