@@ -58,6 +58,10 @@ class LnsSettings:
     # up to this many AGVs the whole model is the neighbourhood: hinted CP-SAT on it beats
     # freeing part of it (paper-21agv: 17.55 reached slower by LNS steps than by the hinted model)
     whole_model_agvs: int = 40
+    # start each sub-model from the incumbent with identical freed AGVs relabelled into release
+    # order (agv_rl.solvers.submodel, "Dominance"); False: the incumbent as it is, whose hint
+    # the freed AGVs' release-order fixing then often cuts off (the behaviour before)
+    relabel_identical: bool = True
 
     def __post_init__(self) -> None:
         if not self.step_time > 0:
@@ -148,7 +152,14 @@ class _Search:
             stats = bandit.stats[kind.name]
             began = time.perf_counter()
             freed = kind.choose(context, size, rng)
-            sub = build_submodel(index, self.incumbent, freed, band=self.settings.band, timeline=timeline)
+            sub = build_submodel(
+                index,
+                self.incumbent,
+                freed,
+                band=self.settings.band,
+                timeline=timeline,
+                relabel=self.settings.relabel_identical,
+            )
             left = self.deadline - time.perf_counter()
             solution = solve_submodel(
                 sub,

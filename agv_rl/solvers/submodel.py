@@ -23,7 +23,10 @@ zone in release order" against fixed AGVs, so an incumbent with identical AGVs t
 round is never contradicted (issue 14). Among the *freed* AGVs it does fix that order: two
 identical AGVs that are both free can swap trajectories without any fixed AGV noticing (the
 exchange argument of :mod:`agv_rl.formulations.tight` applies to them alone), so the fixing
-loses no optimum of the sub-model.
+loses no optimum of the sub-model. The sub-model starts from the incumbent with those
+trajectories swapped into release order (``SubModel.start``: the hint, and the centre of the
+band), so the fixing never cuts the incumbent off; without that, half of the sub-models at 200
+AGVs had an infeasible hint, and with the band often no solution at all.
 """
 
 from __future__ import annotations
@@ -115,6 +118,12 @@ class SubModel:
     enter: dict[tuple[AgvId, str], cp_model.IntVar]
     leave: dict[tuple[AgvId, str], cp_model.IntVar]
     stats: SubModelStats = field(default_factory=SubModelStats)
+    # the freed AGVs' (enter, leave) the sub-model starts from and is hinted with: the
+    # incumbent's, with identical freed AGVs' trajectories relabelled into release order
+    start: Mapping[tuple[AgvId, str], tuple[int, int]] = field(default_factory=dict)
+    # each order literal's value in the start: with the times alone as hint, CP-SAT at 200 AGVs
+    # often ends a step without any solution (it does not complete the hint by itself in time)
+    literal_hints: list[tuple[cp_model.IntVar, bool]] = field(default_factory=list)
 
 
 class _Builder:
@@ -125,6 +134,7 @@ class _Builder:
         freed: Iterable[AgvId],
         band: int | None,
         timeline: Timeline | None,
+        relabel: bool = True,
     ) -> None:
         self.band = band
         self.timeline = timeline or Timeline.of(index, incumbent)
@@ -142,6 +152,10 @@ class _Builder:
         self._literal: dict[PairKey, Literal] = {}
         self._range: dict[tuple[AgvId, str, bool], tuple[int, int]] = {}  # freed: (low, high)
         self._partners: dict[int, set[int]] = {}  # freed AGV -> the AGVs it has pairs with
+        self.start: dict[tuple[AgvId, str], tuple[int, int]] = {}
+        self._release_ordered: list[list[int]] = []  # groups whose release order is fixed
+        self.literal_hints: list[tuple[cp_model.IntVar, bool]] = []
+        self._relabel(relabel)
 
     # ----- times: a variable for a freed AGV, the incumbent's constant otherwise ------------
     def t_enter(self, agv: int, zone: str) -> Any:
@@ -166,6 +180,10 @@ class _Builder:
         value = self.incumbent.leave[(agv_id, zone)]
         return value, value
 
+    def _start_enter(self, agv: int, zone: str) -> int:
+        key = (self.instance.agvs[agv].id, zone)
+        return self.start[key][0] if agv in self.freed else self.incumbent.enter[key]
+
     def _banded(self, bounds: tuple[int, int], incumbent: int) -> tuple[int, int]:
         """The window, cut to ``band`` around the incumbent's time (which stays inside)."""
         if self.band is None:
@@ -184,6 +202,59 @@ class _Builder:
         term = {False: self.t_enter, True: self.t_leave}
         return term[left[2]](*left[:2]) >= term[right[2]](*right[:2]) + offset
 
+    def _relabel(self, relabel: bool) -> None:
+        """Where the freed AGVs start, and which groups of identical ones get their release
+        order fixed (see the module docstring, "Dominance").
+
+        The incumbent may pass identical freed AGVs in another order than their releases; the
+        fixing would then cut the incumbent (the hint) off, and with a band maybe every
+        solution. Swapping their whole trajectories changes neither the objective nor any
+        other AGV, so the start gives the k-th released AGV the k-th earliest trajectory; a
+        group where that is not a valid release-ordered start (checked, never assumed) keeps
+        the incumbent's times and is not fixed. ``relabel=False``: the incumbent's times and
+        every group fixed, as before (measured worse: benchmarks/lns_speed.py)."""
+        inst, s = self.instance, self.incumbent
+        for agv_id in self.freed_ids:
+            for zone in inst.agv_by_id[agv_id].route:
+                self.start[(agv_id, zone)] = (s.enter[(agv_id, zone)], s.leave[(agv_id, zone)])
+        groups: dict[tuple[Any, ...], list[int]] = {}
+        for i in sorted(self.freed):
+            agv = inst.agvs[i]
+            groups.setdefault((agv.route, agv.weight, inst.window(agv)), []).append(i)
+        for members in groups.values():
+            if len(members) < 2:
+                continue
+            members.sort(key=lambda i: (inst.agvs[i].release, i))
+            if not relabel:
+                self._release_ordered.append(members)
+                continue
+            route = inst.agvs[members[0]].route
+            ids = [inst.agvs[i].id for i in members]
+            donors = sorted(ids, key=lambda a: (self.start[(a, route[0])], ids.index(a)))
+            moved = {(a, z): self.start[(d, z)] for a, d in zip(ids, donors, strict=True) for z in route}
+            if self._release_ordered_start(ids, route, moved):
+                self.start.update(moved)
+                self._release_ordered.append(members)
+
+    def _release_ordered_start(
+        self, ids: list[AgvId], route: tuple[str, ...], times: Mapping[tuple[AgvId, str], tuple[int, int]]
+    ) -> bool:
+        """Whether ``times`` keep every AGV in its window and pass ``ids`` in this order everywhere."""
+        inst = self.instance
+        for a in ids:
+            agv = inst.agv_by_id[a]
+            for z in route:
+                enter, leave = times[(a, z)]
+                low, high = inst.enter_bounds(agv, z)
+                low_leave, high_leave = inst.leave_bounds(agv, z)
+                if not (low <= enter <= high and low_leave <= leave <= high_leave):
+                    return False
+        return all(
+            times[(first, z)][1] <= times[(second, z)][0]
+            for first, second in itertools.pairwise(ids)
+            for z in route
+        )
+
     # ----- building ------------------------------------------------------------------------
     def build(self) -> SubModel:
         began = time.perf_counter()
@@ -198,7 +269,7 @@ class _Builder:
         self._objective()
         self.stats.pair_keys = len(keys)
         self.stats.build_s = time.perf_counter() - began
-        return SubModel(self.model, self.enter, self.leave, self.stats)
+        return SubModel(self.model, self.enter, self.leave, self.stats, self.start, self.literal_hints)
 
     def _time_variables(self) -> None:
         inst = self.instance
@@ -206,8 +277,8 @@ class _Builder:
             agv = inst.agv_by_id[agv_id]
             for zone in agv.route:
                 key = (agv_id, zone)
-                enter = self._banded(inst.enter_bounds(agv, zone), self.incumbent.enter[key])
-                leave = self._banded(inst.leave_bounds(agv, zone), self.incumbent.leave[key])
+                enter = self._banded(inst.enter_bounds(agv, zone), self.start[key][0])
+                leave = self._banded(inst.leave_bounds(agv, zone), self.start[key][1])
                 self._range[(agv_id, zone, False)], self._range[(agv_id, zone, True)] = enter, leave
                 self.enter[key] = self.model.new_int_var(*enter, f"enter[{key}]")
                 self.leave[key] = self.model.new_int_var(*leave, f"leave[{key}]")
@@ -304,7 +375,9 @@ class _Builder:
                 self._literal[root] = self._forced[root]
                 continue
             a, b, zone = root
-            self._literal[root] = self.model.new_bool_var(f"before[{agvs[a].id},{agvs[b].id},{zone}]")
+            literal = self.model.new_bool_var(f"before[{agvs[a].id},{agvs[b].id},{zone}]")
+            self._literal[root] = literal
+            self.literal_hints.append((literal, self._start_enter(a, zone) < self._start_enter(b, zone)))
             self.stats.literals += 1
         self.stats.forced_keys = sum(1 for key in keys if isinstance(self._literal[self._find(key)], bool))
 
@@ -403,12 +476,7 @@ class _Builder:
 
     def _dominance_among_freed(self) -> None:
         inst = self.instance
-        groups: dict[tuple[Any, ...], list[int]] = {}
-        for i in sorted(self.freed):
-            agv = inst.agvs[i]
-            groups.setdefault((agv.route, agv.weight, inst.window(agv)), []).append(i)
-        for members in groups.values():
-            members.sort(key=lambda i: (inst.agvs[i].release, i))
+        for members in self._release_ordered:
             for leader, follower in itertools.pairwise(members):
                 for zone in inst.agvs[leader].route:
                     literal = self.first(leader, follower, zone)
@@ -433,21 +501,25 @@ def build_submodel(
     *,
     band: int | None = None,
     timeline: Timeline | None = None,
+    relabel: bool = True,
 ) -> SubModel:
     """The sub-model of ``incumbent`` with ``freed`` AGVs free; see the module docstring.
 
     ``band``: each freed time stays within ``band`` of the incumbent's (and in its window), so
     that fewer pairs can meet; None leaves the whole window.
     """
-    return _Builder(index, incumbent, freed, band, timeline).build()
+    return _Builder(index, incumbent, freed, band, timeline, relabel).build()
 
 
 def hint_incumbent(sub: SubModel, incumbent: Schedule) -> None:
-    """Hint the freed AGVs' times with the incumbent's (order literals follow in presolve)."""
+    """Hint the freed AGVs' times with the sub-model's start, the incumbent's but for relabelled
+    identical AGVs (order literals follow in presolve)."""
     for key, variable in sub.enter.items():
-        sub.model.add_hint(variable, incumbent.enter[key])
+        sub.model.add_hint(variable, sub.start[key][0] if key in sub.start else incumbent.enter[key])
     for key, variable in sub.leave.items():
-        sub.model.add_hint(variable, incumbent.leave[key])
+        sub.model.add_hint(variable, sub.start[key][1] if key in sub.start else incumbent.leave[key])
+    for literal, value in sub.literal_hints:
+        sub.model.add_hint(literal, value)
 
 
 @dataclass(frozen=True)
