@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import random
 
 from ortools.sat.python import cp_model
@@ -23,7 +24,7 @@ def _identical_pairs_swapped(instance, schedule):  # type: ignore[no-untyped-def
     swapped = []
     for members in groups.values():
         members.sort(key=lambda agv: agv.release)
-        for first, second in zip(members, members[1:], strict=False):
+        for first, second in itertools.pairwise(members):
             trial = {
                 z: [second.id if a == first.id else first.id if a == second.id else a for a in o]
                 for z, o in orders.items()
