@@ -62,6 +62,10 @@ class LnsSettings:
     # order (agv_rl.solvers.submodel, "Dominance"); False: the incumbent as it is, whose hint
     # the freed AGVs' release-order fixing then often cuts off (the behaviour before)
     relabel_identical: bool = True
+    # CP-SAT's probing on sub-models (None: CP-SAT's default, 2): off, a hinted 200-AGV sub-model
+    # of 20 to 30 AGVs gets a solution within the step where with it CP-SAT often ends the step
+    # with none (measured: benchmarks/lns_speed.py)
+    sub_probing_level: int | None = 0
 
     def __post_init__(self) -> None:
         if not self.step_time > 0:
@@ -139,6 +143,7 @@ class _Search:
     history: list[tuple[float, float]] = field(default_factory=list)
     steps: int = 0
     rejected_invalid: int = 0  # sub-solutions our validator refused (a bug if ever > 0)
+    accept_s: float = 0.0  # earliest timetables, validation and re-indexing after improvements
 
     def run(self, kinds: Sequence[Neighbourhood]) -> Bandit:
         rng = random.Random(self.seed)
@@ -167,7 +172,9 @@ class _Search:
                 time_limit=min(self.settings.step_time, max(0.01, left)),
                 workers=min(self.workers, self.settings.sub_workers),
                 seed=rng.randrange(2**31),
+                probing_level=self.settings.sub_probing_level,
             )
+            accepting = time.perf_counter()
             gain = self._accept(solution.schedule)
             self.steps += 1
             stats.tries += 1
@@ -181,6 +188,7 @@ class _Search:
                 stats.gain += gain
                 context = Context(self.instance, self.incumbent, self.confidence)
                 timeline = Timeline.of(index, self.incumbent)
+            self.accept_s += time.perf_counter() - accepting
             size = self._next_size(size, solution.status, solution.seconds)
         return bandit
 
@@ -353,6 +361,7 @@ def _result(search: _Search, bandit: Bandit, proposal: Proposal, start: _Start, 
         "steps": search.steps,
         "improvements": len(history) - 1,
         "rejected_invalid": search.rejected_invalid,
+        "accept_s": round(search.accept_s, 4),
         "kinds": {name: stats.to_dict() for name, stats in bandit.stats.items()},
     }
     warm = {

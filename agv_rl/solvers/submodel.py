@@ -59,6 +59,9 @@ class InstanceIndex:
     weights: Mapping[AgvId, int]  # integer objective coefficients (see objective_weights)
     scale: int
     reach: int  # the longest headway: how far apart two visits can still constrain each other
+    ids: tuple[AgvId, ...]  # AGV index -> id
+    next_zone: tuple[Mapping[str, str], ...]  # each AGV's zone -> the zone after it on its route
+    single_legs: frozenset[tuple[str, str]]  # single-track lanes, in both directions
 
     @classmethod
     def of(cls, instance: Instance) -> InstanceIndex:
@@ -70,6 +73,14 @@ class InstanceIndex:
             weights,
             scale,
             max((lane.headway for lane in instance.lanes), default=0),
+            tuple(agv.id for agv in instance.agvs),
+            tuple(dict(agv.legs) for agv in instance.agvs),
+            frozenset(
+                leg
+                for lane in instance.lanes
+                if lane.single_track
+                for leg in ((lane.from_zone, lane.to_zone), (lane.to_zone, lane.from_zone))
+            ),
         )
 
 
@@ -150,7 +161,9 @@ class _Builder:
         self._parent: dict[PairKey, PairKey] = {}
         self._forced: dict[PairKey, bool] = {}  # root -> "lower index first" when forced
         self._literal: dict[PairKey, Literal] = {}
-        self._range: dict[tuple[AgvId, str, bool], tuple[int, int]] = {}  # freed: (low, high)
+        self._of_key: dict[PairKey, Literal] = {}
+        # freed (AGV index, zone, is_leave) -> (low, high); a fixed AGV's is its incumbent time
+        self._range: dict[tuple[int, str, bool], tuple[int, int]] = {}
         self._partners: dict[int, set[int]] = {}  # freed AGV -> the AGVs it has pairs with
         self.start: dict[tuple[AgvId, str], tuple[int, int]] = {}
         self._release_ordered: list[list[int]] = []  # groups whose release order is fixed
@@ -158,27 +171,19 @@ class _Builder:
         self._relabel(relabel)
 
     # ----- times: a variable for a freed AGV, the incumbent's constant otherwise ------------
-    def t_enter(self, agv: int, zone: str) -> Any:
-        key = (self.instance.agvs[agv].id, zone)
-        return self.enter[key] if agv in self.freed else self.incumbent.enter[key]
-
-    def t_leave(self, agv: int, zone: str) -> Any:
-        key = (self.instance.agvs[agv].id, zone)
-        return self.leave[key] if agv in self.freed else self.incumbent.leave[key]
+    def span(self, agv: int, zone: str, is_leave: bool) -> tuple[int, int]:
+        """The (low, high) a time may take: the freed AGV's (banded) range, or a fixed constant."""
+        found = self._range.get((agv, zone, is_leave))
+        if found is not None:
+            return found
+        value = (self.incumbent.leave if is_leave else self.incumbent.enter)[(self.index.ids[agv], zone)]
+        return value, value
 
     def enter_range(self, agv: int, zone: str) -> tuple[int, int]:
-        agv_id = self.instance.agvs[agv].id
-        if agv in self.freed:
-            return self._range[(agv_id, zone, False)]
-        value = self.incumbent.enter[(agv_id, zone)]
-        return value, value
+        return self.span(agv, zone, False)
 
     def leave_range(self, agv: int, zone: str) -> tuple[int, int]:
-        agv_id = self.instance.agvs[agv].id
-        if agv in self.freed:
-            return self._range[(agv_id, zone, True)]
-        value = self.incumbent.leave[(agv_id, zone)]
-        return value, value
+        return self.span(agv, zone, True)
 
     def _start_enter(self, agv: int, zone: str) -> int:
         key = (self.instance.agvs[agv].id, zone)
@@ -193,14 +198,19 @@ class _Builder:
     def ge(self, left: tuple[int, str, bool], right: tuple[int, str, bool], offset: int = 0) -> Any:
         """``time(left) >= time(right) + offset`` for (AGV index, zone, is_leave) terms: True when
         the bounds already imply it (nothing to add), a bool between constants, else a constraint."""
-        left_range = self.leave_range(*left[:2]) if left[2] else self.enter_range(*left[:2])
-        right_range = self.leave_range(*right[:2]) if right[2] else self.enter_range(*right[:2])
-        if left_range[0] >= right_range[1] + offset:
+        left_low, left_high = self.span(*left)
+        right_low, right_high = self.span(*right)
+        if left_low >= right_high + offset:
             return True
-        if left_range[0] == left_range[1] and right_range[0] == right_range[1]:
+        if left_low == left_high and right_low == right_high:
             return False  # two constants that break it: the other side of the order must hold
-        term = {False: self.t_enter, True: self.t_leave}
-        return term[left[2]](*left[:2]) >= term[right[2]](*right[:2]) + offset
+        return self._term(*left) >= self._term(*right) + offset
+
+    def _term(self, agv: int, zone: str, is_leave: bool) -> Any:
+        if agv in self.freed:
+            key = (self.index.ids[agv], zone)
+            return self.leave[key] if is_leave else self.enter[key]
+        return self.span(agv, zone, is_leave)[0]
 
     def _relabel(self, relabel: bool) -> None:
         """Where the freed AGVs start, and which groups of identical ones get their release
@@ -279,7 +289,8 @@ class _Builder:
                 key = (agv_id, zone)
                 enter = self._banded(inst.enter_bounds(agv, zone), self.start[key][0])
                 leave = self._banded(inst.leave_bounds(agv, zone), self.start[key][1])
-                self._range[(agv_id, zone, False)], self._range[(agv_id, zone, True)] = enter, leave
+                i = self.index.position[agv_id]
+                self._range[(i, zone, False)], self._range[(i, zone, True)] = enter, leave
                 self.enter[key] = self.model.new_int_var(*enter, f"enter[{key}]")
                 self.leave[key] = self.model.new_int_var(*leave, f"leave[{key}]")
                 self._add(self.leave[key] >= self.enter[key] + inst.zone_time)
@@ -327,18 +338,16 @@ class _Builder:
         """Union the keys the model's equalities tie together, and note forced orders."""
         for key in keys:
             self._find(key)
-        agvs = self.instance.agvs
+        next_zone, legs, single = self.index.next_zone, self.index.legs, self.index.single_legs
         for a, b, zone in keys:
             for first, second in ((a, b), (b, a)):
-                route = agvs[first].route
-                at = route.index(zone)
-                if at + 1 == len(route):
+                after = next_zone[first].get(zone)
+                if after is None:
                     continue
-                leg = (zone, route[at + 1])
-                second_legs = self.index.legs[second]
                 # same lane, same direction: no overtaking; head-on on a single track: one order
-                if leg in second_legs or ((leg[1], zone) in second_legs and self._single(leg)):
-                    self._union((a, b, zone), (a, b, leg[1]))
+                theirs = legs[second]
+                if (zone, after) in theirs or ((after, zone) in theirs and (zone, after) in single):
+                    self._union((a, b, zone), (a, b, after))
         for key in keys:
             forced = self._forced_order(key)
             if forced is None:
@@ -347,9 +356,6 @@ class _Builder:
             if self._forced.get(root, forced) != forced:
                 raise ValueError(f"the incumbent contradicts the windows at {key}")  # cannot happen
             self._forced[root] = forced
-
-    def _single(self, leg: tuple[str, str]) -> bool:
-        return self.instance.lane(*leg).single_track
 
     def _union(self, first: PairKey, second: PairKey) -> None:
         self._parent[self._find(first)] = self._find(second)
@@ -379,11 +385,16 @@ class _Builder:
             self._literal[root] = literal
             self.literal_hints.append((literal, self._start_enter(a, zone) < self._start_enter(b, zone)))
             self.stats.literals += 1
-        self.stats.forced_keys = sum(1 for key in keys if isinstance(self._literal[self._find(key)], bool))
+        # the union-find is final now: each key's literal, looked up directly from here on
+        self._of_key = {key: self._literal[self._find(key)] for key in keys}
+        self.stats.forced_keys = sum(1 for literal in self._of_key.values() if isinstance(literal, bool))
 
     def first(self, a: int, b: int, zone: str) -> Literal:
         """The literal "``a`` passes ``zone`` before ``b``" (a bool when forced)."""
-        literal = self._literal[self._find((min(a, b), max(a, b), zone))]
+        key = (a, b, zone) if a < b else (b, a, zone)
+        literal = self._of_key.get(key)
+        if literal is None:
+            literal = self._literal[self._find(key)]
         if a < b:
             return literal
         return (not literal) if isinstance(literal, bool) else ~literal
@@ -400,6 +411,14 @@ class _Builder:
                 self.model.add(constraint).only_enforce_if(enforce)
                 self.stats.constraints += 1
 
+    def _either_ge(self, literal: Literal, if_true: tuple[Any, ...], if_false: tuple[Any, ...]) -> None:
+        """:meth:`_either` of ``ge(*if_true)`` and ``ge(*if_false)``; a forced order derives
+        only its own side (the model is the same: ``ge`` adds nothing by itself)."""
+        if isinstance(literal, bool):
+            self._add(self.ge(*(if_true if literal else if_false)))
+            return
+        self._either(literal, self.ge(*if_true), self.ge(*if_false))
+
     def _add(self, constraint: Any) -> None:
         """A constraint; one between constants only (both AGVs fixed) is checked, not added."""
         if isinstance(constraint, bool):
@@ -412,11 +431,7 @@ class _Builder:
     def _zone_exclusivity(self, keys: list[PairKey]) -> None:
         for a, b, zone in keys:
             literal = self.first(a, b, zone)
-            self._either(
-                literal,
-                self.ge((b, zone, False), (a, zone, True)),
-                self.ge((a, zone, False), (b, zone, True)),
-            )
+            self._either_ge(literal, ((b, zone, False), (a, zone, True)), ((a, zone, False), (b, zone, True)))
 
     def _lanes(self) -> None:
         """Headway on shared lanes, and the single-track constraint for head-on pairs."""
@@ -430,10 +445,10 @@ class _Builder:
                     if (from_zone, to_zone) not in self.index.legs[j]:
                         continue
                     literal = self.first(i, j, from_zone)
-                    self._either(
+                    self._either_ge(
                         literal,
-                        self.ge((j, from_zone, True), (i, from_zone, True), lane.headway),
-                        self.ge((i, from_zone, True), (j, from_zone, True), lane.headway),
+                        ((j, from_zone, True), (i, from_zone, True), lane.headway),
+                        ((i, from_zone, True), (j, from_zone, True), lane.headway),
                     )
                 if not lane.single_track:
                     continue
@@ -443,10 +458,10 @@ class _Builder:
                     # i travels from -> to, j the other way: whoever enters the track first has
                     # come off it before the other gets on
                     literal = self.first(i, j, from_zone)
-                    self._either(
+                    self._either_ge(
                         literal,
-                        self.ge((j, to_zone, True), (i, to_zone, False)),
-                        self.ge((i, from_zone, True), (j, from_zone, False)),
+                        ((j, to_zone, True), (i, to_zone, False)),
+                        ((i, from_zone, True), (j, from_zone, False)),
                     )
 
     def _no_overlap(self) -> None:
@@ -464,8 +479,9 @@ class _Builder:
                 size = self.model.new_int_var(inst.zone_time, inst.zone_time + inst.window(agv), "")
                 self._add(size == self.leave[key] - self.enter[key])
                 intervals.append(self.model.new_interval_var(self.enter[key], size, self.leave[key], ""))
-            low = min(self._range[(a, zone, False)][0] for a in ids)
-            high = max(self._range[(a, zone, True)][1] for a in ids)
+            position = self.index.position
+            low = min(self._range[(position[a], zone, False)][0] for a in ids)
+            high = max(self._range[(position[a], zone, True)][1] for a in ids)
             for j in self.timeline.meeting(zone, low + 1, high - 1):  # the rest cannot meet them
                 if j not in self.freed:
                     agv_id = inst.agvs[j].id
@@ -530,11 +546,21 @@ class SubSolution:
 
 
 def solve_submodel(
-    sub: SubModel, incumbent: Schedule, *, time_limit: float, workers: int = 1, seed: int = 0
+    sub: SubModel,
+    incumbent: Schedule,
+    *,
+    time_limit: float,
+    workers: int = 1,
+    seed: int = 0,
+    probing_level: int | None = None,
 ) -> SubSolution:
-    """Solve the sub-model, hinted with the incumbent; the whole timetable if it found one."""
+    """Solve the sub-model, hinted with the incumbent; the whole timetable if it found one.
+
+    ``probing_level``: CP-SAT's ``cp_model_probing_level`` (None: its default)."""
     hint_incumbent(sub, incumbent)
     solver = cp_model.CpSolver()
+    if probing_level is not None:
+        solver.parameters.cp_model_probing_level = int(probing_level)
     solver.parameters.max_time_in_seconds = max(0.01, float(time_limit))
     solver.parameters.num_workers = int(workers)
     solver.parameters.random_seed = int(seed)
