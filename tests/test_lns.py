@@ -194,7 +194,17 @@ def test_lns_is_a_warm_start_mode_a_method_a_scheduler_option_and_a_cli_mode(tmp
     assert main(["solve", "paper-12agv", "--mode", "lns"]) == 2  # lns needs --warm-start
 
 
-@pytest.mark.parametrize("bad", [{"step_time": 0}, {"size": 2, "min_size": 4}, {"band": -1}, {"epsilon": 2}])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"step_time": 0},
+        {"size": 2, "min_size": 4},
+        {"band": -1},
+        {"epsilon": 2},
+        {"sub_probing_level": -1},
+        {"sub_linearization_level": 1.5},
+    ],
+)
 def test_bad_settings_name_the_field(bad):
     with pytest.raises(Exception, match=next(iter(bad)).split("_")[0]):
         LnsSettings(**bad)

@@ -62,10 +62,25 @@ class LnsSettings:
     # order (agv_rl.solvers.submodel, "Dominance"); False: the incumbent as it is, whose hint
     # the freed AGVs' release-order fixing then often cuts off (the behaviour before)
     relabel_identical: bool = True
+    # hint each sub-model's order literals with their values in its start, not only the times
+    hint_literals: bool = True
     # CP-SAT's probing on sub-models (None: CP-SAT's default, 2): off, a hinted 200-AGV sub-model
-    # of 20 to 30 AGVs gets a solution within the step where with it CP-SAT often ends the step
-    # with none (measured: benchmarks/lns_speed.py)
+    # of 20 to 30 AGVs gets a solution within the step where with it (level 1 or 2) CP-SAT often
+    # ends the step with none (measured: benchmarks/lns_speed.py)
     sub_probing_level: int | None = 0
+    # CP-SAT's linearization on sub-models (None: its default, 1). Measured not better: 0 solves
+    # fixed 20-AGV sub-models at 200 AGVs 10 to 15% faster, but in the search it ended at 1.0013
+    # of the default's objective at 30 s (factory/line-200, seeds 1-2; benchmarks/lns_speed.py)
+    sub_linearization_level: int | None = None
+
+    @property
+    def sub_parameters(self) -> dict[str, int]:
+        """The CP-SAT parameters these settings set on every sub-model."""
+        chosen = {
+            "cp_model_probing_level": self.sub_probing_level,
+            "linearization_level": self.sub_linearization_level,
+        }
+        return {name: value for name, value in chosen.items() if value is not None}
 
     def __post_init__(self) -> None:
         if not self.step_time > 0:
@@ -76,6 +91,10 @@ class LnsSettings:
             raise InputError("band", self.band, "must be a non-negative number of time units, or None")
         if self.sub_workers < 1:
             raise InputError("sub_workers", self.sub_workers, "must be at least 1")
+        for name in ("sub_probing_level", "sub_linearization_level"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
+                raise InputError(name, value, "must be a whole number >= 0, or None for CP-SAT's default")
         if not 0 <= self.epsilon <= 1:
             raise InputError("epsilon", self.epsilon, "must lie between 0 and 1")
 
@@ -172,7 +191,8 @@ class _Search:
                 time_limit=min(self.settings.step_time, max(0.01, left)),
                 workers=min(self.workers, self.settings.sub_workers),
                 seed=rng.randrange(2**31),
-                probing_level=self.settings.sub_probing_level,
+                parameters=self.settings.sub_parameters,
+                hint_literals=self.settings.hint_literals,
             )
             accepting = time.perf_counter()
             gain = self._accept(solution.schedule)

@@ -429,8 +429,14 @@ class _Builder:
         self.stats.constraints += 1
 
     def _zone_exclusivity(self, keys: list[PairKey]) -> None:
-        for a, b, zone in keys:
-            literal = self.first(a, b, zone)
+        span = self.span
+        for key in keys:
+            a, b, zone = key
+            literal = self._of_key[key]
+            if isinstance(literal, bool):  # most keys: a forced order the bounds already imply
+                first, second = (a, b) if literal else (b, a)
+                if span(second, zone, False)[0] >= span(first, zone, True)[1]:
+                    continue
             self._either_ge(literal, ((b, zone, False), (a, zone, True)), ((a, zone, False), (b, zone, True)))
 
     def _lanes(self) -> None:
@@ -527,14 +533,15 @@ def build_submodel(
     return _Builder(index, incumbent, freed, band, timeline, relabel).build()
 
 
-def hint_incumbent(sub: SubModel, incumbent: Schedule) -> None:
+def hint_incumbent(sub: SubModel, incumbent: Schedule, *, literals: bool = True) -> None:
     """Hint the freed AGVs' times with the sub-model's start, the incumbent's but for relabelled
-    identical AGVs (order literals follow in presolve)."""
+    identical AGVs, and with ``literals`` the order literals' values in it too (else they are
+    left to presolve)."""
     for key, variable in sub.enter.items():
         sub.model.add_hint(variable, sub.start[key][0] if key in sub.start else incumbent.enter[key])
     for key, variable in sub.leave.items():
         sub.model.add_hint(variable, sub.start[key][1] if key in sub.start else incumbent.leave[key])
-    for literal, value in sub.literal_hints:
+    for literal, value in sub.literal_hints if literals else ():
         sub.model.add_hint(literal, value)
 
 
@@ -552,15 +559,17 @@ def solve_submodel(
     time_limit: float,
     workers: int = 1,
     seed: int = 0,
-    probing_level: int | None = None,
+    parameters: Mapping[str, int] | None = None,
+    hint_literals: bool = True,
 ) -> SubSolution:
     """Solve the sub-model, hinted with the incumbent; the whole timetable if it found one.
 
-    ``probing_level``: CP-SAT's ``cp_model_probing_level`` (None: its default)."""
-    hint_incumbent(sub, incumbent)
+    ``parameters``: CP-SAT parameters by name (e.g. ``cp_model_probing_level``), set first;
+    ``hint_literals``: hint the order literals too (:func:`hint_incumbent`)."""
+    hint_incumbent(sub, incumbent, literals=hint_literals)
     solver = cp_model.CpSolver()
-    if probing_level is not None:
-        solver.parameters.cp_model_probing_level = int(probing_level)
+    for name, value in (parameters or {}).items():
+        setattr(solver.parameters, name, value)
     solver.parameters.max_time_in_seconds = max(0.01, float(time_limit))
     solver.parameters.num_workers = int(workers)
     solver.parameters.random_seed = int(seed)
