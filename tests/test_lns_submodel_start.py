@@ -1,4 +1,5 @@
-"""Sub-models start from a feasible point: the hint, with identical freed AGVs relabelled."""
+"""Sub-models: they start from a feasible point (the hint, identical freed AGVs relabelled), and
+the builder's short cuts leave the model as it was."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from ortools.sat.python import cp_model
 from agv_rl.errors import OrdersInfeasible
 from agv_rl.generators import generate
 from agv_rl.policies.rules import solve_with_rule
-from agv_rl.solvers.submodel import InstanceIndex, build_submodel, solve_submodel
+from agv_rl.solvers.submodel import InstanceIndex, _Builder, build_submodel, hint_incumbent, solve_submodel
 from agv_rl.timetable import earliest_timetable
 
 
@@ -77,3 +78,41 @@ def test_the_start_of_every_sub_model_is_feasible_where_the_plain_incumbent_is_n
             assert solution.schedule is not None and solution.schedule.violations() == []
             assert solution.schedule.objective <= incumbent.objective + 1e-9
     assert cut_off > 0  # the case this guards against does occur on this instance
+
+
+class _PlainBuilder(_Builder):
+    """The builder without its short cuts: every key's literal through the union-find, and
+    both sides of every order derived by ``ge`` (what the model was built from before)."""
+
+    def first(self, a, b, zone):  # type: ignore[no-untyped-def]
+        literal = self._literal[self._find((min(a, b), max(a, b), zone))]
+        if a < b:
+            return literal
+        return (not literal) if isinstance(literal, bool) else ~literal
+
+    def _zone_exclusivity(self, keys):  # type: ignore[no-untyped-def]
+        for a, b, zone in keys:
+            self._either(
+                self.first(a, b, zone),
+                self.ge((b, zone, False), (a, zone, True)),
+                self.ge((a, zone, False), (b, zone, True)),
+            )
+
+
+def test_the_short_cuts_of_building_give_the_very_same_model():
+    """Skipping implied forced orders and looking literals up directly change nothing in the
+    CP-SAT model (same variables, constraints and hints, in the same order)."""
+    instance = generate("line", 60, 2, window_slack=1)
+    incumbent = solve_with_rule(instance, "fcfs").schedule
+    index = InstanceIndex.of(instance)
+    rng = random.Random(7)
+    ids = [agv.id for agv in instance.agvs]
+    for band in (None, 30):
+        for _ in range(3):
+            freed = rng.sample(ids, 15)
+            fast = _Builder(index, incumbent, freed, band, None).build()
+            plain = _PlainBuilder(index, incumbent, freed, band, None).build()
+            hint_incumbent(fast, incumbent)
+            hint_incumbent(plain, incumbent)
+            assert fast.stats.forced_keys > 0 and fast.stats.literals > 0
+            assert str(fast.model.proto) == str(plain.model.proto)
