@@ -9,7 +9,13 @@ limit (read off the run's history); then the ratio new/old per instance and thei
     nice -n 5 python benchmarks/lns_speed.py --seeds 1 2 3 4 5 --limit 30
 
 The proposal (``rule:fcfs`` by default, as ``rule:fcfs+lns``) is made once per instance and
-its seconds count against the limit, as in ``agv-rl evaluate``.
+its seconds count against the limit, as in ``agv-rl evaluate``. ``--old '{}' --new JSON``
+compares a change of settings against today's defaults instead.
+
+Pure speed-ups that build the very same sub-model (tests/test_lns_submodel_start.py) are in
+both variants, so steps per second here show only what the flags change. Runs are timed on a
+shared machine: the same configuration twice differs by up to 5% on one instance at 30 s, so
+read the mean over instances, not one row.
 """
 
 from __future__ import annotations
