@@ -93,12 +93,22 @@ def test_resume_continues_from_a_checkpoint(tiny_bundle, tmp_path):
         ({"imitation": {"expert_samples": 0}}, "imitation.expert_samples"),
         ({"imitation": {"dagger_iterations": 0}}, "imitation.dagger_iterations"),
         ({"imitation": {"dagger_beta": 1.5}}, "imitation.dagger_beta"),
+        ({"imitation": {"dagger_stages": [{"family": "maze"}]}}, "imitation.dagger_stages[0].family"),
+        ({"imitation": {"dagger_stages": [{"max_agvs": 501}]}}, "imitation.dagger_stages[0].max_agvs"),
     ],
 )
 def test_bad_configs_name_the_field(data, field):
     with pytest.raises(InputError) as caught:
         config_from_dict(data)
     assert caught.value.field == field
+
+
+def test_dagger_stages_may_exceed_the_envs_rows_and_curriculum_stages_may_not():
+    large = {"family": "factory", "min_agvs": 40, "max_agvs": 200}
+    config = config_from_dict({"imitation": {"dagger_stages": [large]}})
+    assert config.imitation.dagger_stages[0].max_agvs == 200 > config.max_agvs
+    with pytest.raises(InputError, match="max_agvs"):
+        config_from_dict({"curriculum": [large]})
 
 
 def test_the_shipped_configs_parse():

@@ -119,3 +119,73 @@ def test_with_alternatives_an_overruled_choice_is_labelled_with_the_first_runner
         runner_ups += label not in (0, ranked[0])
         encoder.apply(process, int(labelled.followed[index]))
     assert process.done and runner_ups > 0  # some overruled choice had a runner-up that stands
+
+
+def test_log_probabilities_of_any_row_count_match_sb3s_and_ignore_padding_rows(learner):
+    import torch
+
+    from training.dagger import labelling_encoder
+    from training.imitation import log_probabilities
+
+    small = generate("factory", 12, 5, window_slack=1.0)
+    labelled = label_rollout(learner, small, Encoder(64))
+    padded = label_rollout(learner, small, Encoder(96, scale_agvs=64))
+    wait64, wait96 = Encoder(64).wait_action, Encoder(96).wait_action
+    assert np.array_equal(np.where(labelled.labels == wait64, wait96, labelled.labels), padded.labels)
+    as_tensors = lambda rows: {k: torch.as_tensor(v) for k, v in rows.observations.items()}  # noqa: E731
+    masks64 = labelled.observations["action_mask"].astype(bool)
+    with torch.no_grad():
+        sb3 = log_probabilities(
+            learner.network, as_tensors(labelled), torch.as_tensor(labelled.labels), masks64
+        )
+        _, direct, _ = learner.network.evaluate_actions(
+            as_tensors(labelled), torch.as_tensor(labelled.labels), action_masks=masks64
+        )
+        wide = log_probabilities(
+            learner.network,
+            as_tensors(padded),
+            torch.as_tensor(padded.labels),
+            padded.observations["action_mask"].astype(bool),
+        )
+    assert torch.equal(sb3, direct)  # the env's rows: SB3's own path
+    assert torch.allclose(wide, sb3, atol=1e-5)  # 96 rows: the network directly, same values
+    large = generate("line", 70, 1, window_slack=1.0)
+    assert labelling_encoder(large, 64) == Encoder(96, scale_agvs=64)
+    assert labelling_encoder(small, 64) == Encoder(64)  # the encoder of every earlier DAgger run
+
+
+def test_labels_of_several_row_counts_pool_by_rows_and_clone_in_one_run(learner, tight):
+    import torch
+
+    from training.dagger import pooled
+    from training.imitation import clone, log_probabilities
+
+    network = load_bundle("training/starts/zone-order-ppo-fcfs-gain.safetensors").network  # a fresh copy
+    large = generate("line", 70, 1, window_slack=1.0)
+    rollouts = [
+        label_rollout(learner, tight, Encoder(64)),
+        label_rollout(learner, large, Encoder(96, scale_agvs=64)),
+    ]
+    groups = pooled(rollouts)
+    assert [g.observations["agvs"].shape[1] for g in groups] == [64, 96]
+    assert [len(g) for g in groups] == [len(r.labels) for r in rollouts]
+
+    def losses() -> list[float]:
+        with torch.no_grad():
+            return [
+                -float(
+                    log_probabilities(
+                        network,
+                        {k: torch.as_tensor(v) for k, v in g.observations.items()},
+                        torch.as_tensor(g.actions),
+                        g.observations["action_mask"].astype(bool),
+                    ).mean()
+                )
+                for g in groups
+            ]
+
+    before = losses()
+    network.optimizer = torch.optim.Adam(network.parameters(), lr=3e-4)
+    clone(network, groups, epochs=10, batch_size=64, seed=0, log=None)
+    after = losses()
+    assert all(a < b for a, b in zip(after, before, strict=True)), (before, after)  # both shapes taught

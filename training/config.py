@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
+from agv_rl.encoding import MAX_FLEET_AGVS
 from agv_rl.errors import InputError
 from agv_rl.generators import FAMILIES, Generator
 
@@ -79,6 +80,11 @@ class ImitationSettings:
     # > 0: an overruled choice's label is the first of the network's next this many choices that
     # the guard lets stand (FCFS's if none), instead of FCFS's
     dagger_alternatives: int = 0
+    # where DAgger rounds draw their instances (in turn, ``share`` unused); empty: the curriculum.
+    # Unlike curriculum stages these may exceed max_agvs: a larger instance is encoded with a row
+    # for every AGV and counts scaled by max_agvs, as the bundle reads it at inference
+    # (Encoder.for_instance), so the network is taught on the fleet sizes it will serve
+    dagger_stages: tuple[Stage, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -196,6 +202,14 @@ def _check(config: TrainingConfig) -> None:
     if config.imitation.dagger_iterations < 1:
         rounds = config.imitation.dagger_iterations
         raise InputError("imitation.dagger_iterations", rounds, "must be at least 1")
+    for i, stage in enumerate(config.imitation.dagger_stages):
+        where = f"imitation.dagger_stages[{i}]"
+        if stage.family not in FAMILIES:
+            raise InputError(f"{where}.family", stage.family, f"must be one of {', '.join(FAMILIES)}")
+        if not 1 <= stage.min_agvs <= stage.max_agvs <= MAX_FLEET_AGVS:
+            raise InputError(
+                f"{where}.max_agvs", stage.max_agvs, f"needs 1 <= min_agvs <= max_agvs <= {MAX_FLEET_AGVS}"
+            )
     if config.imitation.dagger_alternatives < 0:
         alternatives = config.imitation.dagger_alternatives
         raise InputError("imitation.dagger_alternatives", alternatives, "must be >= 0")

@@ -37,6 +37,7 @@ from agv_rl.policies.base import Policy, _choose
 from agv_rl.policies.guard import FIRST_COME, FirstComeGuard, finish_first_come
 from training.config import TrainingConfig, stage_generator
 
+ROW_BUCKET = 32  # a larger instance's rows are rounded up to this, so labels stack in few shapes
 DAGGER_SEED = 6_000_000  # instance seeds of the DAgger rounds (validation: 20_000_000 on)
 ROUND_SEEDS = 10_000  # seeds per round, so that no two rounds share an instance
 
@@ -120,11 +121,23 @@ def guarded_label(
     return FIRST_COME
 
 
+def labelling_encoder(instance: Instance, trained_agvs: int) -> Encoder:
+    """How the bundle reads ``instance`` at inference (:meth:`Encoder.for_instance`: a row for
+    every AGV, counts scaled by ``trained_agvs``), with a larger instance's rows rounded up to a
+    multiple of ROW_BUCKET. Padding rows change no score (agv_rl/policies/network.py), so the
+    labels are those of inference, and the labels of many sizes stack into few arrays."""
+    agvs = len(instance.agvs)
+    if agvs <= trained_agvs:
+        return Encoder(trained_agvs)
+    return Encoder(-(-agvs // ROW_BUCKET) * ROW_BUCKET, scale_agvs=trained_agvs)
+
+
 def round_instances(config: TrainingConfig, round_index: int) -> list[Instance]:
-    """The training instances of one round: the curriculum's stages in turn, own seeds (never
-    the loop family unless the config trains on it, never the validation seeds)."""
+    """The training instances of one round: the stages of ``imitation.dagger_stages`` (else the
+    curriculum's) in turn, own seeds (never the loop family unless the config trains on it,
+    never the validation seeds)."""
     base = DAGGER_SEED + config.seed * 100_000 + round_index * ROUND_SEEDS
-    stages = config.curriculum
+    stages = config.imitation.dagger_stages or config.curriculum
     return [
         stage_generator(stages[index % len(stages)])(base + index)
         for index in range(config.imitation.instances)
@@ -140,7 +153,7 @@ def _label_job(job: tuple[str, Instance, int, int, float, int, int]) -> list[Lab
     torch.set_num_threads(1)
     bundle, instance, max_agvs, samples, beta, alternatives, seed = job
     policy = load_bundle(bundle)
-    encoder = Encoder(max_agvs)
+    encoder = labelling_encoder(instance, max_agvs)
     rng = np.random.default_rng(seed)
     beta_rng = np.random.default_rng([seed, 1])
     options = {"beta": beta, "beta_rng": beta_rng, "alternatives": alternatives}
@@ -169,14 +182,20 @@ def collect_round(config: TrainingConfig, bundle: Path, round_index: int) -> lis
         return [rollout for rollouts in pool.map(_label_job, jobs) for rollout in rollouts]
 
 
-def pooled(rollouts: list[LabelledRollout]) -> Any:
-    """The labels of ``rollouts`` as imitation.Demonstrations (observation -> guarded action)."""
+def pooled(rollouts: list[LabelledRollout]) -> list[Any]:
+    """The labels of ``rollouts`` as imitation.Demonstrations (observation -> guarded action),
+    one per row count of their observations (one only, unless dagger_stages exceed max_agvs)."""
     from training.imitation import Demonstrations
 
-    keys = rollouts[0].observations.keys()
-    observations = {key: np.concatenate([r.observations[key] for r in rollouts]) for key in keys}
-    labels = np.concatenate([r.labels for r in rollouts])
-    return Demonstrations(observations, labels, len(rollouts))
+    by_rows: dict[int, list[LabelledRollout]] = {}
+    for labelled in rollouts:
+        by_rows.setdefault(labelled.observations["agvs"].shape[1], []).append(labelled)
+    groups = []
+    for _, group in sorted(by_rows.items()):
+        keys = group[0].observations.keys()
+        observations = {key: np.concatenate([r.observations[key] for r in group]) for key in keys}
+        groups.append(Demonstrations(observations, np.concatenate([r.labels for r in group]), len(group)))
+    return groups
 
 
 def round_stats(rollouts: list[LabelledRollout]) -> dict[str, Any]:

@@ -20,7 +20,7 @@ rounds call :func:`clone` below on the pool.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
@@ -144,27 +144,28 @@ def _replay(encoder: Encoder, instance: Instance, orders: dict[str, list[AgvId]]
 
 def clone(
     policy: torch.nn.Module,
-    data: Demonstrations,
+    data: Demonstrations | Sequence[Demonstrations],
     *,
     epochs: int,
     batch_size: int,
     seed: int,
     log: object = print,
 ) -> list[float]:
-    """Masked cross-entropy on the expert's actions; returns the mean loss of each epoch."""
+    """Masked cross-entropy on the expert's actions; returns the mean loss of each epoch.
+
+    ``data`` may be several Demonstrations of different row counts (DAgger on fleets larger
+    than the env's rows): every batch is drawn from one of them, in a shuffled order."""
+    groups = [data] if isinstance(data, Demonstrations) else list(data)
     rng = np.random.default_rng(seed)
     policy.set_training_mode(True)
     losses = []
     for epoch in range(epochs):
-        order = rng.permutation(len(data))
         epoch_losses = []
-        for start in range(0, len(order), batch_size):
-            batch = order[start : start + batch_size]
-            observations = {k: torch.as_tensor(v[batch]) for k, v in data.observations.items()}
-            masks = data.observations["action_mask"][batch].astype(bool)
-            actions = torch.as_tensor(data.actions[batch])
-            _, log_prob, _ = policy.evaluate_actions(observations, actions, action_masks=masks)
-            loss = -log_prob.mean()
+        for group, batch in _batches(groups, batch_size, rng):
+            observations = {k: torch.as_tensor(v[batch]) for k, v in group.observations.items()}
+            masks = group.observations["action_mask"][batch].astype(bool)
+            actions = torch.as_tensor(group.actions[batch])
+            loss = -log_probabilities(policy, observations, actions, masks).mean()
             policy.optimizer.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), 0.5)
@@ -175,3 +176,30 @@ def clone(
             log(f"imitation epoch {epoch + 1}/{epochs}: loss {losses[-1]:.4f}")
     policy.set_training_mode(False)
     return losses
+
+
+def _batches(
+    groups: Sequence[Demonstrations], batch_size: int, rng: np.random.Generator
+) -> list[tuple[Demonstrations, np.ndarray]]:
+    batches = []
+    for group in groups:
+        order = rng.permutation(len(group))
+        batches += [(group, order[start : start + batch_size]) for start in range(0, len(order), batch_size)]
+    if len(groups) > 1:  # one group keeps the batch order of every earlier run
+        batches = [batches[i] for i in rng.permutation(len(batches))]
+    return batches
+
+
+def log_probabilities(
+    policy: torch.nn.Module, observations: dict[str, torch.Tensor], actions: torch.Tensor, masks: np.ndarray
+) -> torch.Tensor:
+    """The policy's masked log-probability of each action. SB3's ``evaluate_actions`` takes only
+    observations of the env's row count; any other count goes straight through the network,
+    whose scores are the logits (agv_rl/policies/network.py), as inference does (ppo.py)."""
+    if masks.shape[1] == policy.action_space.n:
+        _, log_prob, _ = policy.evaluate_actions(observations, actions, action_masks=masks)
+        return log_prob
+    features = policy.pi_features_extractor(observations)
+    logits = policy.mlp_extractor.forward_actor(features)
+    logits = logits.masked_fill(~torch.as_tensor(masks), -1e8)  # as SB3's MaskableCategorical
+    return torch.log_softmax(logits, dim=-1).gather(1, actions.unsqueeze(1)).squeeze(1)
