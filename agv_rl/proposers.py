@@ -7,9 +7,11 @@ policy decided (the earlier AGV was chosen while the later one was a candidate t
 probability the policy gave that choice; for a pair that no decision contested, 1.
 
 A suffix chooses whether the rollout runs under the first-come guard
-(:mod:`agv_rl.policies.guard`): ``@guard`` or ``@raw``. PPO proposals are guarded unless they
-say ``@raw``, since that is how the shipped policy is meant to be used; rules are raw unless they
-say ``@guard``, since a rule's name promises the classic rule (the baselines stay baselines).
+(:mod:`agv_rl.policies.guard`): ``@guard`` or ``@raw``; ``@rankguard`` is the ranked guard, which
+tries the policy's (or rule's) next preferences before FCFS's choice when a choice is overruled.
+PPO proposals are guarded unless they say ``@raw``, since that is how the shipped policy is meant
+to be used; rules are raw unless they say ``@guard``, since a rule's name promises the classic
+rule (the baselines stay baselines).
 A PPO proposal may instead say ``@selfguard`` or ``@bestguard``: guards whose look-ahead finishes
 with the policy's own choices (:mod:`agv_rl.policies.policy_guard`).
 """
@@ -46,7 +48,7 @@ def split_suffix(name: str) -> tuple[str, bool | None, str | None]:
     for suffix, base in POLICY_GUARD_SUFFIXES.items():
         if name.endswith(suffix):
             return name.removesuffix(suffix), True, base
-    source, guarded = split_guard_suffix(name)
+    source, guarded, _ = split_guard_suffix(name)
     return source, guarded, None
 
 
@@ -57,6 +59,7 @@ class ProposerSpec:
     source: str  # rule:NAME, ppo or ppo:PATH
     guard: bool
     policy_guard: str | None = None  # "self" or "best": agv_rl.policies.policy_guard's guards
+    runner_ups: int = 0  # tried before FCFS's choice by the ranked guard (@rankguard)
 
     @classmethod
     def parse(cls, spec: str) -> ProposerSpec:
@@ -76,13 +79,14 @@ class ProposerSpec:
                 raise InputError("warm_start", spec, error.problem) from None
         if guard is None:
             guard = not source.startswith("rule:")
-        return cls(source, guard, policy_guard)
+        runner_ups = 0 if policy_guard is not None else split_guard_suffix(spec)[2]
+        return cls(source, guard, policy_guard, runner_ups)
 
 
 def _unknown(source: str) -> str:
     """Why ``source`` names no policy: an unknown suffix by name, else the forms that do."""
     forms = (
-        "must be rule:NAME, ppo or ppo:PATH, optionally with @guard or @raw "
+        "must be rule:NAME, ppo or ppo:PATH, optionally with @guard, @rankguard or @raw "
         "(ppo also @selfguard or @bestguard)"
     )
     head, at, suffix = source.rpartition("@")
@@ -111,15 +115,17 @@ def best_rollout(
     seed: int,
     guard: bool = False,
     policy_guard: str | None = None,
+    runner_ups: int = 0,
 ) -> Rollout:
     """The greedy rollout, or the best of it and ``samples - 1`` seeded sampled ones; with
-    ``policy_guard``, under that guard of :mod:`agv_rl.policies.policy_guard`."""
+    ``policy_guard``, under that guard of :mod:`agv_rl.policies.policy_guard`; ``runner_ups``:
+    see :func:`agv_rl.policies.base.rollout`."""
     limit = max_agvs or None
 
     def one(rng: np.random.Generator | None) -> Rollout:
         if policy_guard is not None:
             return policy_guarded_rollout(policy, instance, base=policy_guard, max_agvs=limit, rng=rng)
-        return rollout(policy, instance, max_agvs=limit, rng=rng, guard=guard)
+        return rollout(policy, instance, max_agvs=limit, rng=rng, guard=guard, runner_ups=runner_ups)
 
     rollouts = [one(None)]
     rng = np.random.default_rng(seed)
@@ -202,5 +208,6 @@ def _timed_best_rollout(spec: str, instance: Instance, *, seed: int, samples: in
         seed=seed,
         guard=parsed.guard,
         policy_guard=parsed.policy_guard,
+        runner_ups=parsed.runner_ups,
     )
     return best, time.perf_counter() - start

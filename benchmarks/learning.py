@@ -12,15 +12,19 @@ validation from 20_000_000 on; these start at 10_000_000):
   config draws from, with the same windows.
 
 Methods: the policy greedy and best-of-K, raw (``ppo@raw``) and under the first-come guard
-(``ppo``); the FCFS hint (``rule:fcfs``, which is also every guarded rollout's floor); every
-other rule under the same guard (``rule:NAME@guard``) and guarded uniform random choices
-(``rule:random@guard``); and the policy greedy under the guards that finish with the policy
+(``ppo``) and under the ranked guard (``ppo@rankguard``: an overruled choice is followed by the
+policy's next two preferences before FCFS's choice); the FCFS hint (``rule:fcfs``, which is also
+every guarded rollout's floor); every other rule under both guards (``rule:NAME@guard``,
+``rule:NAME@rankguard``: the rule's runner-ups) and uniform random choices under both
+(``rule:random@guard``, ``rule:random@rankguard``: random runner-ups, the control for what the
+policy's ranking is worth); and the policy greedy under the guards that finish with the policy
 itself (``ppo@selfguard``, ``ppo@bestguard``: agv_rl/policies/policy_guard.py; greedy only,
 their look-aheads make best-of-K too slow here). A rollout that breaks a window counts as
 infeasible.
 
 Yardsticks, per instance: the *best guarded heuristic* (the best of ``rule:fcfs``, every
-``rule:NAME@guard`` and ``rule:random@guard``) and the *best known*: the best objective of any
+``rule:NAME@guard`` and ``rule:random@guard``, and their ``@rankguard`` forms unless
+``--no-rank-guard``) and the *best known*: the best objective of any
 method here, improved by a CP-SAT solve of ``--cpsat-seconds`` hinted by the best start of any
 method (0: no CP-SAT), or the README's best known for the paper instances.
 
@@ -73,13 +77,15 @@ def loop_instances(count: int, agvs: tuple[int, int], slack: float, seed: int) -
     ]
 
 
-def heuristics() -> list[str]:
+def heuristics(ranked: bool = True) -> list[str]:
     # fcfs under the guard is fcfs itself (the guard only vets choices other than FCFS's)
-    return ["rule:fcfs"] + [f"rule:{r}@guard" for r in rule_names() if r != "fcfs"] + ["rule:random@guard"]
+    guards = ["@guard", "@rankguard"] if ranked else ["@guard"]
+    rules = [f"rule:{r}{g}" for g in guards for r in rule_names() if r != "fcfs"]
+    return ["rule:fcfs", *rules, *(f"rule:random{g}" for g in guards)]
 
 
-def policies(policy: str, samples: int) -> list[str]:
-    names = [f"{policy}@raw", policy]
+def policies(policy: str, samples: int, ranked: bool = True) -> list[str]:
+    names = [f"{policy}@raw", policy] + ([f"{policy}@rankguard"] if ranked else [])
     return names + ([f"{name} best-of-{samples}" for name in names] if samples > 1 else [])
 
 
@@ -87,7 +93,9 @@ def policy_guards(policy: str) -> list[str]:
     return [f"{policy}@selfguard", f"{policy}@bestguard"]
 
 
-def run_instance(instance: Instance, methods: list[str], cpsat_seconds: float, known: float | None) -> dict:
+def run_instance(
+    instance: Instance, methods: list[str], cpsat_seconds: float, known: float | None, yardsticks: list[str]
+) -> dict:
     row: dict = {"instance": instance.name, "agvs": len(instance.agvs), "objectives": {}, "seconds": {}}
     orders = {}
     for method in methods:
@@ -98,7 +106,7 @@ def run_instance(instance: Instance, methods: list[str], cpsat_seconds: float, k
         if result.schedule is not None:
             orders[method] = result.schedule.zone_orders
     found = {m: v for m, v in row["objectives"].items() if v is not None}
-    guarded = [row["objectives"][m] for m in heuristics() if row["objectives"].get(m) is not None]
+    guarded = [row["objectives"][m] for m in yardsticks if row["objectives"].get(m) is not None]
     row["best_guarded"] = min(guarded) if guarded else None
     best = min(found.values()) if found else None
     if cpsat_seconds > 0 and found:
@@ -178,14 +186,20 @@ def main() -> None:
     parser.add_argument(
         "--no-policy-guards", action="store_true", help="leave out POLICY@selfguard and POLICY@bestguard"
     )
+    parser.add_argument(
+        "--no-rank-guard",
+        action="store_true",
+        help="leave out the ranked guard (POLICY@rankguard, rule:NAME@rankguard, rule:random@rankguard)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="draws the sizes of the instances")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/learning.json"))
     args = parser.parse_args()
-    methods = policies(args.policy, args.samples) + heuristics()
+    ranked = not args.no_rank_guard
+    methods = policies(args.policy, args.samples, ranked) + heuristics(ranked)
     if not args.no_policy_guards:
         methods += policy_guards(args.policy)
     if args.compare_policy:
-        methods += policies(args.compare_policy, 1)
+        methods += policies(args.compare_policy, 1, ranked)
     groups = {
         "paper": [] if args.no_paper else [load_instance(n) for n in BEST_KNOWN],
         "generated": generated_instances(args.instances, tuple(args.agvs), args.window_slack, args.seed),
@@ -199,7 +213,7 @@ def main() -> None:
         results[group] = []
         for index, instance in enumerate(instances):
             cpsat = 0.0 if group == "paper" else args.cpsat_seconds
-            row = run_instance(instance, methods, cpsat, BEST_KNOWN.get(instance.name))
+            row = run_instance(instance, methods, cpsat, BEST_KNOWN.get(instance.name), heuristics(ranked))
             results[group].append(row)
             print(
                 f"[{group} {index + 1}/{len(instances)}] {instance.name}: best guarded "
@@ -219,9 +233,10 @@ def main() -> None:
         print(f"\n### {group}: {len(rows)} instances, {min(sizes)}-{max(sizes)} AGVs\n")
         print(summary(rows, methods))
         print()
-        print(criterion(rows, args.policy))
-        if args.samples > 1:
-            print(criterion(rows, f"{args.policy} best-of-{args.samples}"))
+        for name in [args.policy] + ([f"{args.policy}@rankguard"] if ranked else []):
+            print(criterion(rows, name))
+            if args.samples > 1:
+                print(criterion(rows, f"{name} best-of-{args.samples}"))
         for name in [] if args.no_policy_guards else policy_guards(args.policy):
             print(criterion(rows, name))
     print(f"\n(total {time.perf_counter() - started:.0f} s)")

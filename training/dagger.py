@@ -33,7 +33,7 @@ import numpy as np
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
 from agv_rl.instance import Instance
-from agv_rl.policies.base import Policy, _choose
+from agv_rl.policies.base import Policy, _choose, ranked_choices
 from agv_rl.policies.guard import FIRST_COME, FirstComeGuard, finish_first_come
 from training.config import TrainingConfig, stage_generator
 
@@ -110,15 +110,12 @@ def guarded_label(
     alternatives: int,
 ) -> int:
     """The guard's verdict on ``raw``; if it is overruled and ``alternatives`` > 0, the first of
-    the network's next-ranked legal choices that stands (FCFS's choice, action 0, if none does)."""
-    label = guard.vet(process, raw)
-    if label == raw or alternatives == 0 or probabilities is None:
-        return label
-    ranked = [int(a) for a in np.argsort(-probabilities, kind="stable") if probabilities[a] > 0]
-    for action in ranked[1 : 1 + alternatives]:
-        if action == FIRST_COME or guard.vet(process, action) == action:
-            return action  # vet has made a standing choice's completion the standing one
-    return FIRST_COME
+    the network's next-ranked legal choices that stands (FCFS's choice, action 0, if none does):
+    what the ranked guard (``@rankguard``) carries out."""
+    if alternatives == 0 or probabilities is None or raw == FIRST_COME:
+        return guard.vet(process, raw)
+    ranked = ranked_choices(None, process, None, raw, probabilities)  # type: ignore[arg-type]
+    return guard.vet_ranked(process, ranked, alternatives)
 
 
 def labelling_encoder(instance: Instance, trained_agvs: int) -> Encoder:

@@ -19,7 +19,7 @@ import numpy as np
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import DEFAULT_MAX_AGVS, Encoder
 from agv_rl.instance import AgvId, Instance, OrderPair
-from agv_rl.policies.guard import FirstComeGuard
+from agv_rl.policies.guard import FIRST_COME, FirstComeGuard
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
 
@@ -99,6 +99,7 @@ def rollout(
     max_agvs: int | None = None,
     rng: np.random.Generator | None = None,
     guard: bool = False,
+    runner_ups: int = 0,
 ) -> Rollout:
     """Let ``policy`` make every decision of ``instance``.
 
@@ -109,7 +110,9 @@ def rollout(
     trained on up to 64 AGVs serves 500. Without it the rows are ``max(64, number of AGVs)``,
     which suits the rules (they read candidates, not padding). With ``guard``, every choice
     passes the first-come guard (:mod:`agv_rl.policies.guard`), so the rollout is never worse
-    than first come, first served.
+    than first come, first served. With ``runner_ups`` as well, a choice the guard overrules is
+    followed by the policy's next ``runner_ups`` preferences (:func:`ranked_choices`), the first
+    that stands carried out (the ranked guard, ``@rankguard``), FCFS's choice if none does.
     """
     if max_agvs:
         encoder = Encoder.for_instance(instance, max_agvs)
@@ -125,6 +128,7 @@ def rollout(
     chosen: dict[OrderPair, float] = {}
     while not process.done:
         decision = process.decision
+        mask = None
         if direct is not None:
             action, probabilities = direct(process), None
         else:
@@ -132,11 +136,33 @@ def rollout(
             mask = observation["action_mask"].astype(bool)
             action, probabilities = _choose(policy, observation, mask, rng)
         if vetting is not None:
-            action = vetting.vet(process, action)
+            wanted = action != FIRST_COME and runner_ups > 0  # FCFS's own choice always stands
+            ranked = ranked_choices(policy, process, mask, action, probabilities) if wanted else (action,)
+            action = vetting.vet_ranked(process, ranked, runner_ups)
         record_choice(chosen, decision, action, probabilities)
         encoder.apply(process, action)
         actions.append(action)
     return Rollout.finished(process, actions, chosen, start, None if vetting is None else vetting.overruled)
+
+
+def ranked_choices(
+    policy: Policy,
+    process: DispatchProcess,
+    mask: np.ndarray | None,
+    action: int,
+    probabilities: np.ndarray | None,
+) -> list[int]:
+    """``action`` first, then the policy's other legal actions in its order of preference: by
+    probability (a learned policy), by its own ``rank(process, mask)`` (the rules, random), none
+    for a policy with neither (an SB3 model: ``action`` alone)."""
+    if probabilities is not None:
+        order = np.argsort(-probabilities, kind="stable")
+        rest = [int(a) for a in order if probabilities[a] > 0 and a != action]
+    elif hasattr(policy, "rank"):
+        rest = [a for a in policy.rank(process, mask) if a != action]
+    else:
+        rest = []
+    return [action, *rest]
 
 
 def record_choice(

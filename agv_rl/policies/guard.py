@@ -24,6 +24,7 @@ not say is how much of the gain the policy brings: the benchmark
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from agv_rl.dispatch import DispatchProcess
@@ -31,15 +32,20 @@ from agv_rl.encoding import Encoder, action_index
 
 FIRST_COME = 0  # candidates are sorted by arrival, so action 0 is always the FCFS choice
 TOLERANCE = 1e-9
-GUARD_SUFFIXES = {"@guard": True, "@raw": False}  # how a policy's name asks for the guard or not
+# runner-ups the ranked guard tries before FCFS's choice (benchmarks/learning.py: 1, 2 and 4
+# measured on 20 held-out instances; 2 kept most of 4's gain, README "Where learning helps")
+RUNNER_UPS = 2
+# how a policy's name asks for a guard or not: suffix -> (guarded, runner-ups tried)
+GUARD_SUFFIXES = {"@guard": (True, 0), "@rankguard": (True, RUNNER_UPS), "@raw": (False, 0)}
 
 
-def split_guard_suffix(name: str) -> tuple[str, bool | None]:
-    """``("rule:x", True)`` for ``"rule:x@guard"``, ``(name, None)`` when there is no suffix."""
-    for suffix, guarded in GUARD_SUFFIXES.items():
+def split_guard_suffix(name: str) -> tuple[str, bool | None, int]:
+    """``("rule:x", True, 0)`` for ``"rule:x@guard"``, ``(name, None, 0)`` when there is no
+    suffix; the third value is the runner-ups the guard tries (``@rankguard``)."""
+    for suffix, (guarded, runner_ups) in GUARD_SUFFIXES.items():
         if name.endswith(suffix):
-            return name.removesuffix(suffix), guarded
-    return name, None
+            return name.removesuffix(suffix), guarded, runner_ups
+    return name, None, 0
 
 
 @dataclass(frozen=True)
@@ -104,12 +110,30 @@ class FirstComeGuard:
 
     def vet(self, process: DispatchProcess, action: int) -> int:
         """The action to carry out: ``action`` if it stands, else the FCFS choice."""
+        return self.vet_ranked(process, (action,), 0)
+
+    def vet_ranked(self, process: DispatchProcess, ranked: Sequence[int], runner_ups: int) -> int:
+        """The first of ``ranked[0]`` (the policy's choice) and the next ``runner_ups`` of its
+        preferences that stands, else the FCFS choice (the ranked guard, ``@rankguard``).
+
+        Each try is vetted as :meth:`vet` vets one choice, against the standing completion that
+        a choice which stands replaces, so the rollout argument (and the guarantee of the module's
+        docstring) holds whichever of them is carried out; it costs one FCFS completion per try.
+        ``overruled`` counts the decisions where the policy's own choice did not stand."""
+        for action in ranked[: 1 + runner_ups]:
+            if self._stands(process, action):
+                if action != ranked[0]:
+                    self.overruled += 1
+                return action
+        self.overruled += 1
+        return FIRST_COME
+
+    def _stands(self, process: DispatchProcess, action: int) -> bool:
         if action == FIRST_COME:
-            return action  # its FCFS completion is the standing one
+            return True  # its FCFS completion is the standing one
         outcome = _finish_within(process, action, self.standing, self._encoder)
         self.checks += 1
         if outcome is not None and outcome.at_least_as_good_as(self.standing):
             self.standing = outcome
-            return action
-        self.overruled += 1
-        return FIRST_COME
+            return True
+        return False

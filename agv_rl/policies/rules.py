@@ -69,11 +69,21 @@ class RulePolicy:
         decision = process.decision
         if decision is None:
             raise ValueError("the process is finished: there is nothing to choose")
+        column = self._column(process)
+        return int(np.argmin(-column if self.highest_first else column))  # first of equals
+
+    def _column(self, process: DispatchProcess) -> np.ndarray:
+        decision = process.decision
         value = _CANDIDATE_VALUES[self.feature]
         now, scale = decision.time, process.plan.time_scale
         column = np.array([value(process, c, now, scale) for c in decision.candidates], dtype=np.float64)
-        column = np.clip(column, -FEATURE_LIMIT, FEATURE_LIMIT).astype(np.float32).astype(np.float64)
-        return int(np.argmin(-column if self.highest_first else column))  # first of equals
+        return np.clip(column, -FEATURE_LIMIT, FEATURE_LIMIT).astype(np.float32).astype(np.float64)
+
+    def rank(self, process: DispatchProcess, mask: np.ndarray | None = None) -> list[int]:
+        """Every candidate, best first by this rule (first of equals first): :meth:`choose`'s
+        choice, then the runner-ups the ranked guard tries (``@rankguard``)."""
+        column = self._column(process)
+        return [int(a) for a in np.argsort(-column if self.highest_first else column, kind="stable")]
 
 
 # The candidate features the rules rank by, as Encoder._candidate_rows computes them.
@@ -113,6 +123,13 @@ class RandomPolicy:
         if mask.ndim == 1:
             return int(self._rng.choice(np.flatnonzero(mask))), state
         return np.array([self._rng.choice(np.flatnonzero(row)) for row in mask]), state
+
+    def rank(self, process: DispatchProcess, mask: np.ndarray | None = None) -> list[int]:
+        """The legal actions in a random order: random runner-ups for the ranked guard, the
+        control that says what the policy's own ranking is worth there."""
+        if mask is None:
+            raise ValueError("a random ranking needs the action mask")
+        return [int(a) for a in self._rng.permutation(np.flatnonzero(mask))]
 
 
 def _rules() -> dict[str, RulePolicy]:
@@ -165,8 +182,8 @@ def solve_with_rule(
         raise InputError("time_limit", time_limit, "must be a positive number of seconds")
     if workers is not None and workers < 1:
         raise InputError("workers", workers, "must be at least 1")
-    rule, guard = split_guard_suffix(name)
+    rule, guard, runner_ups = split_guard_suffix(name)
     policy = make_policy(rule, seed=seed)
     start = time.perf_counter()
-    outcome = rollout(policy, instance, guard=bool(guard))
+    outcome = rollout(policy, instance, guard=bool(guard), runner_ups=runner_ups)
     return rollout_result(outcome, f"rule:{name}", time.perf_counter() - start)
