@@ -6,12 +6,13 @@ one. A PPO proposal is the greedy rollout (``samples=1``) or the best of one gre
 policy decided (the earlier AGV was chosen while the later one was a candidate too), the
 probability the policy gave that choice; for a pair that no decision contested, 1.
 
-A suffix chooses whether the rollout runs under the first-come guard
-(:mod:`agv_rl.policies.guard`): ``@guard`` or ``@raw``; ``@rankguard`` is the ranked guard, which
-tries the policy's (or rule's) next preferences before FCFS's choice when a choice is overruled.
-PPO proposals are guarded unless they say ``@raw``, since that is how the shipped policy is meant
-to be used; rules are raw unless they say ``@guard``, since a rule's name promises the classic
-rule (the baselines stay baselines).
+A suffix chooses the guard (:mod:`agv_rl.policies.guard`): ``@guard`` runs the rollout under the
+first-come guard, ``@rankguard`` under the ranked guard (a choice the first-come guard overrules
+is followed by the policy's, or rule's, next two preferences before FCFS's), ``@raw`` under none.
+A PPO proposal without a suffix runs under the ranked guard, since that is how the shipped policy
+is meant to be used (it beat the first-come guard on held-out instances: README "Where learning
+helps"); a rule without one is raw, since a rule's name promises the classic rule (the
+baselines stay baselines).
 A PPO proposal may instead say ``@selfguard`` or ``@bestguard``: guards whose look-ahead finishes
 with the policy's own choices (:mod:`agv_rl.policies.policy_guard`).
 """
@@ -31,7 +32,7 @@ from agv_rl.errors import InputError
 from agv_rl.instance import AgvId, Instance, OrderPair
 from agv_rl.policies.base import Policy, Rollout, rollout
 from agv_rl.policies.base import rollout_result as as_result
-from agv_rl.policies.guard import GUARD_SUFFIXES, split_guard_suffix
+from agv_rl.policies.guard import GUARD_SUFFIXES, RUNNER_UPS, split_guard_suffix
 from agv_rl.policies.policy_guard import policy_guarded_rollout
 from agv_rl.policies.rules import make_policy
 from agv_rl.result import Result
@@ -77,9 +78,10 @@ class ProposerSpec:
                 make_policy(source.removeprefix("rule:"))
             except InputError as error:
                 raise InputError("warm_start", spec, error.problem) from None
-        if guard is None:
-            guard = not source.startswith("rule:")
         runner_ups = 0 if policy_guard is not None else split_guard_suffix(spec)[2]
+        if guard is None:  # no suffix: a rule is the classic rule, a policy runs as it is meant to
+            guard = not source.startswith("rule:")
+            runner_ups = RUNNER_UPS if guard else 0
         return cls(source, guard, policy_guard, runner_ups)
 
 

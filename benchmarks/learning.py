@@ -11,9 +11,9 @@ validation from 20_000_000 on; these start at 10_000_000):
 * ``held-out family``: the loop family (ring with single-track spurs), which no training
   config draws from, with the same windows.
 
-Methods: the policy greedy and best-of-K, raw (``ppo@raw``) and under the first-come guard
-(``ppo``) and under the ranked guard (``ppo@rankguard``: an overruled choice is followed by the
-policy's next two preferences before FCFS's choice); the FCFS hint (``rule:fcfs``, which is also
+Methods: the policy greedy and best-of-K, raw (``ppo@raw``), under the first-come guard
+(``ppo@guard``) and under the ranked guard, its default (``ppo``: an overruled choice is followed
+by the policy's next two preferences before FCFS's choice); the FCFS hint (``rule:fcfs``, which is also
 every guarded rollout's floor); every other rule under both guards (``rule:NAME@guard``,
 ``rule:NAME@rankguard``: the rule's runner-ups) and uniform random choices under both
 (``rule:random@guard``, ``rule:random@rankguard``: random runner-ups, the control for what the
@@ -31,7 +31,7 @@ method (0: no CP-SAT), or the README's best known for the paper instances.
 Reported per group and method: feasible count, mean ratio to the best guarded heuristic, mean
 gap to the best known, instances where it beats every guarded heuristic (strictly), and mean
 seconds. Then the issue's criterion: the policy's mean gap to the best known against half the
-best guarded heuristic's.
+best guarded heuristic's (for ``ppo`` and ``ppo@guard``, greedy and best-of-K).
 
     python benchmarks/learning.py --instances 50 --loop-instances 10 --samples 8 --cpsat-seconds 30
 """
@@ -84,8 +84,9 @@ def heuristics(ranked: bool = True) -> list[str]:
     return ["rule:fcfs", *rules, *(f"rule:random{g}" for g in guards)]
 
 
-def policies(policy: str, samples: int, ranked: bool = True) -> list[str]:
-    names = [f"{policy}@raw", policy] + ([f"{policy}@rankguard"] if ranked else [])
+def policies(policy: str, samples: int) -> list[str]:
+    # no suffix: the ranked guard, the policy's default (agv_rl/proposers.py)
+    names = [f"{policy}@raw", f"{policy}@guard", policy]
     return names + ([f"{name} best-of-{samples}" for name in names] if samples > 1 else [])
 
 
@@ -189,17 +190,17 @@ def main() -> None:
     parser.add_argument(
         "--no-rank-guard",
         action="store_true",
-        help="leave out the ranked guard (POLICY@rankguard, rule:NAME@rankguard, rule:random@rankguard)",
+        help="leave the heuristics' ranked-guard forms (rule:NAME@rankguard, rule:random@rankguard) out",
     )
     parser.add_argument("--seed", type=int, default=0, help="draws the sizes of the instances")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/learning.json"))
     args = parser.parse_args()
     ranked = not args.no_rank_guard
-    methods = policies(args.policy, args.samples, ranked) + heuristics(ranked)
+    methods = policies(args.policy, args.samples) + heuristics(ranked)
     if not args.no_policy_guards:
         methods += policy_guards(args.policy)
     if args.compare_policy:
-        methods += policies(args.compare_policy, 1, ranked)
+        methods += policies(args.compare_policy, 1)
     groups = {
         "paper": [] if args.no_paper else [load_instance(n) for n in BEST_KNOWN],
         "generated": generated_instances(args.instances, tuple(args.agvs), args.window_slack, args.seed),
@@ -233,7 +234,7 @@ def main() -> None:
         print(f"\n### {group}: {len(rows)} instances, {min(sizes)}-{max(sizes)} AGVs\n")
         print(summary(rows, methods))
         print()
-        for name in [args.policy] + ([f"{args.policy}@rankguard"] if ranked else []):
+        for name in [args.policy, f"{args.policy}@guard"]:
             print(criterion(rows, name))
             if args.samples > 1:
                 print(criterion(rows, f"{name} best-of-{args.samples}"))

@@ -8,7 +8,7 @@ from agv_rl.errors import InputError
 from agv_rl.evaluation import Method
 from agv_rl.generators import generate
 from agv_rl.policies import make_policy, rollout
-from agv_rl.policies.guard import finish_first_come
+from agv_rl.policies.guard import RUNNER_UPS, finish_first_come
 from agv_rl.proposers import ProposerSpec, propose, rollout_result
 from agv_rl.warmstart import evaluate_proposal
 
@@ -56,10 +56,11 @@ def test_the_guard_rescues_a_rollout_that_breaks_windows():
 
 
 def test_proposer_specs_default_to_guarded_ppo_and_raw_rules():
-    assert ProposerSpec.parse("ppo") == ProposerSpec("ppo", True)
+    assert ProposerSpec.parse("ppo") == ProposerSpec("ppo", True, None, RUNNER_UPS)  # the ranked guard
+    assert ProposerSpec.parse("ppo@guard") == ProposerSpec("ppo", True)  # the first-come guard alone
     assert ProposerSpec.parse("ppo@raw") == ProposerSpec("ppo", False)
     bundle = "ppo:some/bundle.safetensors"
-    assert ProposerSpec.parse(bundle) == ProposerSpec(bundle, True)
+    assert ProposerSpec.parse(bundle) == ProposerSpec(bundle, True, None, RUNNER_UPS)
     assert ProposerSpec.parse("rule:least_slack") == ProposerSpec("rule:least_slack", False)
     assert ProposerSpec.parse("rule:least_slack@guard") == ProposerSpec("rule:least_slack", True)
     with pytest.raises(InputError, match=r"warm_start: .*unknown suffix @maybe; .*\(got 'ppo@maybe'\)"):

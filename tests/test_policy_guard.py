@@ -9,6 +9,7 @@ from agv_rl.errors import InputError
 from agv_rl.evaluation import Method
 from agv_rl.generators import generate
 from agv_rl.policies import make_policy, rollout
+from agv_rl.policies.guard import RUNNER_UPS
 from agv_rl.policies.policy_guard import policy_guarded_rollout
 from agv_rl.proposers import ProposerSpec, resolve, rollout_result
 
@@ -31,10 +32,12 @@ def test_the_new_suffixes_parse_and_the_old_names_still_do():
     assert ProposerSpec.parse("ppo:b.safetensors@bestguard") == ProposerSpec(
         "ppo:b.safetensors", True, "best"
     )
-    assert ProposerSpec.parse("ppo") == ProposerSpec("ppo", True)
+    assert ProposerSpec.parse("ppo") == ProposerSpec("ppo", True, None, RUNNER_UPS)  # the ranked guard
+    assert ProposerSpec.parse("ppo@guard") == ProposerSpec("ppo", True)
     assert ProposerSpec.parse("ppo@raw") == ProposerSpec("ppo", False)
     assert ProposerSpec.parse("rule:fcfs@guard") == ProposerSpec("rule:fcfs", True)
-    with pytest.raises(InputError, match=r"unknown suffix @otherguard; use one of @guard, @raw, @selfguard"):
+    expected = r"unknown suffix @otherguard; use one of @guard, @rankguard, @raw, @selfguard"
+    with pytest.raises(InputError, match=expected):
         ProposerSpec.parse("ppo@otherguard")
     with pytest.raises(InputError, match="not a rule"):
         ProposerSpec.parse("rule:least_slack@bestguard")
