@@ -32,8 +32,9 @@ from agv_rl.encoding import Encoder, action_index
 
 FIRST_COME = 0  # candidates are sorted by arrival, so action 0 is always the FCFS choice
 TOLERANCE = 1e-9
-# runner-ups the ranked guard tries before FCFS's choice (benchmarks/learning.py: 1, 2 and 4
-# measured on 20 held-out instances; 2 kept most of 4's gain, README "Where learning helps")
+# runner-ups the ranked guard tries before FCFS's choice: benchmarks/rank_guard.py measured 0, 1,
+# 2 and 4 on 20 held-out instances (mean ratio to the best guarded heuristic 0.9991, 0.9821,
+# 0.9774, 0.9747): 2 keeps most of 4's gain (README "Learned warm starts")
 RUNNER_UPS = 2
 # how a policy's name asks for a guard or not: suffix -> (guarded, runner-ups tried)
 GUARD_SUFFIXES = {"@guard": (True, 0), "@rankguard": (True, RUNNER_UPS), "@raw": (False, 0)}
