@@ -194,13 +194,20 @@ def main() -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="draws the sizes of the instances")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/learning.json"))
+    parser.add_argument(
+        "--report",
+        type=Path,
+        default=None,
+        help="print the tables of a saved --out file again, running nothing",
+    )
     args = parser.parse_args()
+    if args.report:  # the saved run's own arguments say which methods it ran
+        saved = json.loads(args.report.read_text())
+        args = argparse.Namespace(**(vars(args) | saved["args"]))
+        report(saved["results"], method_names(args), args, saved["args"].get("total_s"))
+        return
     ranked = not args.no_rank_guard
-    methods = policies(args.policy, args.samples) + heuristics(ranked)
-    if not args.no_policy_guards:
-        methods += policy_guards(args.policy)
-    if args.compare_policy:
-        methods += policies(args.compare_policy, 1)
+    methods = method_names(args)
     groups = {
         "paper": [] if args.no_paper else [load_instance(n) for n in BEST_KNOWN],
         "generated": generated_instances(args.instances, tuple(args.agvs), args.window_slack, args.seed),
@@ -223,10 +230,22 @@ def main() -> None:
                 file=sys.stderr,
                 flush=True,
             )
+    total = time.perf_counter() - started
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(
-        json.dumps({"args": vars(args) | {"out": str(args.out)}, "results": results}, indent=2)
-    )
+    saved_args = vars(args) | {"out": str(args.out), "report": None, "total_s": round(total)}
+    args.out.write_text(json.dumps({"args": saved_args, "results": results}, indent=2))
+    report(results, methods, args, total)
+
+
+def method_names(args: argparse.Namespace) -> list[str]:
+    methods = policies(args.policy, args.samples) + heuristics(not args.no_rank_guard)
+    methods += [] if args.no_policy_guards else policy_guards(args.policy)
+    return methods + (policies(args.compare_policy, 1) if args.compare_policy else [])
+
+
+def report(
+    results: dict[str, list[dict]], methods: list[str], args: argparse.Namespace, total: float | None
+) -> None:
     for group, rows in results.items():
         if not rows:
             continue
@@ -234,13 +253,31 @@ def main() -> None:
         print(f"\n### {group}: {len(rows)} instances, {min(sizes)}-{max(sizes)} AGVs\n")
         print(summary(rows, methods))
         print()
-        for name in [args.policy, f"{args.policy}@guard"]:
+        names = [args.policy, f"{args.policy}@guard"]
+        names += [f"{name} best-of-{args.samples}" for name in names] if args.samples > 1 else []
+        names += [] if args.no_policy_guards else policy_guards(args.policy)
+        for name in names:
             print(criterion(rows, name))
-            if args.samples > 1:
-                print(criterion(rows, f"{name} best-of-{args.samples}"))
-        for name in [] if args.no_policy_guards else policy_guards(args.policy):
-            print(criterion(rows, name))
-    print(f"\n(total {time.perf_counter() - started:.0f} s)")
+        if not args.no_rank_guard:  # the yardstick of the issue: the first-come-guard heuristics
+            plain = [dict(row, best_guarded=_best(row, heuristics(ranked=False))) for row in rows]
+            print(
+                "\nAgainst the first-come-guard heuristics only (fcfs, rule:NAME@guard, rule:random@guard):"
+            )
+            for name in names:
+                wins = sum(1 for row in plain if _beats(row, name))
+                print(f"{criterion(plain, name)}; beats all of them on {wins}/{len(plain)}")
+    if total is not None:
+        print(f"\n(total {total:.0f} s)")
+
+
+def _best(row: dict, yardsticks: list[str]) -> float | None:
+    found = [row["objectives"][m] for m in yardsticks if row["objectives"].get(m) is not None]
+    return min(found) if found else None
+
+
+def _beats(row: dict, method: str) -> bool:
+    value = row["objectives"].get(method)
+    return value is not None and row["best_guarded"] is not None and value < row["best_guarded"] - 1e-9
 
 
 if __name__ == "__main__":
