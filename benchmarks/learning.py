@@ -11,23 +11,27 @@ validation from 20_000_000 on; these start at 10_000_000):
 * ``held-out family``: the loop family (ring with single-track spurs), which no training
   config draws from, with the same windows.
 
-Methods: the policy greedy and best-of-K, raw (``ppo@raw``) and under the first-come guard
-(``ppo``); the FCFS hint (``rule:fcfs``, which is also every guarded rollout's floor); every
-other rule under the same guard (``rule:NAME@guard``) and guarded uniform random choices
-(``rule:random@guard``); and the policy greedy under the guards that finish with the policy
+Methods: the policy greedy and best-of-K, raw (``ppo@raw``), under the first-come guard
+(``ppo@guard``) and under the ranked guard, its default (``ppo``: an overruled choice is followed
+by the policy's next two preferences before FCFS's choice); the FCFS hint (``rule:fcfs``, which is also
+every guarded rollout's floor); every other rule under both guards (``rule:NAME@guard``,
+``rule:NAME@rankguard``: the rule's runner-ups) and uniform random choices under both
+(``rule:random@guard``, ``rule:random@rankguard``: random runner-ups, the control for what the
+policy's ranking is worth); and the policy greedy under the guards that finish with the policy
 itself (``ppo@selfguard``, ``ppo@bestguard``: agv_rl/policies/policy_guard.py; greedy only,
 their look-aheads make best-of-K too slow here). A rollout that breaks a window counts as
 infeasible.
 
 Yardsticks, per instance: the *best guarded heuristic* (the best of ``rule:fcfs``, every
-``rule:NAME@guard`` and ``rule:random@guard``) and the *best known*: the best objective of any
+``rule:NAME@guard`` and ``rule:random@guard``, and their ``@rankguard`` forms unless
+``--no-rank-guard``) and the *best known*: the best objective of any
 method here, improved by a CP-SAT solve of ``--cpsat-seconds`` hinted by the best start of any
 method (0: no CP-SAT), or the README's best known for the paper instances.
 
 Reported per group and method: feasible count, mean ratio to the best guarded heuristic, mean
 gap to the best known, instances where it beats every guarded heuristic (strictly), and mean
 seconds. Then the issue's criterion: the policy's mean gap to the best known against half the
-best guarded heuristic's.
+best guarded heuristic's (for ``ppo`` and ``ppo@guard``, greedy and best-of-K).
 
     python benchmarks/learning.py --instances 50 --loop-instances 10 --samples 8 --cpsat-seconds 30
 """
@@ -73,13 +77,16 @@ def loop_instances(count: int, agvs: tuple[int, int], slack: float, seed: int) -
     ]
 
 
-def heuristics() -> list[str]:
+def heuristics(ranked: bool = True) -> list[str]:
     # fcfs under the guard is fcfs itself (the guard only vets choices other than FCFS's)
-    return ["rule:fcfs"] + [f"rule:{r}@guard" for r in rule_names() if r != "fcfs"] + ["rule:random@guard"]
+    guards = ["@guard", "@rankguard"] if ranked else ["@guard"]
+    rules = [f"rule:{r}{g}" for g in guards for r in rule_names() if r != "fcfs"]
+    return ["rule:fcfs", *rules, *(f"rule:random{g}" for g in guards)]
 
 
 def policies(policy: str, samples: int) -> list[str]:
-    names = [f"{policy}@raw", policy]
+    # no suffix: the ranked guard, the policy's default (agv_rl/proposers.py)
+    names = [f"{policy}@raw", f"{policy}@guard", policy]
     return names + ([f"{name} best-of-{samples}" for name in names] if samples > 1 else [])
 
 
@@ -87,7 +94,9 @@ def policy_guards(policy: str) -> list[str]:
     return [f"{policy}@selfguard", f"{policy}@bestguard"]
 
 
-def run_instance(instance: Instance, methods: list[str], cpsat_seconds: float, known: float | None) -> dict:
+def run_instance(
+    instance: Instance, methods: list[str], cpsat_seconds: float, known: float | None, yardsticks: list[str]
+) -> dict:
     row: dict = {"instance": instance.name, "agvs": len(instance.agvs), "objectives": {}, "seconds": {}}
     orders = {}
     for method in methods:
@@ -98,7 +107,7 @@ def run_instance(instance: Instance, methods: list[str], cpsat_seconds: float, k
         if result.schedule is not None:
             orders[method] = result.schedule.zone_orders
     found = {m: v for m, v in row["objectives"].items() if v is not None}
-    guarded = [row["objectives"][m] for m in heuristics() if row["objectives"].get(m) is not None]
+    guarded = [row["objectives"][m] for m in yardsticks if row["objectives"].get(m) is not None]
     row["best_guarded"] = min(guarded) if guarded else None
     best = min(found.values()) if found else None
     if cpsat_seconds > 0 and found:
@@ -178,14 +187,27 @@ def main() -> None:
     parser.add_argument(
         "--no-policy-guards", action="store_true", help="leave out POLICY@selfguard and POLICY@bestguard"
     )
+    parser.add_argument(
+        "--no-rank-guard",
+        action="store_true",
+        help="leave the heuristics' ranked-guard forms (rule:NAME@rankguard, rule:random@rankguard) out",
+    )
     parser.add_argument("--seed", type=int, default=0, help="draws the sizes of the instances")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/learning.json"))
+    parser.add_argument(
+        "--report",
+        type=Path,
+        default=None,
+        help="print the tables of a saved --out file again, running nothing",
+    )
     args = parser.parse_args()
-    methods = policies(args.policy, args.samples) + heuristics()
-    if not args.no_policy_guards:
-        methods += policy_guards(args.policy)
-    if args.compare_policy:
-        methods += policies(args.compare_policy, 1)
+    if args.report:  # the saved run's own arguments say which methods it ran
+        saved = json.loads(args.report.read_text())
+        args = argparse.Namespace(**(vars(args) | saved["args"]))
+        report(saved["results"], method_names(args), args, saved["args"].get("total_s"))
+        return
+    ranked = not args.no_rank_guard
+    methods = method_names(args)
     groups = {
         "paper": [] if args.no_paper else [load_instance(n) for n in BEST_KNOWN],
         "generated": generated_instances(args.instances, tuple(args.agvs), args.window_slack, args.seed),
@@ -199,7 +221,7 @@ def main() -> None:
         results[group] = []
         for index, instance in enumerate(instances):
             cpsat = 0.0 if group == "paper" else args.cpsat_seconds
-            row = run_instance(instance, methods, cpsat, BEST_KNOWN.get(instance.name))
+            row = run_instance(instance, methods, cpsat, BEST_KNOWN.get(instance.name), heuristics(ranked))
             results[group].append(row)
             print(
                 f"[{group} {index + 1}/{len(instances)}] {instance.name}: best guarded "
@@ -208,10 +230,22 @@ def main() -> None:
                 file=sys.stderr,
                 flush=True,
             )
+    total = time.perf_counter() - started
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(
-        json.dumps({"args": vars(args) | {"out": str(args.out)}, "results": results}, indent=2)
-    )
+    saved_args = vars(args) | {"out": str(args.out), "report": None, "total_s": round(total)}
+    args.out.write_text(json.dumps({"args": saved_args, "results": results}, indent=2))
+    report(results, methods, args, total)
+
+
+def method_names(args: argparse.Namespace) -> list[str]:
+    methods = policies(args.policy, args.samples) + heuristics(not args.no_rank_guard)
+    methods += [] if args.no_policy_guards else policy_guards(args.policy)
+    return methods + (policies(args.compare_policy, 1) if args.compare_policy else [])
+
+
+def report(
+    results: dict[str, list[dict]], methods: list[str], args: argparse.Namespace, total: float | None
+) -> None:
     for group, rows in results.items():
         if not rows:
             continue
@@ -219,12 +253,31 @@ def main() -> None:
         print(f"\n### {group}: {len(rows)} instances, {min(sizes)}-{max(sizes)} AGVs\n")
         print(summary(rows, methods))
         print()
-        print(criterion(rows, args.policy))
-        if args.samples > 1:
-            print(criterion(rows, f"{args.policy} best-of-{args.samples}"))
-        for name in [] if args.no_policy_guards else policy_guards(args.policy):
+        names = [args.policy, f"{args.policy}@guard"]
+        names += [f"{name} best-of-{args.samples}" for name in names] if args.samples > 1 else []
+        names += [] if args.no_policy_guards else policy_guards(args.policy)
+        for name in names:
             print(criterion(rows, name))
-    print(f"\n(total {time.perf_counter() - started:.0f} s)")
+        if not args.no_rank_guard:  # the yardstick of the issue: the first-come-guard heuristics
+            plain = [dict(row, best_guarded=_best(row, heuristics(ranked=False))) for row in rows]
+            print(
+                "\nAgainst the first-come-guard heuristics only (fcfs, rule:NAME@guard, rule:random@guard):"
+            )
+            for name in names:
+                wins = sum(1 for row in plain if _beats(row, name))
+                print(f"{criterion(plain, name)}; beats all of them on {wins}/{len(plain)}")
+    if total is not None:
+        print(f"\n(total {total:.0f} s)")
+
+
+def _best(row: dict, yardsticks: list[str]) -> float | None:
+    found = [row["objectives"][m] for m in yardsticks if row["objectives"].get(m) is not None]
+    return min(found) if found else None
+
+
+def _beats(row: dict, method: str) -> bool:
+    value = row["objectives"].get(method)
+    return value is not None and row["best_guarded"] is not None and value < row["best_guarded"] - 1e-9
 
 
 if __name__ == "__main__":
