@@ -216,7 +216,10 @@ def test_frozen_identical_agvs_out_of_release_order_stay_feasible():
     instance = load_instance("paper-21agv")
     orders = {
         zone: list(order)
-        for zone, order in solve(instance, time_limit=1, workers=1).schedule.zone_orders.items()
+        # any timetable will do: deterministic work, not 1 s of a busy machine, bounds the search
+        for zone, order in solve(
+            instance, time_limit=30, workers=1, deterministic_time=2
+        ).schedule.zone_orders.items()
     }
     for order in orders.values():
         if 7 in order and 8 in order:
