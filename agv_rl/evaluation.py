@@ -276,8 +276,9 @@ def _fill_time_to_best(records: list[Record]) -> None:
                 break
 
 
-def objective_at(record: Record, seconds: float) -> float | None:
-    """The best objective the run had by ``seconds`` (None if none yet)."""
+def objective_at(record: Record | Result, seconds: float) -> float | None:
+    """The best objective the run (a Record, or a Result's history) had by ``seconds`` (None if
+    none yet)."""
     value = None
     for at, objective in record.history:
         if at <= seconds:

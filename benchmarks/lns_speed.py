@@ -26,22 +26,14 @@ import statistics
 from dataclasses import replace
 from pathlib import Path
 
+from agv_rl.evaluation import objective_at
 from agv_rl.generators import generate
 from agv_rl.lns import solve_lns
 from agv_rl.lns.search import LnsSettings
 from agv_rl.proposers import propose
-from agv_rl.result import Result
 
 # the behaviour before this benchmark's changes, flag by flag (each documented on LnsSettings)
 OLD = {"relabel_identical": False, "hint_literals": False, "sub_probing_level": None}
-
-
-def objective_at(result: Result, seconds: float) -> float | None:
-    value = None
-    for at, objective in result.history:
-        if at <= seconds:
-            value = objective
-    return value
 
 
 def run(instance, proposal, settings: LnsSettings, limit: float, workers: int, seed: int) -> dict:  # type: ignore[no-untyped-def]
