@@ -107,8 +107,7 @@ def run_instance(
         if result.schedule is not None:
             orders[method] = result.schedule.zone_orders
     found = {m: v for m, v in row["objectives"].items() if v is not None}
-    guarded = [row["objectives"][m] for m in yardsticks if row["objectives"].get(m) is not None]
-    row["best_guarded"] = min(guarded) if guarded else None
+    row["best_guarded"] = _best(row, yardsticks)
     best = min(found.values()) if found else None
     if cpsat_seconds > 0 and found:
         best_method = min(found, key=found.get)
@@ -142,7 +141,7 @@ def summary(rows: list[dict], methods: list[str]) -> str:
             feasible += 1
             if row["best_guarded"]:
                 ratios.append(value / row["best_guarded"])
-                wins += value < row["best_guarded"] - 1e-9
+                wins += _beats(row, method)
             if row["best_known"]:
                 gaps.append(100 * (value / row["best_known"] - 1))
         seconds = statistics.mean(row["seconds"][method] for row in rows)

@@ -185,14 +185,7 @@ def _check(config: TrainingConfig) -> None:
         raise InputError("curriculum", [], "needs at least one stage")
     for i, stage in enumerate(config.curriculum):
         where = f"curriculum[{i}]"
-        if stage.family not in FAMILIES:
-            raise InputError(f"{where}.family", stage.family, f"must be one of {', '.join(FAMILIES)}")
-        if not 1 <= stage.min_agvs <= stage.max_agvs <= config.max_agvs:
-            raise InputError(
-                f"{where}.max_agvs",
-                stage.max_agvs,
-                f"needs 1 <= min_agvs <= max_agvs <= max_agvs of the env ({config.max_agvs})",
-            )
+        _check_stage(stage, where, config.max_agvs, f"max_agvs of the env ({config.max_agvs})")
         if stage.share <= 0:
             raise InputError(f"{where}.share", stage.share, "must be > 0")
     if config.imitation.instances < 0 or config.imitation.epochs < 0:
@@ -203,13 +196,7 @@ def _check(config: TrainingConfig) -> None:
         rounds = config.imitation.dagger_iterations
         raise InputError("imitation.dagger_iterations", rounds, "must be at least 1")
     for i, stage in enumerate(config.imitation.dagger_stages):
-        where = f"imitation.dagger_stages[{i}]"
-        if stage.family not in FAMILIES:
-            raise InputError(f"{where}.family", stage.family, f"must be one of {', '.join(FAMILIES)}")
-        if not 1 <= stage.min_agvs <= stage.max_agvs <= MAX_FLEET_AGVS:
-            raise InputError(
-                f"{where}.max_agvs", stage.max_agvs, f"needs 1 <= min_agvs <= max_agvs <= {MAX_FLEET_AGVS}"
-            )
+        _check_stage(stage, f"imitation.dagger_stages[{i}]", MAX_FLEET_AGVS, str(MAX_FLEET_AGVS))
     if config.imitation.dagger_alternatives < 0:
         alternatives = config.imitation.dagger_alternatives
         raise InputError("imitation.dagger_alternatives", alternatives, "must be >= 0")
@@ -245,6 +232,14 @@ def _check(config: TrainingConfig) -> None:
         raise InputError("window_penalty", config.window_penalty, "must be >= 0")
     if config.ppo.learning_rate <= 0:
         raise InputError("ppo.learning_rate", config.ppo.learning_rate, "must be > 0")
+
+
+def _check_stage(stage: Stage, where: str, most: int, most_text: str) -> None:
+    if stage.family not in FAMILIES:
+        raise InputError(f"{where}.family", stage.family, f"must be one of {', '.join(FAMILIES)}")
+    if not 1 <= stage.min_agvs <= stage.max_agvs <= most:
+        needs = f"needs 1 <= min_agvs <= max_agvs <= {most_text}"
+        raise InputError(f"{where}.max_agvs", stage.max_agvs, needs)
 
 
 def _to_plain(value: Any) -> Any:

@@ -33,7 +33,7 @@ import numpy as np
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
 from agv_rl.instance import Instance
-from agv_rl.policies.base import Policy, _choose, ranked_choices
+from agv_rl.policies.base import Policy, _choose, ranked_by_probability
 from agv_rl.policies.guard import FIRST_COME, FirstComeGuard, finish_first_come
 from training.config import TrainingConfig, stage_generator
 
@@ -114,8 +114,7 @@ def guarded_label(
     what the ranked guard (``@rankguard``) carries out."""
     if alternatives == 0 or probabilities is None or raw == FIRST_COME:
         return guard.vet(process, raw)
-    ranked = ranked_choices(None, process, None, raw, probabilities)  # type: ignore[arg-type]
-    return guard.vet_ranked(process, ranked, alternatives)
+    return guard.vet_ranked(process, ranked_by_probability(raw, probabilities), alternatives)
 
 
 def labelling_encoder(instance: Instance, trained_agvs: int) -> Encoder:

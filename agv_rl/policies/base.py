@@ -156,13 +156,15 @@ def ranked_choices(
     probability (a learned policy), by its own ``rank(process, mask)`` (the rules, random), none
     for a policy with neither (an SB3 model: ``action`` alone)."""
     if probabilities is not None:
-        order = np.argsort(-probabilities, kind="stable")
-        rest = [int(a) for a in order if probabilities[a] > 0 and a != action]
-    elif hasattr(policy, "rank"):
-        rest = [a for a in policy.rank(process, mask) if a != action]
-    else:
-        rest = []
+        return ranked_by_probability(action, probabilities)
+    rest = [a for a in policy.rank(process, mask) if a != action] if hasattr(policy, "rank") else []
     return [action, *rest]
+
+
+def ranked_by_probability(action: int, probabilities: np.ndarray) -> list[int]:
+    """``action`` first, then every other legal action (probability > 0), most probable first."""
+    order = np.argsort(-probabilities, kind="stable")
+    return [action, *(int(a) for a in order if probabilities[a] > 0 and a != action)]
 
 
 def record_choice(
