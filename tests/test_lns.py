@@ -112,6 +112,53 @@ def test_the_search_history_only_improves_and_its_result_passes_the_validator():
     assert sum(kind["tries"] for kind in info["kinds"].values()) == info["steps"] > 0
 
 
+def test_rounds_solve_one_sub_model_per_worker_by_default():
+    assert [LnsSettings().sub_models_per_round(w) for w in (1, 2, 3, 32)] == [1, 2, 3, 8]
+    assert LnsSettings(sub_workers=2).sub_models_per_round(4) == 2
+    assert LnsSettings(parallel=3).sub_models_per_round(1) == 3
+
+
+@pytest.mark.slow
+def test_parallel_rounds_merge_disjoint_sub_solutions_into_valid_improvements():
+    """Two sub-models a round: every accepted step, merges included, is valid and improves."""
+    instance = single_track_factory(40, 5)
+    proposal = propose("rule:fcfs", instance)
+    settings = LnsSettings(step_time=0.3, whole_model_agvs=0, parallel=2, size=8)
+    result = solve_lns(instance, proposal, time_limit=4, workers=2, settings=settings)
+    assert result.status == "feasible" and result.schedule.violations() == []
+    objectives = [value for _, value in result.history]
+    assert objectives == sorted(objectives, reverse=True) and len(set(objectives)) == len(objectives)
+    info = result.info["lns"]
+    assert info["parallel"] == 2 and info["rejected_invalid"] == 0
+    assert info["improvements"] == len(objectives) - 1 >= info["merged"]
+    assert sum(kind["tries"] for kind in info["kinds"].values()) == info["steps"] > 0
+
+
+def test_a_merge_is_kept_only_when_valid_and_better():
+    """Two disjoint freed sets solved around one incumbent: after the first is accepted, the
+    second is merged only if the earliest timetable of the merged orders is valid and better."""
+    from agv_rl.lns.search import _Search
+
+    instance = single_track_factory(30, 2)
+    incumbent = fcfs_incumbent(instance)
+    index = InstanceIndex.of(instance)
+    ids = [agv.id for agv in instance.agvs]
+    search = _Search(instance, incumbent, {}, LnsSettings(), 1, 0, deadline=0.0, started=0.0, offset=0.0)
+    subs = []
+    for freed in (ids[:6], ids[-6:]):
+        found = solve_submodel(build_submodel(index, incumbent, freed), incumbent, time_limit=10)
+        assert found.schedule is not None
+        subs.append((freed, found.schedule))
+    first_gain = search._accept(subs[0][1])
+    before = search.incumbent.objective
+    gain = search._merge(*subs[1], incumbent)
+    assert search.incumbent.violations() == []
+    assert gain >= 0 and search.incumbent.objective == pytest.approx(before - gain)
+    assert search.merged == (1 if gain > 0 else 0) and first_gain >= 0
+    # a sub-solution no better than its own base is never merged
+    assert search._merge(ids[:6], incumbent, incumbent) == 0.0
+
+
 @pytest.mark.slow
 def test_a_start_that_breaks_windows_is_repaired_by_the_whole_model_first():
     instance = load_instance("paper-21agv")
@@ -203,6 +250,7 @@ def test_lns_is_a_warm_start_mode_a_method_a_scheduler_option_and_a_cli_mode(tmp
         {"epsilon": 2},
         {"sub_probing_level": -1},
         {"sub_linearization_level": 1.5},
+        {"parallel": 0},
     ],
 )
 def test_bad_settings_name_the_field(bad):

@@ -12,6 +12,14 @@ Which kind of neighbourhood to try next is an epsilon-greedy bandit rewarded by 
 second (each kind is tried once first). The neighbourhood size adapts: it grows while CP-SAT
 proves sub-models optimal well within the step limit and shrinks when it runs out of time.
 
+Rounds. With ``parallel`` above 1 (by default one per CP-SAT worker), each round frees that many
+disjoint neighbourhoods of the same incumbent and solves their sub-models at once, one CP-SAT
+worker each, in threads (CP-SAT releases the GIL while it searches, so two sub-models on two
+cores take the time of one). The best sub-solution is accepted as a sequential step would be;
+each other one is then merged: its freed AGVs' times replace theirs in the new incumbent, and
+the earliest timetable of the zone orders that follow is kept if our validator accepts it and it
+is better. Two neighbourhoods far apart in the schedule rarely interact, so most merges hold.
+
 Dominance (issue 14): sub-models are built WITHOUT the tight model's release-order fixing
 between freed and fixed AGVs (see :mod:`agv_rl.solvers.submodel`), so no incumbent, whatever
 order it puts identical AGVs in, is contradicted; nothing needs relabelling here.
@@ -25,19 +33,28 @@ from __future__ import annotations
 import random
 import time
 from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 from agv_rl.errors import InputError, OrdersInfeasible
-from agv_rl.instance import Instance
+from agv_rl.instance import AgvId, Instance
 from agv_rl.lns.neighbourhoods import Context, Neighbourhood, default_neighbourhoods
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
-from agv_rl.solvers.submodel import InstanceIndex, Timeline, build_submodel, solve_submodel
+from agv_rl.solvers.submodel import (
+    InstanceIndex,
+    SubModel,
+    SubSolution,
+    Timeline,
+    build_submodel,
+    solve_submodel,
+)
 from agv_rl.timetable import earliest_timetable
 from agv_rl.warmstart import Evaluated, Proposal, clipped_to_windows, evaluate_proposal
 
 IMPROVEMENT = 1e-9  # smaller objective changes are not improvements
+MAX_PARALLEL = 8  # sub-models per round by default, however many workers there are
 
 
 @dataclass(frozen=True)
@@ -72,6 +89,17 @@ class LnsSettings:
     # fixed 20-AGV sub-models at 200 AGVs 10 to 15% faster, but in the search it ended at 1.0013
     # of the default's objective at 30 s (factory/line-200, seeds 1-2; benchmarks/lns_speed.py)
     sub_linearization_level: int | None = None
+    # sub-models solved at once per round (module docstring, "Rounds"); None: one per CP-SAT
+    # worker (workers // sub_workers, at most MAX_PARALLEL); 1: one step at a time. Measured on
+    # 2 cores, ppo+lns at 30 s on factory and line-200, seeds 1-5: 2 against 1 took 45% more
+    # steps and ended better on 8 of 10, mean ratio 0.996 (0.987 to 1.007 per instance)
+    parallel: int | None = None
+
+    def sub_models_per_round(self, workers: int) -> int:
+        """How many sub-models a round solves at once with ``workers`` CP-SAT workers."""
+        if self.parallel is not None:
+            return self.parallel
+        return max(1, min(MAX_PARALLEL, workers // self.sub_workers))
 
     @property
     def sub_parameters(self) -> dict[str, int]:
@@ -91,6 +119,10 @@ class LnsSettings:
             raise InputError("band", self.band, "must be a non-negative number of time units, or None")
         if self.sub_workers < 1:
             raise InputError("sub_workers", self.sub_workers, "must be at least 1")
+        if self.parallel is not None and (
+            isinstance(self.parallel, bool) or not isinstance(self.parallel, int) or self.parallel < 1
+        ):
+            raise InputError("parallel", self.parallel, "must be a whole number >= 1, or None")
         for name in ("sub_probing_level", "sub_linearization_level"):
             value = getattr(self, name)
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
@@ -149,6 +181,22 @@ class Bandit:
 
 
 @dataclass
+class _Step:
+    """One sub-model of a round, solving in the pool."""
+
+    kind: Neighbourhood
+    freed: list[AgvId]
+    sub: SubModel
+    began: float  # perf_counter() when its neighbourhood was chosen
+    future: Future[SubSolution]
+    solution: SubSolution = field(init=False)
+
+
+def _objective_of(solution: SubSolution) -> float:
+    return solution.schedule.objective if solution.schedule is not None else float("inf")
+
+
+@dataclass
 class _Search:
     instance: Instance
     incumbent: Schedule
@@ -163,6 +211,7 @@ class _Search:
     steps: int = 0
     rejected_invalid: int = 0  # sub-solutions our validator refused (a bug if ever > 0)
     accept_s: float = 0.0  # earliest timetables, validation and re-indexing after improvements
+    merged: int = 0  # improvements that came from merging a round's other sub-solutions
 
     def run(self, kinds: Sequence[Neighbourhood]) -> Bandit:
         rng = random.Random(self.seed)
@@ -171,11 +220,44 @@ class _Search:
         context = Context(self.instance, self.incumbent, self.confidence)
         timeline = Timeline.of(index, self.incumbent)
         bandit = Bandit([k for k in kinds if k.available(context)], self.settings.epsilon, rng)
-        while bandit.kinds and time.perf_counter() < self.deadline - 0.02:
+        parallel = self.settings.sub_models_per_round(self.workers)
+        # the sub-models of a round share the workers (at least one each)
+        workers = max(1, min(self.settings.sub_workers, self.workers // parallel))
+        with ThreadPoolExecutor(max_workers=parallel) as pool:
+            while bandit.kinds and time.perf_counter() < self.deadline - 0.02:
+                steps = self._launch(bandit, context, timeline, index, size, rng, pool, parallel, workers)
+                improved = self._settle(steps, bandit)
+                if improved:
+                    context = Context(self.instance, self.incumbent, self.confidence)
+                    timeline = Timeline.of(index, self.incumbent)
+                for step in steps:
+                    size = self._next_size(size, step.solution.status, step.solution.seconds)
+        return bandit
+
+    def _launch(
+        self,
+        bandit: Bandit,
+        context: Context,
+        timeline: Timeline,
+        index: InstanceIndex,
+        size: int,
+        rng: random.Random,
+        pool: ThreadPoolExecutor,
+        parallel: int,
+        workers: int,
+    ) -> list[_Step]:
+        """One round's sub-models, each solving in ``pool`` as soon as it is built; their freed
+        AGVs are disjoint (a later pick drops AGVs an earlier one freed, and is skipped when
+        fewer than ``min_size`` are left)."""
+        steps: list[_Step] = []
+        taken: set[AgvId] = set()
+        for _ in range(parallel):
             kind = bandit.pick()
-            stats = bandit.stats[kind.name]
             began = time.perf_counter()
-            freed = kind.choose(context, size, rng)
+            freed = [agv for agv in kind.choose(context, size, rng) if agv not in taken]
+            if steps and len(freed) < self.settings.min_size:
+                continue
+            taken.update(freed)
             sub = build_submodel(
                 index,
                 self.incumbent,
@@ -185,32 +267,48 @@ class _Search:
                 relabel=self.settings.relabel_identical,
             )
             left = self.deadline - time.perf_counter()
-            solution = solve_submodel(
+            future = pool.submit(
+                solve_submodel,
                 sub,
                 self.incumbent,
                 time_limit=min(self.settings.step_time, max(0.01, left)),
-                workers=min(self.workers, self.settings.sub_workers),
+                workers=workers,
                 seed=rng.randrange(2**31),
                 parameters=self.settings.sub_parameters,
                 hint_literals=self.settings.hint_literals,
             )
+            steps.append(_Step(kind, freed, sub, began, future))
+        return steps
+
+    def _settle(self, steps: list[_Step], bandit: Bandit) -> bool:
+        """Accept the round's best sub-solution, then merge the others into the new incumbent;
+        whether the incumbent improved. Each step's seconds run from its build to its own
+        acceptance, so a kind is charged the wall time it kept the round waiting."""
+        for step in steps:
+            step.solution = step.future.result()
+        base = self.incumbent
+        ranked = sorted(steps, key=lambda step: _objective_of(step.solution))
+        improved = False
+        for step in ranked:
             accepting = time.perf_counter()
-            gain = self._accept(solution.schedule)
+            if self.incumbent is base:
+                gain = self._accept(step.solution.schedule)
+            else:
+                gain = self._merge(step.freed, step.solution.schedule, base)
             self.steps += 1
+            stats = bandit.stats[step.kind.name]
             stats.tries += 1
-            stats.build_s += sub.stats.build_s
-            stats.solve_s += solution.seconds
-            stats.literals += sub.stats.literals
-            stats.forced_keys += sub.stats.forced_keys
-            stats.seconds += time.perf_counter() - began
+            stats.build_s += step.sub.stats.build_s
+            stats.solve_s += step.solution.seconds
+            stats.literals += step.sub.stats.literals
+            stats.forced_keys += step.sub.stats.forced_keys
+            stats.seconds += time.perf_counter() - step.began
             if gain > 0:
                 stats.improvements += 1
                 stats.gain += gain
-                context = Context(self.instance, self.incumbent, self.confidence)
-                timeline = Timeline.of(index, self.incumbent)
+                improved = True
             self.accept_s += time.perf_counter() - accepting
-            size = self._next_size(size, solution.status, solution.seconds)
-        return bandit
+        return improved
 
     def _accept(self, candidate: Schedule | None) -> float:
         """The gain if ``candidate``'s earliest timetable is valid and better, else 0."""
@@ -227,6 +325,31 @@ class _Search:
         if gain <= IMPROVEMENT:
             return 0.0
         self.incumbent = shifted
+        self.history.append((self.offset + time.perf_counter() - self.started, shifted.objective))
+        return gain
+
+    def _merge(self, freed: list[AgvId], candidate: Schedule | None, base: Schedule) -> float:
+        """The gain of giving ``freed`` their times in ``candidate`` (a sub-solution around
+        ``base``) within the current incumbent, if the earliest timetable of the orders that
+        follow is valid and better; else 0 (a merge that fails is no bug: the two
+        neighbourhoods interacted)."""
+        if candidate is None or candidate.objective >= base.objective - IMPROVEMENT:
+            return 0.0
+        enter, leave = dict(self.incumbent.enter), dict(self.incumbent.leave)
+        for agv_id in freed:
+            for zone in self.instance.agv_by_id[agv_id].route:
+                enter[(agv_id, zone)] = candidate.enter[(agv_id, zone)]
+                leave[(agv_id, zone)] = candidate.leave[(agv_id, zone)]
+        merged = Schedule(self.instance, enter, leave, "feasible")
+        try:
+            shifted = earliest_timetable(self.instance, merged.zone_orders)
+        except OrdersInfeasible:
+            return 0.0
+        gain = self.incumbent.objective - shifted.objective
+        if gain <= IMPROVEMENT or shifted.violations():
+            return 0.0
+        self.incumbent = shifted
+        self.merged += 1
         self.history.append((self.offset + time.perf_counter() - self.started, shifted.objective))
         return gain
 
@@ -381,6 +504,8 @@ def _result(search: _Search, bandit: Bandit, proposal: Proposal, start: _Start, 
         "steps": search.steps,
         "improvements": len(history) - 1,
         "rejected_invalid": search.rejected_invalid,
+        "parallel": search.settings.sub_models_per_round(search.workers),
+        "merged": search.merged,
         "accept_s": round(search.accept_s, 4),
         "kinds": {name: stats.to_dict() for name, stats in bandit.stats.items()},
     }
