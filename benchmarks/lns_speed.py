@@ -52,6 +52,7 @@ def run(instance, proposal, settings: LnsSettings, limit: float, workers: int, s
         "accept_s": lns["accept_s"],
         "improvements": lns["improvements"],
         "rejected_invalid": lns["rejected_invalid"],
+        "merged": lns.get("merged", 0),  # improvements merged in from a round's other sub-models
         "at_10": objective_at(result, 10.0),
         "at_limit": result.objective,
     }

@@ -91,8 +91,9 @@ class LnsSettings:
     sub_linearization_level: int | None = None
     # sub-models solved at once per round (module docstring, "Rounds"); None: one per CP-SAT
     # worker (workers // sub_workers, at most MAX_PARALLEL); 1: one step at a time. Measured on
-    # 2 cores, ppo+lns at 30 s on factory and line-200, seeds 1-5: 2 against 1 took 45% more
-    # steps and ended better on 8 of 10, mean ratio 0.996 (0.987 to 1.007 per instance)
+    # 2 cores (benchmarks/lns_speed.py --proposer ppo --old '{"parallel": 1}'; factory and
+    # line-200, seeds 1-5, 30 s): 2 against 1 took 1.45 times the steps per second and ended at
+    # 0.9949 of its objective on average, better on 8 of 10 (0.986 to 1.003 per instance)
     parallel: int | None = None
 
     def sub_models_per_round(self, workers: int) -> int:
