@@ -42,11 +42,17 @@ from bisect import bisect_left
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
 
 TOLERANCE = 1e-9  # as the first-come guard compares window excess
 # relative margin of the objective bound: its incremental sum drifts by a few thousand roundings
 # at most (about 1e-13 relative), far below this
 BOUND_MARGIN = 1e-8
+USE_COMPILED = True  # finish() runs the compiled kernel when numba is there (see compiled_kernel)
+# below this many passages the plain loop is as fast as converting the state to arrays, and a
+# small instance never waits for the kernel to compile (the paper instances have 40 to 80)
+COMPILED_FROM_PASSAGES = 200
 
 
 @dataclass(frozen=True)
@@ -78,6 +84,13 @@ class Tables:
     deadlines: tuple[tuple[int, ...], ...]
     deadline_agv: tuple[tuple[int, ...], ...]
     deadline_at: tuple[tuple[int, ...], ...]
+
+    @cached_property
+    def arrays(self) -> Any:
+        """These tables as arrays for the compiled kernel (:class:`agv_rl.first_come_jit.ArrayTables`)."""
+        from agv_rl.first_come_jit import ArrayTables
+
+        return ArrayTables.of(self)
 
     @classmethod
     def of(cls, plan) -> Tables:  # plan: agv_rl.dispatch.DispatchPlan (imported by it)
@@ -172,7 +185,43 @@ def finish(
     objective_above: float = math.inf,
 ) -> tuple[float, float] | None:
     """``(window excess, objective)`` of the FCFS completion of ``state``, summed as the process
-    sums them; None once it gives up (see the module docstring). ``state`` is used up."""
+    sums them; None once it gives up (see the module docstring). ``state`` is used up.
+
+    Compiled (:mod:`agv_rl.first_come_jit`, the same result to the last bit) when numba is
+    installed, else :func:`finish_python`."""
+    compiled = compiled_kernel() if tables.total_passages >= COMPILED_FROM_PASSAGES else None
+    if compiled is None:
+        return finish_python(
+            tables,
+            state,
+            excess_above=excess_above,
+            excess_floor=excess_floor,
+            objective_above=objective_above,
+        )
+    from agv_rl.first_come_jit import finish_compiled
+
+    return finish_compiled(compiled, tables.arrays, state, excess_above, excess_floor, objective_above)
+
+
+def compiled_kernel() -> Any:
+    """The compiled completion, or None (no numba, ``AGV_RL_NO_JIT`` set, or ``USE_COMPILED``
+    switched off, as the tests do to run the reference)."""
+    if not USE_COMPILED:
+        return None
+    from agv_rl.first_come_jit import kernel
+
+    return kernel()
+
+
+def finish_python(
+    tables: Tables,
+    state: Snapshot,
+    *,
+    excess_above: float = math.inf,
+    excess_floor: float = math.inf,
+    objective_above: float = math.inf,
+) -> tuple[float, float] | None:
+    """:func:`finish` in plain Python: the reference the compiled kernel follows."""
     route, lane_into, lane_out = tables.route, tables.lane_into, tables.lane_out
     lane_in, headway_out, claims_of, releases_of = (
         tables.lane_in,

@@ -225,8 +225,27 @@ FLAT_CASES = [
 ]
 
 
+@pytest.fixture(params=["python", "compiled"])
+def completion(request, monkeypatch):
+    """Run a test with the plain-Python completion and with the compiled kernel (numba), on
+    instances of any size."""
+    from agv_rl import first_come
+
+    if request.param == "compiled":
+        from agv_rl.first_come_jit import kernel
+
+        if kernel() is None:
+            pytest.skip("numba is not installed (pip install 'agv-rl[fast]') or AGV_RL_NO_JIT is set")
+        monkeypatch.setattr(first_come, "COMPILED_FROM_PASSAGES", 0)
+    else:
+        monkeypatch.setattr(first_come, "USE_COMPILED", False)
+    return request.param
+
+
 @pytest.mark.parametrize(("family", "agvs", "seed", "windows"), FLAT_CASES)
-def test_the_flat_completion_equals_the_plain_one_and_gives_up_only_on_a_loser(family, agvs, seed, windows):
+def test_the_flat_completion_equals_the_plain_one_and_gives_up_only_on_a_loser(
+    family, agvs, seed, windows, completion
+):
     """Exact outcomes without limits; with the limits of an outcome it must keep (its own), never
     a give-up; with limits it must lose to, a give-up or an outcome that indeed loses."""
     instance = _tightened(family, agvs, seed, windows)
@@ -282,7 +301,9 @@ def _reference_guard_rollout(instance, seed, encoder):
 
 
 @pytest.mark.parametrize(("family", "agvs", "seed", "windows"), FLAT_CASES)
-def test_the_guard_with_the_flat_completion_decides_as_the_plain_guard(family, agvs, seed, windows):
+def test_the_guard_with_the_flat_completion_decides_as_the_plain_guard(
+    family, agvs, seed, windows, completion
+):
     instance = _tightened(family, agvs, seed, windows)
     encoder = Encoder(max(64, agvs))
     expected, standing, schedule = _reference_guard_rollout(instance, seed, encoder)
@@ -303,7 +324,7 @@ def test_the_guard_with_the_flat_completion_decides_as_the_plain_guard(family, a
     assert 0 < guard.overruled < guard.checks  # both answers were given
 
 
-def test_the_flat_completion_refuses_what_the_process_refuses_and_changes_nothing():
+def test_the_flat_completion_refuses_what_the_process_refuses_and_changes_nothing(completion):
     from agv_rl.dispatch import IllegalAction
 
     process = DispatchProcess(generate("factory", 30, 3), bounds=False)
@@ -317,3 +338,61 @@ def test_the_flat_completion_refuses_what_the_process_refuses_and_changes_nothin
     with pytest.raises(ValueError, match="not both"):
         process.first_come_outcome(0, wait=True)
     assert process.log == log and Outcome(*process.first_come_outcome()) == _plain_completion(process)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("family", "agvs", "seed"), [("factory", 200, 7), ("loop", 150, 3)])
+def test_the_compiled_completion_equals_the_plain_one_at_scale(family, agvs, seed):
+    """Every completion a guarded random rollout of a large instance asks for, limits included,
+    is the same from the kernel as from the plain loop, to the last bit."""
+    import copy
+
+    from agv_rl import first_come
+    from agv_rl.first_come_jit import finish_compiled, kernel
+
+    compiled = kernel()
+    if compiled is None:
+        pytest.skip("numba is not installed (pip install 'agv-rl[fast]') or AGV_RL_NO_JIT is set")
+    instance = generate(family, agvs, seed, window_slack=1.0)
+    compared = []
+
+    def both(tables, state, **limits):
+        twin = copy.deepcopy(state)
+        plain = first_come.finish_python(tables, state, **limits)
+        inf = math.inf
+        fast = finish_compiled(
+            compiled,
+            tables.arrays,
+            twin,
+            limits.get("excess_above", inf),
+            limits.get("excess_floor", inf),
+            limits.get("objective_above", inf),
+        )
+        compared.append(plain == fast)
+        return plain
+
+    rng = np.random.default_rng(seed)
+    process = DispatchProcess(instance, bounds=False)
+    guard = FirstComeGuard(process, Encoder(max(64, agvs)))
+    original = first_come.finish
+    first_come.finish = both
+    try:
+        while not process.done:
+            decision = process.decision
+            action = int(rng.integers(len(decision.candidates) + int(decision.can_wait)))
+            action = guard._encoder.wait_action if action == len(decision.candidates) else action
+            guard._encoder.apply(process, guard.vet(process, action))
+    finally:
+        first_come.finish = original
+    assert len(compared) > 50 and all(compared) and guard.overruled > 0  # both answers given
+
+
+def test_without_numba_or_with_the_switch_off_the_plain_loop_runs():
+    import os
+    import subprocess
+    import sys
+
+    code = "from agv_rl.first_come_jit import kernel; print(kernel() is None)"
+    env = dict(os.environ, AGV_RL_NO_JIT="1")
+    found = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert found.stdout.strip() == "True"
