@@ -1,14 +1,19 @@
-"""Speed of the first-come guard's look-ahead: the flat completion against the process's own.
+"""Speed of the first-come guard's look-ahead: today's completion against a reference one.
 
 Every guarded rollout is run twice in one process, interleaved: with today's guard, whose
-look-aheads are finished over flat arrays (:mod:`agv_rl.first_come`) and given up early on
-bounds, and with the reference guard kept below, which copies the process and finishes the copy
-with :meth:`DispatchProcess.finish_first_come` (the guard before the flat completion). Both must
-make the same choices and end on the same timetable; the table says so, with the median seconds
-of each and their ratio.
+look-aheads are finished over arrays by the compiled kernel (:mod:`agv_rl.first_come_jit`, when
+numba is installed) and given up early on bounds, and with a reference, ``--reference``:
+
+* ``python``: the same flat completion in plain Python (:func:`agv_rl.first_come.finish_python`);
+* ``process``: the guard before the flat completion, kept below, which copies the process and
+  finishes the copy with :meth:`DispatchProcess.finish_first_come`.
+
+Both must make the same choices and end on the same timetable; the table says so, with the
+median seconds of each and their ratio. Proposers run as their names say (``ppo`` under the
+ranked guard, ``ppo@guard`` under the first-come guard alone).
 
     python benchmarks/guard_speed.py                       # factory, 200 and 500 AGVs, seed 7
-    python benchmarks/guard_speed.py --agvs 200 --repeats 3 --proposers ppo rule:least_slack@guard
+    python benchmarks/guard_speed.py --reference python --window-slack 1 --families factory line
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 
 import agv_rl.policies.base as rollouts
+from agv_rl import first_come
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
 from agv_rl.generators import generate
@@ -39,9 +45,9 @@ class ReferenceGuard(FirstComeGuard):
         self.checks = 0
         self.overruled = 0
 
-    def vet(self, process: DispatchProcess, action: int) -> int:
+    def _stands(self, process: DispatchProcess, action: int) -> bool:
         if action == FIRST_COME:
-            return action
+            return True
         twin = process.clone(bounds=False)
         self._encoder.apply(twin, action)
         self.checks += 1
@@ -49,25 +55,28 @@ class ReferenceGuard(FirstComeGuard):
             outcome = Outcome(twin.window_excess, twin.objective())
             if outcome.at_least_as_good_as(self.standing):
                 self.standing = outcome
-                return action
-        self.overruled += 1
-        return FIRST_COME
+                return True
+        return False
 
 
 @contextmanager
-def reference_guard():
-    """Rollouts built in this block use :class:`ReferenceGuard`."""
-    rollouts.FirstComeGuard = ReferenceGuard
+def reference(kind: str):
+    """Rollouts run in this block use the reference look-ahead ``kind``."""
+    if kind == "process":
+        rollouts.FirstComeGuard = ReferenceGuard
+    else:
+        first_come.USE_COMPILED = False
     try:
         yield
     finally:
         rollouts.FirstComeGuard = FirstComeGuard
+        first_come.USE_COMPILED = True
 
 
 @dataclass(frozen=True)
 class Row:
     proposer: str
-    agvs: int
+    instance: str
     decisions: int
     overruled: int
     objective: float
@@ -78,21 +87,22 @@ class Row:
 
 def guarded(spec: str, instance) -> Rollout:
     policy, max_agvs = resolve(spec)
-    return rollout(policy, instance, max_agvs=max_agvs or None, guard=True)
+    runner_ups = ProposerSpec.parse(spec).runner_ups
+    return rollout(policy, instance, max_agvs=max_agvs or None, guard=True, runner_ups=runner_ups)
 
 
-def measure(spec: str, agvs: int, seed: int, repeats: int) -> Row:
+def measure(spec: str, instance, repeats: int, kind: str) -> Row:
     if not ProposerSpec.parse(spec).guard:
         raise SystemExit(f"{spec} does not run under the first-come guard")
-    instance = generate("factory", agvs, seed)
     resolve(spec)  # load a bundle before timing
+    guarded(spec, instance)  # and compile the kernel
     new, old = [], []
     identical = True
     for _ in range(repeats):
         start = time.perf_counter()
         fast = guarded(spec, instance)
         new.append(time.perf_counter() - start)
-        with reference_guard():
+        with reference(kind):
             start = time.perf_counter()
             slow = guarded(spec, instance)
             old.append(time.perf_counter() - start)
@@ -104,7 +114,7 @@ def measure(spec: str, agvs: int, seed: int, repeats: int) -> Row:
         )
     return Row(
         spec,
-        agvs,
+        instance.name,
         fast.decisions,
         fast.overruled,
         fast.objective,
@@ -116,13 +126,13 @@ def measure(spec: str, agvs: int, seed: int, repeats: int) -> Row:
 
 def table(rows: list[Row]) -> str:
     lines = [
-        "| proposer | AGVs | decisions | overruled | objective | same choices | flat s | reference s "
+        "| proposer | instance | decisions | overruled | objective | same choices | today s | reference s "
         "| speed-up |",
-        "| --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: |",
+        "| --- | --- | ---: | ---: | ---: | --- | ---: | ---: | ---: |",
     ]
     for r in rows:
         lines.append(
-            f"| {r.proposer} | {r.agvs} | {r.decisions} | {r.overruled} | {r.objective:.2f} | "
+            f"| {r.proposer} | {r.instance} | {r.decisions} | {r.overruled} | {r.objective:.2f} | "
             f"{'yes' if r.identical else 'NO'} | {r.seconds:.2f} | {r.reference_seconds:.2f} | "
             f"{r.reference_seconds / r.seconds:.1f}x |"
         )
@@ -132,21 +142,28 @@ def table(rows: list[Row]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agvs", type=int, nargs="+", default=[200, 500])
+    parser.add_argument("--families", nargs="+", default=["factory"])
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--window-slack", type=float, default=None, help="per-AGV windows (generators)")
+    parser.add_argument("--reference", choices=("process", "python"), default="process")
     parser.add_argument("--repeats", type=int, default=3, help="runs of each guard (median)")
     parser.add_argument(
         "--proposers", nargs="+", default=["ppo", "rule:fcfs@guard", "rule:least_slack@guard"]
     )
     args = parser.parse_args()
     rows = []
-    for agvs in args.agvs:
-        for spec in args.proposers:
-            rows.append(measure(spec, agvs, args.seed, args.repeats))
-            print(table(rows[-1:]).splitlines()[-1], flush=True)
+    if args.reference == "python" and first_come.compiled_kernel() is None:
+        raise SystemExit("--reference python needs the compiled kernel: pip install 'agv-rl[fast]'")
+    for family in args.families:
+        for agvs in args.agvs:
+            instance = generate(family, agvs, args.seed, window_slack=args.window_slack)
+            for spec in args.proposers:
+                rows.append(measure(spec, instance, args.repeats, args.reference))
+                print(table(rows[-1:]).splitlines()[-1], flush=True)
     print()
     print(table(rows))
     if not all(row.identical for row in rows):
-        raise SystemExit("the flat guard chose differently from the reference guard")
+        raise SystemExit("today's guard chose differently from the reference guard")
 
 
 if __name__ == "__main__":
