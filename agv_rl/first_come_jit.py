@@ -276,6 +276,13 @@ def _total(values, compensated):  # type: ignore[no-untyped-def]
 
 
 @_compiled
+def _earlier(arrives, agv, found_arrival, found_agv):  # type: ignore[no-untyped-def]
+    """Whether ``agv``, arriving at ``arrives``, comes before the first comer found so far (none
+    while ``found_agv`` < 0; ties by instance order)."""
+    return found_agv < 0 or arrives < found_arrival or (arrives == found_arrival and agv < found_agv)
+
+
+@_compiled
 def _free_to_claim(i, p, claim_ptr, claim_track, claim_dir, holders, direction_of):  # type: ignore[no-untyped-def]
     for k in range(claim_ptr[i, p], claim_ptr[i, p + 1]):
         track = claim_track[k]
@@ -394,13 +401,8 @@ def _finish(  # type: ignore[no-untyped-def]  (one loop, as the reference's)
                         head, hp, claim_ptr, claim_track, claim_dir, holders, direction_of
                     ):
                         continue
-                    arrives = arrival[head]
-                    if (
-                        found_agv < 0
-                        or arrives < found_arrival
-                        or (arrives == found_arrival and head < found_agv)
-                    ):
-                        found_arrival = arrives
+                    if _earlier(arrival[head], head, found_arrival, found_agv):
+                        found_arrival = arrival[head]
                         found_agv = head
             lo, hi = start_ptr[zone], start_ptr[zone + 1]
             s = lo + start_from[zone]
@@ -414,13 +416,8 @@ def _finish(  # type: ignore[no-untyped-def]  (one loop, as the reference's)
                         index, 0, claim_ptr, claim_track, claim_dir, holders, direction_of
                     ):
                         continue
-                    arrives = arrival[index]
-                    if (
-                        found_agv < 0
-                        or arrives < found_arrival
-                        or (arrives == found_arrival and index < found_agv)
-                    ):
-                        found_arrival = arrives
+                    if _earlier(arrival[index], index, found_arrival, found_agv):
+                        found_arrival = arrival[index]
                         found_agv = index
                     break
             if found_agv < 0:
