@@ -43,19 +43,26 @@ def _compiler() -> Any:
         import numba
     except ImportError:
         return None
-    return numba.njit(cache=True, nogil=True)
+    return numba
 
 
-_NJIT = _compiler()
+_NUMBA = _compiler()
 
 
 def _compiled(function: Any) -> Any:
-    return function if _NJIT is None else _NJIT(function)
+    """``function`` compiled (lazily, at its first call), cached on disk where numba finds a
+    writable place (next to this file, else its user-wide cache), else compiled per process."""
+    if _NUMBA is None:
+        return function
+    try:
+        return _NUMBA.njit(cache=True, nogil=True)(function)
+    except RuntimeError:  # "cannot cache function ...: no locator available" (read-only install)
+        return _NUMBA.njit(nogil=True)(function)
 
 
 def kernel() -> Any:
     """The compiled completion, or None when numba is not installed or ``AGV_RL_NO_JIT`` is set."""
-    return None if _NJIT is None else _finish
+    return None if _NUMBA is None else _finish
 
 
 @dataclass(frozen=True)

@@ -396,3 +396,15 @@ def test_without_numba_or_with_the_switch_off_the_plain_loop_runs():
     env = dict(os.environ, AGV_RL_NO_JIT="1")
     found = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert found.stdout.strip() == "True"
+
+
+def test_a_kernel_numba_cannot_cache_is_compiled_all_the_same():
+    """A read-only install leaves numba nowhere to cache: the kernel is compiled per process."""
+    from agv_rl.first_come_jit import _compiled, kernel
+
+    if kernel() is None:
+        pytest.skip("numba is not installed (pip install 'agv-rl[fast]') or AGV_RL_NO_JIT is set")
+    namespace: dict = {}
+    exec("def twice(x):\n    return 2 * x\n", namespace)  # no source file: nothing to cache next to
+    compiled = _compiled(namespace["twice"])
+    assert compiled(21) == 42 and hasattr(compiled, "py_func")  # a numba dispatcher, not the function
