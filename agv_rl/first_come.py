@@ -50,9 +50,11 @@ TOLERANCE = 1e-9  # as the first-come guard compares window excess
 # at most (about 1e-13 relative), far below this
 BOUND_MARGIN = 1e-8
 USE_COMPILED = True  # finish() runs the compiled kernel when numba is there (see compiled_kernel)
-# below this many passages the plain loop is as fast as converting the state to arrays, and a
-# small instance never waits for the kernel to compile (the paper instances have 40 to 80)
-COMPILED_FROM_PASSAGES = 200
+# The kernel is faster at any size (0.09 against 0.23 ms at 35 passages, 0.18 against 1.3 ms at
+# 280), but loading numba and the kernel takes about 1 s once per process, more than all the
+# look-aheads of a small instance (the paper instances have 6 to 84 passages): a process loads
+# it for its first instance of at least this many passages, and uses it for every size after
+COMPILED_FROM_PASSAGES = 200  # lowered to 0 once the kernel has run in this process
 
 
 @dataclass(frozen=True)
@@ -189,6 +191,7 @@ def finish(
 
     Compiled (:mod:`agv_rl.first_come_jit`, the same result to the last bit) when numba is
     installed, else :func:`finish_python`."""
+    global COMPILED_FROM_PASSAGES
     compiled = compiled_kernel() if tables.total_passages >= COMPILED_FROM_PASSAGES else None
     if compiled is None:
         return finish_python(
@@ -200,7 +203,9 @@ def finish(
         )
     from agv_rl.first_come_jit import finish_compiled
 
-    return finish_compiled(compiled, tables.arrays, state, excess_above, excess_floor, objective_above)
+    found = finish_compiled(compiled, tables.arrays, state, excess_above, excess_floor, objective_above)
+    COMPILED_FROM_PASSAGES = 0  # loaded: from now on it serves every size
+    return found
 
 
 def compiled_kernel() -> Any:

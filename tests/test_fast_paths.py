@@ -408,3 +408,22 @@ def test_a_kernel_numba_cannot_cache_is_compiled_all_the_same():
     exec("def twice(x):\n    return 2 * x\n", namespace)  # no source file: nothing to cache next to
     compiled = _compiled(namespace["twice"])
     assert compiled(21) == 42 and hasattr(compiled, "py_func")  # a numba dispatcher, not the function
+
+
+def test_the_kernel_is_loaded_for_a_large_instance_and_then_serves_every_size(monkeypatch):
+    from agv_rl import first_come, first_come_jit
+
+    if first_come_jit.kernel() is None:
+        pytest.skip("numba is not installed (pip install 'agv-rl[fast]') or AGV_RL_NO_JIT is set")
+    monkeypatch.setattr(first_come, "COMPILED_FROM_PASSAGES", 200)  # as in a fresh process
+    calls = []
+    compiled = first_come_jit.finish_compiled
+    monkeypatch.setattr(first_come_jit, "finish_compiled", lambda *a: calls.append(1) or compiled(*a))
+    small = DispatchProcess(generate("line", 12, 1), bounds=False)
+    large = DispatchProcess(generate("factory", 80, 1), bounds=False)
+    assert small.plan.total_passages < 200 <= large.plan.total_passages
+    found = small.first_come_outcome()
+    assert calls == []  # a small instance alone never waits for numba
+    large.first_come_outcome()
+    assert calls == [1]
+    assert small.first_come_outcome() == found and calls == [1, 1]  # loaded: it serves every size
