@@ -5,7 +5,7 @@ was about 60% of a guarded rollout's time even over flat Python lists (issue 10 
 guarded 200-AGV proposal within 2 s). The same loop over numpy arrays, compiled, runs it in a
 small fraction of that.
 
-What it computes. Exactly what :func:`agv_rl.first_come.finish` computes, statement for
+What it computes. Exactly what :func:`agv_rl.first_come.finish_python` computes, statement for
 statement: the same passages in the same order, the same integer times, and every float summed
 in the same order, so the window excess and objective are equal to the last bit, and it gives up
 at the same passage (``tests/test_fast_paths.py`` runs both on the same states). The Python
