@@ -352,6 +352,8 @@ def _finish(  # type: ignore[no-untyped-def]  (one loop, as the reference's)
     zones = len(zone_lane_ptr) - 1
     agvs = len(route_len)
     start_from = np.zeros(zones, dtype=np.int64)
+    # single tracks one passage claims or comes off: at most its claims and one release
+    touched = np.empty(1 + (claim_ptr[:, 1:] - claim_ptr[:, :-1]).max(), dtype=np.int64)
     has_best = np.zeros(zones, dtype=np.bool_)
     best_enter = np.zeros(zones, dtype=np.int64)
     best_agv = np.zeros(zones, dtype=np.int64)
@@ -519,7 +521,6 @@ def _finish(  # type: ignore[no-untyped-def]  (one loop, as the reference's)
             queue_len[lane] -= 1
         released = releases[index, at]
         touched_count = 0
-        touched = np.empty(1 + claim_ptr[index, at + 1] - claim_ptr[index, at], dtype=np.int64)
         if released >= 0:
             holders[released] -= 1
             touched[touched_count] = released
