@@ -325,9 +325,7 @@ class _Search:
         gain = self.incumbent.objective - shifted.objective
         if gain <= IMPROVEMENT:
             return 0.0
-        self.incumbent = shifted
-        self.history.append((self.offset + time.perf_counter() - self.started, shifted.objective))
-        return gain
+        return self._take(shifted, gain)
 
     def _merge(self, freed: list[AgvId], candidate: Schedule | None, base: Schedule) -> float:
         """The gain of giving ``freed`` their times in ``candidate`` (a sub-solution around
@@ -349,9 +347,13 @@ class _Search:
         gain = self.incumbent.objective - shifted.objective
         if gain <= IMPROVEMENT or shifted.violations():
             return 0.0
-        self.incumbent = shifted
         self.merged += 1
-        self.history.append((self.offset + time.perf_counter() - self.started, shifted.objective))
+        return self._take(shifted, gain)
+
+    def _take(self, better: Schedule, gain: float) -> float:
+        """Make the validated, ``gain`` better ``better`` the incumbent, on the history's clock."""
+        self.incumbent = better
+        self.history.append((self.offset + time.perf_counter() - self.started, better.objective))
         return gain
 
     def _next_size(self, size: int, status: str, seconds: float) -> int:
