@@ -342,7 +342,7 @@ def test_the_flat_completion_refuses_what_the_process_refuses_and_changes_nothin
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("family", "agvs", "seed"), [("factory", 200, 7), ("loop", 150, 3)])
-def test_the_compiled_completion_equals_the_plain_one_at_scale(family, agvs, seed):
+def test_the_compiled_completion_equals_the_plain_one_at_scale(family, agvs, seed, monkeypatch):
     """Every completion a guarded random rollout of a large instance asks for, limits included,
     is the same from the kernel as from the plain loop, to the last bit."""
     import copy
@@ -373,17 +373,14 @@ def test_the_compiled_completion_equals_the_plain_one_at_scale(family, agvs, see
 
     rng = np.random.default_rng(seed)
     process = DispatchProcess(instance, bounds=False)
-    guard = FirstComeGuard(process, Encoder(max(64, agvs)))
-    original = first_come.finish
-    first_come.finish = both
-    try:
-        while not process.done:
-            decision = process.decision
-            action = int(rng.integers(len(decision.candidates) + int(decision.can_wait)))
-            action = guard._encoder.wait_action if action == len(decision.candidates) else action
-            guard._encoder.apply(process, guard.vet(process, action))
-    finally:
-        first_come.finish = original
+    encoder = Encoder(max(64, agvs))
+    guard = FirstComeGuard(process, encoder)
+    monkeypatch.setattr(first_come, "finish", both)
+    while not process.done:
+        decision = process.decision
+        action = int(rng.integers(len(decision.candidates) + int(decision.can_wait)))
+        action = encoder.wait_action if action == len(decision.candidates) else action
+        encoder.apply(process, guard.vet(process, action))
     assert len(compared) > 50 and all(compared) and guard.overruled > 0  # both answers given
 
 
