@@ -283,6 +283,10 @@ class DispatchProcess:
             self._starting[plan.route[0]].add(plan.index)
         self._deferred: dict[str, frozenset[int]] = {}  # waiting zone -> candidates it passed up
         self._finish_bound = [float(plan.finish_low) for plan in agvs]
+        # per AGV, when each of its route positions can be reached in the last finish-bound
+        # recurrence (None until the first): a refresh then resumes at the zone that changed and
+        # stops where it meets the old recurrence again (see _bound_finish)
+        self._bound_arrivals: list[list[int] | None] = [None] * len(agvs)
         self._bound_cache: float | None = None  # lower_bound(), until the next passage
         self._tracks_bounds = bounds  # False in look-ahead copies (see clone), which need no bounds
         # the ready passages by zone (AGV index -> candidate), recomputed only for the AGVs in
@@ -327,6 +331,8 @@ class DispatchProcess:
         twin._starting = {zone: set(agvs) for zone, agvs in self._starting.items()}
         twin._deferred = dict(self._deferred)
         twin._finish_bound = list(self._finish_bound)
+        if twin._tracks_bounds:  # a twin without bounds never reads them: share, do not copy
+            twin._bound_arrivals = [None if a is None else list(a) for a in self._bound_arrivals]
         twin._overrun = list(self._overrun)
         twin._ready_at = {zone: dict(ready) for zone, ready in self._ready_at.items()}
         twin._ready_zone = dict(self._ready_zone)
@@ -801,28 +807,48 @@ class DispatchProcess:
             self._overrun[plan.index] = max(self._overrun[plan.index], late / plan.window)
 
     def _refresh_bounds(self, zone: str, moved: int) -> None:
-        """Recompute the finish bounds the last passage can have raised."""
+        """Recompute the finish bounds the last passage can have raised: the moved AGV's, and
+        those of the AGVs still to pass ``zone`` (nothing else on their remaining routes moved)."""
         self._bound_cache = None
         self._finish_bound[moved] = self._bound_finish(moved)
+        agvs = self.plan.agvs
         for index in self._remaining_at[zone]:
-            self._finish_bound[index] = self._bound_finish(index)
+            self._finish_bound[index] = self._bound_finish(index, agvs[index].route.index(zone))
 
-    def _bound_finish(self, index: int) -> float:
-        """Earliest finish of AGV ``index`` behind everything already dispatched."""
+    def _bound_finish(self, index: int, changed: int | None = None) -> float:
+        """Earliest finish of AGV ``index`` behind everything already dispatched.
+
+        ``changed``: the only route position whose zone or lane out changed since this AGV's
+        last bound (None: the AGV itself moved). Every change to what the recurrence reads
+        comes through _refresh_bounds, so the recurrence is the same up to that position, and
+        from the first later position it reaches at the same time as before, the rest is too:
+        the old bound stands. The result is the full recurrence's, exactly (integer times).
+        """
         plan = self.plan.agvs[index]
         position = self.position[index]
-        if position == len(plan.route):
-            return float(self.leave[index][-1])
-        enter = self.arrival[index]
         route = plan.route
-        last = len(route) - 1
-        for k in range(position, len(route)):
+        if position == len(route):
+            return float(self.leave[index][-1])
+        arrivals = self._bound_arrivals[index]
+        known = arrivals is not None
+        if arrivals is None:
+            arrivals = self._bound_arrivals[index] = [0] * len(route)
+        if known and changed is not None and changed > position:
+            k, enter = changed, arrivals[changed]
+        else:
+            k, enter = position, self.arrival[index]
+        first, last = k, len(route) - 1
+        while True:
+            if known and k > first and arrivals[k] == enter:
+                return self._finish_bound[index]
+            arrivals[k] = enter
             zone = route[k]
             enter = max(enter, self._zone_free.get(zone, enter))
             leave = enter + self._zone_time
-            if k < last:
-                lane_free = self._lane_free.get((zone, route[k + 1]))
-                if lane_free is not None:
-                    leave = max(leave, lane_free + plan.headway_out[k])
-                enter = leave + plan.lane_in[k + 1]
-        return float(leave)
+            if k == last:
+                return float(leave)
+            lane_free = self._lane_free.get((zone, route[k + 1]))
+            if lane_free is not None:
+                leave = max(leave, lane_free + plan.headway_out[k])
+            enter = leave + plan.lane_in[k + 1]
+            k += 1
