@@ -33,7 +33,13 @@ from agv_rl.lns.search import LnsSettings
 from agv_rl.proposers import propose
 
 # the behaviour before this benchmark's changes, flag by flag (each documented on LnsSettings)
-OLD = {"relabel_identical": False, "hint_literals": False, "sub_probing_level": None, "parallel": 1}
+OLD = {
+    "relabel_identical": False,
+    "hint_literals": False,
+    "sub_probing_level": None,
+    "parallel": 1,
+    "pipelined": False,
+}
 
 
 def run(instance, proposal, settings: LnsSettings, limit: float, workers: int, seed: int) -> dict:  # type: ignore[no-untyped-def]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import random
+import time
 
 import pytest
 
@@ -119,11 +120,13 @@ def test_rounds_solve_one_sub_model_per_worker_by_default():
 
 
 @pytest.mark.slow
-def test_parallel_rounds_merge_disjoint_sub_solutions_into_valid_improvements():
-    """Two sub-models a round: every accepted step, merges included, is valid and improves."""
+@pytest.mark.parametrize("pipelined", [False, True])
+def test_parallel_sub_models_merge_into_valid_improvements(pipelined):
+    """Two sub-models at once, in rounds or pipelined: every accepted step, merges included, is
+    valid and improves."""
     instance = single_track_factory(40, 5)
     proposal = propose("rule:fcfs", instance)
-    settings = LnsSettings(step_time=0.3, whole_model_agvs=0, parallel=2, size=8)
+    settings = LnsSettings(step_time=0.3, whole_model_agvs=0, parallel=2, size=8, pipelined=pipelined)
     result = solve_lns(instance, proposal, time_limit=4, workers=2, settings=settings)
     assert result.status == "feasible" and result.schedule.violations() == []
     objectives = [value for _, value in result.history]
@@ -132,6 +135,35 @@ def test_parallel_rounds_merge_disjoint_sub_solutions_into_valid_improvements():
     assert info["parallel"] == 2 and info["rejected_invalid"] == 0
     assert info["improvements"] == len(objectives) - 1 >= info["merged"]
     assert sum(kind["tries"] for kind in info["kinds"].values()) == info["steps"] > 0
+
+
+def test_pipelined_sub_models_in_flight_together_free_disjoint_agvs(monkeypatch):
+    """Every two sub-models that solve at the same time free no AGV in common, and each was
+    built on an incumbent the search had (so its merge has a base)."""
+    import threading
+
+    import agv_rl.lns.search as search_module
+
+    calls, lock = [], threading.Lock()
+    real = search_module.solve_submodel
+
+    def recording(sub, incumbent, **options):
+        began = time.perf_counter()
+        found = real(sub, incumbent, **options)
+        with lock:
+            calls.append((began, time.perf_counter(), {agv for agv, _ in sub.enter}, incumbent))
+        return found
+
+    monkeypatch.setattr(search_module, "solve_submodel", recording)
+    instance = single_track_factory(40, 5)
+    settings = LnsSettings(step_time=0.2, whole_model_agvs=0, parallel=3, size=6)
+    result = solve_lns(instance, propose("rule:fcfs", instance), time_limit=2, workers=3, settings=settings)
+    assert result.info["lns"]["steps"] == len(calls) > 3
+    for k, (began, ended, freed, _) in enumerate(calls):
+        for other_began, other_ended, other_freed, _ in calls[k + 1 :]:
+            if began < other_ended and other_began < ended:
+                assert not freed & other_freed
+    assert all(base.violations() == [] for *_, base in calls)
 
 
 def test_a_merge_is_kept_only_when_valid_and_better():

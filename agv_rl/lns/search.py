@@ -20,6 +20,14 @@ each other one is then merged: its freed AGVs' times replace theirs in the new i
 the earliest timetable of the zone orders that follow is kept if our validator accepts it and it
 is better. Two neighbourhoods far apart in the schedule rarely interact, so most merges hold.
 
+Pipelined (the default with ``parallel`` above 1). A round waits for its slowest sub-model while
+the other workers idle, and sub-model solve times vary several-fold. Instead, ``parallel``
+sub-models are kept in flight: as soon as one is solved it is settled (accepted when the
+incumbent is still the one it was built on, merged into the new one otherwise) and the next is
+built on the current incumbent, freeing AGVs that no sub-model in flight has freed. Which
+sub-models finish first depends on the wall clock, so a pipelined run is reproducible only as
+far as the time limits allow (as any time-limited CP-SAT run); ``pipelined=False`` runs rounds.
+
 Dominance (issue 14): sub-models are built WITHOUT the tight model's release-order fixing
 between freed and fixed AGVs (see :mod:`agv_rl.solvers.submodel`), so no incumbent, whatever
 order it puts identical AGVs in, is contradicted; nothing needs relabelling here.
@@ -33,7 +41,7 @@ from __future__ import annotations
 import random
 import time
 from collections.abc import Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -95,6 +103,12 @@ class LnsSettings:
     # line-200, seeds 1-5, 30 s): 2 against 1 took 1.45 times the steps per second and ended at
     # 0.9949 of its objective on average, better on 8 of 10 (0.986 to 1.003 per instance)
     parallel: int | None = None
+    # keep ``parallel`` sub-models in flight, each settled as soon as it is solved (module
+    # docstring, "Pipelined"), instead of in rounds that wait for their slowest sub-model.
+    # Measured on 2 cores (benchmarks/lns_speed.py --proposer ppo --old '{"pipelined": false}'
+    # --seeds 1 2 3; factory and line-200, 30 s): 1.275 times the steps per second, objective
+    # at 30 s 0.9954 of the rounds' on average, better on 6 of 6 (0.989 to 0.998)
+    pipelined: bool = True
 
     def sub_models_per_round(self, workers: int) -> int:
         """How many sub-models a round solves at once with ``workers`` CP-SAT workers."""
@@ -217,99 +231,40 @@ class _Search:
     def run(self, kinds: Sequence[Neighbourhood]) -> Bandit:
         rng = random.Random(self.seed)
         index = InstanceIndex.of(self.instance)
-        size = min(self.settings.size, len(self.instance.agvs))
         context = Context(self.instance, self.incumbent, self.confidence)
-        timeline = Timeline.of(index, self.incumbent)
         bandit = Bandit([k for k in kinds if k.available(context)], self.settings.epsilon, rng)
         parallel = self.settings.sub_models_per_round(self.workers)
-        # the sub-models of a round share the workers (at least one each)
+        # the sub-models at once share the workers (at least one each)
         workers = max(1, min(self.settings.sub_workers, self.workers // parallel))
+        search = _Loop(self, bandit, index, rng, parallel, workers, context)
         with ThreadPoolExecutor(max_workers=parallel) as pool:
-            while bandit.kinds and time.perf_counter() < self.deadline - 0.02:
-                steps = self._launch(bandit, context, timeline, index, size, rng, pool, parallel, workers)
-                improved = self._settle(steps, bandit)
-                if improved:
-                    context = Context(self.instance, self.incumbent, self.confidence)
-                    timeline = Timeline.of(index, self.incumbent)
-                for step in steps:
-                    size = self._next_size(size, step.solution.status, step.solution.seconds)
+            if self.settings.pipelined and parallel > 1:
+                search.pipelined(pool)
+            else:
+                search.rounds(pool)
         return bandit
 
-    def _launch(
-        self,
-        bandit: Bandit,
-        context: Context,
-        timeline: Timeline,
-        index: InstanceIndex,
-        size: int,
-        rng: random.Random,
-        pool: ThreadPoolExecutor,
-        parallel: int,
-        workers: int,
-    ) -> list[_Step]:
-        """One round's sub-models, each solving in ``pool`` as soon as it is built; their freed
-        AGVs are disjoint (a later pick drops AGVs an earlier one freed, and is skipped when
-        fewer than ``min_size`` are left)."""
-        steps: list[_Step] = []
-        taken: set[AgvId] = set()
-        for _ in range(parallel):
-            kind = bandit.pick()
-            began = time.perf_counter()
-            freed = [agv for agv in kind.choose(context, size, rng) if agv not in taken]
-            if steps and len(freed) < self.settings.min_size:
-                continue
-            taken.update(freed)
-            sub = build_submodel(
-                index,
-                self.incumbent,
-                freed,
-                band=self.settings.band,
-                timeline=timeline,
-                relabel=self.settings.relabel_identical,
-            )
-            left = self.deadline - time.perf_counter()
-            future = pool.submit(
-                solve_submodel,
-                sub,
-                self.incumbent,
-                time_limit=min(self.settings.step_time, max(0.01, left)),
-                workers=workers,
-                seed=rng.randrange(2**31),
-                parameters=self.settings.sub_parameters,
-                hint_literals=self.settings.hint_literals,
-            )
-            steps.append(_Step(kind, freed, sub, began, future))
-        return steps
-
-    def _settle(self, steps: list[_Step], bandit: Bandit) -> bool:
-        """Accept the round's best sub-solution, then merge the others into the new incumbent;
-        whether the incumbent improved. Each step's seconds run from its build to its own
-        acceptance, so a kind is charged the wall time it kept the round waiting."""
-        for step in steps:
-            step.solution = step.future.result()
-        base = self.incumbent
-        ranked = sorted(steps, key=lambda step: _objective_of(step.solution))
-        improved = False
-        for step in ranked:
-            accepting = time.perf_counter()
-            if self.incumbent is base:
-                gain = self._accept(step.solution.schedule)
-            else:
-                gain = self._merge(step.freed, step.solution.schedule, base)
-            self.steps += 1
-            stats = bandit.stats[step.kind.name]
-            stats.tries += 1
-            stats.build_s += step.sub.stats.build_s
-            stats.solve_s += step.solution.seconds
-            stats.literals += step.sub.stats.literals
-            stats.forced_keys += step.sub.stats.forced_keys
-            stats.seconds += time.perf_counter() - step.began
-            if gain > 0:
-                stats.improvements += 1
-                stats.gain += gain
-                improved = True
-            self.accept_s += time.perf_counter() - accepting
-        return improved
+    def settle(self, step: _Step, bandit: Bandit, base: Schedule) -> float:
+        """Take ``step``'s solution if it improves the incumbent: directly when it was built on
+        the incumbent, else merged into it (``base``: what it was built on); its gain."""
+        accepting = time.perf_counter()
+        if self.incumbent is base:
+            gain = self._accept(step.solution.schedule)
+        else:
+            gain = self._merge(step.freed, step.solution.schedule, base)
+        self.steps += 1
+        stats = bandit.stats[step.kind.name]
+        stats.tries += 1
+        stats.build_s += step.sub.stats.build_s
+        stats.solve_s += step.solution.seconds
+        stats.literals += step.sub.stats.literals
+        stats.forced_keys += step.sub.stats.forced_keys
+        stats.seconds += time.perf_counter() - step.began
+        if gain > 0:
+            stats.improvements += 1
+            stats.gain += gain
+        self.accept_s += time.perf_counter() - accepting
+        return gain
 
     def _accept(self, candidate: Schedule | None) -> float:
         """The gain if ``candidate``'s earliest timetable is valid and better, else 0."""
@@ -363,6 +318,105 @@ class _Search:
         if status != "optimal":
             return max(self.settings.min_size, size - 3)
         return size
+
+
+@dataclass
+class _Loop:
+    """The search's two ways to keep the pool busy: in rounds, or pipelined (module docstring)."""
+
+    search: _Search
+    bandit: Bandit
+    index: InstanceIndex
+    rng: random.Random
+    parallel: int
+    workers: int
+    context: Context
+    size: int = 0
+    timeline: Timeline | None = None  # of the incumbent; None after it changed, until needed
+    in_flight: dict[Future[SubSolution], tuple[_Step, Schedule]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.size = min(self.search.settings.size, len(self.search.instance.agvs))
+
+    def _time_left(self) -> bool:
+        return bool(self.bandit.kinds) and time.perf_counter() < self.search.deadline - 0.02
+
+    def rounds(self, pool: ThreadPoolExecutor) -> None:
+        """Each round frees ``parallel`` disjoint neighbourhoods of one incumbent, waits for all
+        their sub-models, accepts the best and merges the others."""
+        while self._time_left():
+            base = self.search.incumbent
+            steps: list[_Step] = []
+            taken: set[AgvId] = set()
+            for _ in range(self.parallel):
+                step = self._launch(pool, taken, first=not steps)
+                if step is not None:
+                    steps.append(step)
+                    taken.update(step.freed)
+            for step in steps:
+                step.solution = step.future.result()
+            for step in sorted(steps, key=lambda step: _objective_of(step.solution)):
+                self._settled(step, base)
+
+    def pipelined(self, pool: ThreadPoolExecutor) -> None:
+        """``parallel`` sub-models always in flight: each one settled as soon as it is solved
+        (merged when the incumbent moved on since it was built) and replaced at once, so no
+        worker waits for the slowest of a round."""
+        while True:
+            while len(self.in_flight) < self.parallel and self._time_left():
+                taken = {agv for step, _ in self.in_flight.values() for agv in step.freed}
+                step = self._launch(pool, taken, first=not self.in_flight)
+                if step is None:
+                    break
+                self.in_flight[step.future] = (step, self.search.incumbent)
+            if not self.in_flight:
+                return
+            done, _ = wait(self.in_flight, return_when=FIRST_COMPLETED)
+            # solved together: the best first, as a round settles them
+            finished = [self.in_flight.pop(future) for future in done]
+            for step, _ in finished:
+                step.solution = step.future.result()
+            for step, base in sorted(finished, key=lambda pair: _objective_of(pair[0].solution)):
+                self._settled(step, base)
+
+    def _launch(self, pool: ThreadPoolExecutor, taken: set[AgvId], first: bool) -> _Step | None:
+        """Build and submit one sub-model around the incumbent, its freed AGVs outside ``taken``
+        (None when fewer than ``min_size`` are left, unless it is the ``first``)."""
+        search, settings = self.search, self.search.settings
+        kind = self.bandit.pick()
+        began = time.perf_counter()
+        freed = [agv for agv in kind.choose(self.context, self.size, self.rng) if agv not in taken]
+        if not first and len(freed) < settings.min_size:
+            return None
+        if self.timeline is None:
+            self.timeline = Timeline.of(self.index, search.incumbent)
+        sub = build_submodel(
+            self.index,
+            search.incumbent,
+            freed,
+            band=settings.band,
+            timeline=self.timeline,
+            relabel=settings.relabel_identical,
+        )
+        left = search.deadline - time.perf_counter()
+        future = pool.submit(
+            solve_submodel,
+            sub,
+            search.incumbent,
+            time_limit=min(settings.step_time, max(0.01, left)),
+            workers=self.workers,
+            seed=self.rng.randrange(2**31),
+            parameters=settings.sub_parameters,
+            hint_literals=settings.hint_literals,
+        )
+        return _Step(kind, freed, sub, began, future)
+
+    def _settled(self, step: _Step, base: Schedule) -> None:
+        search = self.search
+        if search.settle(step, self.bandit, base) > 0:
+            self.context = Context(search.instance, search.incumbent, search.confidence)
+            self.timeline = None
+        self.size = search._next_size(self.size, step.solution.status, step.solution.seconds)
 
 
 def solve_lns(
