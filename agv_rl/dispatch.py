@@ -253,6 +253,29 @@ class Step:
     decided: bool  # False when it had no rival and went automatically
 
 
+def reference_finish_bound(process: DispatchProcess, index: int) -> float:
+    """AGV ``index``'s finish bound by the recurrence over its whole remaining route: what the
+    process's refresh, which resumes at the zone that changed and stops where it meets the old
+    recurrence (:meth:`DispatchProcess._bound_finish`), must equal (tests and
+    ``benchmarks/proposal_speed.py`` compare the two)."""
+    plan = process.plan.agvs[index]
+    position = process.position[index]
+    route = plan.route
+    if position == len(route):
+        return float(process.leave[index][-1])
+    enter, leave = process.arrival[index], 0
+    for k in range(position, len(route)):
+        zone = route[k]
+        enter = max(enter, process._zone_free.get(zone, enter))
+        leave = enter + process.instance.zone_time
+        if k < len(route) - 1:
+            lane_free = process._lane_free.get((zone, route[k + 1]))
+            if lane_free is not None:
+                leave = max(leave, lane_free + plan.headway_out[k])
+            enter = leave + plan.lane_in[k + 1]
+    return float(leave)
+
+
 # ----- the process ---------------------------------------------------------------------------
 class DispatchProcess:
     """One episode of dispatching an instance; see the module docstring."""

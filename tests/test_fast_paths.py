@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from agv_rl.dispatch import DispatchProcess
+from agv_rl.dispatch import DispatchProcess, reference_finish_bound
 from agv_rl.encoding import (
     AGV_FEATURES,
     CANDIDATE_FEATURES,
@@ -126,39 +126,18 @@ def test_vectorised_observations_equal_the_row_by_row_ones(family, agvs, seed):
             )
 
 
-def full_finish_bound(process, index):
-    """The finish-bound recurrence over the AGV's whole remaining route (before it was resumed
-    at the changed zone and cut where it met the old one)."""
-    plan = process.plan.agvs[index]
-    position = process.position[index]
-    if position == len(plan.route):
-        return float(process.leave[index][-1])
-    enter = process.arrival[index]
-    route = plan.route
-    for k in range(position, len(route)):
-        zone = route[k]
-        enter = max(enter, process._zone_free.get(zone, enter))
-        leave = enter + process.instance.zone_time
-        if k < len(route) - 1:
-            lane_free = process._lane_free.get((zone, route[k + 1]))
-            if lane_free is not None:
-                leave = max(leave, lane_free + plan.headway_out[k])
-            enter = leave + plan.lane_in[k + 1]
-    return float(leave)
-
-
 @pytest.mark.parametrize(("family", "agvs", "seed"), [*CASES, ("line", 120, 8)])
 def test_the_incremental_finish_bounds_equal_the_full_recurrence(family, agvs, seed):
     instance = generate(family, agvs, seed, window_slack=1)
     twins = []
     for step, process in enumerate(_random_states(instance, seed)):
-        assert process.finish_bounds == [full_finish_bound(process, i) for i in range(agvs)]
+        assert process.finish_bounds == [reference_finish_bound(process, i) for i in range(agvs)]
         if step % 25 == 10 and not process.done:  # a twin keeping bounds goes its own way
             twins.append(process.clone())
     for twin in twins:
         while not twin.done:
             twin.dispatch(len(twin.decision.candidates) - 1)
-            assert twin.finish_bounds == [full_finish_bound(twin, i) for i in range(agvs)]
+            assert twin.finish_bounds == [reference_finish_bound(twin, i) for i in range(agvs)]
 
 
 def _plain_completion(process):

@@ -1,0 +1,103 @@
+"""Time to a guarded 200-AGV proposal (issue 10: at most 2 s), today's against a reference.
+
+Each proposer makes its proposal ``--repeats`` times on each instance, warm (the bundle loaded
+and the compiled look-ahead ready, one proposal made first), alternating with a reference run
+in the same process, and the table gives the median seconds of each, their ratio and whether
+both proposed the same zone orders (they must). The reference (``--reference``):
+
+* ``full-bounds``: the dispatch process refreshes its finish bounds by the full recurrence over
+  each AGV's remaining route, as before the refresh resumed at the zone that changed
+  (:meth:`agv_rl.dispatch.DispatchProcess._bound_finish`);
+* ``none``: no reference; today's code alone.
+
+    python benchmarks/proposal_speed.py                         # factory and line-200, seed 7
+    python benchmarks/proposal_speed.py --agvs 500 --repeats 3 --proposers ppo
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from agv_rl.dispatch import DispatchProcess, reference_finish_bound
+from agv_rl.generators import generate
+from agv_rl.proposers import propose
+
+PROPOSERS = ["ppo", "ppo@guard", "rule:least_slack@guard"]
+
+
+def _full_refresh(self: DispatchProcess, zone: str, moved: int) -> None:
+    self._bound_cache = None
+    self._finish_bound[moved] = reference_finish_bound(self, moved)
+    for index in self._remaining_at[zone]:
+        self._finish_bound[index] = reference_finish_bound(self, index)
+
+
+@contextmanager
+def full_bounds() -> Iterator[None]:
+    today = DispatchProcess._refresh_bounds
+    DispatchProcess._refresh_bounds = _full_refresh  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        DispatchProcess._refresh_bounds = today  # type: ignore[method-assign]
+
+
+REFERENCES: dict[str, Callable[[], Any]] = {"full-bounds": full_bounds}
+
+
+def _timed(spec: str, instance: Any) -> tuple[float, str]:
+    began = time.perf_counter()
+    proposal = propose(spec, instance)
+    return time.perf_counter() - began, repr(sorted(proposal.zone_orders.items()))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--families", nargs="*", default=["factory", "line"])
+    parser.add_argument("--agvs", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--window-slack", type=float, default=1.0)
+    parser.add_argument("--proposers", nargs="*", default=PROPOSERS)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--reference", choices=[*REFERENCES, "none"], default="full-bounds")
+    args = parser.parse_args()
+    reference = REFERENCES.get(args.reference)
+    rows = []
+    for family in args.families:
+        instance = generate(family, args.agvs, args.seed, window_slack=args.window_slack)
+        for spec in args.proposers:
+            _timed(spec, instance)  # warm: the bundle, the kernel, the plan's static arrays
+            today, before, same = [], [], True
+            for _ in range(args.repeats):
+                seconds, orders = _timed(spec, instance)
+                today.append(seconds)
+                if reference is not None:
+                    with reference():
+                        seconds, reference_orders = _timed(spec, instance)
+                    before.append(seconds)
+                    same = same and reference_orders == orders
+            row = [f"{family}-{args.agvs}", spec, f"{statistics.median(today):.2f}"]
+            if reference is not None:
+                median = statistics.median(before)
+                row += [f"{median:.2f}", f"{statistics.median(today) / median:.3f}", "yes" if same else "NO"]
+            rows.append(row)
+            print(" | ".join(row), flush=True)
+    header = ["instance", "proposer", "today (s)"]
+    if reference is not None:
+        header += [f"{args.reference} (s)", "ratio", "same orders"]
+    print(f"\nmedian of {args.repeats}, warm, seed {args.seed}, window slack {args.window_slack:g}")
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for row in rows:
+        print("| " + " | ".join(row) + " |")
+
+
+if __name__ == "__main__":
+    main()
