@@ -236,17 +236,18 @@ class _Search:
         parallel = self.settings.sub_models_per_round(self.workers)
         # the sub-models at once share the workers (at least one each)
         workers = max(1, min(self.settings.sub_workers, self.workers // parallel))
-        search = _Loop(self, bandit, index, rng, parallel, workers, context)
+        loop = _Loop(self, bandit, index, rng, parallel, workers, context)
         with ThreadPoolExecutor(max_workers=parallel) as pool:
             if self.settings.pipelined and parallel > 1:
-                search.pipelined(pool)
+                loop.pipelined(pool)
             else:
-                search.rounds(pool)
+                loop.rounds(pool)
         return bandit
 
     def settle(self, step: _Step, bandit: Bandit, base: Schedule) -> float:
         """Take ``step``'s solution if it improves the incumbent: directly when it was built on
-        the incumbent, else merged into it (``base``: what it was built on); its gain."""
+        the incumbent, else merged into it (``base``: what it was built on); its gain. A step's
+        seconds run from its build to its settling, so a kind is charged the wall time it took."""
         accepting = time.perf_counter()
         if self.incumbent is base:
             gain = self._accept(step.solution.schedule)
