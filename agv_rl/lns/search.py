@@ -226,7 +226,7 @@ class _Search:
     steps: int = 0
     rejected_invalid: int = 0  # sub-solutions our validator refused (a bug if ever > 0)
     accept_s: float = 0.0  # earliest timetables, validation and re-indexing after improvements
-    merged: int = 0  # improvements that came from merging a round's other sub-solutions
+    merged: int = 0  # improvements merged into an incumbent newer than the one they were built on
 
     def run(self, kinds: Sequence[Neighbourhood]) -> Bandit:
         rng = random.Random(self.seed)
