@@ -62,6 +62,7 @@ class ReferenceGuard(FirstComeGuard):
 @contextmanager
 def reference(kind: str):
     """Rollouts run in this block use the reference look-ahead ``kind``."""
+    compiled = first_come.USE_COMPILED
     if kind == "process":
         rollouts.FirstComeGuard = ReferenceGuard
     else:
@@ -70,7 +71,7 @@ def reference(kind: str):
         yield
     finally:
         rollouts.FirstComeGuard = FirstComeGuard
-        first_come.USE_COMPILED = True
+        first_come.USE_COMPILED = compiled
 
 
 @dataclass(frozen=True)

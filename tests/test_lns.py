@@ -159,10 +159,13 @@ def test_pipelined_sub_models_in_flight_together_free_disjoint_agvs(monkeypatch)
     settings = LnsSettings(step_time=0.2, whole_model_agvs=0, parallel=3, size=6)
     result = solve_lns(instance, propose("rule:fcfs", instance), time_limit=2, workers=3, settings=settings)
     assert result.info["lns"]["steps"] == len(calls) > 3
+    overlapping = 0
     for k, (began, ended, freed, _) in enumerate(calls):
         for other_began, other_ended, other_freed, _ in calls[k + 1 :]:
             if began < other_ended and other_began < ended:
+                overlapping += 1
                 assert not freed & other_freed
+    assert overlapping > 0  # the pipeline did run sub-models at once
     assert all(base.violations() == [] for *_, base in calls)
 
 

@@ -312,14 +312,6 @@ class _Search:
         self.history.append((self.offset + time.perf_counter() - self.started, better.objective))
         return gain
 
-    def _next_size(self, size: int, status: str, seconds: float) -> int:
-        cap = min(self.settings.max_size, len(self.instance.agvs))
-        if status == "optimal" and seconds < 0.5 * self.settings.step_time:
-            return min(cap, size + 2)
-        if status != "optimal":
-            return max(self.settings.min_size, size - 3)
-        return size
-
 
 @dataclass
 class _Loop:
@@ -332,9 +324,9 @@ class _Loop:
     parallel: int
     workers: int
     context: Context
-    size: int = 0
-    timeline: Timeline | None = None  # of the incumbent; None after it changed, until needed
-    in_flight: dict[Future[SubSolution], tuple[_Step, Schedule]] = field(default_factory=dict)
+    size: int = field(init=False)  # AGVs to free next (see _resize)
+    timeline: Timeline | None = field(init=False, default=None)  # of the incumbent, once needed
+    in_flight: dict[Future[SubSolution], tuple[_Step, Schedule]] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         self.size = min(self.search.settings.size, len(self.search.instance.agvs))
@@ -417,7 +409,17 @@ class _Loop:
         if search.settle(step, self.bandit, base) > 0:
             self.context = Context(search.instance, search.incumbent, search.confidence)
             self.timeline = None
-        self.size = search._next_size(self.size, step.solution.status, step.solution.seconds)
+        self._resize(step.solution.status, step.solution.seconds)
+
+    def _resize(self, status: str, seconds: float) -> None:
+        """Grow the neighbourhood while sub-models are proved optimal well within the step
+        limit; shrink it when one is not."""
+        settings = self.search.settings
+        cap = min(settings.max_size, len(self.search.instance.agvs))
+        if status == "optimal" and seconds < 0.5 * settings.step_time:
+            self.size = min(cap, self.size + 2)
+        elif status != "optimal":
+            self.size = max(settings.min_size, self.size - 3)
 
 
 def solve_lns(
