@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import copy
 import math
+import operator
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -162,6 +163,11 @@ class DispatchPlan:
         from agv_rl.first_come import Tables
 
         return Tables.of(self)
+
+    @cached_property
+    def costs(self) -> tuple[float, ...]:
+        """Each AGV's objective coefficient, in instance order."""
+        return tuple(plan.cost for plan in self.agvs)
 
     @cached_property
     def initial_bound(self) -> float:
@@ -391,8 +397,8 @@ class DispatchProcess:
     def lower_bound(self) -> float:
         """A lower bound on the objective of any completion; the objective once done."""
         if self._bound_cache is None:
-            agvs = self.plan.agvs
-            self._bound_cache = sum(agvs[i].cost * bound for i, bound in enumerate(self._finish_bound))
+            # the same products in the same order as a loop over the AGVs, without its overhead
+            self._bound_cache = sum(map(operator.mul, self.plan.costs, self._finish_bound))
         return self._bound_cache
 
     @property

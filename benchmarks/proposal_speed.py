@@ -8,10 +8,14 @@ both proposed the same zone orders (they must). The reference (``--reference``):
 * ``full-bounds``: the dispatch process refreshes its finish bounds by the full recurrence over
   each AGV's remaining route, as before the refresh resumed at the zone that changed
   (:meth:`agv_rl.dispatch.DispatchProcess._bound_finish`);
+* ``all-candidate-rows``: the policy scores every candidate row of the observation (one per
+  AGV, padding included), as before it scored only the real candidates
+  (:meth:`agv_rl.policies.ppo.PpoPolicy.probabilities`);
 * ``none``: no reference; today's code alone.
 
     python benchmarks/proposal_speed.py                         # factory and line-200, seed 7
     python benchmarks/proposal_speed.py --agvs 500 --repeats 3 --proposers ppo
+    python benchmarks/proposal_speed.py --reference all-candidate-rows --proposers ppo ppo@guard
 """
 
 from __future__ import annotations
@@ -23,8 +27,11 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
+import numpy as np
+
 from agv_rl.dispatch import DispatchProcess, reference_finish_bound
 from agv_rl.generators import generate
+from agv_rl.policies.ppo import PpoPolicy, masked_softmax
 from agv_rl.proposers import propose
 
 PROPOSERS = ["ppo", "ppo@guard", "rule:least_slack@guard"]
@@ -47,7 +54,30 @@ def full_bounds() -> Iterator[None]:
         DispatchProcess._refresh_bounds = today  # type: ignore[method-assign]
 
 
-REFERENCES: dict[str, Callable[[], Any]] = {"full-bounds": full_bounds}
+def _all_rows_probabilities(self: PpoPolicy, observation: Any, mask: np.ndarray) -> np.ndarray:
+    import torch
+
+    with torch.inference_mode():
+        tensors = {key: torch.from_numpy(observation[key])[None] for key in ("agvs", "candidates", "globals")}
+        features = self.network.pi_features_extractor(tensors)
+        logits = self.network.mlp_extractor.forward_actor(features).numpy().reshape(-1)
+    return masked_softmax(logits, mask.astype(bool))
+
+
+@contextmanager
+def all_candidate_rows() -> Iterator[None]:
+    today = PpoPolicy.probabilities
+    PpoPolicy.probabilities = _all_rows_probabilities  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        PpoPolicy.probabilities = today  # type: ignore[method-assign]
+
+
+REFERENCES: dict[str, Callable[[], Any]] = {
+    "full-bounds": full_bounds,
+    "all-candidate-rows": all_candidate_rows,
+}
 
 
 def _timed(spec: str, instance: Any) -> tuple[float, str]:

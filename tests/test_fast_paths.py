@@ -181,7 +181,7 @@ def test_a_completion_given_up_in_first_come_mode_is_left_consistent():
     assert tried > 0
 
 
-def test_the_policy_probabilities_equal_those_through_sb3s_feature_extraction():
+def test_the_policy_probabilities_match_those_through_sb3s_feature_extraction():
     import torch
 
     from agv_rl.policies.ppo import load_bundle, masked_softmax
@@ -198,7 +198,14 @@ def test_the_policy_probabilities_equal_those_through_sb3s_feature_extraction():
             tensors = {key: torch.as_tensor(value)[None] for key, value in observation.items()}
             features = policy.network.extract_features(tensors, policy.network.pi_features_extractor)
             logits = policy.network.mlp_extractor.forward_actor(features).numpy().reshape(-1)
-        assert np.array_equal(policy.probabilities(observation, mask), masked_softmax(logits, mask))
+        # only the real candidate rows go through the network in probabilities(): per row the
+        # same function, but a matrix product of another height may round its last bit apart
+        ours, theirs = policy.probabilities(observation, mask), masked_softmax(logits, mask)
+        assert np.allclose(ours, theirs, rtol=0, atol=1e-5)
+        assert np.all(ours[~mask] == 0)
+        top_two = np.sort(theirs)[-2:]
+        if top_two[1] - top_two[0] > 1e-5:
+            assert ours.argmax() == theirs.argmax()
 
 
 # ----- the flat FCFS completion (agv_rl.first_come) against the plainest one -------------------

@@ -150,13 +150,23 @@ class PpoPolicy:
         forward pass and a masked softmax, without SB3's distribution machinery.
         """
         torch = _torch()
+        legal = mask.astype(bool)
+        # The candidates are the first rows, in action order (column 0 is "present"), and the
+        # network scores each row on its own (network.py): the padding rows below them are masked
+        # out whatever their score, so only the real candidates go through it (at 200 AGVs, a
+        # handful of 200 rows). A guard may mask some candidates too; they are scored all the same.
+        found = int(np.count_nonzero(observation["candidates"][:, 0]))
+        inputs = dict(observation, candidates=observation["candidates"][:found])
         with torch.inference_mode():
             # straight to the features extractor: SB3's preprocessing only casts these float32
             # tables to float32, and the extractor does not read the action mask
-            tensors = {key: torch.from_numpy(observation[key])[None] for key in _NETWORK_INPUTS}
+            tensors = {key: torch.from_numpy(inputs[key])[None] for key in _NETWORK_INPUTS}
             features = self.network.pi_features_extractor(tensors)
-            logits = self.network.mlp_extractor.forward_actor(features).numpy().reshape(-1)
-        return masked_softmax(logits, mask.astype(bool))
+            scores = self.network.mlp_extractor.forward_actor(features).numpy().reshape(-1)
+        logits = np.full(legal.shape, -np.inf, dtype=scores.dtype)
+        logits[:found] = scores[:found]
+        logits[-1] = scores[found]  # the wait score follows the candidates'
+        return masked_softmax(logits, legal)
 
 
 def masked_softmax(logits: np.ndarray, legal: np.ndarray) -> np.ndarray:
