@@ -67,10 +67,11 @@ class Agv:
     weight: float
     d_max: int | None = None  # overrides the instance's window when set
 
-    @property
-    def legs(self) -> list[tuple[str, str]]:
-        """The lanes the AGV travels, as (from zone, to zone) in travel direction."""
-        return list(zip(self.route, self.route[1:], strict=False))
+    @cached_property
+    def legs(self) -> tuple[tuple[str, str], ...]:
+        """The lanes the AGV travels, as (from zone, to zone) in travel direction (found once:
+        the timetable and the validator ask every AGV for them on every call)."""
+        return tuple(zip(self.route, self.route[1:], strict=False))
 
     def to_dict(self) -> dict[str, Any]:
         data: dict[str, Any] = {

@@ -93,16 +93,23 @@ class Timeline:
     enters: Mapping[str, list[int]]
     leaves: Mapping[str, list[int]]
     agvs: Mapping[str, list[int]]  # AGV indices, in the same order
+    # every visit's (AGV index, zone, is_leave) -> (time, time): a fixed AGV's span in a
+    # sub-model, which a build copies and overwrites for its freed AGVs (one look-up per term)
+    spans: Mapping[tuple[int, str, bool], tuple[int, int]]
 
     @classmethod
     def of(cls, index: InstanceIndex, incumbent: Schedule) -> Timeline:
         enters, leaves, agvs = {}, {}, {}
+        spans: dict[tuple[int, str, bool], tuple[int, int]] = {}
         for zone, ids in index.instance.agvs_at.items():
             ordered = sorted(ids, key=lambda a: (incumbent.enter[(a, zone)], incumbent.leave[(a, zone)]))
             enters[zone] = [incumbent.enter[(a, zone)] for a in ordered]
             leaves[zone] = [incumbent.leave[(a, zone)] for a in ordered]
             agvs[zone] = [index.position[a] for a in ordered]
-        return cls(enters, leaves, agvs)
+            for agv, enter, leave in zip(agvs[zone], enters[zone], leaves[zone], strict=True):
+                spans[(agv, zone, False)] = (enter, enter)
+                spans[(agv, zone, True)] = (leave, leave)
+        return cls(enters, leaves, agvs, spans)
 
     def meeting(self, zone: str, low: int, high: int) -> list[int]:
         """The AGVs whose visit of ``zone`` ends at or after ``low`` and starts at or before ``high``."""
@@ -162,8 +169,11 @@ class _Builder:
         self._forced: dict[PairKey, bool] = {}  # root -> "lower index first" when forced
         self._literal: dict[PairKey, Literal] = {}
         self._of_key: dict[PairKey, Literal] = {}
-        # freed (AGV index, zone, is_leave) -> (low, high); a fixed AGV's is its incumbent time
+        # freed (AGV index, zone, is_leave) -> (low, high)
         self._range: dict[tuple[int, str, bool], tuple[int, int]] = {}
+        # every term's (low, high): the freed AGVs' ranges over the fixed ones' incumbent times
+        # (filled once the ranges are known, in _time_variables)
+        self._span: dict[tuple[int, str, bool], tuple[int, int]] = {}
         self._partners: dict[int, set[int]] = {}  # freed AGV -> the AGVs it has pairs with
         self.start: dict[tuple[AgvId, str], tuple[int, int]] = {}
         self._release_ordered: list[list[int]] = []  # groups whose release order is fixed
@@ -173,17 +183,7 @@ class _Builder:
     # ----- times: a variable for a freed AGV, the incumbent's constant otherwise ------------
     def span(self, agv: int, zone: str, is_leave: bool) -> tuple[int, int]:
         """The (low, high) a time may take: the freed AGV's (banded) range, or a fixed constant."""
-        found = self._range.get((agv, zone, is_leave))
-        if found is not None:
-            return found
-        value = (self.incumbent.leave if is_leave else self.incumbent.enter)[(self.index.ids[agv], zone)]
-        return value, value
-
-    def enter_range(self, agv: int, zone: str) -> tuple[int, int]:
-        return self.span(agv, zone, False)
-
-    def leave_range(self, agv: int, zone: str) -> tuple[int, int]:
-        return self.span(agv, zone, True)
+        return self._span[(agv, zone, is_leave)]
 
     def _start_enter(self, agv: int, zone: str) -> int:
         key = (self.instance.agvs[agv].id, zone)
@@ -198,19 +198,20 @@ class _Builder:
     def ge(self, left: tuple[int, str, bool], right: tuple[int, str, bool], offset: int = 0) -> Any:
         """``time(left) >= time(right) + offset`` for (AGV index, zone, is_leave) terms: True when
         the bounds already imply it (nothing to add), a bool between constants, else a constraint."""
-        left_low, left_high = self.span(*left)
-        right_low, right_high = self.span(*right)
+        left_low, left_high = self._span[left]
+        right_low, right_high = self._span[right]
         if left_low >= right_high + offset:
             return True
         if left_low == left_high and right_low == right_high:
             return False  # two constants that break it: the other side of the order must hold
-        return self._term(*left) >= self._term(*right) + offset
+        return self._term(left) >= self._term(right) + offset
 
-    def _term(self, agv: int, zone: str, is_leave: bool) -> Any:
+    def _term(self, term: tuple[int, str, bool]) -> Any:
+        agv, zone, is_leave = term
         if agv in self.freed:
             key = (self.index.ids[agv], zone)
             return self.leave[key] if is_leave else self.enter[key]
-        return self.span(agv, zone, is_leave)[0]
+        return self._span[term][0]
 
     def _relabel(self, relabel: bool) -> None:
         """Where the freed AGVs start, and which groups of identical ones get their release
@@ -297,6 +298,8 @@ class _Builder:
             for from_zone, to_zone in agv.legs:
                 length = inst.lane(from_zone, to_zone).length
                 self._add(self.enter[(agv_id, to_zone)] >= self.leave[(agv_id, from_zone)] + length)
+        self._span = dict(self.timeline.spans)
+        self._span.update(self._range)
 
     def _pair_keys(self) -> list[PairKey]:
         """Every (pair, zone) of a freed AGV and an AGV it may meet, each once.
@@ -312,8 +315,8 @@ class _Builder:
         for i in sorted(self.freed):
             partners = self._partners.setdefault(i, set())
             for zone in agvs[i].route:
-                low = self.enter_range(i, zone)[0] - reach
-                high = self.leave_range(i, zone)[1] + reach
+                low = self._range[(i, zone, False)][0] - reach
+                high = self._range[(i, zone, True)][1] + reach
                 partners.update(self.timeline.meeting(zone, low, high))
             partners.update(
                 j for j in self.freed if j != i and not set(agvs[j].route).isdisjoint(agvs[i].route)
@@ -337,7 +340,7 @@ class _Builder:
     def _merge(self, keys: list[PairKey]) -> None:
         """Union the keys the model's equalities tie together, and note forced orders."""
         for key in keys:
-            self._find(key)
+            self._parent.setdefault(key, key)
         next_zone, legs, single = self.index.next_zone, self.index.legs, self.index.single_legs
         for a, b, zone in keys:
             for first, second in ((a, b), (b, a)):
@@ -363,8 +366,9 @@ class _Builder:
     def _forced_order(self, key: PairKey) -> bool | None:
         """True when the lower-index AGV must pass first, False when the other must, else None."""
         a, b, zone = key
-        a_cannot_lead = self.leave_range(a, zone)[0] > self.enter_range(b, zone)[1]
-        b_cannot_lead = self.leave_range(b, zone)[0] > self.enter_range(a, zone)[1]
+        span = self._span
+        a_cannot_lead = span[(a, zone, True)][0] > span[(b, zone, False)][1]
+        b_cannot_lead = span[(b, zone, True)][0] > span[(a, zone, False)][1]
         if a_cannot_lead and not b_cannot_lead:
             return False
         if b_cannot_lead and not a_cannot_lead:
@@ -373,8 +377,8 @@ class _Builder:
 
     def _make_literals(self, keys: list[PairKey]) -> None:
         agvs = self.instance.agvs
-        for key in keys:
-            root = self._find(key)
+        roots = [self._find(key) for key in keys]  # the union-find is final from here on
+        for root in roots:
             if root in self._literal:
                 continue
             if root in self._forced:
@@ -385,8 +389,8 @@ class _Builder:
             self._literal[root] = literal
             self.literal_hints.append((literal, self._start_enter(a, zone) < self._start_enter(b, zone)))
             self.stats.literals += 1
-        # the union-find is final now: each key's literal, looked up directly from here on
-        self._of_key = {key: self._literal[self._find(key)] for key in keys}
+        # each key's literal, looked up directly from here on
+        self._of_key = {key: self._literal[root] for key, root in zip(keys, roots, strict=True)}
         self.stats.forced_keys = sum(1 for literal in self._of_key.values() if isinstance(literal, bool))
 
     def first(self, a: int, b: int, zone: str) -> Literal:
@@ -429,13 +433,13 @@ class _Builder:
         self.stats.constraints += 1
 
     def _zone_exclusivity(self, keys: list[PairKey]) -> None:
-        span = self.span
+        span = self._span
         for key in keys:
             a, b, zone = key
             literal = self._of_key[key]
             if isinstance(literal, bool):  # most keys: a forced order the bounds already imply
                 first, second = (a, b) if literal else (b, a)
-                if span(second, zone, False)[0] >= span(first, zone, True)[1]:
+                if span[(second, zone, False)][0] >= span[(first, zone, True)][1]:
                     continue
             self._either_ge(literal, ((b, zone, False), (a, zone, True)), ((a, zone, False), (b, zone, True)))
 
