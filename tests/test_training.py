@@ -93,6 +93,7 @@ def test_resume_continues_from_a_checkpoint(tiny_bundle, tmp_path):
         ({"imitation": {"expert_samples": 0}}, "imitation.expert_samples"),
         ({"imitation": {"dagger_iterations": 0}}, "imitation.dagger_iterations"),
         ({"imitation": {"dagger_beta": 1.5}}, "imitation.dagger_beta"),
+        ({"imitation": {"dagger_target": "fcfs"}}, "imitation.dagger_target"),
         ({"imitation": {"dagger_stages": [{"family": "maze"}]}}, "imitation.dagger_stages[0].family"),
         ({"imitation": {"dagger_stages": [{"max_agvs": 501}]}}, "imitation.dagger_stages[0].max_agvs"),
     ],

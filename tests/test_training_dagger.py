@@ -189,3 +189,64 @@ def test_labels_of_several_row_counts_pool_by_rows_and_clone_in_one_run(learner,
     clone(network, groups, epochs=10, batch_size=64, seed=0, log=None)
     after = losses()
     assert all(a < b for a, b in zip(after, before, strict=True)), (before, after)  # both shapes taught
+
+
+def test_standing_targets_are_the_networks_distribution_cut_to_the_actions_that_stand(learner, tight):
+    encoder = Encoder(64)
+    labelled = label_rollout(learner, tight, encoder, standing_targets=True)
+    assert labelled.targets is not None and len(labelled.targets) == len(labelled.labels)
+    process = DispatchProcess(tight)
+    cut = 0
+    for index, target in enumerate(labelled.targets):
+        observation = encoder.encode(process)
+        mask = observation["action_mask"].astype(bool)
+        probabilities = learner.probabilities(observation, mask)
+        stands = np.zeros(len(mask), dtype=bool)
+        for action in np.flatnonzero(mask):  # each vetted by a fresh guard at this very state
+            stands[action] = action == 0 or FirstComeGuard(process, encoder).vet(process, int(action)) == action
+        expected = np.where(stands, probabilities, 0.0)
+        assert np.allclose(target, expected / expected.sum(), atol=1e-6)
+        assert target[labelled.labels[index]] > 0 or probabilities[labelled.labels[index]] == 0
+        cut += bool(np.any(mask & ~stands))
+        encoder.apply(process, int(labelled.followed[index]))
+    assert process.done and cut > 0  # some state had a legal action the guard would refuse
+    plain = label_rollout(learner, tight, encoder)  # the targets change nothing else
+    assert np.array_equal(plain.labels, labelled.labels) and plain.targets is None
+
+
+def test_vetting_whether_an_action_would_stand_leaves_the_guard_as_it_was(learner, tight):
+    encoder = Encoder(64)
+    process = DispatchProcess(tight)
+    guard = FirstComeGuard(process, encoder)
+    while not process.done and len(process.decision.candidates) < 2:
+        encoder.apply(process, 0)
+    standing = guard.standing
+    verdicts = [guard.would_stand(process, a) for a in range(len(process.decision.candidates))]
+    assert guard.standing is standing and verdicts[0]
+    assert verdicts == [FirstComeGuard(process, encoder).vet(process, a) == a for a in range(len(verdicts))]
+
+
+def test_cloning_to_standing_targets_moves_the_mass_onto_the_actions_that_stand(learner, tight):
+    import torch
+
+    from training.dagger import pooled
+    from training.imitation import clone, log_distribution
+
+    network = load_bundle("training/starts/zone-order-ppo-fcfs-gain.safetensors").network  # a fresh copy
+    groups = pooled([label_rollout(learner, tight, Encoder(64), standing_targets=True)])
+    group = groups[0]
+    assert group.targets is not None
+
+    def mass_that_stands() -> float:
+        with torch.no_grad():
+            logs = log_distribution(
+                network,
+                {k: torch.as_tensor(v) for k, v in group.observations.items()},
+                group.observations["action_mask"].astype(bool),
+            )
+        return float((logs.exp() * torch.as_tensor(group.targets > 0)).sum(dim=1).mean())
+
+    before = mass_that_stands()
+    network.optimizer = torch.optim.Adam(network.parameters(), lr=3e-4)
+    clone(network, groups, epochs=10, batch_size=64, seed=0, log=None)
+    assert mass_that_stands() > before

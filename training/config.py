@@ -54,6 +54,9 @@ class EvaluationSettings:
 
 
 EXPERTS = ("cpsat", "rollout", "guard_dagger")  # who labels the imitation data (training/imitation.py)
+# what a DAgger state is cloned towards (training/dagger.py): "guard", the guarded policy's one
+# action; "standing", every legal action the guard would let stand, weighted by the network
+DAGGER_TARGETS = ("guard", "standing")
 
 
 @dataclass(frozen=True)
@@ -80,6 +83,11 @@ class ImitationSettings:
     # > 0: an overruled choice's label is the first of the network's next this many choices that
     # the guard lets stand (FCFS's if none), instead of FCFS's
     dagger_alternatives: int = 0
+    # "guard": each state's label is the guarded policy's action (above); "standing": the target
+    # is the network's own distribution cut to the actions the guard lets stand there (FCFS's
+    # always does) and renormalised, so cloning removes only the mass on choices the guard
+    # would overrule and keeps the network's preferences among the rest
+    dagger_target: str = "guard"
     # where DAgger rounds draw their instances (in turn, ``share`` unused); empty: the curriculum.
     # Unlike curriculum stages these may exceed max_agvs: a larger instance is encoded with a row
     # for every AGV and counts scaled by max_agvs, as the bundle reads it at inference
@@ -197,6 +205,9 @@ def _check(config: TrainingConfig) -> None:
         raise InputError("imitation.dagger_iterations", rounds, "must be at least 1")
     for i, stage in enumerate(config.imitation.dagger_stages):
         _check_stage(stage, f"imitation.dagger_stages[{i}]", MAX_FLEET_AGVS, str(MAX_FLEET_AGVS))
+    if config.imitation.dagger_target not in DAGGER_TARGETS:
+        target = config.imitation.dagger_target
+        raise InputError("imitation.dagger_target", target, f"must be one of {', '.join(DAGGER_TARGETS)}")
     if config.imitation.dagger_alternatives < 0:
         alternatives = config.imitation.dagger_alternatives
         raise InputError("imitation.dagger_alternatives", alternatives, "must be >= 0")

@@ -18,6 +18,14 @@ completion is always the FCFS completion of the current state (a choice that sta
 and FCFS's own choice does not change it). Carrying out an overruled raw choice leaves that
 trajectory, so the standing completion is then recomputed from the new state: each label is
 exactly what a fresh :class:`FirstComeGuard` at that state returns for the raw choice.
+
+Standing targets (``imitation.dagger_target = "standing"``). A hard label teaches FCFS's choice
+wherever the network's is overruled, and the runs of training/configs/dagger-guard*.toml lost
+guarded quality as the raw network learned to keep windows. Instead, every legal action of the
+state is vetted against the state's standing completion (FCFS's choice always stands), and the
+target is the network's own distribution there, cut to the actions that stand and renormalised:
+cloning then removes only the probability the guard would refuse, and the network's order
+among the choices that stand, the ranked guard's material, is kept.
 """
 
 from __future__ import annotations
@@ -52,6 +60,8 @@ class LabelledRollout:
     followed: np.ndarray  # what the rollout carried out: the raw choice (greedy or sampled), or
     # with probability beta the label
     window_excess: float  # of the rollout's own timetable (0: every window kept)
+    # with standing targets: per state, the network's distribution cut to the actions that stand
+    targets: np.ndarray | None = None
 
     @property
     def overruled(self) -> int:
@@ -67,6 +77,7 @@ def label_rollout(
     beta: float = 0.0,
     beta_rng: np.random.Generator | None = None,
     alternatives: int = 0,
+    standing_targets: bool = False,
 ) -> LabelledRollout:
     """Roll ``policy`` out raw (greedy, or sampled with ``rng``) and label each state it visits
     with the guarded greedy policy's action; with probability ``beta`` a step follows the label.
@@ -75,16 +86,19 @@ def label_rollout(
     network's greedy choice, not on the sample (a sampled choice that happens to stand would
     teach the network its own noise). With ``alternatives`` the label of an overruled choice is
     instead the first of the network's next ``alternatives`` choices that the guard lets stand
-    (FCFS's if none does): what a guard that tries the runner-up before FCFS would carry out."""
+    (FCFS's if none does): what a guard that tries the runner-up before FCFS would carry out.
+    With ``standing_targets`` each state also gets its standing target (module docstring)."""
     process = DispatchProcess(instance)
     guard = FirstComeGuard(process, encoder)
     rows: list[dict[str, np.ndarray]] = []
-    labels, raws, followed = [], [], []
+    labels, raws, followed, targets = [], [], [], []
     while not process.done:
         observation = encoder.encode(process)
         mask = observation["action_mask"].astype(bool)
         choice, probabilities = _choose(policy, observation, mask, rng)
         raw = choice if probabilities is None else int(np.argmax(probabilities))  # greedy
+        if standing_targets:  # before guarded_label, which may move the standing completion on
+            targets.append(standing_target(guard, process, mask, probabilities))
         # the standing completion is this state's (see the module's docstring)
         label = guarded_label(guard, process, raw, probabilities, alternatives)
         step = label if beta > 0 and beta_rng is not None and beta_rng.random() < beta else choice
@@ -98,8 +112,40 @@ def label_rollout(
     observations = {key: np.stack([row[key] for row in rows]) for key in rows[0]}
     as_array = lambda values: np.array(values, dtype=np.int64)  # noqa: E731
     return LabelledRollout(
-        observations, as_array(labels), as_array(raws), as_array(followed), process.window_excess
+        observations,
+        as_array(labels),
+        as_array(raws),
+        as_array(followed),
+        process.window_excess,
+        np.stack(targets) if standing_targets else None,
     )
+
+
+def standing_actions(guard: FirstComeGuard, process: DispatchProcess, mask: np.ndarray) -> np.ndarray:
+    """Which legal actions the guard would let stand in this state: those whose FCFS completion
+    is at least as good as the standing one (FCFS's own choice always), each vetted against the
+    same standing completion, which is left as it was."""
+    stands = np.zeros(len(mask), dtype=bool)
+    for action in np.flatnonzero(mask):
+        stands[action] = guard.would_stand(process, int(action))
+    return stands
+
+
+def standing_target(
+    guard: FirstComeGuard,
+    process: DispatchProcess,
+    mask: np.ndarray,
+    probabilities: np.ndarray | None,
+) -> np.ndarray:
+    """The network's distribution cut to the actions that stand, renormalised (uniform over them
+    for a policy without probabilities); FCFS's choice alone if the network gives the others
+    no probability at all."""
+    stands = standing_actions(guard, process, mask)
+    weights = np.where(stands, 1.0 if probabilities is None else probabilities, 0.0)
+    if weights.sum() <= 0:
+        weights = np.zeros(len(mask))
+        weights[FIRST_COME] = 1.0
+    return (weights / weights.sum()).astype(np.float32)
 
 
 def guarded_label(
@@ -140,19 +186,24 @@ def round_instances(config: TrainingConfig, round_index: int) -> list[Instance]:
     ]
 
 
-def _label_job(job: tuple[str, Instance, int, int, float, int, int]) -> list[LabelledRollout]:
+def _label_job(job: tuple[str, Instance, int, int, float, int, bool, int]) -> list[LabelledRollout]:
     """All rollouts of one instance: one greedy, then ``samples - 1`` sampled."""
     import torch
 
     from agv_rl.policies.ppo import load_bundle
 
     torch.set_num_threads(1)
-    bundle, instance, max_agvs, samples, beta, alternatives, seed = job
+    bundle, instance, max_agvs, samples, beta, alternatives, standing, seed = job
     policy = load_bundle(bundle)
     encoder = labelling_encoder(instance, max_agvs)
     rng = np.random.default_rng(seed)
     beta_rng = np.random.default_rng([seed, 1])
-    options = {"beta": beta, "beta_rng": beta_rng, "alternatives": alternatives}
+    options = {
+        "beta": beta,
+        "beta_rng": beta_rng,
+        "alternatives": alternatives,
+        "standing_targets": standing,
+    }
     rollouts = [label_rollout(policy, instance, encoder, **options)]
     for _ in range(samples - 1):
         rollouts.append(label_rollout(policy, instance, encoder, rng=rng, **options))
@@ -170,6 +221,7 @@ def collect_round(config: TrainingConfig, bundle: Path, round_index: int) -> lis
             settings.expert_samples,
             settings.dagger_beta,
             settings.dagger_alternatives,
+            settings.dagger_target == "standing",
             seed,
         )
         for seed, instance in enumerate(round_instances(config, round_index), start=config.seed * 1000)
@@ -190,7 +242,11 @@ def pooled(rollouts: list[LabelledRollout]) -> list[Any]:
     for _, group in sorted(by_rows.items()):
         keys = group[0].observations.keys()
         observations = {key: np.concatenate([r.observations[key] for r in group]) for key in keys}
-        groups.append(Demonstrations(observations, np.concatenate([r.labels for r in group]), len(group)))
+        labels = np.concatenate([r.labels for r in group])
+        targets = None
+        if all(r.targets is not None for r in group):
+            targets = np.concatenate([r.targets for r in group])  # type: ignore[misc]
+        groups.append(Demonstrations(observations, labels, len(group), targets))
     return groups
 
 

@@ -45,6 +45,9 @@ class Demonstrations:
     observations: dict[str, np.ndarray]
     actions: np.ndarray
     instances: int
+    # a target distribution over the actions of every decision (DAgger's standing targets):
+    # cloned by cross-entropy to it instead of to ``actions``
+    targets: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -164,8 +167,12 @@ def clone(
         for group, batch in _batches(groups, batch_size, rng):
             observations = {k: torch.as_tensor(v[batch]) for k, v in group.observations.items()}
             masks = group.observations["action_mask"][batch].astype(bool)
-            actions = torch.as_tensor(group.actions[batch])
-            loss = -log_probabilities(policy, observations, actions, masks).mean()
+            if group.targets is None:
+                actions = torch.as_tensor(group.actions[batch])
+                loss = -log_probabilities(policy, observations, actions, masks).mean()
+            else:
+                targets = torch.as_tensor(group.targets[batch])
+                loss = -(targets * log_distribution(policy, observations, masks)).sum(dim=1).mean()
             policy.optimizer.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), 0.5)
@@ -190,6 +197,18 @@ def _batches(
     return batches
 
 
+def log_distribution(
+    policy: torch.nn.Module, observations: dict[str, torch.Tensor], masks: np.ndarray
+) -> torch.Tensor:
+    """The policy's masked log-probabilities of every action (illegal ones about -1e8, so a
+    target that gives them no weight adds nothing), straight through the network whose scores
+    are the logits (agv_rl/policies/network.py), for observations of any row count."""
+    features = policy.pi_features_extractor(observations)
+    logits = policy.mlp_extractor.forward_actor(features)
+    logits = logits.masked_fill(~torch.as_tensor(masks), -1e8)  # as SB3's MaskableCategorical
+    return torch.log_softmax(logits, dim=-1)
+
+
 def log_probabilities(
     policy: torch.nn.Module, observations: dict[str, torch.Tensor], actions: torch.Tensor, masks: np.ndarray
 ) -> torch.Tensor:
@@ -199,7 +218,4 @@ def log_probabilities(
     if masks.shape[1] == policy.action_space.n:
         _, log_prob, _ = policy.evaluate_actions(observations, actions, action_masks=masks)
         return log_prob
-    features = policy.pi_features_extractor(observations)
-    logits = policy.mlp_extractor.forward_actor(features)
-    logits = logits.masked_fill(~torch.as_tensor(masks), -1e8)  # as SB3's MaskableCategorical
-    return torch.log_softmax(logits, dim=-1).gather(1, actions.unsqueeze(1)).squeeze(1)
+    return log_distribution(policy, observations, masks).gather(1, actions.unsqueeze(1)).squeeze(1)

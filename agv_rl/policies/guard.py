@@ -129,12 +129,24 @@ class FirstComeGuard:
         self.overruled += 1
         return FIRST_COME
 
+    def would_stand(self, process: DispatchProcess, action: int) -> bool:
+        """Whether ``action`` would stand, without carrying it out or moving the standing
+        completion on (so that several actions of one state are vetted alike)."""
+        return self._vetted(process, action) is not None
+
     def _stands(self, process: DispatchProcess, action: int) -> bool:
+        outcome = self._vetted(process, action)
+        if outcome is None:
+            return False
+        self.standing = outcome
+        return True
+
+    def _vetted(self, process: DispatchProcess, action: int) -> Outcome | None:
+        """The FCFS completion after ``action`` if it stands, else None."""
         if action == FIRST_COME:
-            return True  # its FCFS completion is the standing one
+            return self.standing  # its FCFS completion is the standing one
         outcome = _finish_within(process, action, self.standing, self._encoder)
         self.checks += 1
         if outcome is not None and outcome.at_least_as_good_as(self.standing):
-            self.standing = outcome
-            return True
-        return False
+            return outcome
+        return None
