@@ -14,7 +14,9 @@ is meant to be used (it beat the first-come guard on held-out instances: README 
 helps"); a rule without one is raw, since a rule's name promises the classic rule (the
 baselines stay baselines).
 A PPO proposal may instead say ``@selfguard`` or ``@bestguard``: guards whose look-ahead finishes
-with the policy's own choices (:mod:`agv_rl.policies.policy_guard`).
+with the policy's own choices (:mod:`agv_rl.policies.policy_guard`), or ``@learnedguard``: no
+look-ahead, the bundle's learned guard masking the choices it expects the first-come guard to
+refuse (:mod:`agv_rl.policies.learned_guard`; the bundle must carry one).
 """
 
 from __future__ import annotations
@@ -40,12 +42,16 @@ from agv_rl.warmstart import Proposal
 
 # suffixes that put a policy under a guard finishing with the policy itself -> its base
 POLICY_GUARD_SUFFIXES = {"@selfguard": "self", "@bestguard": "best"}
-SUFFIXES = (*GUARD_SUFFIXES, *POLICY_GUARD_SUFFIXES)
+LEARNED_GUARD_SUFFIX = "@learnedguard"  # the network's own learned guard, no look-ahead
+SUFFIXES = (*GUARD_SUFFIXES, *POLICY_GUARD_SUFFIXES, LEARNED_GUARD_SUFFIX)
 
 
 def split_suffix(name: str) -> tuple[str, bool | None, str | None]:
     """``(source, guarded, policy_guard)``: ``("ppo", True, "self")`` for ``ppo@selfguard``,
-    ``("rule:x", True, None)`` for ``rule:x@guard``, ``(name, None, None)`` without a suffix."""
+    ``("rule:x", True, None)`` for ``rule:x@guard``, ``("ppo", False, "learned")`` for
+    ``ppo@learnedguard`` (no look-ahead runs), ``(name, None, None)`` without a suffix."""
+    if name.endswith(LEARNED_GUARD_SUFFIX):
+        return name.removesuffix(LEARNED_GUARD_SUFFIX), False, "learned"
     for suffix, base in POLICY_GUARD_SUFFIXES.items():
         if name.endswith(suffix):
             return name.removesuffix(suffix), True, base
@@ -59,7 +65,8 @@ class ProposerSpec:
 
     source: str  # rule:NAME, ppo or ppo:PATH
     guard: bool
-    policy_guard: str | None = None  # "self" or "best": agv_rl.policies.policy_guard's guards
+    # "self" or "best": agv_rl.policies.policy_guard's guards; "learned": the bundle's learned guard
+    policy_guard: str | None = None
     runner_ups: int = 0  # tried before FCFS's choice by the ranked guard (@rankguard)
 
     @classmethod
@@ -72,7 +79,9 @@ class ProposerSpec:
         if source.startswith("rule:"):
             if policy_guard is not None:
                 raise InputError(
-                    "warm_start", spec, "@selfguard and @bestguard take ppo or ppo:PATH, not a rule"
+                    "warm_start",
+                    spec,
+                    "@selfguard, @bestguard and @learnedguard take ppo or ppo:PATH, not a rule",
                 )
             try:  # an unknown rule is the warm start's fault here, not the solver's
                 make_policy(source.removeprefix("rule:"))
@@ -89,7 +98,7 @@ def _unknown(source: str) -> str:
     """Why ``source`` names no policy: an unknown suffix by name, else the forms that do."""
     forms = (
         "must be rule:NAME, ppo or ppo:PATH, optionally with @guard, @rankguard or @raw "
-        "(ppo also @selfguard or @bestguard)"
+        "(ppo also @selfguard, @bestguard or @learnedguard)"
     )
     head, at, suffix = source.rpartition("@")
     if at and f"@{suffix}" in SUFFIXES:
@@ -125,6 +134,10 @@ def best_rollout(
     limit = max_agvs or None
 
     def one(rng: np.random.Generator | None) -> Rollout:
+        if policy_guard == "learned":
+            from agv_rl.policies.learned_guard import LearnedGuarded
+
+            return rollout(LearnedGuarded(policy), instance, max_agvs=limit, rng=rng, guard=False)
         if policy_guard is not None:
             return policy_guarded_rollout(policy, instance, base=policy_guard, max_agvs=limit, rng=rng)
         return rollout(policy, instance, max_agvs=limit, rng=rng, guard=guard, runner_ups=runner_ups)

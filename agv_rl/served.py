@@ -114,7 +114,10 @@ def _proposer(text: str, policy: ServedPolicy | None) -> str:
     """A requested proposer: ``ppo`` (the loaded policy) or ``rule:NAME``, with a guard suffix."""
     from agv_rl.proposers import ProposerSpec, resolve, split_suffix
 
-    choices = "ppo, rule:NAME or none (both take @guard, @rankguard or @raw; ppo also @selfguard, @bestguard)"
+    choices = (
+        "ppo, rule:NAME or none (both take @guard, @rankguard or @raw; "
+        "ppo also @selfguard, @bestguard, @learnedguard)"
+    )
     try:
         ProposerSpec.parse(text)
     except InputError as error:  # an unknown rule says so; anything else lists the choices

@@ -19,8 +19,9 @@ every guarded rollout's floor); every other rule under both guards (``rule:NAME@
 (``rule:random@guard``, ``rule:random@rankguard``: random runner-ups, the control for what the
 policy's ranking is worth); and the policy greedy under the guards that finish with the policy
 itself (``ppo@selfguard``, ``ppo@bestguard``: agv_rl/policies/policy_guard.py; greedy only,
-their look-aheads make best-of-K too slow here). A rollout that breaks a window counts as
-infeasible.
+their look-aheads make best-of-K too slow here); and, for a bundle that carries a learned guard,
+the policy greedy under it (``ppo@learnedguard``: agv_rl/policies/learned_guard.py, no
+look-ahead). A rollout that breaks a window counts as infeasible.
 
 Yardsticks, per instance: the *best guarded heuristic* (the best of ``rule:fcfs``, every
 ``rule:NAME@guard`` and ``rule:random@guard``, and their ``@rankguard`` forms unless
@@ -87,7 +88,16 @@ def heuristics(ranked: bool = True) -> list[str]:
 def policies(policy: str, samples: int) -> list[str]:
     # no suffix: the ranked guard, the policy's default (agv_rl/proposers.py)
     names = [f"{policy}@raw", f"{policy}@guard", policy]
-    return names + ([f"{name} best-of-{samples}" for name in names] if samples > 1 else [])
+    learned = [f"{policy}@learnedguard"] if has_learned_guard(policy) else []  # greedy only
+    return names + ([f"{name} best-of-{samples}" for name in names] if samples > 1 else []) + learned
+
+
+def has_learned_guard(policy: str) -> bool:
+    """Whether the bundle ``policy`` names (ppo or ppo:PATH) carries a learned guard."""
+    from agv_rl.policies.ppo import bundled_policy_path, read_metadata
+
+    path = policy.removeprefix("ppo").removeprefix(":") or bundled_policy_path()
+    return bool(read_metadata(path).get("learned_guard"))
 
 
 def policy_guards(policy: str) -> list[str]:

@@ -90,7 +90,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         default="cpsat",
         help="cpsat (default), rule:NAME (a dispatching rule), ppo / ppo:BUNDLE (the policy's own "
         "rollout; guarded unless it ends in @raw, @selfguard/@bestguard for a guard that finishes "
-        "with the policy itself; --samples K for the best of K), or another "
+        "with the policy itself, @learnedguard for the bundle's learned guard; --samples K for the "
+        "best of K), or another "
         "registered solver",
     )
     parser.add_argument(
@@ -126,7 +127,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="warm-start the solver with an ordering: ppo (the shipped policy), ppo:BUNDLE, rule:NAME; "
         "suffix @guard or @raw to run it under the first-come guard or not (default: ppo guarded, "
-        "rules raw); ppo also takes @selfguard or @bestguard (look-ahead with the policy itself)",
+        "rules raw); ppo also takes @selfguard or @bestguard (look-ahead with the policy itself) or "
+        "@learnedguard (the bundle's learned guard, no look-ahead)",
     )
     parser.add_argument(
         "--mode",
@@ -253,7 +255,8 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
 
 
 def _is_policy_solver(solver: str) -> bool:
-    """``ppo``, ``ppo:BUNDLE``, with ``@raw``, ``@guard``, ``@selfguard`` or ``@bestguard``: the
+    """``ppo``, ``ppo:BUNDLE``, with ``@raw``, ``@guard``, ``@selfguard``, ``@bestguard`` or
+    ``@learnedguard``: the
     policy's rollout as the solver."""
     from agv_rl.proposers import split_suffix
 

@@ -126,6 +126,10 @@ class PpoPolicy:
     network: Any  # CandidateScoringPolicy
     metadata: Mapping[str, Any]
     path: str
+    # agv_rl.policies.learned_guard.LearnedGuardHead when the bundle carries one, and the logit
+    # above which it lets an action stand
+    learned_guard: Any = None
+    learned_guard_threshold: float = 0.0
 
     @property
     def max_agvs(self) -> int:
@@ -143,12 +147,18 @@ class PpoPolicy:
             observation, state, episode_start, deterministic, action_masks=action_masks
         )
 
-    def probabilities(self, observation: Mapping[str, np.ndarray], mask: np.ndarray) -> np.ndarray:
-        """The policy's distribution over the legal actions of one observation.
+    def probabilities(
+        self, observation: Mapping[str, np.ndarray], mask: np.ndarray, *, learned_guard: bool = False
+    ) -> np.ndarray:
+        """The policy's distribution over the legal actions of one observation; with
+        ``learned_guard``, over those its learned guard lets stand
+        (:mod:`agv_rl.policies.learned_guard`).
 
         The network's actor output is the logits themselves (see network.py), so this is one
         forward pass and a masked softmax, without SB3's distribution machinery.
         """
+        if learned_guard and self.learned_guard is None:
+            raise InputError("policy", self.path, "has no learned guard (python -m training.learned_guard)")
         torch = _torch()
         legal = mask.astype(bool)
         # The candidates are the first rows, in action order (column 0 is "present"), and the
@@ -163,10 +173,19 @@ class PpoPolicy:
             tensors = {key: torch.from_numpy(inputs[key])[None] for key in _NETWORK_INPUTS}
             features = self.network.pi_features_extractor(tensors)
             scores = self.network.mlp_extractor.forward_actor(features).numpy().reshape(-1)
+            if learned_guard:
+                legal = self._learned_stands(tensors["candidates"], features, found, legal)
         logits = np.full(legal.shape, -np.inf, dtype=scores.dtype)
         logits[:found] = scores[:found]
         logits[-1] = scores[found]  # the wait score follows the candidates'
         return masked_softmax(logits, legal)
+
+    def _learned_stands(self, candidates: Any, features: Any, found: int, legal: np.ndarray) -> np.ndarray:
+        from agv_rl.policies.learned_guard import stands
+
+        context = features[..., -self.network.mlp_extractor.context :]  # what the scorer reads
+        logits = self.learned_guard(candidates, context).numpy().reshape(-1)
+        return stands(logits, found, legal, self.learned_guard_threshold)
 
 
 def masked_softmax(logits: np.ndarray, legal: np.ndarray) -> np.ndarray:
@@ -199,7 +218,58 @@ def load_bundle(path: str | Path | None = None) -> PpoPolicy:
         value_hidden=int(network_settings.get("value_hidden", 64)),
         critic_globals=bool(network_settings.get("critic_globals", False)),
     )
-    load_model(network, str(target))
+    missing, unexpected = load_model(network, str(target), strict=False)
+    foreign = [name for name in unexpected if not name.startswith(LEARNED_GUARD_PREFIX)]
+    if missing or foreign:
+        raise IncompatibleBundle(f"{target}: tensors missing {sorted(missing)}, unknown {sorted(foreign)}")
     network.set_training_mode(False)
     torch.set_num_threads(1)  # tiny networks: more threads only add contention
-    return PpoPolicy(network, metadata, str(target))
+    head, threshold = _learned_guard(metadata, target, network)
+    return PpoPolicy(network, metadata, str(target), head, threshold)
+
+
+LEARNED_GUARD_PREFIX = "learned_guard."  # the learned guard head's tensor names in a bundle
+
+
+def _learned_guard(metadata: Mapping[str, Any], target: Path, network: Any) -> tuple[Any, float]:
+    """The bundle's learned guard head and threshold, (None, 0.0) when it carries none."""
+    settings = json.loads(metadata.get("learned_guard", "null") or "null")
+    if not settings:
+        return None, 0.0
+    from safetensors import safe_open
+
+    from agv_rl.policies.learned_guard import LearnedGuardHead
+
+    head = LearnedGuardHead(
+        len(CANDIDATE_FEATURES), network.mlp_extractor.context, hidden=int(settings.get("hidden", 64))
+    )
+    with safe_open(str(target), framework="pt") as handle:
+        tensors = {
+            key.removeprefix(LEARNED_GUARD_PREFIX): handle.get_tensor(key)
+            for key in handle.keys()  # noqa: SIM118 (a safetensors handle, not a dict)
+            if key.startswith(LEARNED_GUARD_PREFIX)
+        }
+    head.load_state_dict(tensors)
+    head.eval()
+    return head, float(settings.get("threshold", 0.0))
+
+
+def save_learned_guard(bundle: str | Path, head: Any, settings: Mapping[str, Any], path: str | Path) -> Path:
+    """A copy of ``bundle`` carrying ``head`` as its learned guard, with ``settings`` (hidden
+    size, threshold, how it was trained) in its metadata."""
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    with safe_open(str(bundle), framework="pt") as handle:
+        metadata = dict(handle.metadata() or {})
+        tensors = {
+            key: handle.get_tensor(key)
+            for key in handle.keys()  # noqa: SIM118
+            if not key.startswith(LEARNED_GUARD_PREFIX)
+        }
+    tensors.update({LEARNED_GUARD_PREFIX + k: v.detach().contiguous() for k, v in head.state_dict().items()})
+    metadata["learned_guard"] = json.dumps(dict(settings))
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    save_file(tensors, str(target), metadata=metadata)
+    return target
