@@ -13,6 +13,8 @@ from agv_rl.policies.ppo import IncompatibleBundle, bundled_policy_path, load_bu
 from agv_rl.proposers import propose, rollout_result
 from training.learned_guard import load, new_head
 
+HEADLESS = "training/starts/zone-order-ppo-fcfs-gain.safetensors"  # a bundle without a learned guard
+
 
 @pytest.fixture(scope="module")
 def guarded_bundle(tmp_path_factory):
@@ -43,7 +45,7 @@ def test_a_bundle_with_a_learned_guard_keeps_its_policy_and_masks_what_the_head_
     path, head = guarded_bundle
     shipped, loaded = load_bundle(), load_bundle(path)
     assert loaded.learned_guard is not None and loaded.learned_guard_threshold == 0.5
-    assert shipped.learned_guard is None
+    assert load_bundle(HEADLESS).learned_guard is None
     instance = generate("factory", 70, 4, window_slack=1.0)
     refused = 0
     for observation in _states(instance, shipped, 60):
@@ -80,7 +82,7 @@ def test_learnedguard_names_a_proposer_and_needs_a_bundle_that_has_one(guarded_b
     if result.schedule is not None:
         assert not result.schedule.violations()
     with pytest.raises(InputError) as missing:
-        propose("ppo@learnedguard", instance)  # the shipped bundle carries none
+        propose(f"ppo:{HEADLESS}@learnedguard", instance)
     assert missing.value.field == "policy" and "learned guard" in missing.value.problem
     with pytest.raises(InputError) as rule:
         propose("rule:fcfs@learnedguard", instance)
@@ -133,3 +135,12 @@ def test_a_tiny_learned_guard_run_writes_each_rounds_bundle_with_its_log(tmp_pat
     assert 0 < first["refused"] <= first["legal_beyond_fcfs"] and first["states"] > 0
     assert first["validation"]["instances"] == 4
     assert policy.learned_guard is not None and policy.learned_guard_threshold == settings["threshold"]
+
+
+def test_the_shipped_bundle_carries_its_learned_guard_and_it_keeps_windows_raw_breaks():
+    shipped = load_bundle()
+    assert shipped.learned_guard is not None and shipped.learned_guard_threshold == 1.0
+    instance = generate("line", 120, 4, window_slack=1.0)  # raw, the policy breaks a window here
+    assert rollout_result(instance, "ppo@raw").status == "infeasible"
+    learned = rollout_result(instance, "ppo@learnedguard")
+    assert learned.status == "feasible" and not learned.schedule.violations()
