@@ -144,3 +144,13 @@ def test_the_shipped_bundle_carries_its_learned_guard_and_it_keeps_windows_raw_b
     assert rollout_result(instance, "ppo@raw").status == "infeasible"
     learned = rollout_result(instance, "ppo@learnedguard")
     assert learned.status == "feasible" and not learned.schedule.violations()
+
+
+def test_the_shipped_learned_guard_configs_parse():
+    from pathlib import Path
+
+    paths = sorted(Path("training/configs/learned-guard").glob("*.toml"))
+    assert len(paths) >= 2
+    for path in paths:
+        config = load(path)
+        assert config.rounds >= 1 and config.stages

@@ -203,7 +203,8 @@ def test_standing_targets_are_the_networks_distribution_cut_to_the_actions_that_
         probabilities = learner.probabilities(observation, mask)
         stands = np.zeros(len(mask), dtype=bool)
         for action in np.flatnonzero(mask):  # each vetted by a fresh guard at this very state
-            stands[action] = action == 0 or FirstComeGuard(process, encoder).vet(process, int(action)) == action
+            fresh = FirstComeGuard(process, encoder)
+            stands[action] = action == 0 or fresh.vet(process, int(action)) == action
         expected = np.where(stands, probabilities, 0.0)
         assert np.allclose(target, expected / expected.sum(), atol=1e-6)
         assert target[labelled.labels[index]] > 0 or probabilities[labelled.labels[index]] == 0

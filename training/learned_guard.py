@@ -11,7 +11,7 @@ provides the context the head reads), and scored on the validation instances of
 ``validation_config``: how often the policy under its learned guard keeps every window, and its
 mean objective there against the yardstick (FCFS's, or the paper's).
 
-    python -m training.learned_guard --config training/configs/learned-guard.toml
+    python -m training.learned_guard --config training/configs/learned-guard/more-data.toml
 
 writes ``output`` (a copy of ``bundle`` with the head and its settings in the metadata) after
 every round, as ``output`` with ``-round-N`` before the suffix, and the last round as ``output``.
@@ -158,10 +158,9 @@ def _with_head(policy: Any, head_state: dict[str, Any], threshold: float, hidden
 
 
 def new_head(policy: Any, hidden: int) -> Any:
-    from agv_rl.encoding import CANDIDATE_FEATURES
     from agv_rl.policies.learned_guard import LearnedGuardHead
 
-    return LearnedGuardHead(len(CANDIDATE_FEATURES), policy.network.mlp_extractor.context, hidden)
+    return LearnedGuardHead.for_network(policy.network, hidden)
 
 
 def round_instances(config: LearnedGuardConfig, round_index: int) -> list[Instance]:

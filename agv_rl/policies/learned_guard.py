@@ -42,6 +42,13 @@ class LearnedGuardHead(nn.Module):
         self.candidate_net = _mlp(candidate_features + context, hidden, 1)
         self.wait_net = _mlp(context, hidden, 1)
 
+    @classmethod
+    def for_network(cls, network: Any, hidden: int = 64) -> LearnedGuardHead:
+        """A head for the observations and the context of ``network`` (a CandidateScoringPolicy)."""
+        from agv_rl.encoding import CANDIDATE_FEATURES
+
+        return cls(len(CANDIDATE_FEATURES), network.mlp_extractor.context, hidden)
+
     def forward(self, candidates: th.Tensor, context: th.Tensor) -> th.Tensor:
         expanded = context.unsqueeze(1).expand(-1, candidates.shape[1], -1)
         scores = self.candidate_net(th.cat([candidates, expanded], dim=-1)).squeeze(-1)

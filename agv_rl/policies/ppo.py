@@ -240,9 +240,7 @@ def _learned_guard(metadata: Mapping[str, Any], target: Path, network: Any) -> t
 
     from agv_rl.policies.learned_guard import LearnedGuardHead
 
-    head = LearnedGuardHead(
-        len(CANDIDATE_FEATURES), network.mlp_extractor.context, hidden=int(settings.get("hidden", 64))
-    )
+    head = LearnedGuardHead.for_network(network, hidden=int(settings.get("hidden", 64)))
     with safe_open(str(target), framework="pt") as handle:
         tensors = {
             key.removeprefix(LEARNED_GUARD_PREFIX): handle.get_tensor(key)
