@@ -45,13 +45,18 @@ def _full_refresh(self: DispatchProcess, zone: str, moved: int) -> None:
 
 
 @contextmanager
-def full_bounds() -> Iterator[None]:
-    today = DispatchProcess._refresh_bounds
-    DispatchProcess._refresh_bounds = _full_refresh  # type: ignore[method-assign]
+def _patched(owner: type, name: str, replacement: Callable[..., Any]) -> Iterator[None]:
+    """``owner.name`` replaced by ``replacement`` for the duration (the reference's code)."""
+    today = getattr(owner, name)
+    setattr(owner, name, replacement)
     try:
         yield
     finally:
-        DispatchProcess._refresh_bounds = today  # type: ignore[method-assign]
+        setattr(owner, name, today)
+
+
+def full_bounds() -> Any:
+    return _patched(DispatchProcess, "_refresh_bounds", _full_refresh)
 
 
 def _all_rows_probabilities(self: PpoPolicy, observation: Any, mask: np.ndarray) -> np.ndarray:
@@ -64,14 +69,8 @@ def _all_rows_probabilities(self: PpoPolicy, observation: Any, mask: np.ndarray)
     return masked_softmax(logits, mask.astype(bool))
 
 
-@contextmanager
-def all_candidate_rows() -> Iterator[None]:
-    today = PpoPolicy.probabilities
-    PpoPolicy.probabilities = _all_rows_probabilities  # type: ignore[method-assign]
-    try:
-        yield
-    finally:
-        PpoPolicy.probabilities = today  # type: ignore[method-assign]
+def all_candidate_rows() -> Any:
+    return _patched(PpoPolicy, "probabilities", _all_rows_probabilities)
 
 
 REFERENCES: dict[str, Callable[[], Any]] = {

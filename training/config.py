@@ -129,15 +129,24 @@ def stage_generator(stage: Stage) -> Generator:
 
 def load_config(path: str | Path) -> TrainingConfig:
     """Read and check a TOML config; raises InputError naming the offending field."""
+    config = build_table(TrainingConfig, read_toml(path))
+    _check(config)
+    return config
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A ``--config`` file's tables; InputError for a missing or malformed file."""
     try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError("--config", str(path), "no such file") from None
     except tomllib.TOMLDecodeError as error:
         raise InputError("--config", str(path), f"malformed TOML: {error}") from None
-    config = _build(TrainingConfig, data, "")
-    _check(config)
-    return config
+
+
+def build_table(kind: type, data: Any) -> Any:
+    """The dataclass ``kind`` from a TOML table, every field typed (InputError naming the field)."""
+    return _build(kind, data, "")
 
 
 def config_from_dict(data: dict[str, Any]) -> TrainingConfig:

@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -32,7 +31,7 @@ import numpy as np
 
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
-from training.config import Stage, _build, load_config, stage_generator
+from training.config import Stage, build_table, load_config, read_toml, stage_generator
 
 LEARNED_GUARD_SEED = 7_000_000  # instance seeds (DAgger 6_000_000, validation 20_000_000)
 ROUND_SEEDS = 10_000
@@ -65,13 +64,8 @@ class LearnedGuardConfig:
 
 
 def load(path: str | Path) -> LearnedGuardConfig:
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError("--config", str(path), "no such file") from None
-    except tomllib.TOMLDecodeError as error:
-        raise InputError("--config", str(path), f"malformed TOML: {error}") from None
-    config: LearnedGuardConfig = _build(LearnedGuardConfig, data, "")
+    """Read a learned-guard config; InputError naming the offending field."""
+    config: LearnedGuardConfig = build_table(LearnedGuardConfig, read_toml(path))
     return config
 
 
