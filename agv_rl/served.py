@@ -45,6 +45,7 @@ class ServedPolicy:
     training_steps: int
     max_agvs: int
     sha256: str
+    learned_guard: bool = False  # the bundle carries a learned guard: ppo@learnedguard works
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -54,6 +55,7 @@ class ServedPolicy:
             "training_steps": self.training_steps,
             "max_agvs": self.max_agvs,
             "sha256": self.sha256,
+            "learned_guard": self.learned_guard,
         }
 
 
@@ -78,6 +80,7 @@ def load_policy(choice: str | Path | None) -> ServedPolicy | None:
         training_steps=int(metadata.get("training_steps", 0)),
         max_agvs=max_agvs,
         sha256=hashlib.sha256(Path(policy.path).read_bytes()).hexdigest(),
+        learned_guard=getattr(policy, "learned_guard", None) is not None,
     )
 
 

@@ -102,6 +102,7 @@ def test_health_names_the_loaded_policy(client):
     policy = client.get("/health").json()["policy"]
     assert policy["name"] == SHIPPED and policy["format"] == "agv-rl-policy/1"
     assert policy["file"] == bundled_policy_path().name and isinstance(policy["training_steps"], int)
+    assert policy["learned_guard"] is True  # the shipped bundle carries one: ppo@learnedguard works
     assert policy["sha256"] == hashlib.sha256(bundled_policy_path().read_bytes()).hexdigest()
 
 
