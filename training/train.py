@@ -417,11 +417,16 @@ def _freeze_actor(model: MaskablePPO, frozen: bool) -> None:
 
 
 def start_from_bundle(model: MaskablePPO, path: str) -> None:
-    """Load a bundle's actor into ``model``; its critic is left freshly initialised."""
+    """Load a bundle's actor into ``model``; its critic is left freshly initialised, and a learned
+    guard the bundle carries is left behind (it judged that network's choices, not the new one's:
+    train one for the new bundle with training/learned_guard.py)."""
     from safetensors.torch import load_file
 
+    from agv_rl.policies.ppo import LEARNED_GUARD_PREFIX
+
     tensors = load_file(path)
-    actor = {k: v for k, v in tensors.items() if not k.startswith(("mlp_extractor.value_net", "value_net"))}
+    skipped = ("mlp_extractor.value_net", "value_net", LEARNED_GUARD_PREFIX)
+    actor = {k: v for k, v in tensors.items() if not k.startswith(skipped)}
     missing, unexpected = model.policy.load_state_dict(actor, strict=False)
     # pi_/vf_features_extractor are the shared features_extractor under other names
     allowed = ("mlp_extractor.value_net", "value_net", "pi_features_extractor", "vf_features_extractor")
