@@ -212,6 +212,14 @@ def test_an_unknown_warm_start_rule_blames_the_warm_start(capsys):
     assert err.startswith("agv-rl: error: warm_start: unknown rule") and "(got 'rule:nope')" in err
 
 
+@pytest.mark.parametrize("suffix", ["@selfguard", "@learnedguard", "@nope"])
+def test_a_rule_solver_with_a_suffix_rules_do_not_take_says_which_they_do(capsys, suffix):
+    assert main(["solve", "paper-2agv", "--solver", f"rule:fcfs{suffix}"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("agv-rl: error: solver: a rule takes @guard, @rankguard or @raw") and suffix in err
+    assert err.count("\n") == 1  # one line
+
+
 def test_validate_exits_2_for_files_it_cannot_read(tmp_path, capsys):
     good = tmp_path / "good.json"
     main(["solve", "paper-2agv", "--time-limit", "5", "--workers", "1", "--out", str(good)])

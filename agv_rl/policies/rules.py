@@ -183,6 +183,9 @@ def solve_with_rule(
     if workers is not None and workers < 1:
         raise InputError("workers", workers, "must be at least 1")
     rule, guard, runner_ups = split_guard_suffix(name)
+    if "@" in rule:  # a suffix the rules do not take: say which they do, not "unknown rule"
+        suffix = rule[rule.index("@") :]
+        raise InputError("solver", f"rule:{name}", f"a rule takes @guard, @rankguard or @raw, not {suffix}")
     policy = make_policy(rule, seed=seed)
     start = time.perf_counter()
     outcome = rollout(policy, instance, guard=bool(guard), runner_ups=runner_ups)
