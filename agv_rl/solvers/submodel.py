@@ -171,8 +171,8 @@ class _Builder:
         self._of_key: dict[PairKey, Literal] = {}
         # freed (AGV index, zone, is_leave) -> (low, high)
         self._range: dict[tuple[int, str, bool], tuple[int, int]] = {}
-        # every term's (low, high): the freed AGVs' ranges over the fixed ones' incumbent times
-        # (filled once the ranges are known, in _time_variables)
+        # every term's (low, high) a time may take: the freed AGVs' (banded) ranges over the fixed
+        # ones' incumbent times (filled once the ranges are known, in _time_variables)
         self._span: dict[tuple[int, str, bool], tuple[int, int]] = {}
         self._partners: dict[int, set[int]] = {}  # freed AGV -> the AGVs it has pairs with
         self.start: dict[tuple[AgvId, str], tuple[int, int]] = {}
@@ -181,10 +181,6 @@ class _Builder:
         self._relabel(relabel)
 
     # ----- times: a variable for a freed AGV, the incumbent's constant otherwise ------------
-    def span(self, agv: int, zone: str, is_leave: bool) -> tuple[int, int]:
-        """The (low, high) a time may take: the freed AGV's (banded) range, or a fixed constant."""
-        return self._span[(agv, zone, is_leave)]
-
     def _start_enter(self, agv: int, zone: str) -> int:
         key = (self.instance.agvs[agv].id, zone)
         return self.start[key][0] if agv in self.freed else self.incumbent.enter[key]
