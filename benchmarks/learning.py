@@ -94,10 +94,9 @@ def policies(policy: str, samples: int) -> list[str]:
 
 def has_learned_guard(policy: str) -> bool:
     """Whether the bundle ``policy`` names (ppo or ppo:PATH) carries a learned guard."""
-    from agv_rl.policies.ppo import bundled_policy_path, read_metadata
+    from agv_rl.proposers import resolve
 
-    path = policy.removeprefix("ppo").removeprefix(":") or bundled_policy_path()
-    return bool(read_metadata(path).get("learned_guard"))
+    return getattr(resolve(policy)[0], "learned_guard", None) is not None
 
 
 def policy_guards(policy: str) -> list[str]:

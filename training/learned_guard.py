@@ -79,17 +79,6 @@ class LabelledState:
     stands: np.ndarray  # (found + 1,) bool
 
 
-def _context(policy: Any, observation: dict[str, np.ndarray], found: int) -> np.ndarray:
-    """What the candidate scorer (and the head) reads: the pooled AGV embedding and the globals."""
-    import torch
-
-    with torch.inference_mode():
-        inputs = dict(observation, candidates=observation["candidates"][:found])
-        tensors = {key: torch.from_numpy(inputs[key])[None] for key in ("agvs", "candidates", "globals")}
-        features = policy.network.pi_features_extractor(tensors)
-    return features[0, -policy.network.mlp_extractor.context :].numpy().copy()
-
-
 def label_rollout(policy: Any, instance: Instance, *, learned: bool) -> tuple[list[LabelledState], float]:
     """The greedy rollout of ``policy`` (under its learned guard with ``learned``), every state
     labelled with what the first-come guard would let stand there; and its window excess."""
@@ -111,7 +100,7 @@ def label_rollout(policy: Any, instance: Instance, *, learned: bool) -> tuple[li
         states.append(
             LabelledState(
                 observation["candidates"][:found].copy(),
-                _context(policy, observation, found),
+                policy.context(observation),
                 _by_action(mask, found),
                 _by_action(stands, found),
             )

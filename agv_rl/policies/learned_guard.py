@@ -74,12 +74,7 @@ class LearnedGuarded:
     policy: Any  # agv_rl.policies.ppo.PpoPolicy with a learned guard
 
     def __post_init__(self) -> None:
-        if getattr(self.policy, "learned_guard", None) is None:
-            from agv_rl.errors import InputError
-
-            where = getattr(self.policy, "path", "the policy")
-            problem = "has no learned guard for @learnedguard (train one: python -m training.learned_guard)"
-            raise InputError("policy", where, problem)
+        self.policy.require_learned_guard()  # refused before any rollout, not at its first decision
 
     @property
     def max_agvs(self) -> int:

@@ -157,34 +157,54 @@ class PpoPolicy:
         The network's actor output is the logits themselves (see network.py), so this is one
         forward pass and a masked softmax, without SB3's distribution machinery.
         """
-        if learned_guard and self.learned_guard is None:
-            raise InputError("policy", self.path, "has no learned guard (python -m training.learned_guard)")
-        torch = _torch()
+        if learned_guard:
+            self.require_learned_guard()
         legal = mask.astype(bool)
+        with _torch().inference_mode():
+            candidates, features, found = self._features(observation)
+            scores = self.network.mlp_extractor.forward_actor(features).numpy().reshape(-1)
+            if learned_guard:
+                legal = self._learned_stands(candidates, features, found, legal)
+        logits = np.full(legal.shape, -np.inf, dtype=scores.dtype)
+        logits[:found] = scores[:found]
+        logits[-1] = scores[found]  # the wait score follows the candidates'
+        return masked_softmax(logits, legal)
+
+    def context(self, observation: Mapping[str, np.ndarray]) -> np.ndarray:
+        """What the candidate scorer (and the learned guard) reads besides each candidate's row:
+        the pooled AGV embedding and the global features."""
+        with _torch().inference_mode():
+            _, features, _ = self._features(observation)
+            return self._context_of(features)[0].numpy().copy()
+
+    def require_learned_guard(self) -> None:
+        """Raise InputError, naming the bundle, when it carries no learned guard."""
+        if self.learned_guard is None:
+            problem = "has no learned guard for @learnedguard (train one: python -m training.learned_guard)"
+            raise InputError("policy", self.path, problem)
+
+    def _features(self, observation: Mapping[str, np.ndarray]) -> tuple[Any, Any, int]:
+        """The real candidates' rows as a tensor, the features extractor's output and how many
+        candidates there are (call under inference mode)."""
+        torch = _torch()
         # The candidates are the first rows, in action order (column 0 is "present"), and the
         # network scores each row on its own (network.py): the padding rows below them are masked
         # out whatever their score, so only the real candidates go through it (at 200 AGVs, a
         # handful of 200 rows). A guard may mask some candidates too; they are scored all the same.
         found = int(np.count_nonzero(observation["candidates"][:, 0]))
         inputs = dict(observation, candidates=observation["candidates"][:found])
-        with torch.inference_mode():
-            # straight to the features extractor: SB3's preprocessing only casts these float32
-            # tables to float32, and the extractor does not read the action mask
-            tensors = {key: torch.from_numpy(inputs[key])[None] for key in _NETWORK_INPUTS}
-            features = self.network.pi_features_extractor(tensors)
-            scores = self.network.mlp_extractor.forward_actor(features).numpy().reshape(-1)
-            if learned_guard:
-                legal = self._learned_stands(tensors["candidates"], features, found, legal)
-        logits = np.full(legal.shape, -np.inf, dtype=scores.dtype)
-        logits[:found] = scores[:found]
-        logits[-1] = scores[found]  # the wait score follows the candidates'
-        return masked_softmax(logits, legal)
+        # straight to the features extractor: SB3's preprocessing only casts these float32
+        # tables to float32, and the extractor does not read the action mask
+        tensors = {key: torch.from_numpy(inputs[key])[None] for key in _NETWORK_INPUTS}
+        return tensors["candidates"], self.network.pi_features_extractor(tensors), found
+
+    def _context_of(self, features: Any) -> Any:
+        return features[..., -self.network.mlp_extractor.context :]
 
     def _learned_stands(self, candidates: Any, features: Any, found: int, legal: np.ndarray) -> np.ndarray:
         from agv_rl.policies.learned_guard import stands
 
-        context = features[..., -self.network.mlp_extractor.context :]  # what the scorer reads
-        logits = self.learned_guard(candidates, context).numpy().reshape(-1)
+        logits = self.learned_guard(candidates, self._context_of(features)).numpy().reshape(-1)
         return stands(logits, found, legal, self.learned_guard_threshold)
 
 
