@@ -22,42 +22,20 @@ zone-by-AGV table of the AGVs each wait passed up.
 
 from __future__ import annotations
 
-import os
 import sys
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from agv_rl.jit import NUMBA as _NUMBA
+from agv_rl.jit import compiled as _compiled
+
 NONE_TIME = -(2**40)  # a zone or lane never used: below every time, as None is in the reference
 GAVE_UP, DONE, DEADLOCK = 0, 1, 2
 # Python's sum() of floats is compensated (Neumaier) from 3.12 on and plain before: the kernel
 # sums as the reference's sum() does on the running interpreter
 COMPENSATED_SUM = sys.version_info >= (3, 12)
-
-
-def _compiler() -> Any:
-    if os.environ.get("AGV_RL_NO_JIT"):
-        return None
-    try:
-        import numba
-    except ImportError:
-        return None
-    return numba
-
-
-_NUMBA = _compiler()
-
-
-def _compiled(function: Any) -> Any:
-    """``function`` compiled (lazily, at its first call), cached on disk where numba finds a
-    writable place (next to this file, else its user-wide cache), else compiled per process."""
-    if _NUMBA is None:
-        return function
-    try:
-        return _NUMBA.njit(cache=True, nogil=True)(function)
-    except RuntimeError:  # "cannot cache function ...: no locator available" (read-only install)
-        return _NUMBA.njit(nogil=True)(function)
 
 
 def kernel() -> Any:

@@ -37,6 +37,10 @@ def earliest_timetable(
     start of chosen times above their window's lower bound (a frozen past, "not before now").
     """
     _check_orders_cover_zones(instance, zone_orders)
+    if lower_bounds is None:
+        fast = _compiled_times(instance, zone_orders, check_windows)
+        if fast is not None:
+            return Schedule(instance, *fast, status)
     edges = _difference_edges(instance, zone_orders)
     times = _longest_paths(instance, edges, lower_bounds or {})
     enter = {(a, z): t for (a, z, is_leave), t in times.items() if not is_leave}
@@ -44,6 +48,38 @@ def earliest_timetable(
     if check_windows:
         _check_windows(instance, enter, leave)
     return Schedule(instance, enter, leave, status)
+
+
+# Compiling the kernel (or loading it from numba's cache) takes about a second once per process,
+# more than every timetable of a small instance costs: a process loads it for its first instance
+# of at least this many visits (AGV, zone) and uses it for every size after
+COMPILED_FROM_VISITS = 400  # lowered to 0 once the kernel has run in this process
+USE_COMPILED = True  # the tests switch it off to run the reference
+
+
+def _compiled_times(
+    instance: Instance, zone_orders: Mapping[str, Sequence[AgvId]], check_windows: bool
+) -> tuple[dict[Key, int], dict[Key, int]] | None:
+    """The earliest enter and leave times by :mod:`agv_rl.timetable_jit`, or None: no kernel, a
+    small instance before it is loaded, or orders it finds infeasible (the plain path then says
+    why, in its own words)."""
+    global COMPILED_FROM_VISITS
+    if not USE_COMPILED:
+        return None
+    from agv_rl import timetable_jit
+
+    if timetable_jit.kernel() is None:
+        return None
+    tables = timetable_jit.tables_of(instance) if _visits(instance) >= COMPILED_FROM_VISITS else None
+    if tables is None:
+        return None
+    found = timetable_jit.earliest_times(tables, zone_orders, check_windows)
+    COMPILED_FROM_VISITS = 0
+    return found
+
+
+def _visits(instance: Instance) -> int:
+    return sum(len(agv.route) for agv in instance.agvs)
 
 
 def _check_orders_cover_zones(instance: Instance, zone_orders: Mapping[str, Sequence[AgvId]]) -> None:

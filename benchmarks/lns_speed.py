@@ -2,9 +2,10 @@
 
 Every instance runs the LNS twice from the same proposal, with the same seed and limit: once
 with ``LnsSettings`` switched back to the behaviour before (``--old``'s flags) and once with
-the defaults. Per instance and variant it reports the steps, steps per second, where the
-seconds went (building sub-models, CP-SAT, accepting), and the objective at 10 s and at the
-limit (read off the run's history); then the ratio new/old per instance and their mean.
+the defaults, old first on every other instance and new first on the rest. Per instance and
+variant it reports the steps, steps per second, where the seconds went (building sub-models,
+CP-SAT, accepting), and the objective at 10 s and at the limit (read off the run's history);
+then the ratio new/old per instance and their mean.
 
     nice -n 5 python benchmarks/lns_speed.py --seeds 1 2 3 4 5 --limit 30
 
@@ -13,7 +14,9 @@ its seconds count against the limit, as in ``agv-rl evaluate``. ``--old '{}' --n
 compares a change of settings against today's defaults instead.
 
 Pure speed-ups that build the very same sub-model (tests/test_lns_submodel_start.py) are in
-both variants, so steps per second here show only what the flags change. Runs are timed on a
+both variants, so steps per second here show only what the flags change; so is the compiled
+earliest timetable (agv_rl.timetable_jit), unless ``--old-plain-timetable`` gives the old
+variant the plain one. Runs are timed on a
 shared machine: the same configuration twice differs by up to 5% on one instance at 30 s, so
 read the mean over instances, not one row.
 """
@@ -26,6 +29,7 @@ import statistics
 from dataclasses import replace
 from pathlib import Path
 
+from agv_rl import timetable
 from agv_rl.evaluation import objective_at
 from agv_rl.generators import generate
 from agv_rl.lns import solve_lns
@@ -42,7 +46,10 @@ OLD = {
 }
 
 
-def run(instance, proposal, settings: LnsSettings, limit: float, workers: int, seed: int) -> dict:  # type: ignore[no-untyped-def]
+def run(
+    instance, proposal, settings: LnsSettings, limit: float, workers: int, seed: int, compiled: bool = True
+) -> dict:  # type: ignore[no-untyped-def]
+    timetable.USE_COMPILED = compiled  # the earliest timetables by agv_rl.timetable_jit, or plain
     budget = max(0.05, limit - proposal.seconds)
     result = solve_lns(instance, proposal, time_limit=budget, workers=workers, seed=seed, settings=settings)
     assert result.schedule is not None and result.schedule.violations() == []
@@ -79,6 +86,11 @@ def main() -> None:
         "--old", default=json.dumps(OLD), help="LnsSettings fields of the old behaviour (JSON)"
     )
     parser.add_argument("--new", default="{}", help="LnsSettings fields changed from the defaults (JSON)")
+    parser.add_argument(
+        "--old-plain-timetable",
+        action="store_true",
+        help="the old variant takes its earliest timetables by the plain path, not the compiled one",
+    )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/lns_speed.json"))
     args = parser.parse_args()
     variants = {
@@ -91,8 +103,12 @@ def main() -> None:
             instance = generate(family, args.agvs, seed, window_slack=args.window_slack)
             proposal = propose(args.proposer, instance, seed=seed, samples=1, fallback=True)
             row = {"instance": f"{family}-{args.agvs}-s{seed}"}
-            for name, settings in variants.items():
-                row[name] = run(instance, proposal, settings, args.limit, args.workers, seed)
+            # which variant runs first alternates: the second run of an instance in a process
+            # measured slower to build its sub-models in most pairs (an A/B with old first only)
+            order = list(variants.items()) if len(rows) % 2 == 0 else list(reversed(variants.items()))
+            for name, settings in order:
+                compiled = not (name == "old" and args.old_plain_timetable)
+                row[name] = run(instance, proposal, settings, args.limit, args.workers, seed, compiled)
                 print(row["instance"], name, json.dumps(row[name], default=lambda v: round(v, 3)), flush=True)
             rows.append(row)
     print_table(rows, args.limit)

@@ -418,7 +418,8 @@ def test_without_numba_or_with_the_switch_off_the_plain_loop_runs():
 
 def test_a_kernel_numba_cannot_cache_is_compiled_all_the_same():
     """A read-only install leaves numba nowhere to cache: the kernel is compiled per process."""
-    from agv_rl.first_come_jit import _compiled, kernel
+    from agv_rl.first_come_jit import kernel
+    from agv_rl.jit import compiled as _compiled
 
     if kernel() is None:
         pytest.skip("numba is not installed (pip install 'agv-rl[fast]') or AGV_RL_NO_JIT is set")
