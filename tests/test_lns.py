@@ -291,3 +291,17 @@ def test_lns_is_a_warm_start_mode_a_method_a_scheduler_option_and_a_cli_mode(tmp
 def test_bad_settings_name_the_field(bad):
     with pytest.raises(Exception, match=next(iter(bad)).split("_")[0]):
         LnsSettings(**bad)
+
+
+def test_with_log_every_new_incumbent_is_a_line_on_stderr(capsys):
+    instance = single_track_factory(30, 5)
+    result = solve_lns(
+        instance, propose("rule:fcfs", instance), time_limit=1.5, workers=1, settings=SEARCH_ONLY, log=True
+    )
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines[0].startswith("lns") and lines[0].endswith("start (proposal)")
+    assert len(lines) == len(result.history) + 1  # the start, each improvement, the summary
+    assert lines[-1] == (
+        f"lns done: {result.info['lns']['steps']} steps, {result.info['lns']['improvements']} improvements, "
+        f"objective {result.objective:.4f}"
+    )

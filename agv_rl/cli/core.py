@@ -119,7 +119,10 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "--seed", type=non_negative_int, default=None, metavar="N", help="random seed (default 0)"
     )
     parser.add_argument(
-        "--log", action="store_true", default=None, help="print the solver's search log to stderr"
+        "--log",
+        action="store_true",
+        default=None,
+        help="print the solver's search log to stderr (--mode lns: a line per improvement)",
     )
     parser.add_argument(
         "--warm-start",

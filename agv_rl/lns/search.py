@@ -39,6 +39,7 @@ benchmark ``benchmarks/scale.py`` reports gaps against a separate whole-model bo
 from __future__ import annotations
 
 import random
+import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
@@ -227,6 +228,7 @@ class _Search:
     rejected_invalid: int = 0  # sub-solutions our validator refused (a bug if ever > 0)
     accept_s: float = 0.0  # earliest timetables, validation and re-indexing after improvements
     merged: int = 0  # improvements merged into an incumbent newer than the one they were built on
+    log: bool = False  # one line on stderr per new incumbent
 
     def run(self, kinds: Sequence[Neighbourhood]) -> Bandit:
         rng = random.Random(self.seed)
@@ -309,7 +311,12 @@ class _Search:
     def _take(self, better: Schedule, gain: float) -> float:
         """Make the validated, ``gain`` better ``better`` the incumbent, on the history's clock."""
         self.incumbent = better
-        self.history.append((self.offset + time.perf_counter() - self.started, better.objective))
+        at = self.offset + time.perf_counter() - self.started
+        self.history.append((at, better.objective))
+        if self.log:
+            print(
+                f"lns {at:8.2f} s  objective {better.objective:.4f}  step {self.steps + 1}", file=sys.stderr
+            )
         return gain
 
 
@@ -442,6 +449,7 @@ def solve_lns(
     proposal, searches for a first timetable (up to half the time), and the LNS goes on from
     there. An instance of at most ``settings.whole_model_agvs`` AGVs is one neighbourhood: the
     whole model is solved, hinted with the incumbent, for the whole time (it may prove optimality).
+    ``log``: CP-SAT's own log on whole-model solves, and a line on stderr per new incumbent.
     """
     from agv_rl.solvers.cpsat import solve_cpsat
 
@@ -475,10 +483,21 @@ def solve_lns(
         incumbent = repair.schedule
         history += [(offset + s, v) for s, v in repair.history]
     search = _Search(
-        instance, incumbent, proposal.confidence, settings, workers, seed, deadline, started, offset
+        instance, incumbent, proposal.confidence, settings, workers, seed, deadline, started, offset, log=log
     )
     search.history = history
+    if log:
+        print(
+            f"lns {offset:8.2f} s  objective {incumbent.objective:.4f}  start ({start.info['from']})",
+            file=sys.stderr,
+        )
     bandit = search.run(kinds if kinds is not None else default_neighbourhoods())
+    if log:
+        print(
+            f"lns done: {search.steps} steps, {len(search.history) - 1} improvements, "
+            f"objective {search.incumbent.objective:.4f}",
+            file=sys.stderr,
+        )
     return _result(search, bandit, proposal, start, time.perf_counter() - started)
 
 
