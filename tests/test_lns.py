@@ -286,6 +286,8 @@ def test_lns_is_a_warm_start_mode_a_method_a_scheduler_option_and_a_cli_mode(tmp
         {"sub_probing_level": -1},
         {"sub_linearization_level": 1.5},
         {"parallel": 0},
+        {"step_times": ()},
+        {"step_times": (0.2, -1)},
     ],
 )
 def test_bad_settings_name_the_field(bad):
@@ -305,3 +307,19 @@ def test_with_log_every_new_incumbent_is_a_line_on_stderr(capsys):
         f"lns done: {result.info['lns']['steps']} steps, {result.info['lns']['improvements']} improvements, "
         f"objective {result.objective:.4f}"
     )
+
+
+def test_several_step_limits_are_chosen_among_each_with_its_own_size():
+    instance = single_track_factory(40, 5)
+    settings = LnsSettings(step_times=(0.05, 0.3), whole_model_agvs=0)
+    result = solve_lns(instance, propose("rule:fcfs", instance), time_limit=3, workers=1, settings=settings)
+    assert result.schedule.violations() == []
+    lns = result.info["lns"]
+    limits = lns["step_limits"]
+    assert set(limits) == {"0.05s", "0.3s"} and all(arm["tries"] > 0 for arm in limits.values())
+    assert sum(arm["tries"] for arm in limits.values()) == lns["steps"]
+    assert sum(arm["improvements"] for arm in limits.values()) == sum(
+        k["improvements"] for k in lns["kinds"].values()
+    )
+    one = solve_lns(instance, propose("rule:fcfs", instance), time_limit=1, workers=1, settings=SEARCH_ONLY)
+    assert "step_limits" not in one.info["lns"]  # one limit: no second bandit, as before

@@ -32,6 +32,13 @@ Dominance (issue 14): sub-models are built WITHOUT the tight model's release-ord
 between freed and fixed AGVs (see :mod:`agv_rl.solvers.submodel`), so no incumbent, whatever
 order it puts identical AGVs in, is contradicted; nothing needs relabelling here.
 
+Step limits. ``LnsSettings.step_times`` gives CP-SAT several time limits per sub-model to
+choose among, by a second epsilon-greedy bandit over gain per second, each limit with its own
+adaptive neighbourhood size. Measured with one limit each (benchmarks/lns_speed.py, 30 s at 200
+AGVs, seeds 1-3), 0.2 s ended better than 0.4 s on the three factory instances (0.980 to 0.991)
+and worse on two of three line ones (up to 1.024), so the search may find out which fits the
+instance at hand; with both it ended at 0.9971 of 0.4 s alone, which one run's noise covers.
+
 An LNS result never claims optimality: its status is ``feasible`` and its bound is None (the
 benchmark ``benchmarks/scale.py`` reports gaps against a separate whole-model bound).
 """
@@ -44,7 +51,7 @@ import time
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Generic, Protocol, TypeVar
 
 from agv_rl.errors import InputError, OrdersInfeasible
 from agv_rl.instance import AgvId, Instance
@@ -71,6 +78,12 @@ class LnsSettings:
     """How the search runs; the defaults suit 100 to 500 AGVs on two cores."""
 
     step_time: float = 0.4  # CP-SAT's limit per sub-model, seconds
+    # several limits to choose among instead, by a bandit of their own (gain per second, each
+    # limit with its own adaptive size); None: step_time alone. See "Step limits" in the module
+    # docstring. Not the default: (0.2, 0.4) against 0.4 alone ended at 0.9971 of its objective at
+    # 30 s (factory and line-200, seeds 1-3; 0.978 to 1.011 per instance), inside the 2 to 5% that
+    # one configuration varies between runs here
+    step_times: tuple[float, ...] | None = None
     size: int = 16  # AGVs freed at first
     min_size: int = 4
     max_size: int = 60
@@ -111,6 +124,11 @@ class LnsSettings:
     # at 30 s 0.9954 of the rounds' on average, better on 6 of 6 (0.989 to 0.998)
     pipelined: bool = True
 
+    @property
+    def limits(self) -> tuple[float, ...]:
+        """The step limits the search chooses among (``step_time`` alone unless ``step_times``)."""
+        return tuple(float(t) for t in self.step_times) if self.step_times else (self.step_time,)
+
     def sub_models_per_round(self, workers: int) -> int:
         """How many sub-models a round solves at once with ``workers`` CP-SAT workers."""
         if self.parallel is not None:
@@ -129,6 +147,10 @@ class LnsSettings:
     def __post_init__(self) -> None:
         if not self.step_time > 0:
             raise InputError("step_time", self.step_time, "must be a positive number of seconds")
+        if self.step_times is not None and (
+            not self.step_times or not all(isinstance(t, int | float) and t > 0 for t in self.step_times)
+        ):
+            raise InputError("step_times", self.step_times, "must be positive numbers of seconds, or None")
         if not 1 <= self.min_size <= self.size <= self.max_size:
             raise InputError("size", self.size, "needs 1 <= min_size <= size <= max_size")
         if self.band is not None and self.band < 0:
@@ -178,16 +200,36 @@ class KindStats:
         }
 
 
-class Bandit:
-    """Epsilon-greedy over neighbourhood kinds, by improvement per second; untried kinds first."""
+class Named(Protocol):
+    @property
+    def name(self) -> str: ...
 
-    def __init__(self, kinds: Sequence[Neighbourhood], epsilon: float, rng: random.Random) -> None:
+
+Arm = TypeVar("Arm", bound=Named)
+
+
+@dataclass(frozen=True)
+class StepLimit:
+    """CP-SAT's time limit for one sub-model, as a bandit arm (``LnsSettings.step_times``)."""
+
+    seconds: float
+
+    @property
+    def name(self) -> str:
+        return f"{self.seconds:g}s"
+
+
+class Bandit(Generic[Arm]):
+    """Epsilon-greedy over arms (neighbourhood kinds, step limits), by improvement per second;
+    untried arms first."""
+
+    def __init__(self, kinds: Sequence[Arm], epsilon: float, rng: random.Random) -> None:
         self.kinds = list(kinds)
         self.epsilon = epsilon
         self.rng = rng
         self.stats = {kind.name: KindStats() for kind in kinds}
 
-    def pick(self) -> Neighbourhood:
+    def pick(self) -> Arm:
         untried = [kind for kind in self.kinds if self.stats[kind.name].tries == 0]
         if untried:
             return untried[0]
@@ -205,6 +247,7 @@ class _Step:
     sub: SubModel
     began: float  # perf_counter() when its neighbourhood was chosen
     future: Future[SubSolution]
+    limit: StepLimit
     solution: SubSolution = field(init=False)
 
 
@@ -230,7 +273,7 @@ class _Search:
     merged: int = 0  # improvements merged into an incumbent newer than the one they were built on
     log: bool = False  # one line on stderr per new incumbent
 
-    def run(self, kinds: Sequence[Neighbourhood]) -> Bandit:
+    def run(self, kinds: Sequence[Neighbourhood]) -> tuple[Bandit[Neighbourhood], Bandit[StepLimit] | None]:
         rng = random.Random(self.seed)
         index = InstanceIndex.of(self.instance)
         context = Context(self.instance, self.incumbent, self.confidence)
@@ -244,9 +287,9 @@ class _Search:
                 loop.pipelined(pool)
             else:
                 loop.rounds(pool)
-        return bandit
+        return bandit, loop.limits
 
-    def settle(self, step: _Step, bandit: Bandit, base: Schedule) -> float:
+    def settle(self, step: _Step, bandit: Bandit[Neighbourhood], base: Schedule) -> float:
         """Take ``step``'s solution if it improves the incumbent: directly when it was built on
         the incumbent, else merged into it (``base``: what it was built on); its gain. A step's
         seconds run from its build to its settling, so a kind is charged the wall time it took."""
@@ -325,18 +368,24 @@ class _Loop:
     """The search's two ways to keep the pool busy: in rounds, or pipelined (module docstring)."""
 
     search: _Search
-    bandit: Bandit
+    bandit: Bandit[Neighbourhood]
     index: InstanceIndex
     rng: random.Random
     parallel: int
     workers: int
     context: Context
-    size: int = field(init=False)  # AGVs to free next (see _resize)
+    sizes: dict[StepLimit, int] = field(init=False)  # AGVs to free next, per step limit (_resize)
+    # chooses among several step limits (LnsSettings.step_times); None: there is one
+    limits: Bandit[StepLimit] | None = field(init=False, default=None)
     timeline: Timeline | None = field(init=False, default=None)  # of the incumbent, once needed
     in_flight: dict[Future[SubSolution], tuple[_Step, Schedule]] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
-        self.size = min(self.search.settings.size, len(self.search.instance.agvs))
+        size = min(self.search.settings.size, len(self.search.instance.agvs))
+        arms = [StepLimit(seconds) for seconds in self.search.settings.limits]
+        self.sizes = dict.fromkeys(arms, size)
+        if len(arms) > 1:  # one limit draws nothing from the rng: runs as before step_times
+            self.limits = Bandit(arms, self.search.settings.epsilon, self.rng)
 
     def _time_left(self) -> bool:
         return bool(self.bandit.kinds) and time.perf_counter() < self.search.deadline - 0.02
@@ -384,8 +433,9 @@ class _Loop:
         (None when fewer than ``min_size`` are left, unless it is the ``first``)."""
         search, settings = self.search, self.search.settings
         kind = self.bandit.pick()
+        limit = self.limits.pick() if self.limits is not None else next(iter(self.sizes))
         began = time.perf_counter()
-        freed = [agv for agv in kind.choose(self.context, self.size, self.rng) if agv not in taken]
+        freed = [agv for agv in kind.choose(self.context, self.sizes[limit], self.rng) if agv not in taken]
         if not first and len(freed) < settings.min_size:
             return None
         if self.timeline is None:
@@ -403,30 +453,38 @@ class _Loop:
             solve_submodel,
             sub,
             search.incumbent,
-            time_limit=min(settings.step_time, max(0.01, left)),
+            time_limit=min(limit.seconds, max(0.01, left)),
             workers=self.workers,
             seed=self.rng.randrange(2**31),
             parameters=settings.sub_parameters,
             hint_literals=settings.hint_literals,
         )
-        return _Step(kind, freed, sub, began, future)
+        return _Step(kind, freed, sub, began, future, limit)
 
     def _settled(self, step: _Step, base: Schedule) -> None:
         search = self.search
-        if search.settle(step, self.bandit, base) > 0:
+        gain = search.settle(step, self.bandit, base)
+        if gain > 0:
             self.context = Context(search.instance, search.incumbent, search.confidence)
             self.timeline = None
-        self._resize(step.solution.status, step.solution.seconds)
+        if self.limits is not None:
+            stats = self.limits.stats[step.limit.name]
+            stats.tries += 1
+            stats.seconds += time.perf_counter() - step.began
+            if gain > 0:
+                stats.improvements += 1
+                stats.gain += gain
+        self._resize(step.limit, step.solution.status, step.solution.seconds)
 
-    def _resize(self, status: str, seconds: float) -> None:
+    def _resize(self, limit: StepLimit, status: str, seconds: float) -> None:
         """Grow the neighbourhood while sub-models are proved optimal well within the step
         limit; shrink it when one is not."""
         settings = self.search.settings
         cap = min(settings.max_size, len(self.search.instance.agvs))
-        if status == "optimal" and seconds < 0.5 * settings.step_time:
-            self.size = min(cap, self.size + 2)
+        if status == "optimal" and seconds < 0.5 * limit.seconds:
+            self.sizes[limit] = min(cap, self.sizes[limit] + 2)
         elif status != "optimal":
-            self.size = max(settings.min_size, self.size - 3)
+            self.sizes[limit] = max(settings.min_size, self.sizes[limit] - 3)
 
 
 def solve_lns(
@@ -491,14 +549,14 @@ def solve_lns(
             f"lns {offset:8.2f} s  objective {incumbent.objective:.4f}  start ({start.info['from']})",
             file=sys.stderr,
         )
-    bandit = search.run(kinds if kinds is not None else default_neighbourhoods())
+    bandit, limits = search.run(kinds if kinds is not None else default_neighbourhoods())
     if log:
         print(
             f"lns done: {search.steps} steps, {len(search.history) - 1} improvements, "
             f"objective {search.incumbent.objective:.4f}",
             file=sys.stderr,
         )
-    return _result(search, bandit, proposal, start, time.perf_counter() - started)
+    return _result(search, bandit, limits, proposal, start, time.perf_counter() - started)
 
 
 @dataclass
@@ -575,7 +633,14 @@ def _whole_model(
     ).checked()
 
 
-def _result(search: _Search, bandit: Bandit, proposal: Proposal, start: _Start, runtime: float) -> Result:
+def _result(
+    search: _Search,
+    bandit: Bandit[Neighbourhood],
+    limits: Bandit[StepLimit] | None,
+    proposal: Proposal,
+    start: _Start,
+    runtime: float,
+) -> Result:
     best = search.incumbent
     history = search.history
     lns = {
@@ -588,6 +653,11 @@ def _result(search: _Search, bandit: Bandit, proposal: Proposal, start: _Start, 
         "accept_s": round(search.accept_s, 4),
         "kinds": {name: stats.to_dict() for name, stats in bandit.stats.items()},
     }
+    if limits is not None:
+        lns["step_limits"] = {
+            name: {"tries": st.tries, "improvements": st.improvements, "gain": st.gain, "gain_per_s": st.rate}
+            for name, st in limits.stats.items()
+        }
     warm = {
         "source": proposal.source,
         "mode": "lns",
