@@ -16,9 +16,8 @@ compares a change of settings against today's defaults instead.
 Pure speed-ups that build the very same sub-model (tests/test_lns_submodel_start.py) are in
 both variants, so steps per second here show only what the flags change; so is the compiled
 earliest timetable (agv_rl.timetable_jit), unless ``--old-plain-timetable`` gives the old
-variant the plain one. Runs are timed on a
-shared machine: the same configuration twice differs by up to 5% on one instance at 30 s, so
-read the mean over instances, not one row.
+variant the plain one. Runs are timed on a shared machine: the same configuration twice differs
+by up to 5% on one instance at 30 s, so read the mean over instances, not one row.
 """
 
 from __future__ import annotations
