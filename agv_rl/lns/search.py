@@ -127,7 +127,7 @@ class LnsSettings:
     @property
     def limits(self) -> tuple[float, ...]:
         """The step limits the search chooses among (``step_time`` alone unless ``step_times``)."""
-        return tuple(float(t) for t in self.step_times) if self.step_times else (self.step_time,)
+        return self.step_times or (self.step_time,)
 
     def sub_models_per_round(self, workers: int) -> int:
         """How many sub-models a round solves at once with ``workers`` CP-SAT workers."""
@@ -151,6 +151,8 @@ class LnsSettings:
             not self.step_times or not all(isinstance(t, int | float) and t > 0 for t in self.step_times)
         ):
             raise InputError("step_times", self.step_times, "must be positive numbers of seconds, or None")
+        if self.step_times is not None:  # a list (from JSON) as a tuple: the settings stay hashable
+            object.__setattr__(self, "step_times", tuple(float(t) for t in self.step_times))
         if not 1 <= self.min_size <= self.size <= self.max_size:
             raise InputError("size", self.size, "needs 1 <= min_size <= size <= max_size")
         if self.band is not None and self.band < 0:
