@@ -2,10 +2,10 @@
 
 Why. Large-neighbourhood search takes the earliest timetable of every sub-solution it keeps (and
 of every merge it tries), and at 200 AGVs the plain version, dictionaries of nodes and edges
-built afresh each time, took about 50 ms of the search's one Python thread per step, time the
+built afresh each time, took 11 to 65 ms of the search's one Python thread each time, CPU the
 CP-SAT workers beside it could have had (issue 11). The same longest paths over arrays,
-compiled, take well under a millisecond; turning the orders into arrays and the times back
-into a timetable is most of what is left.
+compiled, take 1.5 to 2.6 ms there, turning the orders into arrays and the times back into a
+timetable included (benchmarks/timetable_speed.py).
 
 What it computes. Exactly :func:`agv_rl.timetable.earliest_timetable`'s times: the same
 difference constraints (zone time, lane lengths, the zone orders, headways and their no-overtaking
