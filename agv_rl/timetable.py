@@ -70,10 +70,9 @@ def _compiled_times(
 
     if timetable_jit.kernel() is None:
         return None
-    tables = timetable_jit.tables_of(instance) if _visits(instance) >= COMPILED_FROM_VISITS else None
-    if tables is None:
-        return None
-    found = timetable_jit.earliest_times(tables, zone_orders, check_windows)
+    if COMPILED_FROM_VISITS and _visits(instance) < COMPILED_FROM_VISITS:
+        return None  # not loaded yet, and not worth loading for this instance
+    found = timetable_jit.earliest_times(timetable_jit.tables_of(instance), zone_orders, check_windows)
     COMPILED_FROM_VISITS = 0
     return found
 

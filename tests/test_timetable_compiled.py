@@ -53,7 +53,7 @@ def test_the_compiled_timetable_equals_the_plain_one_or_fails_with_its_error(ins
     start = rollout(make_policy("fcfs"), instance).zone_orders
     rng = random.Random(5)
     cases = [start] + [_perturbed(start, rng) for _ in range(60)]
-    failures = set()
+    feasible = infeasible = 0
     for orders in cases:
         for check_windows in (True, False):
             plain = _outcome(
@@ -63,13 +63,9 @@ def test_the_compiled_timetable_equals_the_plain_one_or_fails_with_its_error(ins
                 instance, orders, compiled=True, check_windows=check_windows, monkeypatch=monkeypatch
             )
             assert fast == plain
-            if isinstance(plain, str):
-                failures.add(plain.split(" ")[0])
-    feasible = sum(
-        not isinstance(_outcome(instance, o, compiled=True, check_windows=True, monkeypatch=monkeypatch), str)
-        for o in cases
-    )
-    assert feasible > 1 and len(failures) >= 1  # both kinds of case were compared
+            infeasible += isinstance(plain, str)
+            feasible += check_windows and not isinstance(plain, str)
+    assert feasible > 1 and infeasible >= 1  # both kinds of case were compared
 
 
 def test_the_kernel_itself_refuses_what_the_plain_path_refuses():

@@ -182,6 +182,14 @@ class KindStats:
     literals: int = 0
     forced_keys: int = 0
 
+    def record(self, gain: float, seconds: float) -> None:
+        """One more try of this arm, which took ``seconds`` and gained ``gain`` (0: none)."""
+        self.tries += 1
+        self.seconds += seconds
+        if gain > 0:
+            self.improvements += 1
+            self.gain += gain
+
     @property
     def rate(self) -> float:
         """Improvement per second: the bandit's estimate of this kind's value."""
@@ -302,15 +310,11 @@ class _Search:
             gain = self._merge(step.freed, step.solution.schedule, base)
         self.steps += 1
         stats = bandit.stats[step.kind.name]
-        stats.tries += 1
         stats.build_s += step.sub.stats.build_s
         stats.solve_s += step.solution.seconds
         stats.literals += step.sub.stats.literals
         stats.forced_keys += step.sub.stats.forced_keys
-        stats.seconds += time.perf_counter() - step.began
-        if gain > 0:
-            stats.improvements += 1
-            stats.gain += gain
+        stats.record(gain, time.perf_counter() - step.began)
         self.accept_s += time.perf_counter() - accepting
         return gain
 
@@ -470,12 +474,7 @@ class _Loop:
             self.context = Context(search.instance, search.incumbent, search.confidence)
             self.timeline = None
         if self.limits is not None:
-            stats = self.limits.stats[step.limit.name]
-            stats.tries += 1
-            stats.seconds += time.perf_counter() - step.began
-            if gain > 0:
-                stats.improvements += 1
-                stats.gain += gain
+            self.limits.stats[step.limit.name].record(gain, time.perf_counter() - step.began)
         self._resize(step.limit, step.solution.status, step.solution.seconds)
 
     def _resize(self, limit: StepLimit, status: str, seconds: float) -> None:
