@@ -256,35 +256,35 @@ def _learned_guard(metadata: Mapping[str, Any], target: Path, network: Any) -> t
     settings = json.loads(metadata.get("learned_guard", "null") or "null")
     if not settings:
         return None, 0.0
-    from safetensors import safe_open
-
     from agv_rl.policies.learned_guard import LearnedGuardHead
 
     head = LearnedGuardHead.for_network(network, hidden=int(settings.get("hidden", 64)))
-    with safe_open(str(target), framework="pt") as handle:
-        tensors = {
-            key.removeprefix(LEARNED_GUARD_PREFIX): handle.get_tensor(key)
-            for key in handle.keys()  # noqa: SIM118 (a safetensors handle, not a dict)
-            if key.startswith(LEARNED_GUARD_PREFIX)
-        }
-    head.load_state_dict(tensors)
+    tensors, _ = _bundle_tensors(target, learned_guard=True)
+    head.load_state_dict({key.removeprefix(LEARNED_GUARD_PREFIX): value for key, value in tensors.items()})
     head.eval()
     return head, float(settings.get("threshold", 0.0))
+
+
+def _bundle_tensors(path: str | Path, *, learned_guard: bool) -> tuple[dict[str, Any], dict[str, str]]:
+    """A bundle's learned-guard tensors (``learned_guard``) or all its others, by their names
+    in the file, and its metadata."""
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as handle:
+        tensors = {
+            key: handle.get_tensor(key)
+            for key in handle.keys()  # noqa: SIM118 (a safetensors handle, not a dict)
+            if key.startswith(LEARNED_GUARD_PREFIX) == learned_guard
+        }
+        return tensors, dict(handle.metadata() or {})
 
 
 def save_learned_guard(bundle: str | Path, head: Any, settings: Mapping[str, Any], path: str | Path) -> Path:
     """A copy of ``bundle`` carrying ``head`` as its learned guard, with ``settings`` (hidden
     size, threshold, how it was trained) in its metadata."""
-    from safetensors import safe_open
     from safetensors.torch import save_file
 
-    with safe_open(str(bundle), framework="pt") as handle:
-        metadata = dict(handle.metadata() or {})
-        tensors = {
-            key: handle.get_tensor(key)
-            for key in handle.keys()  # noqa: SIM118
-            if not key.startswith(LEARNED_GUARD_PREFIX)
-        }
+    tensors, metadata = _bundle_tensors(bundle, learned_guard=False)
     tensors.update({LEARNED_GUARD_PREFIX + k: v.detach().contiguous() for k, v in head.state_dict().items()})
     metadata["learned_guard"] = json.dumps(dict(settings))
     target = Path(path)
