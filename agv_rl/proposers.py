@@ -9,14 +9,17 @@ probability the policy gave that choice; for a pair that no decision contested, 
 A suffix chooses the guard (:mod:`agv_rl.policies.guard`): ``@guard`` runs the rollout under the
 first-come guard, ``@rankguard`` under the ranked guard (a choice the first-come guard overrules
 is followed by the policy's, or rule's, next two preferences before FCFS's), ``@raw`` under none.
-A PPO proposal without a suffix runs under the ranked guard, since that is how the shipped policy
-is meant to be used (it beat the first-come guard on held-out instances: README "Where learning
-helps"); a rule without one is raw, since a rule's name promises the classic rule (the
-baselines stay baselines).
 A PPO proposal may instead say ``@selfguard`` or ``@bestguard``: guards whose look-ahead finishes
-with the policy's own choices (:mod:`agv_rl.policies.policy_guard`), or ``@learnedguard``: no
+with the policy's own choices (:mod:`agv_rl.policies.policy_guard`); ``@autoguard``: the ranked
+guard, then on instances of at most 40 AGVs the ``best`` policy guard starting from its rollout
+(never worse than it); or ``@learnedguard``: no
 look-ahead, the bundle's learned guard masking the choices it expects the first-come guard to
 refuse (:mod:`agv_rl.policies.learned_guard`; the bundle must carry one).
+
+A PPO proposal without a suffix runs under ``@autoguard``, since that is how the shipped policy
+is meant to be used (the ranked guard beat the first-come guard on held-out instances, and the
+policy guard improves on it where it is affordable: README "Where learning helps"); a rule
+without one is raw, since a rule's name promises the classic rule (the baselines stay baselines).
 """
 
 from __future__ import annotations
@@ -34,14 +37,15 @@ from agv_rl.errors import InputError
 from agv_rl.instance import AgvId, Instance, OrderPair
 from agv_rl.policies.base import Policy, Rollout, rollout
 from agv_rl.policies.base import rollout_result as as_result
-from agv_rl.policies.guard import GUARD_SUFFIXES, RUNNER_UPS, split_guard_suffix
-from agv_rl.policies.policy_guard import policy_guarded_rollout
+from agv_rl.policies.guard import GUARD_SUFFIXES, split_guard_suffix
+from agv_rl.policies.policy_guard import auto_guarded_rollout, policy_guarded_rollout
 from agv_rl.policies.rules import make_policy
 from agv_rl.result import Result
 from agv_rl.warmstart import Proposal
 
 # suffixes that put a policy under a guard finishing with the policy itself -> its base
-POLICY_GUARD_SUFFIXES = {"@selfguard": "self", "@bestguard": "best"}
+POLICY_GUARD_SUFFIXES = {"@selfguard": "self", "@bestguard": "best", "@autoguard": "auto"}
+DEFAULT_POLICY_GUARD = "@autoguard"  # a PPO proposal's guard when its name has no suffix
 LEARNED_GUARD_SUFFIX = "@learnedguard"  # the network's own learned guard, no look-ahead
 SUFFIXES = (*GUARD_SUFFIXES, *POLICY_GUARD_SUFFIXES, LEARNED_GUARD_SUFFIX)
 
@@ -65,7 +69,8 @@ class ProposerSpec:
 
     source: str  # rule:NAME, ppo or ppo:PATH
     guard: bool
-    # "self" or "best": agv_rl.policies.policy_guard's guards; "learned": the bundle's learned guard
+    # "self", "best" or "auto": agv_rl.policies.policy_guard's guards; "learned": the bundle's
+    # learned guard
     policy_guard: str | None = None
     runner_ups: int = 0  # tried before FCFS's choice by the ranked guard (@rankguard)
 
@@ -81,7 +86,7 @@ class ProposerSpec:
                 raise InputError(
                     "warm_start",
                     spec,
-                    "@selfguard, @bestguard and @learnedguard take ppo or ppo:PATH, not a rule",
+                    "@selfguard, @bestguard, @autoguard and @learnedguard take ppo or ppo:PATH, not a rule",
                 )
             try:  # an unknown rule is the warm start's fault here, not the solver's
                 make_policy(source.removeprefix("rule:"))
@@ -89,8 +94,9 @@ class ProposerSpec:
                 raise InputError("warm_start", spec, error.problem) from None
         runner_ups = 0 if policy_guard is not None else split_guard_suffix(spec)[2]
         if guard is None:  # no suffix: a rule is the classic rule, a policy runs as it is meant to
-            guard = not source.startswith("rule:")
-            runner_ups = RUNNER_UPS if guard else 0
+            if source.startswith("rule:"):
+                return cls(source, False)
+            return cls(source, True, POLICY_GUARD_SUFFIXES[DEFAULT_POLICY_GUARD])
         return cls(source, guard, policy_guard, runner_ups)
 
 
@@ -98,7 +104,7 @@ def _unknown(source: str) -> str:
     """Why ``source`` names no policy: an unknown suffix by name, else the forms that do."""
     forms = (
         "must be rule:NAME, ppo or ppo:PATH, optionally with @guard, @rankguard or @raw "
-        "(ppo also @selfguard, @bestguard or @learnedguard)"
+        "(ppo also @selfguard, @bestguard, @autoguard or @learnedguard)"
     )
     head, at, suffix = source.rpartition("@")
     if at and f"@{suffix}" in SUFFIXES:
@@ -138,6 +144,8 @@ def best_rollout(
             from agv_rl.policies.learned_guard import LearnedGuarded
 
             return rollout(LearnedGuarded(policy), instance, max_agvs=limit, rng=rng, guard=False)
+        if policy_guard == "auto":
+            return auto_guarded_rollout(policy, instance, max_agvs=limit, rng=rng)
         if policy_guard is not None:
             return policy_guarded_rollout(policy, instance, base=policy_guard, max_agvs=limit, rng=rng)
         return rollout(policy, instance, max_agvs=limit, rng=rng, guard=guard, runner_ups=runner_ups)

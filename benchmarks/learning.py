@@ -12,8 +12,10 @@ validation from 20_000_000 on; these start at 10_000_000):
   config draws from, with the same windows.
 
 Methods: the policy greedy and best-of-K, raw (``ppo@raw``), under the first-come guard
-(``ppo@guard``) and under the ranked guard, its default (``ppo``: an overruled choice is followed
-by the policy's next two preferences before FCFS's choice); the FCFS hint (``rule:fcfs``, which is also
+(``ppo@guard``), under the ranked guard (``ppo@rankguard``: an overruled choice is followed by
+the policy's next two preferences before FCFS's choice) and under its default, the auto guard
+(``ppo``: the ranked guard, then on instances of at most 40 AGVs the policy guard ``best``
+starting from that rollout); the FCFS hint (``rule:fcfs``, which is also
 every guarded rollout's floor); every other rule under both guards (``rule:NAME@guard``,
 ``rule:NAME@rankguard``: the rule's runner-ups) and uniform random choices under both
 (``rule:random@guard``, ``rule:random@rankguard``: random runner-ups, the control for what the
@@ -32,7 +34,7 @@ method (0: no CP-SAT), or the README's best known for the paper instances.
 Reported per group and method: feasible count, mean ratio to the best guarded heuristic, mean
 gap to the best known, instances where it beats every guarded heuristic (strictly), and mean
 seconds. Then the issue's criterion: the policy's mean gap to the best known against half the
-best guarded heuristic's (for ``ppo`` and ``ppo@guard``, greedy and best-of-K).
+best guarded heuristic's (for ``ppo``, ``ppo@rankguard`` and ``ppo@guard``, greedy and best-of-K).
 
     python benchmarks/learning.py --instances 50 --loop-instances 10 --samples 8 --cpsat-seconds 30
 """
@@ -86,8 +88,9 @@ def heuristics(ranked: bool = True) -> list[str]:
 
 
 def policies(policy: str, samples: int) -> list[str]:
-    # no suffix: the ranked guard, the policy's default (agv_rl/proposers.py)
-    names = [f"{policy}@raw", f"{policy}@guard", policy]
+    # no suffix: the auto guard, the policy's default (agv_rl/proposers.py): the ranked guard,
+    # improved by the policy guard on instances of at most 40 AGVs
+    names = [f"{policy}@raw", f"{policy}@guard", f"{policy}@rankguard", policy]
     learned = [f"{policy}@learnedguard"] if has_learned_guard(policy) else []  # greedy only
     return names + ([f"{name} best-of-{samples}" for name in names] if samples > 1 else []) + learned
 
@@ -261,7 +264,7 @@ def report(
         print(f"\n### {group}: {len(rows)} instances, {min(sizes)}-{max(sizes)} AGVs\n")
         print(summary(rows, methods))
         print()
-        names = [args.policy, f"{args.policy}@guard"]
+        names = [args.policy, f"{args.policy}@rankguard", f"{args.policy}@guard"]
         names += [f"{name} best-of-{args.samples}" for name in names] if args.samples > 1 else []
         names += [] if args.no_policy_guards else policy_guards(args.policy)
         for name in names:

@@ -56,11 +56,12 @@ def test_the_guard_rescues_a_rollout_that_breaks_windows():
 
 
 def test_proposer_specs_default_to_guarded_ppo_and_raw_rules():
-    assert ProposerSpec.parse("ppo") == ProposerSpec("ppo", True, None, RUNNER_UPS)  # the ranked guard
+    assert ProposerSpec.parse("ppo") == ProposerSpec("ppo", True, "auto")  # ranked, then policy guard
     assert ProposerSpec.parse("ppo@guard") == ProposerSpec("ppo", True)  # the first-come guard alone
     assert ProposerSpec.parse("ppo@raw") == ProposerSpec("ppo", False)
     bundle = "ppo:some/bundle.safetensors"
-    assert ProposerSpec.parse(bundle) == ProposerSpec(bundle, True, None, RUNNER_UPS)
+    assert ProposerSpec.parse(bundle) == ProposerSpec(bundle, True, "auto")
+    assert ProposerSpec.parse("ppo@rankguard") == ProposerSpec("ppo", True, None, RUNNER_UPS)
     assert ProposerSpec.parse("rule:least_slack") == ProposerSpec("rule:least_slack", False)
     assert ProposerSpec.parse("rule:least_slack@guard") == ProposerSpec("rule:least_slack", True)
     with pytest.raises(InputError, match=r"warm_start: .*unknown suffix @maybe; .*\(got 'ppo@maybe'\)"):

@@ -10,7 +10,7 @@ from agv_rl.evaluation import Method
 from agv_rl.generators import generate
 from agv_rl.policies import make_policy, rollout
 from agv_rl.policies.guard import RUNNER_UPS
-from agv_rl.policies.policy_guard import policy_guarded_rollout
+from agv_rl.policies.policy_guard import auto_guarded_rollout, policy_guarded_rollout
 from agv_rl.proposers import ProposerSpec, resolve, rollout_result
 
 TOLERANCE = 1e-9
@@ -32,7 +32,9 @@ def test_the_new_suffixes_parse_and_the_old_names_still_do():
     assert ProposerSpec.parse("ppo:b.safetensors@bestguard") == ProposerSpec(
         "ppo:b.safetensors", True, "best"
     )
-    assert ProposerSpec.parse("ppo") == ProposerSpec("ppo", True, None, RUNNER_UPS)  # the ranked guard
+    assert ProposerSpec.parse("ppo@autoguard") == ProposerSpec("ppo", True, "auto")
+    assert ProposerSpec.parse("ppo") == ProposerSpec("ppo", True, "auto")  # the default
+    assert ProposerSpec.parse("ppo@rankguard") == ProposerSpec("ppo", True, None, RUNNER_UPS)
     assert ProposerSpec.parse("ppo@guard") == ProposerSpec("ppo", True)
     assert ProposerSpec.parse("ppo@raw") == ProposerSpec("ppo", False)
     assert ProposerSpec.parse("rule:fcfs@guard") == ProposerSpec("rule:fcfs", True)
@@ -106,12 +108,38 @@ def test_the_policy_guards_are_solvers_with_validated_timetables():
     for name in ("ppo@selfguard", "ppo@bestguard"):
         result = rollout_result(instance, name).checked()
         assert result.status == "feasible" and result.schedule.violations() == []
-        assert result.objective <= rollout_result(instance, "ppo").objective + TOLERANCE
+        assert result.objective <= rollout_result(instance, "ppo@guard").objective + TOLERANCE
 
 
 def test_on_paper_21agv_the_policy_guards_improve_on_the_first_come_guard():
-    """Measured, and the issue's bar (at most 17.65): ppo@guard gives 17.675 here."""
+    """Measured, and the issue's bar (at most 17.65): ppo@guard and ppo@rankguard give 17.675
+    here; the default (ppo, @autoguard) runs the policy guard at this size."""
     instance = load_instance("paper-21agv")
-    guarded = rollout_result(instance, "ppo").checked().objective
-    for name in ("ppo@selfguard", "ppo@bestguard"):
+    guarded = rollout_result(instance, "ppo@rankguard").checked().objective
+    for name in ("ppo@selfguard", "ppo@bestguard", "ppo"):
         assert rollout_result(instance, name).checked().objective <= min(17.65, guarded - 0.02)
+
+
+@pytest.mark.parametrize("factor", [1.0, 0.3])
+@pytest.mark.parametrize("seed", range(3))
+def test_the_auto_guard_is_never_worse_than_the_ranked_guard_and_only_looks_ahead_when_small(factor, seed):
+    family = "factory" if seed % 2 else "line"
+    instance = shrunk(generate(family, 18 + 4 * seed, 700 + seed), factor)
+    policy, max_agvs = resolve("ppo")
+    ranked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS)
+    ours = auto_guarded_rollout(policy, instance, max_agvs=max_agvs)
+    assert no_worse(ours, ranked)
+    assert no_worse(ours, rollout(make_policy("fcfs"), instance))
+    above = auto_guarded_rollout(policy, instance, max_agvs=max_agvs, look_ahead_agvs=len(instance.agvs) - 1)
+    assert above.actions == ranked.actions  # too large to look ahead: the ranked rollout itself
+
+
+def test_the_auto_guard_improves_on_the_ranked_guard_somewhere():
+    """Measured on the held-out instances of 20 to 40 AGVs it is strictly better on most; here
+    on two small generated ones at least one must show it (else it is dead weight)."""
+    policy, max_agvs = resolve("ppo")
+    gains = []
+    for instance in (generate("factory", 20, 10_000_023), generate("line", 24, 10_000_034)):
+        ranked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS)
+        gains.append(ranked.objective - auto_guarded_rollout(policy, instance, max_agvs=max_agvs).objective)
+    assert max(gains) > 0.01

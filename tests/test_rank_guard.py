@@ -22,7 +22,6 @@ def policy():
 def test_rankguard_names_parse_for_policies_and_rules():
     assert ProposerSpec.parse("ppo@rankguard") == ProposerSpec("ppo", True, None, RUNNER_UPS)
     assert ProposerSpec.parse("rule:least_slack@rankguard") == ProposerSpec("rule:least_slack", True, None, 2)
-    assert ProposerSpec.parse("ppo").runner_ups == RUNNER_UPS  # a policy's default guard
     assert (
         ProposerSpec.parse("ppo@guard").runner_ups
         == ProposerSpec.parse("rule:least_slack@guard").runner_ups

@@ -14,6 +14,9 @@ the raw policy's choices instead, see "measured" below):
     better, so that a tie keeps the policy's).
 ``best`` (suffix ``@bestguard``): the driving policy's choice is finished both FCFS and by the
     policy; it stands if the better of the two is at least as good as the standing one.
+``auto`` (suffix ``@autoguard``, a PPO proposal's default): the ranked-guard rollout
+    (``@rankguard``), then, on instances of at most ``LOOK_AHEAD_AGVS`` AGVs, the ``best`` guard
+    with that rollout as one more standing completion to start from, so never worse than it.
 
 The standing completion starts as the better of the FCFS completion and the policy's
 completion of the whole instance (with the guarded look-ahead that one *is* the first-come
@@ -37,7 +40,11 @@ the root not counted); once spent, look-aheads finish FCFS only, which keeps the
 (every replacement is still compared with the standing outcome) and the first-come guard's cost.
 A look-ahead gives up as soon as its window excess passes the standing one's (excess only grows).
 
-Measured (benchmarks/learning.py, README "Where learning helps"): with the raw policy as the
+Measured (benchmarks/learning.py, README "Where learning helps"). The ``auto`` guard against
+the ranked guard alone, on the 19 held-out generated instances of 20 to 80 AGVs: strictly better
+on 12, 0.9955 of its objective on average, at 3 to 15 times its time (0.2 s at 20 AGVs, 0.7 to
+1.7 s at 33 to 42, 2.5 to 5.5 s at 66 to 75); on paper-21agv 17.625 against 17.675 in 0.35 s.
+Hence the threshold of 40 AGVs. With the raw policy as the
 look-ahead both guards gave the first-come guarded rollout back on every generated and loop
 instance (the raw policy breaks windows on 9 of 10 of them, so its completions give up), at 4
 to 18 times its time; hence the guarded look-ahead is the default.
@@ -56,10 +63,12 @@ from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
 from agv_rl.instance import Instance, OrderPair
 from agv_rl.policies.base import Policy, Rollout, record_choice, rollout
-from agv_rl.policies.guard import FIRST_COME, TOLERANCE, FirstComeGuard, Outcome
+from agv_rl.policies.guard import FIRST_COME, RUNNER_UPS, TOLERANCE, FirstComeGuard, Outcome
 
 BASES = ("self", "best")
 DEFAULT_BUDGET = 16  # policy completions per rollout; see the module docstring
+# the largest instance on which the default guard (@autoguard) also runs the policy guard
+LOOK_AHEAD_AGVS = 40
 
 
 @dataclass
@@ -232,27 +241,26 @@ def policy_guarded_rollout(
     rng: np.random.Generator | None = None,
     budget: int = DEFAULT_BUDGET,
     guarded_look_ahead: bool = True,
+    also_from: Sequence[Rollout] = (),
+    started: float | None = None,
 ) -> Rollout:
     """``policy`` rolled out under a :class:`PolicyGuard` (greedy, or sampled with ``rng``).
 
     The look-aheads always finish greedily; ``rng`` only samples the driving choices, so that a
     best-of-K proposal explores around the policy while every rollout keeps the guarantee.
+    ``also_from``: finished rollouts of ``instance`` the guard starts from too, so that this one
+    is never worse than any of them (:func:`auto_guarded_rollout`); ``started``: the
+    ``perf_counter()`` its seconds count from (default: now).
     """
     encoder = Encoder.for_instance(instance, max_agvs) if max_agvs else Encoder(max(64, len(instance.agvs)))
-    start = time.perf_counter()
+    start = time.perf_counter() if started is None else started
     process = DispatchProcess(instance, bounds=_reads_bounds(policy))
-    starts = []
+    starts = [_as_completion(done) for done in also_from]
     if not guarded_look_ahead:
         # today's first-come-guarded rollout is one more standing completion to start from, so
         # that this rollout is never worse than it either (a guarded look-ahead from the root
         # is that rollout already)
-        first_come_guarded = rollout(policy, instance, max_agvs=max_agvs, guard=True)
-        starts.append(
-            Completion(
-                Outcome(first_come_guarded.window_excess, first_come_guarded.objective),
-                deque(first_come_guarded.actions),
-            )
-        )
+        starts.append(_as_completion(rollout(policy, instance, max_agvs=max_agvs, guard=True)))
     guard = PolicyGuard(
         process,
         encoder,
@@ -274,3 +282,34 @@ def policy_guarded_rollout(
         encoder.apply(process, action)
         actions.append(action)
     return Rollout.finished(process, actions, chosen, start, guard.overruled)
+
+
+def _as_completion(done: Rollout) -> Completion:
+    """A finished rollout as a standing completion: its outcome, its actions to follow."""
+    return Completion(Outcome(done.window_excess, done.objective), deque(done.actions))
+
+
+def auto_guarded_rollout(
+    policy: Policy,
+    instance: Instance,
+    *,
+    max_agvs: int | None = None,
+    rng: np.random.Generator | None = None,
+    look_ahead_agvs: int = LOOK_AHEAD_AGVS,
+) -> Rollout:
+    """The ranked-guard rollout (``@rankguard``); on an instance of at most ``look_ahead_agvs``
+    AGVs, that rollout improved by the ``best`` policy guard, which starts from it too and so
+    never ends worse than it (proposer suffix ``@autoguard``, a PPO proposal's default).
+
+    Why by size: a policy look-ahead is a guarded rollout of the rest of the instance, so the
+    policy guard costs what some dozens of rollouts cost. Below the threshold that is under a
+    second or two and it improves the ranked rollout on most instances; above it, it would
+    break the 2 s a 200-AGV proposal may take (measured: module docstring).
+    """
+    start = time.perf_counter()
+    ranked = rollout(policy, instance, max_agvs=max_agvs, rng=rng, guard=True, runner_ups=RUNNER_UPS)
+    if len(instance.agvs) > look_ahead_agvs:
+        return ranked
+    return policy_guarded_rollout(
+        policy, instance, base="best", max_agvs=max_agvs, rng=rng, also_from=(ranked,), started=start
+    )
