@@ -16,10 +16,13 @@ guard, then on instances of at most 40 AGVs the ``best`` policy guard starting f
 look-ahead, the bundle's learned guard masking the choices it expects the first-come guard to
 refuse (:mod:`agv_rl.policies.learned_guard`; the bundle must carry one).
 
-A PPO proposal without a suffix runs under ``@autoguard``, since that is how the shipped policy
-is meant to be used (the ranked guard beat the first-come guard on held-out instances, and the
-policy guard improves on it where it is affordable: README "Where learning helps"); a rule
-without one is raw, since a rule's name promises the classic rule (the baselines stay baselines).
+A PPO proposer without a suffix runs under ``@autoguard`` as a solver of its own (``--solver
+ppo``, the evaluation method ``ppo``), since that is how the shipped policy is meant to be used
+(the ranked guard beat the first-come guard on held-out instances, and the policy guard improves
+on it where it is affordable: README "Where learning helps"), and under ``@rankguard`` as a warm
+start (:func:`propose`), where the policy guard's time was not won back (``WARM_START_GUARD``).
+A rule without one is raw, since a rule's name promises the classic rule (the baselines stay
+baselines).
 """
 
 from __future__ import annotations
@@ -45,7 +48,11 @@ from agv_rl.warmstart import Proposal
 
 # suffixes that put a policy under a guard finishing with the policy itself -> its base
 POLICY_GUARD_SUFFIXES = {"@selfguard": "self", "@bestguard": "best", "@autoguard": "auto"}
-DEFAULT_POLICY_GUARD = "@autoguard"  # a PPO proposal's guard when its name has no suffix
+DEFAULT_POLICY_GUARD = "@autoguard"  # a PPO proposer's guard when its name has no suffix...
+# ...except as a warm start: from the auto guard's better start (17.625 against 17.675 on
+# paper-21agv) CP-SAT reached 17.55 later, 1.89 s against 1.14 s (median of 7, README "The auto
+# guard"): the policy guard's time was not won back. Beyond 40 AGVs the two are the same rollout
+WARM_START_GUARD = "@rankguard"
 LEARNED_GUARD_SUFFIX = "@learnedguard"  # the network's own learned guard, no look-ahead
 SUFFIXES = (*GUARD_SUFFIXES, *POLICY_GUARD_SUFFIXES, LEARNED_GUARD_SUFFIX)
 
@@ -75,7 +82,8 @@ class ProposerSpec:
     runner_ups: int = 0  # tried before FCFS's choice by the ranked guard (@rankguard)
 
     @classmethod
-    def parse(cls, spec: str) -> ProposerSpec:
+    def parse(cls, spec: str, *, unsuffixed: str = DEFAULT_POLICY_GUARD) -> ProposerSpec:
+        """``unsuffixed``: the guard suffix a PPO proposer without one runs under."""
         if not isinstance(spec, str):
             raise InputError("warm_start", spec, "must be a string such as ppo or rule:NAME")
         source, guard, policy_guard = split_suffix(spec)
@@ -96,7 +104,7 @@ class ProposerSpec:
         if guard is None:  # no suffix: a rule is the classic rule, a policy runs as it is meant to
             if source.startswith("rule:"):
                 return cls(source, False)
-            return cls(source, True, POLICY_GUARD_SUFFIXES[DEFAULT_POLICY_GUARD])
+            return cls.parse(source + unsuffixed)
         return cls(source, guard, policy_guard, runner_ups)
 
 
@@ -197,7 +205,9 @@ def propose(
         raise InputError("samples", samples, "must be at least 1")
     if fallback and ProposerSpec.parse(spec) != ProposerSpec.parse(FALLBACK):
         return with_fallback(lambda: propose(spec, instance, seed=seed, samples=samples), instance)
-    best, seconds = _timed_best_rollout(spec, instance, seed=seed, samples=samples)
+    best, seconds = _timed_best_rollout(
+        spec, instance, seed=seed, samples=samples, unsuffixed=WARM_START_GUARD
+    )
     orders = best.schedule.zone_orders
     return Proposal(spec, orders, _confidence(orders, best.chosen), seconds)
 
@@ -217,10 +227,12 @@ def rollout_result(instance: Instance, spec: str, *, seed: int = 0, samples: int
     return as_result(best, spec, seconds)
 
 
-def _timed_best_rollout(spec: str, instance: Instance, *, seed: int, samples: int) -> tuple[Rollout, float]:
+def _timed_best_rollout(
+    spec: str, instance: Instance, *, seed: int, samples: int, unsuffixed: str = DEFAULT_POLICY_GUARD
+) -> tuple[Rollout, float]:
     """The named proposer's best rollout, and the seconds it took (not counting loading a bundle,
-    a one-off cost, not the proposal's)."""
-    parsed = ProposerSpec.parse(spec)
+    a one-off cost, not the proposal's); ``unsuffixed``: see :meth:`ProposerSpec.parse`."""
+    parsed = ProposerSpec.parse(spec, unsuffixed=unsuffixed)
     policy, max_agvs = resolve(spec, seed=seed)
     start = time.perf_counter()
     best = best_rollout(

@@ -143,3 +143,13 @@ def test_the_auto_guard_improves_on_the_ranked_guard_somewhere():
         ranked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS)
         gains.append(ranked.objective - auto_guarded_rollout(policy, instance, max_agvs=max_agvs).objective)
     assert max(gains) > 0.01
+
+
+def test_ppo_is_the_auto_guard_as_a_solver_and_the_ranked_guard_as_a_warm_start():
+    from agv_rl.proposers import propose
+
+    instance = load_instance("paper-21agv")
+    assert rollout_result(instance, "ppo").objective == rollout_result(instance, "ppo@autoguard").objective
+    ranked = propose("ppo@rankguard", instance).zone_orders
+    assert propose("ppo", instance).zone_orders == ranked
+    assert propose("ppo@autoguard", instance).zone_orders != ranked  # an explicit suffix is kept
