@@ -14,7 +14,7 @@ the raw policy's choices instead, see "measured" below):
     better, so that a tie keeps the policy's).
 ``best`` (suffix ``@bestguard``): the driving policy's choice is finished both FCFS and by the
     policy; it stands if the better of the two is at least as good as the standing one.
-``auto`` (suffix ``@autoguard``, a PPO proposal's default): the ranked-guard rollout
+``auto`` (suffix ``@autoguard``, ``ppo`` as a solver of its own): the ranked-guard rollout
     (``@rankguard``), then, on instances of at most ``LOOK_AHEAD_AGVS`` AGVs, the ``best`` guard
     with that rollout as one more standing completion to start from, so never worse than it.
 
@@ -299,7 +299,7 @@ def auto_guarded_rollout(
 ) -> Rollout:
     """The ranked-guard rollout (``@rankguard``); on an instance of at most ``look_ahead_agvs``
     AGVs, that rollout improved by the ``best`` policy guard, which starts from it too and so
-    never ends worse than it (proposer suffix ``@autoguard``, a PPO proposal's default).
+    never ends worse than it (proposer suffix ``@autoguard``: ``ppo`` as a solver of its own).
 
     Why by size: a policy look-ahead is a guarded rollout of the rest of the instance, so the
     policy guard costs what some dozens of rollouts cost. Below the threshold that is under a
