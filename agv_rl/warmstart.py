@@ -214,16 +214,21 @@ def _combined(
     fixed: list[OrderPair],
     start: float,
 ) -> Result:
-    """One result over all phases: the best valid timetable, and the history in one clock."""
-    history: list[tuple[float, float]] = []
+    """One result over all phases: the best valid timetable, and the history in one clock.
+
+    The history starts with the proposal's own timetable when it keeps every window (a valid
+    timetable was in hand when the proposal was ready); ``first_*`` in the warm-start info stay
+    the solver's own first solution."""
+    solver_history: list[tuple[float, float]] = []
     offset = proposal.seconds
     best_objective = float("inf")
     for phase in phases:
         for seconds, objective in phase.history:
             if objective < best_objective - 1e-12:
                 best_objective = objective
-                history.append((offset + seconds, objective))
+                solver_history.append((offset + seconds, objective))
         offset += phase.runtime
+    history = _with_proposal(solver_history, evaluated, proposal.seconds)
     candidates = [p for p in phases if p.schedule is not None]
     best = min(candidates, key=lambda p: p.objective or float("inf")) if candidates else phases[-1]
     last = phases[-1]
@@ -240,10 +245,10 @@ def _combined(
         "propose_s": proposal.seconds,
         "fixed_pairs": len(fixed),
         "phases": [{"status": p.status, "objective": p.objective, "runtime_s": p.runtime} for p in phases],
-        "first_objective": history[0][1] if history else None,
-        "first_s": history[0][0] if history else None,
+        "first_objective": solver_history[0][1] if solver_history else None,
+        "first_s": solver_history[0][0] if solver_history else None,
         "final_objective": best.objective,
-        "final_s": history[-1][0] if history else None,
+        "final_s": solver_history[-1][0] if solver_history else None,
     }
     schedule = best.schedule.with_status(status) if best.schedule is not None else None
     result = Result(
@@ -256,22 +261,34 @@ def _combined(
         history=tuple(history),
         info={"warm_start": warm},
     )
-    if schedule is None and result.status != "infeasible" and evaluated.objective is not None:
-        result = _proposal_answer(result, evaluated, proposal.seconds)
+    if evaluated.objective is not None and (schedule is None or evaluated.objective < best.objective - 1e-12):
+        result = _proposal_answer(result, evaluated, schedule is None)
     return result.checked()
 
 
-def _proposal_answer(result: Result, evaluated: Evaluated, propose_s: float) -> Result:
-    """The solver found no timetable in its time (on large fleets CP-SAT may not even reach a
-    complete hint's), but the proposal keeps every window: a valid timetable existed at
-    ``propose_s``, and it is the answer rather than "unknown"."""
+def _with_proposal(
+    solver_history: list[tuple[float, float]], evaluated: Evaluated, propose_s: float
+) -> list[tuple[float, float]]:
+    """The solver's improvements after the proposal's timetable, if it keeps every window (those
+    no better than it dropped): the result's history."""
+    if evaluated.objective is None:
+        return solver_history
+    later = [point for point in solver_history if point[1] < evaluated.objective - 1e-12]
+    return [(propose_s, evaluated.objective), *later]
+
+
+def _proposal_answer(result: Result, evaluated: Evaluated, solver_found_none: bool) -> Result:
+    """The proposal keeps every window and the solver found nothing better in its time: none at
+    all (on large fleets CP-SAT may not even reach a complete hint's), or a worse timetable (a
+    hint it could not complete). The proposal's timetable is then the answer; its status is
+    "feasible" (a solver that proved optimality has found a timetable at least as good)."""
     schedule = evaluated.schedule.with_status("feasible", solver=result.solver)
-    warm = {**result.info["warm_start"], "answer": "the proposal's timetable (the solver found none)"}
+    why = "the solver found none" if solver_found_none else "the solver found only worse ones"
+    warm = {**result.info["warm_start"], "answer": f"the proposal's timetable ({why})"}
     return replace(
         result,
         status="feasible",
         objective=schedule.objective,
         schedule=schedule,
-        history=((propose_s, schedule.objective),),
         info={**result.info, "warm_start": warm},
     )

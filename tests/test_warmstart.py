@@ -117,3 +117,26 @@ def test_the_lns_mode_refuses_a_deterministic_budget():
     proposal = Proposal("rule:fcfs", solve(instance, solver="rule:fcfs").schedule.zone_orders)
     with pytest.raises(InputError, match="deterministic_time"):
         solve_warm(instance, proposal, mode="lns", deterministic_time=1.0)
+
+
+def test_a_solver_that_finds_only_worse_timetables_does_not_replace_a_better_proposal(
+    optimal_12, monkeypatch
+):
+    """A hint CP-SAT cannot complete in its time can leave it with a worse timetable than the
+    proposal's own; the answer is then the proposal's, and the history starts with it."""
+    import agv_rl.warmstart as warmstart
+    from agv_rl.proposers import rollout_result
+
+    instance = load_instance("paper-12agv")
+    worse = rollout_result(instance, "rule:fcfs").checked()
+    assert worse.objective > optimal_12.objective + 0.01
+    monkeypatch.setattr(warmstart, "solve_cpsat", lambda *args, **kwargs: worse)
+    proposal = Proposal("test", optimal_12.schedule.zone_orders, seconds=0.25)
+    result = solve_warm(instance, proposal, mode="hint", time_limit=1, workers=1).checked()
+    assert result.objective == pytest.approx(optimal_12.objective)
+    assert result.schedule.violations() == []
+    assert result.history[0] == (0.25, pytest.approx(optimal_12.objective))
+    assert len(result.history) == 1  # the solver's worse timetables are no improvement
+    warm = result.info["warm_start"]
+    assert warm["first_objective"] == pytest.approx(worse.objective)  # still the solver's own
+    assert "worse" in warm["answer"]
