@@ -119,7 +119,7 @@ def _proposer(text: str, policy: ServedPolicy | None) -> str:
 
     choices = (
         "ppo, rule:NAME or none (both take @guard, @rankguard or @raw; "
-        "ppo also @selfguard, @bestguard, @learnedguard)"
+        "ppo also @autoguard, @selfguard, @bestguard, @learnedguard)"
     )
     try:
         ProposerSpec.parse(text)

@@ -89,9 +89,10 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "--solver",
         default="cpsat",
         help="cpsat (default), rule:NAME (a dispatching rule), ppo / ppo:BUNDLE (the policy's own "
-        "rollout; guarded unless it ends in @raw, @selfguard/@bestguard for a guard that finishes "
-        "with the policy itself, @learnedguard for the bundle's learned guard; --samples K for the "
-        "best of K), or another "
+        "rollout; by default under the auto guard: the ranked guard, and up to 40 AGVs a look-ahead "
+        "with the policy itself; @rankguard, @guard or @raw for the ranked guard, the first-come "
+        "guard or none, @selfguard/@bestguard for a guard that finishes with the policy itself, "
+        "@learnedguard for the bundle's learned guard; --samples K for the best of K), or another "
         "registered solver",
     )
     parser.add_argument(
@@ -129,9 +130,11 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         metavar="PROPOSER",
         default=None,
         help="warm-start the solver with an ordering: ppo (the shipped policy), ppo:BUNDLE, rule:NAME; "
-        "suffix @guard or @raw to run it under the first-come guard or not (default: ppo guarded, "
-        "rules raw); ppo also takes @selfguard or @bestguard (look-ahead with the policy itself) or "
-        "@learnedguard (the bundle's learned guard, no look-ahead)",
+        "suffix @rankguard, @guard or @raw to run it under the ranked guard, the first-come guard "
+        "or none (default: ppo under the ranked guard, rules raw); ppo also takes @autoguard (the "
+        "ranked guard, then up to 40 AGVs a look-ahead with the policy itself), @selfguard or "
+        "@bestguard (look-ahead with the policy itself) or @learnedguard (the bundle's learned "
+        "guard, no look-ahead)",
     )
     parser.add_argument(
         "--mode",
@@ -258,9 +261,8 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
 
 
 def _is_policy_solver(solver: str) -> bool:
-    """``ppo``, ``ppo:BUNDLE``, with ``@raw``, ``@guard``, ``@selfguard``, ``@bestguard`` or
-    ``@learnedguard``: the
-    policy's rollout as the solver."""
+    """``ppo`` or ``ppo:BUNDLE``, with or without a guard suffix (``@raw``, ``@autoguard``, ...):
+    the policy's rollout as the solver."""
     from agv_rl.proposers import split_suffix
 
     source = split_suffix(solver)[0]

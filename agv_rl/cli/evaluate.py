@@ -32,7 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="comma-separated methods: cold, PROPOSER (its rollout alone), PROPOSER+hint, PROPOSER+fix, "
         "SOLVER or SOLVER+PROPOSER; a PROPOSER is ppo, ppo:BUNDLE or rule:NAME, suffixed @guard or @raw "
         "to choose the first-come guard (ppo runs guarded and rules raw unless told; ppo also "
-        "takes @selfguard, @bestguard or @learnedguard) "
+        "takes @rankguard, @autoguard, @selfguard, @bestguard or @learnedguard; unsuffixed, the "
+        "method ppo is ppo@autoguard and ppo+hint hints from ppo@rankguard) "
         f"(default: {DEFAULT_METHODS})",
     )
     parser.add_argument(
