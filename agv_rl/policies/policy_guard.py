@@ -41,13 +41,13 @@ the root not counted); once spent, look-aheads finish FCFS only, which keeps the
 A look-ahead gives up as soon as its window excess passes the standing one's (excess only grows).
 
 Measured (benchmarks/learning.py, README "Where learning helps"). The ``auto`` guard against
-the ranked guard alone, on the 19 held-out generated instances of 20 to 80 AGVs: strictly better
-on 12, 0.9955 of its objective on average, at 3 to 15 times its time (0.2 s at 20 AGVs, 0.7 to
-1.7 s at 33 to 42, 2.5 to 5.5 s at 66 to 75); on paper-21agv 17.625 against 17.675 in 0.35 s.
-Hence the threshold of 40 AGVs. With the raw policy as the
-look-ahead both guards gave the first-come guarded rollout back on every generated and loop
-instance (the raw policy breaks windows on 9 of 10 of them, so its completions give up), at 4
-to 18 times its time; hence the guarded look-ahead is the default.
+the ranked guard alone: on the benchmark's 11 held-out generated instances of at most 40 AGVs
+strictly better on 8, 0.9963 of its objective, 0.50 s a rollout against 0.10 s; on paper-21agv
+17.625 against 17.675 in 0.35 s. Tried on all 19 of at most 80 AGVs (a throwaway script):
+better on 12, 0.9955, but 2.5 to 5.5 s a rollout at 66 to 75 AGVs. Hence the threshold of 40.
+With the raw policy as the look-ahead both guards gave the first-come guarded rollout back on
+every generated and loop instance (the raw policy breaks windows on 9 of 10 of them, so its
+completions give up), at 4 to 18 times its time; hence the guarded look-ahead is the default.
 """
 
 from __future__ import annotations
