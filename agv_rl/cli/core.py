@@ -89,7 +89,7 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "--solver",
         default="cpsat",
         help="cpsat (default), rule:NAME (a dispatching rule), ppo / ppo:BUNDLE (the policy's own "
-        "rollout; by default under the auto guard: the ranked guard, and up to 40 AGVs a look-ahead "
+        "rollout; unsuffixed, under the auto guard: the ranked guard, and up to 40 AGVs a look-ahead "
         "with the policy itself; @rankguard, @guard or @raw for the ranked guard, the first-come "
         "guard or none, @selfguard/@bestguard for a guard that finishes with the policy itself, "
         "@learnedguard for the bundle's learned guard; --samples K for the best of K), or another "
