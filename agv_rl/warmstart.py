@@ -219,16 +219,14 @@ def _combined(
     The history starts with the proposal's own timetable when it keeps every window (a valid
     timetable was in hand when the proposal was ready); ``first_*`` in the warm-start info stay
     the solver's own first solution."""
-    solver_history: list[tuple[float, float]] = []
+    points: list[tuple[float, float]] = []
     offset = proposal.seconds
-    best_objective = float("inf")
     for phase in phases:
-        for seconds, objective in phase.history:
-            if objective < best_objective - 1e-12:
-                best_objective = objective
-                solver_history.append((offset + seconds, objective))
+        points += [(offset + seconds, objective) for seconds, objective in phase.history]
         offset += phase.runtime
-    history = _with_proposal(solver_history, evaluated, proposal.seconds)
+    solver_history = _improving(points)
+    proposed = [] if evaluated.objective is None else [(proposal.seconds, evaluated.objective)]
+    history = _improving(proposed + solver_history)
     candidates = [p for p in phases if p.schedule is not None]
     best = min(candidates, key=lambda p: p.objective or float("inf")) if candidates else phases[-1]
     last = phases[-1]
@@ -266,15 +264,13 @@ def _combined(
     return result.checked()
 
 
-def _with_proposal(
-    solver_history: list[tuple[float, float]], evaluated: Evaluated, propose_s: float
-) -> list[tuple[float, float]]:
-    """The solver's improvements after the proposal's timetable, if it keeps every window (those
-    no better than it dropped): the result's history."""
-    if evaluated.objective is None:
-        return solver_history
-    later = [point for point in solver_history if point[1] < evaluated.objective - 1e-12]
-    return [(propose_s, evaluated.objective), *later]
+def _improving(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The (seconds, objective) points, in order, that improve on every point before them."""
+    kept: list[tuple[float, float]] = []
+    for seconds, objective in points:
+        if not kept or objective < kept[-1][1] - 1e-12:
+            kept.append((seconds, objective))
+    return kept
 
 
 def _proposal_answer(result: Result, evaluated: Evaluated, solver_found_none: bool) -> Result:
