@@ -119,7 +119,7 @@ def run_method(
     if method.proposer is None:
         solver = method.solver or "cpsat"
         return solve(instance, solver, **supported_options(solver, common))
-    from agv_rl.proposers import propose, rollout_result
+    from agv_rl.proposers import proposal_budget, propose, rollout_result
 
     if method.solver is None:
         return rollout_result(instance, method.proposer, seed=seed, samples=samples).checked()
@@ -127,7 +127,14 @@ def run_method(
         options = supported_options(method.solver, common)
         return solve(instance, method.solver, warm_start=method.proposer, **options)
     lns = method.mode == "lns"
-    proposal = propose(method.proposer, instance, seed=seed, samples=samples, fallback=lns)
+    proposal = propose(
+        method.proposer,
+        instance,
+        seed=seed,
+        samples=samples,
+        fallback=lns,
+        time_budget=proposal_budget(time_limit),
+    )
     budget = max(0.05, time_limit - proposal.seconds)  # proposing counts against the limit
     work = {} if deterministic_time is None else {"deterministic_time": deterministic_time}
     return solve_warm(

@@ -141,27 +141,35 @@ def best_rollout(
     guard: bool = False,
     policy_guard: str | None = None,
     runner_ups: int = 0,
+    stop_at: float | None = None,
 ) -> Rollout:
     """The greedy rollout, or the best of it and ``samples - 1`` seeded sampled ones; with
     ``policy_guard``, under that guard of :mod:`agv_rl.policies.policy_guard`; ``runner_ups``:
-    see :func:`agv_rl.policies.base.rollout`."""
+    see :func:`agv_rl.policies.base.rollout`. ``stop_at`` (a ``time.perf_counter()`` value):
+    the rollout running then is finished first come, first served and no more samples start
+    (the policy guards ``@selfguard`` and ``@bestguard`` run to their end)."""
     limit = max_agvs or None
 
     def one(rng: np.random.Generator | None) -> Rollout:
         if policy_guard == "learned":
             from agv_rl.policies.learned_guard import LearnedGuarded
 
-            return rollout(LearnedGuarded(policy), instance, max_agvs=limit, rng=rng, guard=False)
+            return rollout(LearnedGuarded(policy), instance, max_agvs=limit, rng=rng, stop_at=stop_at)
         if policy_guard == "auto":
-            return auto_guarded_rollout(policy, instance, max_agvs=limit, rng=rng)
+            return auto_guarded_rollout(policy, instance, max_agvs=limit, rng=rng, stop_at=stop_at)
         if policy_guard is not None:
             return policy_guarded_rollout(policy, instance, base=policy_guard, max_agvs=limit, rng=rng)
-        return rollout(policy, instance, max_agvs=limit, rng=rng, guard=guard, runner_ups=runner_ups)
+        return rollout(
+            policy, instance, max_agvs=limit, rng=rng, guard=guard, runner_ups=runner_ups, stop_at=stop_at
+        )
 
     rollouts = [one(None)]
     rng = np.random.default_rng(seed)
     if hasattr(policy, "probabilities"):
-        rollouts += [one(rng) for _ in range(samples - 1)]
+        for _ in range(samples - 1):
+            if stop_at is not None and time.perf_counter() >= stop_at:
+                break
+            rollouts.append(one(rng))
     return min(rollouts, key=lambda r: r.score)
 
 
@@ -194,22 +202,49 @@ def resolve(spec: str, *, seed: int = 0) -> tuple[Policy, int]:
 
 
 FALLBACK = "rule:fcfs"  # the quickest proposer: 0.1 s at 200 AGVs, 0.45 s at 500
+# A warm start under a time limit gives its proposal this share of it: once spent, the rollout
+# finishes first come, first served and the solver has the rest. Only large fleets reach it (a
+# guarded policy proposal takes 1.2 to 1.6 s at 200 AGVs, 5 to 12 s at 500); there a policy
+# decision gains more than the same time of search (README "Large fleets", "Time limits").
+PROPOSAL_SHARE = 0.8
+
+
+def proposal_budget(time_limit: float) -> float:
+    """The seconds a warm start's proposal may take under ``time_limit`` (``PROPOSAL_SHARE``)."""
+    return PROPOSAL_SHARE * time_limit
 
 
 def propose(
-    spec: str, instance: Instance, *, seed: int = 0, samples: int = 1, fallback: bool = False
+    spec: str,
+    instance: Instance,
+    *,
+    seed: int = 0,
+    samples: int = 1,
+    fallback: bool = False,
+    time_budget: float | None = None,
 ) -> Proposal:
     """Roll the named proposer out on ``instance`` as a warm-start proposal (``fallback``: see
-    :func:`with_fallback`; a ``rule:fcfs`` proposer needs none)."""
+    :func:`with_fallback`; a ``rule:fcfs`` proposer needs none).
+
+    ``time_budget`` (seconds, the fallback's included): when it runs out, the rollout finishes
+    the instance first come, first served (:func:`agv_rl.policies.base.rollout`'s ``stop_at``),
+    so a proposal for a large fleet fits a time limit; ``Proposal.cut_after`` then says how many
+    decisions the proposer made itself. Without it, as a wall clock does not, the proposal
+    depends only on its inputs."""
     if samples < 1:
         raise InputError("samples", samples, "must be at least 1")
+    stop_at = _stop_at(time_budget)
     if fallback and ProposerSpec.parse(spec) != ProposerSpec.parse(FALLBACK):
-        return with_fallback(lambda: propose(spec, instance, seed=seed, samples=samples), instance)
+        return with_fallback(lambda: _proposal(spec, instance, seed, samples, stop_at), instance)
+    return _proposal(spec, instance, seed, samples, stop_at)
+
+
+def _proposal(spec: str, instance: Instance, seed: int, samples: int, stop_at: float | None) -> Proposal:
     best, seconds = _timed_best_rollout(
-        spec, instance, seed=seed, samples=samples, unsuffixed=WARM_START_GUARD
+        spec, instance, seed=seed, samples=samples, unsuffixed=WARM_START_GUARD, stop_at=stop_at
     )
     orders = best.schedule.zone_orders
-    return Proposal(spec, orders, _confidence(orders, best.chosen), seconds)
+    return Proposal(spec, orders, _confidence(orders, best.chosen), seconds, cut_after=best.cut_after)
 
 
 def with_fallback(make: Callable[[], Proposal], instance: Instance) -> Proposal:
@@ -221,14 +256,33 @@ def with_fallback(make: Callable[[], Proposal], instance: Instance) -> Proposal:
     return replace(main, seconds=quick.seconds + main.seconds, fallback=quick)
 
 
-def rollout_result(instance: Instance, spec: str, *, seed: int = 0, samples: int = 1) -> Result:
-    """The proposer's own timetable as a Result: feasible, or infeasible with no timetable."""
-    best, seconds = _timed_best_rollout(spec, instance, seed=seed, samples=samples)
+def rollout_result(
+    instance: Instance, spec: str, *, seed: int = 0, samples: int = 1, time_budget: float | None = None
+) -> Result:
+    """The proposer's own timetable as a Result: feasible, or infeasible with no timetable.
+    ``time_budget``: as :func:`propose`'s (``info["cut_after"]`` when it ran out)."""
+    stop_at = _stop_at(time_budget)
+    best, seconds = _timed_best_rollout(spec, instance, seed=seed, samples=samples, stop_at=stop_at)
     return as_result(best, spec, seconds)
 
 
+def _stop_at(time_budget: float | None) -> float | None:
+    """The ``perf_counter()`` time at which ``time_budget`` seconds from now run out."""
+    if time_budget is None:
+        return None
+    if not time_budget >= 0:
+        raise InputError("time_budget", time_budget, "must be a number of seconds, at least 0")
+    return time.perf_counter() + time_budget
+
+
 def _timed_best_rollout(
-    spec: str, instance: Instance, *, seed: int, samples: int, unsuffixed: str = DEFAULT_POLICY_GUARD
+    spec: str,
+    instance: Instance,
+    *,
+    seed: int,
+    samples: int,
+    unsuffixed: str = DEFAULT_POLICY_GUARD,
+    stop_at: float | None = None,
 ) -> tuple[Rollout, float]:
     """The named proposer's best rollout, and the seconds it took (not counting loading a bundle,
     a one-off cost, not the proposal's); ``unsuffixed``: see :meth:`ProposerSpec.parse`."""
@@ -244,5 +298,6 @@ def _timed_best_rollout(
         guard=parsed.guard,
         policy_guard=parsed.policy_guard,
         runner_ups=parsed.runner_ups,
+        stop_at=stop_at,
     )
     return best, time.perf_counter() - start

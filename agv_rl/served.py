@@ -278,12 +278,15 @@ def _solve_warm(
     A default warm start that cannot propose for this instance (a policy made for fewer AGVs)
     gives way to a cold solve and says why; a requested one is the request's error.
     """
-    from agv_rl.proposers import propose
+    from agv_rl.proposers import proposal_budget, propose
     from agv_rl.warmstart import solve_warm
 
     seed = int(values.get("seed", 0))
+    budget = proposal_budget(float(values["time_limit"]))
     try:
-        proposal = propose(str(warm.spec), instance, seed=seed, fallback=warm.mode == "lns")
+        proposal = propose(
+            str(warm.spec), instance, seed=seed, fallback=warm.mode == "lns", time_budget=budget
+        )
     except InputError as error:
         if warm.requested:
             raise InputError("warm_start", warm.spec, error.problem) from None

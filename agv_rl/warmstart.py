@@ -45,6 +45,9 @@ class Proposal:
     # a quicker proposal made first (rule:fcfs), ready after its own ``seconds``: the LNS starts
     # from it when it is better, and a large fleet has a timetable before the proposal is ready
     fallback: Proposal | None = None
+    # the decisions the proposer made before its time budget ran out (the rest first come,
+    # first served: agv_rl.proposers.propose); None when it made them all
+    cut_after: int | None = None
 
 
 @dataclass(frozen=True)
@@ -241,6 +244,7 @@ def _combined(
         "objective": evaluated.objective,
         "window_violations": evaluated.window_violations,
         "propose_s": proposal.seconds,
+        "propose_cut_after": proposal.cut_after,
         "fixed_pairs": len(fixed),
         "phases": [{"status": p.status, "objective": p.objective, "runtime_s": p.runtime} for p in phases],
         "first_objective": solver_history[0][1] if solver_history else None,

@@ -107,7 +107,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         metavar="S",
         help="wall-clock limit in seconds (default 10; for qubo-sa one batch of reads, "
-        "for dwave-cqm Leap's minimum for the model)",
+        "for dwave-cqm Leap's minimum for the model). A warm start's proposal may take 80%% of it, "
+        "then finishes first come, first served; --solver ppo has no limit unless one is given",
     )
     parser.add_argument(
         "--workers",
@@ -223,8 +224,10 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
     if args.warm_start is None and _is_policy_solver(args.solver):
         from agv_rl.proposers import rollout_result
 
-        seed = options.get("seed", 0)
-        return rollout_result(instance, args.solver, seed=seed, samples=args.samples or 1).checked()
+        seed, budget = options.get("seed", 0), options.get("time_limit")  # no limit unless given
+        return rollout_result(
+            instance, args.solver, seed=seed, samples=args.samples or 1, time_budget=budget
+        ).checked()
     if args.warm_start is None:
         given = [flag for flag, value in warm_flags.items() if value is not None]
         if given:
@@ -239,17 +242,18 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
                 "--warm-start alone (and its own --option fix_share=...)",
             )
         return solve(instance, solver=args.solver, warm_start=args.warm_start, **options)
-    from agv_rl.proposers import propose
+    from agv_rl.proposers import proposal_budget, propose
     from agv_rl.warmstart import solve_warm
 
+    time_limit = float(options.pop("time_limit", 10.0))
     proposal = propose(
         args.warm_start,
         instance,
         seed=options.get("seed", 0),
         samples=args.samples or 1,
         fallback=args.mode == "lns",
+        time_budget=proposal_budget(time_limit),
     )
-    time_limit = float(options.pop("time_limit", 10.0))
     return solve_warm(
         instance,
         proposal,
@@ -286,6 +290,8 @@ def print_summary(result: Result, instance: Instance) -> None:
     guard = result.info.get("guard")
     if guard is not None and "decisions" in result.info:  # a guarded rollout was the solver
         print(f"  guarded: {guard['overruled']} of {result.info['decisions']} choices overruled by the guard")
+    if "cut_after" in result.info and "decisions" in result.info:
+        print(f"  out of time after {result.info['cut_after']} decisions: the rest first come, first served")
     if result.schedule is not None:
         print(timetable_text(result.schedule))
 
@@ -297,6 +303,8 @@ def warm_start_text(warm: dict[str, Any]) -> str:
         return f"warm start {source} unusable ({warm['unusable']}); solved cold"
     own = "breaks the windows" if warm.get("objective") is None else f"objective {warm['objective']:.6g}"
     text = f"warm start {source}{f' ({mode})' if mode else ''}: its ordering {own}"
+    if warm.get("propose_cut_after") is not None:
+        text += f" (its own choices up to decision {warm['propose_cut_after']}, then FCFS: out of time)"
     if warm.get("first_objective") is not None:
         text += (
             f"; solver's first {warm['first_objective']:.6g} at {warm['first_s']:.2f} s, "

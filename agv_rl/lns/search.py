@@ -618,7 +618,12 @@ def _whole_model(
         if not history or objective < history[-1][1] - IMPROVEMENT:
             history.append((at, objective))
     solver = f"lns+{proposal.source}"
-    warm = dict(result.info.get("warm_start", {}), mode="lns", source=proposal.source)
+    warm = dict(
+        result.info.get("warm_start", {}),
+        mode="lns",
+        source=proposal.source,
+        propose_cut_after=proposal.cut_after,
+    )
     schedule = result.schedule.with_status(result.status, solver=solver) if result.schedule else None
     return replace(
         result,
@@ -664,6 +669,7 @@ def _result(
         "mode": "lns",
         "objective": start.evaluated.objective,
         "propose_s": proposal.seconds,
+        "propose_cut_after": proposal.cut_after,
         "first_objective": history[0][1] if history else None,
         "first_s": history[0][0] if history else None,
         "final_objective": best.objective,

@@ -51,6 +51,9 @@ class Rollout:
     chosen: Mapping[OrderPair, float] = field(default_factory=dict)
     guarded: bool = False  # rolled out under the first-come guard (agv_rl.policies.guard)
     overruled: int = 0  # the policy's choices the guard replaced by FCFS's
+    # the decisions the policy made before its time ran out (``stop_at``), the rest finished
+    # first come, first served; None when it made every decision
+    cut_after: int | None = None
 
     @classmethod
     def finished(
@@ -60,9 +63,11 @@ class Rollout:
         chosen: dict[OrderPair, float],
         started: float,
         overruled: int | None,
+        cut_after: int | None = None,
     ) -> Rollout:
         """The rollout that drove ``process`` to its end, started at ``perf_counter()`` ``started``;
-        ``overruled``: the choices its guard replaced, or None when it ran unguarded."""
+        ``overruled``: the choices its guard replaced, or None when it ran unguarded; ``cut_after``:
+        see the field."""
         return cls(
             instance=process.instance,
             schedule=process.schedule(),
@@ -72,6 +77,7 @@ class Rollout:
             chosen=chosen,
             guarded=overruled is not None,
             overruled=overruled or 0,
+            cut_after=cut_after,
         )
 
     @property
@@ -100,8 +106,9 @@ def rollout(
     rng: np.random.Generator | None = None,
     guard: bool = False,
     runner_ups: int = 0,
+    stop_at: float | None = None,
 ) -> Rollout:
-    """Let ``policy`` make every decision of ``instance``.
+    """Let ``policy`` make every decision of ``instance`` (or every one until ``stop_at``).
 
     Greedy by default; with ``rng``, a policy that offers ``probabilities(observation, mask)``
     (a PPO bundle) samples its actions instead. ``max_agvs`` is what a learned policy was
@@ -113,6 +120,11 @@ def rollout(
     than first come, first served. With ``runner_ups`` as well, a choice the guard overrules is
     followed by the policy's next ``runner_ups`` preferences (:func:`ranked_choices`), the first
     that stands carried out (the ranked guard, ``@rankguard``), FCFS's choice if none does.
+
+    ``stop_at`` (a ``time.perf_counter()`` value): once it has passed, the rest of the instance
+    is finished first come, first served, so that a proposal fits the time a caller has for it.
+    Under the guard that finish is the standing completion, so the guarantee holds: a cut
+    guarded rollout is never worse than FCFS either. ``Rollout.cut_after`` says where it was cut.
     """
     if max_agvs:
         encoder = Encoder.for_instance(instance, max_agvs)
@@ -126,7 +138,12 @@ def rollout(
     vetting = FirstComeGuard(process, encoder) if guard else None
     actions: list[int] = []
     chosen: dict[OrderPair, float] = {}
+    cut_after = None
     while not process.done:
+        if stop_at is not None and time.perf_counter() >= stop_at:
+            cut_after = len(actions)
+            process.finish_first_come()
+            break
         decision = process.decision
         mask = None
         if direct is not None:
@@ -142,7 +159,8 @@ def rollout(
         record_choice(chosen, decision, action, probabilities)
         encoder.apply(process, action)
         actions.append(action)
-    return Rollout.finished(process, actions, chosen, start, None if vetting is None else vetting.overruled)
+    overruled = None if vetting is None else vetting.overruled
+    return Rollout.finished(process, actions, chosen, start, overruled, cut_after)
 
 
 def ranked_choices(
@@ -197,6 +215,8 @@ def rollout_result(outcome: Rollout, solver: str, runtime: float) -> Result:
     """A rollout's own timetable as a Result: ``feasible``, or ``infeasible`` with no timetable
     and ``info["reason"]`` when it breaks a window (its orders are always conflict-free)."""
     info: dict[str, Any] = {"decisions": outcome.decisions}
+    if outcome.cut_after is not None:  # out of time: the decisions after it were FCFS's
+        info["cut_after"] = outcome.cut_after
     if outcome.guarded:
         info["guard"] = {"overruled": outcome.overruled}
     problems = outcome.schedule.violations()

@@ -296,6 +296,7 @@ def auto_guarded_rollout(
     max_agvs: int | None = None,
     rng: np.random.Generator | None = None,
     look_ahead_agvs: int = LOOK_AHEAD_AGVS,
+    stop_at: float | None = None,
 ) -> Rollout:
     """The ranked-guard rollout (``@rankguard``); on an instance of at most ``look_ahead_agvs``
     AGVs, that rollout improved by the ``best`` policy guard, which starts from it too and so
@@ -305,10 +306,16 @@ def auto_guarded_rollout(
     policy guard costs what some dozens of rollouts cost. Below the threshold that is under a
     second or two and it improves the ranked rollout on most instances; above it, it would
     break the 2 s a 200-AGV proposal may take (measured: module docstring).
+
+    ``stop_at``: the ranked rollout's (:func:`agv_rl.policies.base.rollout`), and no policy guard
+    after a rollout it cut, or once it has passed.
     """
     start = time.perf_counter()
-    ranked = rollout(policy, instance, max_agvs=max_agvs, rng=rng, guard=True, runner_ups=RUNNER_UPS)
-    if len(instance.agvs) > look_ahead_agvs:
+    ranked = rollout(
+        policy, instance, max_agvs=max_agvs, rng=rng, guard=True, runner_ups=RUNNER_UPS, stop_at=stop_at
+    )
+    out_of_time = stop_at is not None and (ranked.cut_after is not None or time.perf_counter() >= stop_at)
+    if len(instance.agvs) > look_ahead_agvs or out_of_time:
         return ranked
     return policy_guarded_rollout(
         policy, instance, base="best", max_agvs=max_agvs, rng=rng, also_from=(ranked,), started=start
