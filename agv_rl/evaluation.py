@@ -133,7 +133,8 @@ def run_method(
         seed=seed,
         samples=samples,
         fallback=lns,
-        time_budget=proposal_budget(time_limit),
+        # a wall-clock cut would make a deterministic-time run depend on the machine's load
+        time_budget=proposal_budget(time_limit) if deterministic_time is None else None,
     )
     budget = max(0.05, time_limit - proposal.seconds)  # proposing counts against the limit
     work = {} if deterministic_time is None else {"deterministic_time": deterministic_time}

@@ -17,6 +17,10 @@ at the longest of --limits, to fit the machine):
 
     nice -n 10 python benchmarks/scale.py --sizes 200 --limits 5 10 30 --long-limit 300
 
+A run at a short limit may differ from the longer run's history at that time in one way: its
+proposal may take only 80% of the limit (``agv_rl.proposers.PROPOSAL_SHARE``), which at 500 AGVs
+cuts a 5-s run's proposal; ``benchmarks/proposal_budget.py`` runs each limit on its own.
+
 Methods run through :func:`agv_rl.evaluation.run_method`, the code of ``agv-rl evaluate``;
 ``ppo+...`` methods are listed as n/a while the policy cannot propose for the size.
 

@@ -41,7 +41,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=positive_float,
         default=5.0,
         metavar="S",
-        help="seconds per run, proposing included (default: 5)",
+        help="seconds per run, proposing included: a proposal may take 80%% of them, then finishes "
+        "first come, first served (default: 5)",
     )
     parser.add_argument(
         "--repeats",
@@ -77,7 +78,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=positive_float,
         metavar="UNITS",
         help="also bound CP-SAT by its deterministic work units: with --workers 1 the objectives "
-        "are reproducible under any load, here or on Ray (not for PROPOSER+lns)",
+        "are reproducible under any load, here or on Ray (not for PROPOSER+lns; proposals then "
+        "run to their end, not cut at 80%% of --time-limit)",
     )
     parser.add_argument(
         "--ray",
