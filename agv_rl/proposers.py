@@ -226,22 +226,29 @@ def propose(
     """Roll the named proposer out on ``instance`` as a warm-start proposal (``fallback``: see
     :func:`with_fallback`; a ``rule:fcfs`` proposer needs none).
 
-    ``time_budget`` (seconds, the fallback's included): when it runs out, the rollout finishes
-    the instance first come, first served (:func:`agv_rl.policies.base.rollout`'s ``stop_at``),
-    so a proposal for a large fleet fits a time limit; ``Proposal.cut_after`` then says how many
-    decisions the proposer made itself. Without it, as a wall clock does not, the proposal
-    depends only on its inputs."""
+    ``time_budget`` (seconds, the fallback's included, loading a bundle not, as in
+    ``Proposal.seconds``): when it runs out, the rollout finishes the instance first come, first
+    served (:func:`agv_rl.policies.base.rollout`'s ``stop_at``), so a proposal for a large fleet
+    fits a time limit; ``Proposal.cut_after`` then says how many decisions the proposer made
+    itself (the policy guards ``@selfguard`` and ``@bestguard`` run to their end). Without it, as
+    a wall clock does not, the proposal depends only on its inputs."""
     if samples < 1:
         raise InputError("samples", samples, "must be at least 1")
-    stop_at = _stop_at(time_budget)
+    _check_budget(time_budget)
+    began = time.perf_counter()
+
+    def main() -> Proposal:
+        left = None if time_budget is None else max(0.0, time_budget - (time.perf_counter() - began))
+        return _proposal(spec, instance, seed, samples, left)
+
     if fallback and ProposerSpec.parse(spec) != ProposerSpec.parse(FALLBACK):
-        return with_fallback(lambda: _proposal(spec, instance, seed, samples, stop_at), instance)
-    return _proposal(spec, instance, seed, samples, stop_at)
+        return with_fallback(main, instance)
+    return main()
 
 
-def _proposal(spec: str, instance: Instance, seed: int, samples: int, stop_at: float | None) -> Proposal:
+def _proposal(spec: str, instance: Instance, seed: int, samples: int, time_budget: float | None) -> Proposal:
     best, seconds = _timed_best_rollout(
-        spec, instance, seed=seed, samples=samples, unsuffixed=WARM_START_GUARD, stop_at=stop_at
+        spec, instance, seed=seed, samples=samples, unsuffixed=WARM_START_GUARD, time_budget=time_budget
     )
     orders = best.schedule.zone_orders
     return Proposal(spec, orders, _confidence(orders, best.chosen), seconds, cut_after=best.cut_after)
@@ -261,18 +268,14 @@ def rollout_result(
 ) -> Result:
     """The proposer's own timetable as a Result: feasible, or infeasible with no timetable.
     ``time_budget``: as :func:`propose`'s (``info["cut_after"]`` when it ran out)."""
-    stop_at = _stop_at(time_budget)
-    best, seconds = _timed_best_rollout(spec, instance, seed=seed, samples=samples, stop_at=stop_at)
+    _check_budget(time_budget)
+    best, seconds = _timed_best_rollout(spec, instance, seed=seed, samples=samples, time_budget=time_budget)
     return as_result(best, spec, seconds)
 
 
-def _stop_at(time_budget: float | None) -> float | None:
-    """The ``perf_counter()`` time at which ``time_budget`` seconds from now run out."""
-    if time_budget is None:
-        return None
-    if not time_budget >= 0:
+def _check_budget(time_budget: float | None) -> None:
+    if time_budget is not None and not time_budget >= 0:
         raise InputError("time_budget", time_budget, "must be a number of seconds, at least 0")
-    return time.perf_counter() + time_budget
 
 
 def _timed_best_rollout(
@@ -282,10 +285,11 @@ def _timed_best_rollout(
     seed: int,
     samples: int,
     unsuffixed: str = DEFAULT_POLICY_GUARD,
-    stop_at: float | None = None,
+    time_budget: float | None = None,
 ) -> tuple[Rollout, float]:
     """The named proposer's best rollout, and the seconds it took (not counting loading a bundle,
-    a one-off cost, not the proposal's); ``unsuffixed``: see :meth:`ProposerSpec.parse`."""
+    a one-off cost, not the proposal's); ``unsuffixed``: see :meth:`ProposerSpec.parse`;
+    ``time_budget``: counted from the rollout's start, as those seconds are."""
     parsed = ProposerSpec.parse(spec, unsuffixed=unsuffixed)
     policy, max_agvs = resolve(spec, seed=seed)
     start = time.perf_counter()
@@ -298,6 +302,6 @@ def _timed_best_rollout(
         guard=parsed.guard,
         policy_guard=parsed.policy_guard,
         runner_ups=parsed.runner_ups,
-        stop_at=stop_at,
+        stop_at=None if time_budget is None else start + time_budget,
     )
     return best, time.perf_counter() - start

@@ -5,6 +5,7 @@ a clock that ticks once per reading, so where a rollout is cut does not depend o
 """
 
 import itertools
+import json
 import types
 
 import pytest
@@ -111,3 +112,17 @@ def test_the_warm_start_reports_where_its_proposal_was_cut():
 def test_the_budget_is_a_share_of_the_time_limit():
     assert 0 < PROPOSAL_SHARE < 1
     assert proposal_budget(10.0) == pytest.approx(10.0 * PROPOSAL_SHARE)
+
+
+def test_solve_cli_cuts_the_policy_at_its_time_limit_and_the_timetable_validates(tmp_path, capsys):
+    from agv_rl.cli import main
+
+    path, out = tmp_path / "f.json", tmp_path / "s.json"
+    path.write_text(json.dumps(generate("factory", 80, 3, window_slack=1.0).to_dict()))
+    # a rollout of 80 AGVs takes a tenth of a second or more, far past this limit
+    assert main(["solve", str(path), "--solver", "ppo", "--time-limit", "0.001", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "out of time after" in printed and "first come, first served" in printed
+    assert main(["validate", str(path), str(out)]) == 0
+    assert main(["solve", str(path), "--solver", "ppo", "--json"]) == 0  # no limit given: no cut
+    assert "cut_after" not in capsys.readouterr().out
