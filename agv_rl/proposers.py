@@ -204,7 +204,7 @@ def resolve(spec: str, *, seed: int = 0) -> tuple[Policy, int]:
 FALLBACK = "rule:fcfs"  # the quickest proposer: 0.1 s at 200 AGVs, 0.45 s at 500
 # A warm start under a time limit gives its proposal this share of it: once spent, the rollout
 # finishes first come, first served and the solver has the rest. Only large fleets reach it (a
-# guarded policy proposal takes 1.2 to 1.6 s at 200 AGVs, 5 to 12 s at 500); there a policy
+# guarded policy proposal takes 1.2 to 1.6 s at 200 AGVs, 4 to 12 s at 500); there a policy
 # decision gains more than the same time of search (README "Large fleets", "Time limits").
 PROPOSAL_SHARE = 0.8
 
