@@ -3,9 +3,9 @@
 One encoding serves every instance from 1 to ``max_agvs`` AGVs, so one policy can be trained on
 many sizes. Counts (AGVs, candidates, queue lengths) are divided by ``count_scale``, which is
 ``max_agvs`` unless told otherwise: a policy trained with 64 rows reads a 500-AGV instance
-through an encoder of 500 rows and the count scale 64 it was trained with, so every feature
-means what it meant in training (the network is the same for any number of rows). An
-observation is a dict of arrays:
+through an encoder of 500 rows (the network is the same for any number of rows), and its counts
+divided by 500, so that they stay within the range they had in training
+(:meth:`Encoder.for_instance`). An observation is a dict of arrays:
 
 * ``agvs`` (max_agvs, len(AGV_FEATURES)): one row per AGV in instance order, zero rows as
   padding: where it is on its route, its earliest times, slack to its window, weight,
@@ -105,10 +105,20 @@ class Encoder:
                 raise InputError(name, value, "must be a whole number >= 1")
 
     @classmethod
-    def for_instance(cls, instance: Instance, trained_agvs: int) -> Encoder:
-        """Rows for every AGV of ``instance`` (at least ``trained_agvs``), counts scaled as in
-        training: how a policy trained with ``trained_agvs`` rows reads any instance."""
-        return cls(max(trained_agvs, len(instance.agvs)), scale_agvs=trained_agvs)
+    def for_instance(cls, instance: Instance, trained_agvs: int, *, counts: str = "rows") -> Encoder:
+        """How a policy trained with ``trained_agvs`` rows reads any instance: a row for every
+        AGV (at least ``trained_agvs``), counts divided by the rows (``counts="trained"``: by
+        ``trained_agvs``, for a model fitted to inputs read that way).
+
+        Why the rows, not the training's ``trained_agvs``: counts divided by 64 run far past
+        anything training showed on 500 AGVs (a zone's queue alone can pass 64). Divided by the
+        fleet, the shipped policy's guarded proposals came out 2.5% better at 500 AGVs and 0.4%
+        at 200 (held-out seeds, README "Any fleet size"); up to ``trained_agvs`` AGVs nothing
+        changes."""
+        if counts not in ("rows", "trained"):
+            raise InputError("counts", counts, "must be 'rows' or 'trained'")
+        rows = max(trained_agvs, len(instance.agvs))
+        return cls(rows, scale_agvs=trained_agvs if counts == "trained" else None)
 
     @property
     def count_scale(self) -> int:

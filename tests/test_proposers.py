@@ -132,7 +132,7 @@ def test_evaluation_reports_feasible_share_of_sampling_methods():
     assert f"| paper-2agv | qubo-sa+rule:fcfs | 1 | 1 | {warm.info['objective_spread']['min']:.4g}" in table
 
 
-def test_the_shipped_bundle_reads_any_fleet_size_with_its_training_scale():
+def test_the_shipped_bundle_reads_any_fleet_size():
     from agv_rl.dispatch import DispatchProcess
     from agv_rl.encoding import Encoder
     from agv_rl.generators import generate
@@ -145,6 +145,10 @@ def test_the_shipped_bundle_reads_any_fleet_size_with_its_training_scale():
     assert (padded["globals"] == observed["globals"]).all()
     big = generate("line", 90, 0)
     assert Encoder.for_instance(big, 64).max_agvs == 90 and Encoder.for_instance(small, 64).max_agvs == 64
+    # counts divided by the rows: as in training up to its 64 AGVs, by the fleet beyond
+    assert (
+        Encoder.for_instance(big, 64).count_scale == 90 and Encoder.for_instance(small, 64).count_scale == 64
+    )
     result = rollout_result(big, "ppo@raw").checked()  # more AGVs than the bundle's 64 rows
     assert result.info["decisions"] > 0
 

@@ -150,7 +150,7 @@ def test_log_probabilities_of_any_row_count_match_sb3s_and_ignore_padding_rows(l
     assert torch.equal(sb3, direct)  # the env's rows: SB3's own path
     assert torch.allclose(wide, sb3, atol=1e-5)  # 96 rows: the network directly, same values
     large = generate("line", 70, 1, window_slack=1.0)
-    assert labelling_encoder(large, 64) == Encoder(96, scale_agvs=64)
+    assert labelling_encoder(large, 64) == Encoder(96, scale_agvs=70)  # counts as inference scales them
     assert labelling_encoder(small, 64) == Encoder(64)  # the encoder of every earlier DAgger run
 
 

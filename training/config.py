@@ -90,7 +90,7 @@ class ImitationSettings:
     dagger_target: str = "guard"
     # where DAgger rounds draw their instances (in turn, ``share`` unused); empty: the curriculum.
     # Unlike curriculum stages these may exceed max_agvs: a larger instance is encoded with a row
-    # for every AGV and counts scaled by max_agvs, as the bundle reads it at inference
+    # for every AGV and counts divided by its AGVs, as the bundle reads it at inference
     # (Encoder.for_instance), so the network is taught on the fleet sizes it will serve
     dagger_stages: tuple[Stage, ...] = ()
 

@@ -163,15 +163,19 @@ def guarded_label(
     return guard.vet_ranked(process, ranked_by_probability(raw, probabilities), alternatives)
 
 
-def labelling_encoder(instance: Instance, trained_agvs: int) -> Encoder:
+def labelling_encoder(instance: Instance, trained_agvs: int, counts: str = "rows") -> Encoder:
     """How the bundle reads ``instance`` at inference (:meth:`Encoder.for_instance`: a row for
-    every AGV, counts scaled by ``trained_agvs``), with a larger instance's rows rounded up to a
+    every AGV, counts divided by the AGVs), with a larger instance's rows rounded up to a
     multiple of ROW_BUCKET. Padding rows change no score (agv_rl/policies/network.py), so the
-    labels are those of inference, and the labels of many sizes stack into few arrays."""
+    labels are those of inference, and the labels of many sizes stack into few arrays. (The
+    DAgger runs kept in training/configs/dagger-large*.toml divided counts by ``trained_agvs``,
+    as inference did then; ``counts="trained"`` still does, as the learned guard reads them.)"""
     agvs = len(instance.agvs)
     if agvs <= trained_agvs:
         return Encoder(trained_agvs)
-    return Encoder(-(-agvs // ROW_BUCKET) * ROW_BUCKET, scale_agvs=trained_agvs)
+    return Encoder(
+        -(-agvs // ROW_BUCKET) * ROW_BUCKET, scale_agvs=trained_agvs if counts == "trained" else agvs
+    )
 
 
 def round_instances(config: TrainingConfig, round_index: int) -> list[Instance]:

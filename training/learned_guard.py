@@ -88,7 +88,7 @@ def label_rollout(policy: Any, instance: Instance, *, learned: bool) -> tuple[li
     from training.dagger import labelling_encoder, standing_actions
 
     chooser = LearnedGuarded(policy) if learned else policy
-    encoder = labelling_encoder(instance, policy.max_agvs)
+    encoder = labelling_encoder(instance, policy.max_agvs, LearnedGuarded.counts)  # as it reads them
     process = DispatchProcess(instance)
     guard = FirstComeGuard(process, encoder)
     states = []

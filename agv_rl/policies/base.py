@@ -113,8 +113,8 @@ def rollout(
     Greedy by default; with ``rng``, a policy that offers ``probabilities(observation, mask)``
     (a PPO bundle) samples its actions instead. ``max_agvs`` is what a learned policy was
     trained with: the observation then has a row for every AGV (at least ``max_agvs``) and its
-    counts are scaled by ``max_agvs`` as in training (:meth:`Encoder.for_instance`), so a bundle
-    trained on up to 64 AGVs serves 500. Without it the rows are ``max(64, number of AGVs)``,
+    counts are divided by the rows (:meth:`Encoder.for_instance`), so a bundle trained on up to
+    64 AGVs serves 500. Without it the rows are ``max(64, number of AGVs)``,
     which suits the rules (they read candidates, not padding). With ``guard``, every choice
     passes the first-come guard (:mod:`agv_rl.policies.guard`), so the rollout is never worse
     than first come, first served. With ``runner_ups`` as well, a choice the guard overrules is
@@ -127,7 +127,7 @@ def rollout(
     guarded rollout is never worse than FCFS either. ``Rollout.cut_after`` says where it was cut.
     """
     if max_agvs:
-        encoder = Encoder.for_instance(instance, max_agvs)
+        encoder = Encoder.for_instance(instance, max_agvs, counts=getattr(policy, "counts", "rows"))
     else:
         encoder = Encoder(max(DEFAULT_MAX_AGVS, len(instance.agvs)))
     start = time.perf_counter()

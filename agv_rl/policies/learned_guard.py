@@ -24,7 +24,7 @@ of the states the raw network, then the network under the learned guard, visits)
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
@@ -72,6 +72,9 @@ class LearnedGuarded:
     and ``predict``), with the actions the head refuses masked out."""
 
     policy: Any  # agv_rl.policies.ppo.PpoPolicy with a learned guard
+    # the head was fitted on inputs with counts divided by 64 at every fleet size (10 to 200
+    # AGVs), as inference read them then; read by the rows it kept fewer windows beyond 64 AGVs
+    counts: ClassVar[str] = "trained"
 
     def __post_init__(self) -> None:
         self.policy.require_learned_guard()  # refused before any rollout, not at its first decision
