@@ -38,7 +38,7 @@ import numpy as np
 
 from agv_rl.errors import InputError
 from agv_rl.instance import AgvId, Instance, OrderPair
-from agv_rl.policies.base import Policy, Rollout, rollout
+from agv_rl.policies.base import Policy, Rollout, out_of_time, rollout
 from agv_rl.policies.base import rollout_result as as_result
 from agv_rl.policies.guard import GUARD_SUFFIXES, split_guard_suffix
 from agv_rl.policies.policy_guard import auto_guarded_rollout, policy_guarded_rollout
@@ -167,7 +167,7 @@ def best_rollout(
     rng = np.random.default_rng(seed)
     if hasattr(policy, "probabilities"):
         for _ in range(samples - 1):
-            if stop_at is not None and time.perf_counter() >= stop_at:
+            if out_of_time(stop_at):
                 break
             rollouts.append(one(rng))
     return min(rollouts, key=lambda r: r.score)

@@ -126,10 +126,7 @@ def rollout(
     Under the guard that finish is the standing completion, so the guarantee holds: a cut
     guarded rollout is never worse than FCFS either. ``Rollout.cut_after`` says where it was cut.
     """
-    if max_agvs:
-        encoder = Encoder.for_instance(instance, max_agvs, counts=getattr(policy, "counts", "rows"))
-    else:
-        encoder = Encoder(max(DEFAULT_MAX_AGVS, len(instance.agvs)))
+    encoder = rollout_encoder(policy, instance, max_agvs)
     start = time.perf_counter()
     # a policy with choose(process) (the rules) reads the candidates directly: no observation is
     # built and no finish bounds are kept, which is most of the cost on large fleets
@@ -140,7 +137,7 @@ def rollout(
     chosen: dict[OrderPair, float] = {}
     cut_after = None
     while not process.done:
-        if stop_at is not None and time.perf_counter() >= stop_at:
+        if out_of_time(stop_at):
             cut_after = len(actions)
             process.finish_first_come()
             break
@@ -161,6 +158,20 @@ def rollout(
         actions.append(action)
     overruled = None if vetting is None else vetting.overruled
     return Rollout.finished(process, actions, chosen, start, overruled, cut_after)
+
+
+def rollout_encoder(policy: Policy, instance: Instance, max_agvs: int | None) -> Encoder:
+    """How ``policy`` reads ``instance`` (see :func:`rollout`): a learned policy as
+    :meth:`Encoder.for_instance` says, counts read as the policy asks (``policy.counts``, the
+    rows unless it says otherwise); without ``max_agvs``, ``max(64, number of AGVs)`` rows."""
+    if max_agvs:
+        return Encoder.for_instance(instance, max_agvs, counts=getattr(policy, "counts", "rows"))
+    return Encoder(max(DEFAULT_MAX_AGVS, len(instance.agvs)))
+
+
+def out_of_time(stop_at: float | None) -> bool:
+    """Whether ``stop_at`` (a ``time.perf_counter()`` value, None for never) has passed."""
+    return stop_at is not None and time.perf_counter() >= stop_at
 
 
 def ranked_choices(

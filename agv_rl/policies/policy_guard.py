@@ -62,7 +62,7 @@ import numpy as np
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
 from agv_rl.instance import Instance, OrderPair
-from agv_rl.policies.base import Policy, Rollout, record_choice, rollout
+from agv_rl.policies.base import Policy, Rollout, out_of_time, record_choice, rollout, rollout_encoder
 from agv_rl.policies.guard import FIRST_COME, RUNNER_UPS, TOLERANCE, FirstComeGuard, Outcome
 
 BASES = ("self", "best")
@@ -252,7 +252,7 @@ def policy_guarded_rollout(
     is never worse than any of them (:func:`auto_guarded_rollout`); ``started``: the
     ``perf_counter()`` its seconds count from (default: now).
     """
-    encoder = Encoder.for_instance(instance, max_agvs) if max_agvs else Encoder(max(64, len(instance.agvs)))
+    encoder = rollout_encoder(policy, instance, max_agvs)
     start = time.perf_counter() if started is None else started
     process = DispatchProcess(instance, bounds=_reads_bounds(policy))
     starts = [_as_completion(done) for done in also_from]
@@ -314,8 +314,7 @@ def auto_guarded_rollout(
     ranked = rollout(
         policy, instance, max_agvs=max_agvs, rng=rng, guard=True, runner_ups=RUNNER_UPS, stop_at=stop_at
     )
-    out_of_time = stop_at is not None and (ranked.cut_after is not None or time.perf_counter() >= stop_at)
-    if len(instance.agvs) > look_ahead_agvs or out_of_time:
+    if len(instance.agvs) > look_ahead_agvs or out_of_time(stop_at):  # a cut rollout is out of time
         return ranked
     return policy_guarded_rollout(
         policy, instance, base="best", max_agvs=max_agvs, rng=rng, also_from=(ranked,), started=start
