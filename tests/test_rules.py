@@ -61,6 +61,34 @@ def test_each_rule_picks_its_candidate(rule, chosen):
     assert decision.candidates[action].agv == chosen
 
 
+def smith_instance():
+    """Three AGVs meet at m, all there by the time it is free: the quickest to finish per unit
+    of weight (1) is neither the quickest (2), the heaviest (3) nor the first to come (3)."""
+    return make_instance(
+        [lane("p1", "m", 1), lane("p2", "m", 1), lane("p3", "m", 1), lane("m", "q", 4), lane("q", "r", 30)],
+        [
+            # per weight: (1 to come + 8 left) / 3, (1 + 2) / 0.5, (0 + 40) / 5
+            {"id": 1, "route": ["p1", "m", "q"], "release": 1, "weight": 3},
+            {"id": 2, "route": ["p2", "m"], "release": 1, "weight": 0.5},
+            {"id": 3, "route": ["p3", "m", "q", "r"], "release": 0, "weight": 5},
+        ],
+    )
+
+
+@pytest.mark.parametrize(
+    ("rule", "chosen"),
+    [("weighted_shortest", 1), ("shortest_remaining", 2), ("highest_weight", 3), ("fcfs", 3)],
+)
+def test_weighted_shortest_takes_the_least_time_per_weight(rule, chosen):
+    process = DispatchProcess(smith_instance())
+    decision = process.decision
+    assert decision.zone == "m" and len(decision.candidates) == 3
+    observation = Encoder().encode(process)
+    action, _ = make_policy(rule).predict(observation, action_masks=observation["action_mask"])
+    assert decision.candidates[action].agv == chosen
+    assert make_policy(rule).choose(process) == action
+
+
 def test_rules_accept_batched_observations():
     encoder = Encoder()
     single = encoder.encode(DispatchProcess(merge_instance()))
@@ -70,7 +98,14 @@ def test_rules_accept_batched_observations():
 
 
 def test_rule_names_and_aliases():
-    assert rule_names() == ["fcfs", "earliest_release", "highest_weight", "least_slack", "shortest_remaining"]
+    assert rule_names() == [
+        "fcfs",
+        "earliest_release",
+        "highest_weight",
+        "least_slack",
+        "shortest_remaining",
+        "weighted_shortest",
+    ]
     assert make_policy("Least-Slack") == make_policy("least_slack")
     with pytest.raises(InputError) as error:
         make_policy("nearest")

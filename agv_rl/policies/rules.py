@@ -10,6 +10,9 @@ the candidate that arrived first. Rules never wait.
 ``highest_weight``     the AGV with the largest weight
 ``least_slack``        the AGV closest to the end of its window
 ``shortest_remaining`` the AGV with the least undisturbed time left on its route
+``weighted_shortest``  the least time to its finish (its wait to arrive, then its undisturbed
+                       time left) per unit of objective cost, weight / window: Smith's rule,
+                       weighted shortest processing time first
 =====================  ==========================================================
 
 ``random`` (uniform among all legal actions, waiting included; ``seed`` option) is there for
@@ -41,6 +44,10 @@ class RulePolicy:
     name: str
     feature: str
     highest_first: bool = False
+    # rank by the feature divided by the candidate's objective cost (weight / window): with
+    # time_left, the weighted shortest processing time first (Smith's rule, optimal for
+    # weighted completion on one machine), at each zone
+    per_cost: bool = False
 
     def predict(
         self,
@@ -52,12 +59,17 @@ class RulePolicy:
     ) -> tuple[Any, Any]:
         candidates = np.asarray(observation["candidates"])
         mask = np.asarray(observation["action_mask"] if action_masks is None else action_masks)
-        column = candidates[..., CANDIDATE_FEATURES.index(self.feature)].astype(np.float64)
+        column = self.keys(candidates)
         if self.highest_first:
             column = -column
         legal = mask[..., : column.shape[-1]].astype(bool)  # the wait action is never taken
         choice = np.argmin(np.where(legal, column, np.inf), axis=-1)  # first of equals
         return (int(choice) if choice.ndim == 0 else choice), state
+
+    def keys(self, candidates: np.ndarray) -> np.ndarray:
+        """The value this rule ranks by, per row of an observation's candidate table."""
+        column = _observed(candidates, self.feature)
+        return _per_cost(column, _observed(candidates, "cost")) if self.per_cost else column
 
     def choose(self, process: DispatchProcess) -> int:
         """The action :meth:`predict` takes on ``process``'s observation, read off the candidates
@@ -73,17 +85,40 @@ class RulePolicy:
         return int(np.argmin(-column if self.highest_first else column))  # first of equals
 
     def _column(self, process: DispatchProcess) -> np.ndarray:
-        decision = process.decision
-        value = _CANDIDATE_VALUES[self.feature]
-        now, scale = decision.time, process.plan.time_scale
-        column = np.array([value(process, c, now, scale) for c in decision.candidates], dtype=np.float64)
-        return np.clip(column, -FEATURE_LIMIT, FEATURE_LIMIT).astype(np.float32).astype(np.float64)
+        column = _encoded(process, self.feature)
+        return _per_cost(column, _encoded(process, "cost")) if self.per_cost else column
 
     def rank(self, process: DispatchProcess, mask: np.ndarray | None = None) -> list[int]:
         """Every candidate, best first by this rule (first of equals first): :meth:`choose`'s
         choice, then the runner-ups the ranked guard tries (``@rankguard``)."""
         column = self._column(process)
         return [int(a) for a in np.argsort(-column if self.highest_first else column, kind="stable")]
+
+
+def _observed(candidates: np.ndarray, feature: str) -> np.ndarray:
+    """The candidates' ``feature`` column read off an observation's candidate rows."""
+    derived = _DERIVED.get(feature)
+    if derived is not None:
+        return derived(lambda name: _observed(candidates, name))
+    return candidates[..., CANDIDATE_FEATURES.index(feature)].astype(np.float64)
+
+
+def _encoded(process: DispatchProcess, feature: str) -> np.ndarray:
+    """The candidates' ``feature`` column as the encoder computes it (clipped, float32), or a
+    derived one (``_DERIVED``) from such columns, as :func:`_observed` reads it."""
+    derived = _DERIVED.get(feature)
+    if derived is not None:
+        return derived(lambda name: _encoded(process, name))
+    decision = process.decision
+    value = _CANDIDATE_VALUES[feature]
+    now, scale = decision.time, process.plan.time_scale
+    column = np.array([value(process, c, now, scale) for c in decision.candidates], dtype=np.float64)
+    return np.clip(column, -FEATURE_LIMIT, FEATURE_LIMIT).astype(np.float32).astype(np.float64)
+
+
+def _per_cost(column: np.ndarray, cost: np.ndarray) -> np.ndarray:
+    """``column`` per unit of cost (a weight is > 0, so a cost is; padding rows may be 0)."""
+    return column / np.maximum(cost, np.finfo(np.float32).tiny)
 
 
 # The candidate features the rules rank by, as Encoder._candidate_rows computes them.
@@ -93,6 +128,13 @@ _CANDIDATE_VALUES = {
     "weight": lambda p, c, now, scale: p.plan.agvs[c.index].weight / p.plan.max_weight,
     "slack": lambda p, c, now, scale: _slack(p, c) / scale,
     "remaining_time": lambda p, c, now, scale: p.plan.agvs[c.index].remaining[c.position] / scale,
+    "cost": lambda p, c, now, scale: p.plan.agvs[c.index].cost / p.plan.max_cost,
+}
+# Features the rules rank by that the encoding does not carry, from the columns it does.
+# time_left: the time until the candidate could be done, undisturbed from now (a candidate may
+# still be on its way to the zone: its wait to arrive counts, as a job's release does)
+_DERIVED = {
+    "time_left": lambda column: np.maximum(column("arrival"), 0.0) + column("remaining_time"),
 }
 
 
@@ -132,6 +174,9 @@ class RandomPolicy:
         return [int(a) for a in self._rng.permutation(np.flatnonzero(mask))]
 
 
+WEIGHTED_SHORTEST = RulePolicy("weighted_shortest", "time_left", per_cost=True)  # Smith's rule
+
+
 def _rules() -> dict[str, RulePolicy]:
     return {
         rule.name: rule
@@ -141,8 +186,14 @@ def _rules() -> dict[str, RulePolicy]:
             RulePolicy("highest_weight", "weight", highest_first=True),
             RulePolicy("least_slack", "slack"),
             RulePolicy("shortest_remaining", "remaining_time"),
+            WEIGHTED_SHORTEST,
         )
     }
+
+
+def weighted_shortest_keys(candidates: np.ndarray) -> np.ndarray:
+    """Smith's rule's key per row of a candidate table: time left per unit of cost."""
+    return WEIGHTED_SHORTEST.keys(candidates)
 
 
 def rule_names() -> list[str]:
