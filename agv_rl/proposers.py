@@ -1,8 +1,10 @@
 """Proposers: a rule or a PPO bundle rolled out on an instance, as a warm-start Proposal.
 
 ``rule:NAME`` runs a dispatching rule; ``ppo`` the shipped PPO bundle and ``ppo:PATH`` another
-one. A PPO proposal is the greedy rollout (``samples=1``) or the best of one greedy and
-``samples - 1`` sampled rollouts (seeded). Each order pair carries a confidence: for a pair the
+one, guarded with Smith's rule as a prior on the network's choices (``rule:weighted_shortest``,
+:mod:`agv_rl.policies.rule_prior`); ``ppo-alone`` and ``ppo-alone:PATH`` the network alone. A
+PPO proposal is the greedy rollout (``samples=1``) or the best of one greedy and ``samples - 1``
+sampled rollouts (seeded). Each order pair carries a confidence: for a pair the
 policy decided (the earlier AGV was chosen while the later one was a candidate too), the
 probability the policy gave that choice; for a pair that no decision contested, 1.
 
@@ -42,6 +44,7 @@ from agv_rl.policies.base import Policy, Rollout, out_of_time, rollout
 from agv_rl.policies.base import rollout_result as as_result
 from agv_rl.policies.guard import GUARD_SUFFIXES, split_guard_suffix
 from agv_rl.policies.policy_guard import auto_guarded_rollout, policy_guarded_rollout
+from agv_rl.policies.rule_prior import WithRulePrior
 from agv_rl.policies.rules import make_policy
 from agv_rl.result import Result
 from agv_rl.warmstart import Proposal
@@ -74,7 +77,7 @@ def split_suffix(name: str) -> tuple[str, bool | None, str | None]:
 class ProposerSpec:
     """A parsed proposer name: the policy it names and whether it runs guarded."""
 
-    source: str  # rule:NAME, ppo or ppo:PATH
+    source: str  # rule:NAME, ppo, ppo:PATH, ppo-alone or ppo-alone:PATH
     guard: bool
     # "self", "best" or "auto": agv_rl.policies.policy_guard's guards; "learned": the bundle's
     # learned guard
@@ -94,7 +97,7 @@ class ProposerSpec:
                 raise InputError(
                     "warm_start",
                     spec,
-                    "@selfguard, @bestguard, @autoguard and @learnedguard take ppo or ppo:PATH, not a rule",
+                    "@selfguard, @bestguard, @autoguard and @learnedguard take ppo or ppo-alone, not a rule",
                 )
             try:  # an unknown rule is the warm start's fault here, not the solver's
                 make_policy(source.removeprefix("rule:"))
@@ -111,8 +114,8 @@ class ProposerSpec:
 def _unknown(source: str) -> str:
     """Why ``source`` names no policy: an unknown suffix by name, else the forms that do."""
     forms = (
-        "must be rule:NAME, ppo or ppo:PATH, optionally with @guard, @rankguard or @raw "
-        "(ppo also @selfguard, @bestguard, @autoguard or @learnedguard)"
+        "must be rule:NAME, ppo, ppo:PATH, ppo-alone or ppo-alone:PATH, optionally with @guard, "
+        "@rankguard or @raw (ppo also @selfguard, @bestguard, @autoguard or @learnedguard)"
     )
     head, at, suffix = source.rpartition("@")
     if at and f"@{suffix}" in SUFFIXES:
@@ -128,7 +131,21 @@ def is_proposer(text: str) -> bool:
 
 
 def _names_a_policy(source: str) -> bool:
-    return source.startswith("rule:") or source == "ppo" or source.startswith("ppo:")
+    return source.startswith("rule:") or bundle_source(source) is not None
+
+
+ALONE = "ppo-alone"  # the network alone, without the rule prior (agv_rl.policies.rule_prior)
+
+
+def bundle_source(source: str) -> tuple[str | None, bool] | None:
+    """``(bundle path or None for the shipped one, with the rule prior)`` for ``ppo``,
+    ``ppo:PATH``, ``ppo-alone`` and ``ppo-alone:PATH``; None for anything else."""
+    for head, prior in ((ALONE, False), ("ppo", True)):
+        if source == head:
+            return None, prior
+        if source.startswith(head + ":"):
+            return source[len(head) + 1 :] or None, prior
+    return None
 
 
 def best_rollout(
@@ -192,12 +209,19 @@ def _ppo(path: str | None) -> Any:
 
 def resolve(spec: str, *, seed: int = 0) -> tuple[Policy, int]:
     """The policy named by ``spec`` and the ``max_agvs`` its encoding needs (``seed`` seeds
-    ``rule:random``, the one rule with randomness)."""
-    source = ProposerSpec.parse(spec).source
+    ``rule:random``, the one rule with randomness). A guarded PPO proposer reads its bundle with
+    Smith's rule as a prior (:mod:`agv_rl.policies.rule_prior`), unless it says ``ppo-alone``;
+    ``@raw`` and ``@learnedguard``, which have no look-ahead to repair what the prior breaks,
+    read the network alone (with the prior, raw greedy kept every window on 6 of 50 held-out
+    instances, against 16 alone)."""
+    parsed = ProposerSpec.parse(spec)
+    source = parsed.source
     if source.startswith("rule:"):
         return make_policy(source.removeprefix("rule:"), seed=seed), 0
-    path = source.removeprefix("ppo").removeprefix(":") or None
+    path, prior = bundle_source(source) or (None, True)
     policy = _ppo(path)
+    if prior and parsed.guard and parsed.policy_guard != "learned":
+        return WithRulePrior(policy), policy.max_agvs
     return policy, policy.max_agvs
 
 

@@ -48,6 +48,8 @@ class ServedPolicy:
     learned_guard: bool = False  # the bundle carries a learned guard: ppo@learnedguard works
 
     def describe(self) -> dict[str, Any]:
+        from agv_rl.policies.rule_prior import RULE_PRIOR_STRENGTH
+
         return {
             "name": self.name,
             "file": Path(self.path).name,
@@ -56,6 +58,8 @@ class ServedPolicy:
             "max_agvs": self.max_agvs,
             "sha256": self.sha256,
             "learned_guard": self.learned_guard,
+            # guarded ppo proposals add Smith's rule to the network's choices (ppo-alone: none)
+            "rule_prior": {"rule": "weighted_shortest", "strength": RULE_PRIOR_STRENGTH},
         }
 
 
@@ -114,11 +118,12 @@ def warm_start_of(
 
 
 def _proposer(text: str, policy: ServedPolicy | None) -> str:
-    """A requested proposer: ``ppo`` (the loaded policy) or ``rule:NAME``, with a guard suffix."""
-    from agv_rl.proposers import ProposerSpec, resolve, split_suffix
+    """A requested proposer: ``ppo`` (the loaded policy), ``ppo-alone`` (its network without the
+    rule prior) or ``rule:NAME``, with a guard suffix."""
+    from agv_rl.proposers import ALONE, ProposerSpec, resolve, split_suffix
 
     choices = (
-        "ppo, rule:NAME or none (both take @guard, @rankguard or @raw; "
+        "ppo, ppo-alone, rule:NAME or none (all take @guard, @rankguard or @raw; "
         "ppo also @autoguard, @selfguard, @bestguard, @learnedguard)"
     )
     try:
@@ -127,21 +132,23 @@ def _proposer(text: str, policy: ServedPolicy | None) -> str:
         problem = error.problem if text.startswith("rule:") else f"must be {choices}"
         raise HttpError(422, f"warm_start: {problem} (got {text!r})", "warm_start") from None
     base = split_suffix(text)[0]
-    if base.startswith("ppo:"):  # a client must not make the server open files by name
+    if base.startswith(("ppo:", f"{ALONE}:")):  # a client must not make the server open files by name
         raise HttpError(
             422,
             "warm_start: a bundle path is not taken over HTTP; ppo is the policy the service "
             "loaded (agv-rl serve --policy)",
             "warm_start",
         )
-    if base == "ppo":
+    if base in ("ppo", ALONE):
         if policy is None:
             raise HttpError(
                 422,
                 "warm_start: no policy is loaded (start the service with --policy bundled or a bundle path)",
                 "warm_start",
             )
-        return policy.spec + text.removeprefix("ppo")
+        # the loaded bundle, read as asked: with the rule prior (ppo) or without it (ppo-alone)
+        spec = policy.spec if base == "ppo" else ALONE + policy.spec.removeprefix("ppo")
+        return spec + text.removeprefix(base)
     try:
         resolve(text)  # an unknown rule is refused now, by name
     except InputError as error:

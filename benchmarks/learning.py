@@ -189,9 +189,13 @@ def main() -> None:
     parser.add_argument("--loop-agvs", type=int, nargs=2, default=(20, 100), metavar=("LOW", "HIGH"))
     parser.add_argument("--window-slack", type=float, default=1.0)
     parser.add_argument("--samples", type=int, default=8, help="K of the best-of-K policy rollouts")
-    parser.add_argument("--policy", default="ppo", help="ppo (the shipped bundle) or ppo:PATH")
     parser.add_argument(
-        "--compare-policy", default=None, help="another bundle (ppo:PATH), greedy raw and guarded only"
+        "--policy",
+        default="ppo",
+        help="ppo (the shipped bundle, guarded with the rule prior), ppo-alone or ppo:PATH",
+    )
+    parser.add_argument(
+        "--compare-policy", default=None, help="another policy (ppo-alone, ppo:PATH), greedy only"
     )
     parser.add_argument("--cpsat-seconds", type=float, default=0.0, help="hinted CP-SAT for the best known")
     parser.add_argument("--no-paper", action="store_true")

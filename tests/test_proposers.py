@@ -51,7 +51,7 @@ def test_ppo_best_of_k_is_the_best_of_independent_rollouts(tiny_policy):
     contested = [c for c in propose(spec, instance).confidence.values() if c < 1]
     assert contested, "a PPO proposal reports the probabilities of its decisions"
     # the same six rollouts, run here one by one: the proposal must be the best of them
-    policy, max_agvs = resolve(tiny_policy)
+    policy, max_agvs = resolve(spec)
     rng = np.random.default_rng(3)
     greedy = rollout(policy, instance, max_agvs=max_agvs or None)
     draws = [rollout(policy, instance, max_agvs=max_agvs or None, rng=rng) for _ in range(5)]
@@ -61,7 +61,7 @@ def test_ppo_best_of_k_is_the_best_of_independent_rollouts(tiny_policy):
 
 
 def test_unknown_proposers_and_methods_are_refused():
-    with pytest.raises(InputError, match="rule:NAME, ppo or ppo:PATH"):
+    with pytest.raises(InputError, match="rule:NAME, ppo, ppo:PATH, ppo-alone"):
         propose("greedy", load_instance("paper-2agv"))
     with pytest.raises(InputError, match="unknown method"):
         Method.parse("cold+hint")

@@ -103,6 +103,7 @@ def test_health_names_the_loaded_policy(client):
     assert policy["name"] == SHIPPED and policy["format"] == "agv-rl-policy/1"
     assert policy["file"] == bundled_policy_path().name and isinstance(policy["training_steps"], int)
     assert policy["learned_guard"] is True  # the shipped bundle carries one: ppo@learnedguard works
+    assert policy["rule_prior"] == {"rule": "weighted_shortest", "strength": 4.0}
     assert policy["sha256"] == hashlib.sha256(bundled_policy_path().read_bytes()).hexdigest()
 
 
@@ -134,6 +135,7 @@ def test_schedule_is_warm_started_by_the_loaded_policy_by_default(client):
     [
         ({"warm_start": "rule:fcfs", "mode": "fix"}, "cpsat/tight+rule:fcfs:fix", True),
         ({"warm_start": "ppo@raw"}, "cpsat/tight+ppo@raw:hint", False),
+        ({"warm_start": "ppo-alone@guard"}, "cpsat/tight+ppo-alone@guard:hint", False),
         (
             {"warm_start": "rule:least-slack@guard", "mode": "hint"},
             "cpsat/tight+rule:least-slack@guard:hint",
@@ -174,8 +176,9 @@ def test_warm_start_none_solves_cold(client):
     ("params", "field", "says"),
     [
         ({"warm_start": "rule:no-such"}, "warm_start", "unknown rule"),
-        ({"warm_start": "dqn"}, "warm_start", "ppo, rule:NAME or none"),
+        ({"warm_start": "dqn"}, "warm_start", "ppo, ppo-alone, rule:NAME or none"),
         ({"warm_start": "ppo:/etc/passwd"}, "warm_start", "not taken over HTTP"),
+        ({"warm_start": "ppo-alone:/etc/passwd@raw"}, "warm_start", "not taken over HTTP"),
         ({"mode": "sometimes"}, "mode", "hint, fix"),
         ({"solver": "qubo-sa", "mode": "fix"}, "mode", "cpsat only"),
         ({"solver": "qubo-sa", "workers": 2}, "workers", "not an option of solver qubo-sa"),
@@ -289,8 +292,9 @@ def test_reschedule_warm_start_none_is_cold(client, replan_body):
     ("params", "field", "says"),
     [
         ({"warm_start": "rule:no-such"}, "warm_start", "unknown rule"),
-        ({"warm_start": "dqn"}, "warm_start", "ppo, rule:NAME or none"),
+        ({"warm_start": "dqn"}, "warm_start", "ppo, ppo-alone, rule:NAME or none"),
         ({"warm_start": "ppo:/etc/passwd"}, "warm_start", "not taken over HTTP"),
+        ({"warm_start": "ppo-alone:/etc/passwd@raw"}, "warm_start", "not taken over HTTP"),
         ({"mode": "sometimes"}, "mode", "hint, fix, lns"),
     ],
 )

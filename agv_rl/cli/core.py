@@ -92,7 +92,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "rollout; unsuffixed, under the auto guard: the ranked guard, and up to 40 AGVs a look-ahead "
         "with the policy itself; @rankguard, @guard or @raw for the ranked guard, the first-come "
         "guard or none, @selfguard/@bestguard for a guard that finishes with the policy itself, "
-        "@learnedguard for the bundle's learned guard; --samples K for the best of K), or another "
+        "@learnedguard for the bundle's learned guard; --samples K for the best of K; guarded, it "
+        "reads Smith's rule as a prior, ppo-alone / ppo-alone:BUNDLE the network alone), or another "
         "registered solver",
     )
     parser.add_argument(
@@ -130,7 +131,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "--warm-start",
         metavar="PROPOSER",
         default=None,
-        help="warm-start the solver with an ordering: ppo (the shipped policy), ppo:BUNDLE, rule:NAME; "
+        help="warm-start the solver with an ordering: ppo (the shipped policy; guarded, with Smith's "
+        "rule as a prior), ppo-alone (the network alone), ppo:BUNDLE, rule:NAME; "
         "suffix @rankguard, @guard or @raw to run it under the ranked guard, the first-come guard "
         "or none (default: ppo under the ranked guard, rules raw); ppo also takes @autoguard (the "
         "ranked guard, then up to 40 AGVs a look-ahead with the policy itself), @selfguard or "
@@ -265,12 +267,11 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
 
 
 def _is_policy_solver(solver: str) -> bool:
-    """``ppo`` or ``ppo:BUNDLE``, with or without a guard suffix (``@raw``, ``@autoguard``, ...):
-    the policy's rollout as the solver."""
-    from agv_rl.proposers import split_suffix
+    """``ppo``, ``ppo:BUNDLE``, ``ppo-alone`` or ``ppo-alone:BUNDLE``, with or without a guard
+    suffix (``@raw``, ``@autoguard``, ...): the policy's rollout as the solver."""
+    from agv_rl.proposers import bundle_source, split_suffix
 
-    source = split_suffix(solver)[0]
-    return source == "ppo" or source.startswith("ppo:")
+    return bundle_source(split_suffix(solver)[0]) is not None
 
 
 def print_summary(result: Result, instance: Instance) -> None:

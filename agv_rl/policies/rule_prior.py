@@ -1,0 +1,85 @@
+"""A learned policy read together with Smith's rule: the network's choice, with a prior.
+
+Why. On held-out generated instances Smith's rule (``rule:weighted_shortest``: the least time to
+finish per unit of objective cost first) under the ranked guard beat the shipped network under
+the same guard (README "Where learning helps"). The network still knows things the rule does
+not (it beat the rule on the held-out loop family and on the paper instances), so instead of
+one or the other, the policy's log-probabilities get the rule's preference added as a prior:
+
+    log p(a) + strength * -log(key(a) / min over the legal candidates of key)
+
+where ``key`` is what the rule minimises (time left / cost). The prior is 0 for the rule's own
+choice and for waiting (the network alone weighs waiting), and scale-free: a candidate twice
+the rule's best key is down-weighted by ``2 ** -strength`` whatever the units. ``strength`` 0 is
+the network alone; a large one is the rule, with the network breaking its near-ties and
+ranking its runner-ups (the ranked guard's material).
+
+How it was chosen: ``strength`` 1, 2, 4 and 8 on 30 generated tuning instances (seeds
+30,000,000 on, 20 to 195 AGVs, line and factory, ``window_slack`` 1; none of the benchmark's
+held-out instances), greedy under the ranked guard, as a ratio to ``rule:weighted_shortest@
+rankguard``: 0.9971, 0.9949, 0.9933 and 0.9963 (the network alone 1.0054); 4 was better than
+the rule on 22 of 30 and worse on 6. The held-out figures are in the README.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from agv_rl.policies.rules import weighted_shortest_keys
+
+RULE_PRIOR_STRENGTH = 4.0
+
+
+@dataclass(frozen=True)
+class WithRulePrior:
+    """A PPO policy (``probabilities``) with Smith's rule as a prior on its choices; every other
+    attribute (``max_agvs``, ``metadata``, the learned guard) is the policy's own."""
+
+    policy: Any  # agv_rl.policies.ppo.PpoPolicy
+    strength: float = RULE_PRIOR_STRENGTH
+
+    def __getattr__(self, name: str) -> Any:  # only called for what this class does not define
+        return getattr(self.policy, name)
+
+    def probabilities(self, observation: Any, mask: np.ndarray, **options: Any) -> np.ndarray:
+        """The policy's distribution (``options``: as its own ``probabilities`` takes them) times
+        the rule's prior, renormalised over the actions the policy leaves legal."""
+        found = self.policy.probabilities(observation, mask, **options)
+        if self.strength == 0:
+            return found
+        prior = rule_prior(observation["candidates"], found > 0)
+        with np.errstate(divide="ignore"):
+            logits = np.log(found) + self.strength * prior
+        legal = found > 0
+        shifted = np.where(legal, logits - logits[legal].max(), -np.inf)
+        weights = np.exp(shifted)
+        return weights / weights.sum()
+
+    def predict(
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+        action_masks: np.ndarray | None = None,
+    ) -> tuple[Any, Any]:
+        mask = observation["action_mask"] if action_masks is None else action_masks
+        return int(np.argmax(self.probabilities(observation, np.asarray(mask).astype(bool)))), state
+
+
+def rule_prior(candidates: np.ndarray, legal: np.ndarray) -> np.ndarray:
+    """Per action (the candidates', then WAIT's): ``-log(key / best legal key)``, 0 for the
+    rule's choice and for waiting, negative for the rest (``legal``: the actions that count)."""
+    prior = np.zeros(len(legal))
+    found = int(np.count_nonzero(candidates[:, 0]))
+    if found == 0:
+        return prior
+    # a key is positive: a weight is, and every AGV has time left at a zone it has yet to pass
+    logs = np.log(np.maximum(weighted_shortest_keys(candidates[:found]), np.finfo(np.float64).tiny))
+    contested = legal[:found]
+    if contested.any():
+        prior[:found] = logs.min(where=contested, initial=np.inf) - logs
+    return prior

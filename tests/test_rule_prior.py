@@ -1,0 +1,80 @@
+"""Smith's rule as a prior on the shipped network's choices (agv_rl/policies/rule_prior.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agv_rl.catalog import load_instance
+from agv_rl.dispatch import DispatchProcess
+from agv_rl.encoding import Encoder
+from agv_rl.generators import factory_instance, line_instance
+from agv_rl.policies.rule_prior import WithRulePrior, rule_prior
+from agv_rl.policies.rules import WEIGHTED_SHORTEST
+from agv_rl.proposers import resolve, rollout_result
+
+
+@pytest.fixture(scope="module")
+def network():
+    return resolve("ppo-alone")[0]
+
+
+def visited_observations(instance, count=40):
+    """Observations of the states a seeded random walk through the instance visits."""
+    encoder = Encoder.for_instance(instance, 64)
+    process = DispatchProcess(instance)
+    rng = np.random.default_rng(2)
+    found = []
+    while not process.done and len(found) < count:
+        found.append({key: value.copy() for key, value in encoder.encode(process).items()})
+        process.dispatch(int(rng.integers(len(process.decision.candidates))))
+    return found
+
+
+def test_strength_zero_is_the_network_and_any_strength_keeps_the_legal_actions(network):
+    for observation in visited_observations(factory_instance(30, 3)):
+        mask = observation["action_mask"].astype(bool)
+        alone = network.probabilities(observation, mask)
+        assert np.array_equal(WithRulePrior(network, 0.0).probabilities(observation, mask), alone)
+        mixed = WithRulePrior(network, 4.0).probabilities(observation, mask)
+        assert np.array_equal(mixed > 0, alone > 0) and mixed.sum() == pytest.approx(1.0)
+
+
+def test_a_strong_prior_takes_smiths_choice_and_a_zero_prior_marks_it(network):
+    agreed = 0
+    for instance in (line_instance(30, 1), factory_instance(30, 2)):
+        encoder = Encoder.for_instance(instance, 64)
+        process = DispatchProcess(instance)
+        while not process.done:
+            observation = encoder.encode(process)
+            mask = observation["action_mask"].astype(bool)
+            smith = WEIGHTED_SHORTEST.choose(process)
+            prior = rule_prior(observation["candidates"], mask)
+            assert prior[smith] == 0 and prior[-1] == 0 and (prior <= 0).all()
+            strong = WithRulePrior(network, 1e6).probabilities(observation, mask)
+            keys = np.sort(
+                WEIGHTED_SHORTEST.keys(observation["candidates"][: len(process.decision.candidates)])
+            )
+            if len(keys) > 1 and keys[1] > 1.01 * keys[0] and strong[-1] < 0.5:  # no near-tie, no wait
+                assert int(np.argmax(strong)) == smith
+                agreed += 1
+            process.dispatch(smith)
+    assert agreed > 20
+
+
+def test_guarded_names_read_the_prior_and_the_others_the_network_alone():
+    assert isinstance(resolve("ppo")[0], WithRulePrior)
+    assert isinstance(resolve("ppo@rankguard")[0], WithRulePrior)
+    assert isinstance(resolve("ppo@autoguard")[0], WithRulePrior)
+    for spec in ("ppo-alone", "ppo-alone@rankguard", "ppo@raw", "ppo@learnedguard"):
+        assert not isinstance(resolve(spec)[0], WithRulePrior), spec
+    assert resolve("ppo-alone")[0] is resolve("ppo")[0].policy  # one bundle, loaded once
+
+
+def test_a_guarded_proposal_with_the_prior_is_validated_and_never_worse_than_fcfs():
+    instance = load_instance("paper-21agv")
+    fcfs = rollout_result(instance, "rule:fcfs").objective
+    for spec in ("ppo@guard", "ppo@rankguard", "ppo"):
+        result = rollout_result(instance, spec)
+        assert result.status == "feasible" and result.schedule.violations() == []
+        assert result.objective <= fcfs
