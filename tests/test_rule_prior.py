@@ -78,3 +78,15 @@ def test_a_guarded_proposal_with_the_prior_is_validated_and_never_worse_than_fcf
         result = rollout_result(instance, spec)
         assert result.status == "feasible" and result.schedule.violations() == []
         assert result.objective <= fcfs
+
+
+def test_the_cli_solves_with_the_network_alone_and_with_smiths_rule(tmp_path, capsys):
+    from agv_rl.cli import main
+
+    out = tmp_path / "s.json"
+    assert main(["solve", "paper-12agv", "--solver", "ppo-alone@rankguard", "--out", str(out)]) == 0
+    assert "feasible with solver ppo-alone@rankguard" in capsys.readouterr().out
+    assert main(["validate", "paper-12agv", str(out)]) == 0
+    assert main(["solve", "paper-12agv", "--solver", "rule:weighted_shortest@rankguard"]) == 0
+    assert main(["solve", "paper-12agv", "--warm-start", "ppo-alone:no/such/bundle"]) == 2
+    assert "no/such/bundle" in capsys.readouterr().err

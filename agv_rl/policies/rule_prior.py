@@ -14,11 +14,12 @@ the rule's best key is down-weighted by ``2 ** -strength`` whatever the units. `
 the network alone; a large one is the rule, with the network breaking its near-ties and
 ranking its runner-ups (the ranked guard's material).
 
-How it was chosen: ``strength`` 1, 2, 4 and 8 on 30 generated tuning instances (seeds
-30,000,000 on, 20 to 195 AGVs, line and factory, ``window_slack`` 1; none of the benchmark's
-held-out instances), greedy under the ranked guard, as a ratio to ``rule:weighted_shortest@
-rankguard``: 0.9971, 0.9949, 0.9933 and 0.9963 (the network alone 1.0054); 4 was better than
-the rule on 22 of 30 and worse on 6. The held-out figures are in the README.
+How it was chosen (``python benchmarks/rule_prior.py --instances 30 --strengths 0 1 2 4 8``):
+on 30 generated tuning instances (seeds 30,000,000 on, 20 to 195 AGVs, line and factory,
+``window_slack`` 1; none of the benchmarks' held-out instances), greedy under the ranked guard,
+as a ratio to ``rule:weighted_shortest@rankguard``: 0.9971, 0.9949, 0.9933 and 0.9963 for 1, 2,
+4 and 8 (the network alone 1.0054); 4 was better than the rule on 22 of 30 and worse on 6. The
+held-out figures, losses included, are in the README ("Where learning helps").
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """Dispatching rules: classic priority rules behind the same ``predict`` as learned policies.
 
 Each rule ranks the candidates of a decision by one column of the observation's candidate
-features (:data:`agv_rl.encoding.CANDIDATE_FEATURES`) and lets the best one pass; ties go to
-the candidate that arrived first. Rules never wait.
+features (:data:`agv_rl.encoding.CANDIDATE_FEATURES`), or by a value computed from such columns
+(``weighted_shortest``), and lets the best one pass; ties go to the candidate that arrived
+first. Rules never wait.
 
 =====================  ==========================================================
 ``fcfs``               first come, first served: earliest arrival at the zone

@@ -1,0 +1,93 @@
+"""How strong should Smith's rule be as a prior on the network's choices? (agv_rl/policies/rule_prior.py)
+
+The shipped network under the ranked guard with the rule prior at each ``--strengths`` value (0:
+the network alone), against ``rule:weighted_shortest@rankguard`` (the rule itself under the same
+guard) on the same instances, in one process. The default instances are tuning instances: line
+and factory, seeds from 30,000,000 on, apart from benchmarks/learning.py's held-out ones (10,000,000
+and 11,000,000 on) and from training's. ``--sizes`` instead takes fixed sizes, five seeds each
+(``--seeds``), as benchmarks/scale.py draws them.
+
+    python benchmarks/rule_prior.py --instances 30 --strengths 0 1 2 4 8     # how 4 was chosen
+    python benchmarks/rule_prior.py --sizes 200 500 --strengths 0 4           # large fleets
+
+Reported per strength: the mean ratio of the guarded greedy rollout's objective to the rule's,
+the instances where it is better and worse, and the mean seconds of a rollout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from agv_rl.generators import generate
+from agv_rl.instance import Instance
+from agv_rl.policies import rollout
+from agv_rl.policies.rule_prior import WithRulePrior
+from agv_rl.proposers import resolve, rollout_result
+
+TUNING_SEED = 30_000_000
+REFERENCE = "rule:weighted_shortest@rankguard"
+
+
+def tuning_instances(count: int, agvs: tuple[int, int], slack: float, seed: int) -> list[Instance]:
+    rng = np.random.default_rng(seed)
+    families = ("line", "factory")
+    sizes = [int(rng.integers(agvs[0], agvs[1] + 1)) for _ in range(count)]
+    return [generate(families[i % 2], n, TUNING_SEED + i, window_slack=slack) for i, n in enumerate(sizes)]
+
+
+def sized_instances(sizes: list[int], seeds: list[int], slack: float) -> list[Instance]:
+    return [
+        generate(family, size, seed, window_slack=slack)
+        for size in sizes
+        for family in ("factory", "line")
+        for seed in seeds
+    ]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("--instances", type=int, default=30, help="tuning instances (without --sizes)")
+    parser.add_argument("--agvs", type=int, nargs=2, default=(20, 195), metavar=("LOW", "HIGH"))
+    parser.add_argument("--sizes", type=int, nargs="*", default=None, help="fixed sizes instead")
+    parser.add_argument("--seeds", type=int, nargs="*", default=[1, 2, 3, 4, 5], help="with --sizes")
+    parser.add_argument("--strengths", type=float, nargs="*", default=[0, 1, 2, 4, 8])
+    parser.add_argument("--window-slack", type=float, default=1.0)
+    parser.add_argument("--seed", type=int, default=0, help="draws the sizes of the tuning instances")
+    args = parser.parse_args()
+    network, max_agvs = resolve("ppo-alone")
+    if args.sizes:
+        instances = sized_instances(args.sizes, args.seeds, args.window_slack)
+    else:
+        instances = tuning_instances(args.instances, tuple(args.agvs), args.window_slack, args.seed)
+    ratios: dict[float, list[float]] = {s: [] for s in args.strengths}
+    seconds: dict[float, list[float]] = {s: [] for s in args.strengths}
+    reference_s = []
+    for instance in instances:
+        reference = rollout_result(instance, REFERENCE)
+        reference_s.append(reference.runtime)
+        row = [f"{instance.name}: {REFERENCE} {reference.objective:.4f}"]
+        for strength in args.strengths:
+            policy = WithRulePrior(network, strength)
+            started = time.perf_counter()
+            outcome = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=2)
+            seconds[strength].append(time.perf_counter() - started)
+            ratios[strength].append(outcome.objective / reference.objective)
+            row.append(f"{strength:g}: {outcome.objective:.4f}")
+        print("  ".join(row), flush=True)
+    print(f"\n{len(instances)} instances; {REFERENCE}: mean {statistics.mean(reference_s):.2f} s a rollout")
+    print("| strength | mean ratio to the rule | better | worse | mean s |")
+    print("|---|---|---|---|---|")
+    for strength in args.strengths:
+        found = ratios[strength]
+        better = sum(r < 1 - 1e-9 for r in found)
+        worse = sum(r > 1 + 1e-9 for r in found)
+        mean_s = statistics.mean(seconds[strength])
+        print(f"| {strength:g} | {statistics.mean(found):.4f} | {better} | {worse} | {mean_s:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
