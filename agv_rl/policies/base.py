@@ -174,6 +174,13 @@ def out_of_time(stop_at: float | None) -> bool:
     return stop_at is not None and time.perf_counter() >= stop_at
 
 
+def most_probable(policy: Any, observation: Mapping[str, np.ndarray], action_masks: Any = None) -> int:
+    """SB3's deterministic ``predict`` for a policy that offers ``probabilities(observation,
+    mask)``: its most probable action under the observation's mask (or ``action_masks``)."""
+    mask = observation["action_mask"] if action_masks is None else action_masks
+    return int(np.argmax(policy.probabilities(observation, np.asarray(mask).astype(bool))))
+
+
 def ranked_choices(
     policy: Policy,
     process: DispatchProcess,

@@ -30,6 +30,7 @@ import numpy as np
 import torch as th
 from torch import nn
 
+from agv_rl.policies.base import most_probable
 from agv_rl.policies.network import _mlp
 
 
@@ -94,5 +95,4 @@ class LearnedGuarded:
         deterministic: bool = True,
         action_masks: np.ndarray | None = None,
     ) -> tuple[Any, Any]:
-        mask = observation["action_mask"] if action_masks is None else action_masks
-        return int(np.argmax(self.probabilities(observation, np.asarray(mask)))), state
+        return most_probable(self, observation, action_masks), state

@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from agv_rl.policies.base import most_probable
+from agv_rl.policies.ppo import masked_softmax
 from agv_rl.policies.rules import weighted_shortest_keys
 
 RULE_PRIOR_STRENGTH = 4.0
@@ -54,10 +56,7 @@ class WithRulePrior:
         prior = rule_prior(observation["candidates"], found > 0)
         with np.errstate(divide="ignore"):
             logits = np.log(found) + self.strength * prior
-        legal = found > 0
-        shifted = np.where(legal, logits - logits[legal].max(), -np.inf)
-        weights = np.exp(shifted)
-        return weights / weights.sum()
+        return masked_softmax(logits, found > 0)
 
     def predict(
         self,
@@ -67,8 +66,7 @@ class WithRulePrior:
         deterministic: bool = True,
         action_masks: np.ndarray | None = None,
     ) -> tuple[Any, Any]:
-        mask = observation["action_mask"] if action_masks is None else action_masks
-        return int(np.argmax(self.probabilities(observation, np.asarray(mask).astype(bool)))), state
+        return most_probable(self, observation, action_masks), state
 
 
 def rule_prior(candidates: np.ndarray, legal: np.ndarray) -> np.ndarray:
