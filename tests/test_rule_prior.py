@@ -90,3 +90,14 @@ def test_the_cli_solves_with_the_network_alone_and_with_smiths_rule(tmp_path, ca
     assert main(["solve", "paper-12agv", "--solver", "rule:weighted_shortest@rankguard"]) == 0
     assert main(["solve", "paper-12agv", "--warm-start", "ppo-alone:no/such/bundle"]) == 2
     assert "no/such/bundle" in capsys.readouterr().err
+
+
+def test_a_policy_with_the_prior_copies_and_pickles(network):
+    import copy
+    import pickle
+
+    mixed = WithRulePrior(network, 2.0)
+    assert copy.copy(mixed).strength == 2.0 and copy.copy(mixed).max_agvs == network.max_agvs
+    assert pickle.loads(pickle.dumps(WithRulePrior(object(), 3.0))).strength == 3.0
+    with pytest.raises(AttributeError):
+        object.__new__(WithRulePrior).policy  # noqa: B018 - the attribute read is the check

@@ -45,6 +45,8 @@ class WithRulePrior:
     strength: float = RULE_PRIOR_STRENGTH
 
     def __getattr__(self, name: str) -> Any:  # only called for what this class does not define
+        if name == "policy":  # not set yet (a copy or unpickling under way): no recursion
+            raise AttributeError(name)
         return getattr(self.policy, name)
 
     def probabilities(self, observation: Any, mask: np.ndarray, **options: Any) -> np.ndarray:
