@@ -61,13 +61,15 @@ LOOP_SEED = 11_000_000
 BEST_KNOWN = {"paper-12agv": 9.175, "paper-15agv": 10.975, "paper-21agv": 17.55}  # README (CP-SAT)
 
 
-def generated_instances(count: int, agvs: tuple[int, int], slack: float, seed: int) -> list[Instance]:
+def generated_instances(
+    count: int, agvs: tuple[int, int], slack: float, seed: int, *, first_seed: int = HELD_OUT_SEED
+) -> list[Instance]:
+    """Line and factory in turn, sizes drawn by ``seed``, instance seeds from ``first_seed`` on
+    (the held-out ones by default; benchmarks/rule_prior.py draws its tuning set apart)."""
     rng = np.random.default_rng(seed)
     families = ("line", "factory")
     return [
-        generate(
-            families[i % 2], int(rng.integers(agvs[0], agvs[1] + 1)), HELD_OUT_SEED + i, window_slack=slack
-        )
+        generate(families[i % 2], int(rng.integers(agvs[0], agvs[1] + 1)), first_seed + i, window_slack=slack)
         for i in range(count)
     ]
 

@@ -20,7 +20,7 @@ import argparse
 import statistics
 import time
 
-import numpy as np
+from learning import generated_instances
 
 from agv_rl.generators import generate
 from agv_rl.instance import Instance
@@ -33,10 +33,7 @@ REFERENCE = "rule:weighted_shortest@rankguard"
 
 
 def tuning_instances(count: int, agvs: tuple[int, int], slack: float, seed: int) -> list[Instance]:
-    rng = np.random.default_rng(seed)
-    families = ("line", "factory")
-    sizes = [int(rng.integers(agvs[0], agvs[1] + 1)) for _ in range(count)]
-    return [generate(families[i % 2], n, TUNING_SEED + i, window_slack=slack) for i, n in enumerate(sizes)]
+    return generated_instances(count, agvs, slack, seed, first_seed=TUNING_SEED)
 
 
 def sized_instances(sizes: list[int], seeds: list[int], slack: float) -> list[Instance]:

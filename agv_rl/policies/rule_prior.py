@@ -55,10 +55,10 @@ class WithRulePrior:
         found = self.policy.probabilities(observation, mask, **options)
         if self.strength == 0:
             return found
-        prior = rule_prior(observation["candidates"], found > 0)
+        legal = found > 0
         with np.errstate(divide="ignore"):
-            logits = np.log(found) + self.strength * prior
-        return masked_softmax(logits, found > 0)
+            logits = np.log(found) + self.strength * rule_prior(observation["candidates"], legal)
+        return masked_softmax(logits, legal)
 
     def predict(
         self,
