@@ -158,7 +158,8 @@ def test_pipelined_sub_models_in_flight_together_free_disjoint_agvs(monkeypatch)
     instance = single_track_factory(40, 5)
     settings = LnsSettings(step_time=0.2, whole_model_agvs=0, parallel=3, size=6)
     result = solve_lns(instance, propose("rule:fcfs", instance), time_limit=2, workers=3, settings=settings)
-    assert result.info["lns"]["steps"] == len(calls) > 3
+    moves = result.info["lns"]["kinds"].get("moves", {"tries": 0})["tries"]
+    assert result.info["lns"]["steps"] == len(calls) + moves and len(calls) > 3
     overlapping = 0
     for k, (began, ended, freed, _) in enumerate(calls):
         for other_began, other_ended, other_freed, _ in calls[k + 1 :]:
@@ -317,9 +318,10 @@ def test_several_step_limits_are_chosen_among_each_with_its_own_size():
     lns = result.info["lns"]
     limits = lns["step_limits"]
     assert set(limits) == {"0.05s", "0.3s"} and all(arm["tries"] > 0 for arm in limits.values())
-    assert sum(arm["tries"] for arm in limits.values()) == lns["steps"]
+    sub_models = {name: kind for name, kind in lns["kinds"].items() if name != "moves"}  # no limit
+    assert sum(arm["tries"] for arm in limits.values()) == sum(k["tries"] for k in sub_models.values())
     assert sum(arm["improvements"] for arm in limits.values()) == sum(
-        k["improvements"] for k in lns["kinds"].values()
+        k["improvements"] for k in sub_models.values()
     )
     one = solve_lns(instance, propose("rule:fcfs", instance), time_limit=1, workers=1, settings=SEARCH_ONLY)
     assert "step_limits" not in one.info["lns"]  # one limit: no second bandit, as before

@@ -56,6 +56,7 @@ from typing import Any, Generic, Protocol, TypeVar
 from agv_rl.errors import InputError, OrdersInfeasible
 from agv_rl.instance import AgvId, Instance
 from agv_rl.lns.neighbourhoods import Context, Neighbourhood, default_neighbourhoods
+from agv_rl.lns.order_moves import OrderMoves, improve_orders
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
 from agv_rl.solvers.submodel import (
@@ -123,6 +124,11 @@ class LnsSettings:
     # --seeds 1 2 3; factory and line-200, 30 s): 1.275 times the steps per second, objective
     # at 30 s 0.9954 of the rounds' on average, better on 6 of 6 (0.989 to 0.998)
     pipelined: bool = True
+    # an arm of order moves beside the CP-SAT kinds (agv_rl.lns.order_moves): each step tries up
+    # to ``move_trials`` moves of an AGV up to ``move_reach`` places at its zone on the incumbent
+    order_moves: bool = True
+    move_trials: int = 4000
+    move_reach: int = 8
 
     @property
     def limits(self) -> tuple[float, ...]:
@@ -169,6 +175,15 @@ class LnsSettings:
                 raise InputError(name, value, "must be a whole number >= 0, or None for CP-SAT's default")
         if not 0 <= self.epsilon <= 1:
             raise InputError("epsilon", self.epsilon, "must lie between 0 and 1")
+        for name in ("move_trials", "move_reach"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise InputError(name, value, "must be a whole number >= 1")
+
+    def kinds(self) -> tuple[Neighbourhood, ...]:
+        """The arms a search with these settings chooses among by default."""
+        moves: tuple[Neighbourhood, ...] = (OrderMoves(),) if self.order_moves else ()
+        return (*moves, *default_neighbourhoods())
 
 
 @dataclass
@@ -239,13 +254,17 @@ class Bandit(Generic[Arm]):
         self.rng = rng
         self.stats = {kind.name: KindStats() for kind in kinds}
 
-    def pick(self) -> Arm:
-        untried = [kind for kind in self.kinds if self.stats[kind.name].tries == 0]
+    def pick(self, exclude: frozenset[str] = frozenset()) -> Arm | None:
+        """The next arm, none of ``exclude`` (names); None if no other is left."""
+        kinds = [kind for kind in self.kinds if kind.name not in exclude]
+        if not kinds:
+            return None
+        untried = [kind for kind in kinds if self.stats[kind.name].tries == 0]
         if untried:
             return untried[0]
         if self.rng.random() < self.epsilon:
-            return self.rng.choice(self.kinds)
-        return max(self.kinds, key=lambda kind: (self.stats[kind.name].rate, self.rng.random()))
+            return self.rng.choice(kinds)
+        return max(kinds, key=lambda kind: (self.stats[kind.name].rate, self.rng.random()))
 
 
 @dataclass
@@ -254,11 +273,41 @@ class _Step:
 
     kind: Neighbourhood
     freed: list[AgvId]
-    sub: SubModel
+    sub: SubModel | None  # None for order moves
     began: float  # perf_counter() when its neighbourhood was chosen
     future: Future[SubSolution]
     limit: StepLimit
     solution: SubSolution = field(init=False)
+
+
+def _moved(base: Schedule, moved: Schedule | None) -> list[AgvId]:
+    """The AGVs with any time in ``moved`` other than in ``base``."""
+    if moved is None:
+        return []
+    return [
+        agv.id
+        for agv in base.instance.agvs
+        if any(
+            base.enter[key] != moved.enter[key] or base.leave[key] != moved.leave[key]
+            for key in ((agv.id, zone) for zone in agv.route)
+        )
+    ]
+
+
+@dataclass(frozen=True)
+class _MovesSolution(SubSolution):
+    trials: int = 0  # order moves tried
+
+
+def _moves(instance: Instance, incumbent: Schedule, trials: int, reach: int, seed: int) -> _MovesSolution:
+    """One step of order moves, as a sub-solution (``feasible`` when a move was kept); it stops
+    early once half its moves in a row kept none."""
+    began = time.perf_counter()
+    patience = trials // 2 + 1
+    outcome = improve_orders(instance, incumbent, trials=trials, reach=reach, patience=patience, seed=seed)
+    schedule = outcome.schedule if outcome.kept else None
+    status = "feasible" if outcome.kept else "unknown"
+    return _MovesSolution(status, schedule, time.perf_counter() - began, outcome.trials)
 
 
 def _objective_of(solution: SubSolution) -> float:
@@ -307,13 +356,15 @@ class _Search:
         if self.incumbent is base:
             gain = self._accept(step.solution.schedule)
         else:
-            gain = self._merge(step.freed, step.solution.schedule, base)
+            freed = step.freed if step.sub is not None else _moved(base, step.solution.schedule)
+            gain = self._merge(freed, step.solution.schedule, base)
         self.steps += 1
         stats = bandit.stats[step.kind.name]
-        stats.build_s += step.sub.stats.build_s
         stats.solve_s += step.solution.seconds
-        stats.literals += step.sub.stats.literals
-        stats.forced_keys += step.sub.stats.forced_keys
+        if step.sub is not None:
+            stats.build_s += step.sub.stats.build_s
+            stats.literals += step.sub.stats.literals
+            stats.forced_keys += step.sub.stats.forced_keys
         stats.record(gain, time.perf_counter() - step.began)
         self.accept_s += time.perf_counter() - accepting
         return gain
@@ -385,6 +436,8 @@ class _Loop:
     limits: Bandit[StepLimit] | None = field(init=False, default=None)
     timeline: Timeline | None = field(init=False, default=None)  # of the incumbent, once needed
     in_flight: dict[Future[SubSolution], tuple[_Step, Schedule]] = field(init=False, default_factory=dict)
+    move_rate: float | None = field(init=False, default=None)  # order moves tried per second
+    moves_in_flight: bool = field(init=False, default=False)
 
     def __post_init__(self) -> None:
         size = min(self.search.settings.size, len(self.search.instance.agvs))
@@ -438,7 +491,11 @@ class _Loop:
         """Build and submit one sub-model around the incumbent, its freed AGVs outside ``taken``
         (None when fewer than ``min_size`` are left, unless it is the ``first``)."""
         search, settings = self.search, self.search.settings
-        kind = self.bandit.pick()
+        kind = self.bandit.pick(exclude=self._moving())
+        if kind is None:
+            return None
+        if isinstance(kind, OrderMoves):
+            return self._launch_moves(pool, kind)
         limit = self.limits.pick() if self.limits is not None else next(iter(self.sizes))
         began = time.perf_counter()
         freed = [agv for agv in kind.choose(self.context, self.sizes[limit], self.rng) if agv not in taken]
@@ -450,7 +507,7 @@ class _Loop:
             self.index,
             search.incumbent,
             freed,
-            band=settings.band,
+            band=getattr(kind, "band", settings.band),
             timeline=self.timeline,
             relabel=settings.relabel_identical,
         )
@@ -467,12 +524,35 @@ class _Loop:
         )
         return _Step(kind, freed, sub, began, future, limit)
 
+    def _moving(self) -> frozenset[str]:
+        """The arm of order moves while one of its steps is in flight (one at a time: two on the
+        same incumbent would mostly find the same moves)."""
+        return frozenset({OrderMoves.name}) if self.moves_in_flight else frozenset()
+
+    def _launch_moves(self, pool: ThreadPoolExecutor, kind: Neighbourhood) -> _Step:
+        """Submit one step of order moves on the incumbent; as many moves as the time left
+        allows at the rate measured so far, at most ``move_trials``."""
+        search, settings = self.search, self.search.settings
+        trials = settings.move_trials
+        if self.move_rate is not None:
+            left = search.deadline - time.perf_counter()
+            trials = max(1, min(trials, int(self.move_rate * left)))
+        future = pool.submit(
+            _moves, search.instance, search.incumbent, trials, settings.move_reach, self.rng.randrange(2**31)
+        )
+        self.moves_in_flight = True
+        return _Step(kind, [], None, time.perf_counter(), future, StepLimit(0.0))
+
     def _settled(self, step: _Step, base: Schedule) -> None:
         search = self.search
         gain = search.settle(step, self.bandit, base)
         if gain > 0:
             self.context = Context(search.instance, search.incumbent, search.confidence)
             self.timeline = None
+        if isinstance(step.solution, _MovesSolution):  # no step limit, no size; the rate bounds the next
+            self.moves_in_flight = False
+            self.move_rate = step.solution.trials / max(1e-6, step.solution.seconds)
+            return
         if self.limits is not None:
             self.limits.stats[step.limit.name].record(gain, time.perf_counter() - step.began)
         self._resize(step.limit, step.solution.status, step.solution.seconds)
@@ -550,7 +630,7 @@ def solve_lns(
             f"lns {offset:8.2f} s  objective {incumbent.objective:.4f}  start ({start.info['from']})",
             file=sys.stderr,
         )
-    bandit, limits = search.run(kinds if kinds is not None else default_neighbourhoods())
+    bandit, limits = search.run(kinds if kinds is not None else settings.kinds())
     if log:
         print(
             f"lns done: {search.steps} steps, {len(search.history) - 1} improvements, "

@@ -1,0 +1,285 @@
+"""Order moves: local search on the zone orders themselves, each move costed by the earliest timetable.
+
+Why. At 200 AGVs on the factory layout, two hub zones are each passed by about 160 AGVs, and
+most of the order pairs that separate a 30-s LNS answer from the 300-s one are at those hubs
+(issue 11). A CP-SAT sub-model re-sequences a band of a few dozen AGVs at a time; a move here
+costs one earliest timetable (a longest-path pass, about 0.1 ms compiled at 200 AGVs), so
+thousands of small re-sequencings are tried per second, at every zone.
+
+A move takes one AGV at a zone and puts it up to ``reach`` places earlier there (or one AGV up
+to ``reach`` places later). Where the two AGVs whose relative order changed travel the same lane
+into or out of that zone, their order on that lane's other zone must change too (no
+overtaking), so the move carries over along shared lanes until none is left. The earliest
+timetable of the new orders (:mod:`agv_rl.timetable`) is then the best timetable for them; the
+move is kept when that timetable exists, keeps every window, and is better. Head-on single
+tracks and waiting cycles are left to that timetable to refuse.
+
+What leaves here is checked: the final orders' earliest timetable is built by the reference path
+of :func:`agv_rl.timetable.earliest_timetable` and must pass our validator; otherwise the start is
+returned unchanged. Randomness is drawn up front from a seeded generator, so the same start and
+seed give the same answer, compiled or not (``tests/test_order_moves.py``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agv_rl.errors import InputError, OrdersInfeasible
+from agv_rl.instance import Instance
+from agv_rl.jit import compiled
+from agv_rl.schedule import Schedule
+from agv_rl.timetable import earliest_timetable
+from agv_rl.timetable_jit import FEASIBLE, VisitTables, _earliest, tables_of
+
+MAX_CARRIED = 256  # pairs a move may carry over along shared lanes before it is given up
+
+
+@dataclass(frozen=True)
+class MovesOutcome:
+    """What a run of order moves did: the better timetable (or the start), and its counts."""
+
+    schedule: Schedule
+    trials: int  # moves tried
+    kept: int  # moves kept (each one improved the objective)
+
+
+def improve_orders(
+    instance: Instance,
+    start: Schedule,
+    *,
+    trials: int = 2000,
+    reach: int = 8,
+    patience: int | None = None,
+    seed: int = 0,
+) -> MovesOutcome:
+    """Up to ``trials`` order moves from ``start``'s zone orders, keeping each that improves the
+    objective; stops early after ``patience`` tried moves in a row kept none (None: never).
+
+    The answer is never worse than ``start`` and always passes our validator."""
+    for name, value, least in (("trials", trials, 0), ("reach", reach, 1)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            raise InputError(name, value, f"must be a whole number >= {least}")
+    if patience is not None and (isinstance(patience, bool) or not isinstance(patience, int) or patience < 1):
+        raise InputError("patience", patience, "must be a whole number >= 1, or None")
+    tables = tables_of(instance)
+    offsets, visits = tables.ordered_visits(start.zone_orders)
+    movable = _movable_positions(offsets)
+    if trials == 0 or movable.size == 0:
+        return MovesOutcome(start, 0, 0)
+    draws = np.random.default_rng(seed).integers(0, 2**31 - 1, size=(trials, 3), dtype=np.int64)
+    found, kept, tried = _search(
+        offsets,
+        visits.copy(),
+        movable,
+        _zone_of(offsets, visits, len(tables.keys)),
+        _previous_visits(tables),
+        _last_visits(instance, tables),
+        _costs(instance),
+        draws,
+        reach,
+        patience or trials + 1,
+        *_kernel_tables(tables),
+    )
+    if kept == 0:
+        return MovesOutcome(start, int(tried), 0)
+    orders = {
+        zone: [tables.keys[v][0] for v in found[offsets[z] : offsets[z + 1]]]
+        for z, zone in enumerate(tables.zones)
+        if offsets[z + 1] > offsets[z]
+    }
+    try:
+        better = earliest_timetable(instance, orders, status=start.status)
+    except OrdersInfeasible:  # the kernel and the reference disagree: a bug, but never shipped
+        return MovesOutcome(start, int(tried), 0)
+    if better.violations() or better.objective >= start.objective:
+        return MovesOutcome(start, int(tried), 0)
+    return MovesOutcome(better, int(tried), int(kept))
+
+
+def _movable_positions(offsets: np.ndarray) -> np.ndarray:
+    """Every position in the orders that has an AGV before it at its zone."""
+    return np.array(
+        [k for z in range(len(offsets) - 1) for k in range(offsets[z] + 1, offsets[z + 1])], dtype=np.int64
+    )
+
+
+def _zone_of(offsets: np.ndarray, visits: np.ndarray, count: int) -> np.ndarray:
+    zone_of = np.full(count, -1, dtype=np.int64)
+    for z in range(len(offsets) - 1):
+        zone_of[visits[offsets[z] : offsets[z + 1]]] = z
+    return zone_of
+
+
+def _previous_visits(tables: VisitTables) -> np.ndarray:
+    """Each visit's predecessor on its AGV's route, -1 at the first zone."""
+    previous = np.full(len(tables.keys), -1, dtype=np.int64)
+    after = tables.next_visit
+    previous[after[after >= 0]] = np.nonzero(after >= 0)[0]
+    return previous
+
+
+def _last_visits(instance: Instance, tables: VisitTables) -> np.ndarray:
+    return np.array([tables.visit_of[(agv.id, agv.route[-1])] for agv in instance.agvs], dtype=np.int64)
+
+
+def _costs(instance: Instance) -> np.ndarray:
+    """Each AGV's objective cost per time unit of its finish (weight / window)."""
+    return np.array([agv.weight / instance.window(agv) for agv in instance.agvs], dtype=np.float64)
+
+
+def _kernel_tables(tables: VisitTables) -> tuple[object, ...]:
+    return (
+        tables.low,
+        tables.latest_enter,
+        tables.latest_leave,
+        tables.next_visit,
+        tables.length_out,
+        tables.headway_out,
+        tables.zone_out,
+        tables.track_first_from,
+        tables.track_first_to,
+        tables.track_second_from,
+        tables.track_second_to,
+        tables.zone_time,
+    )
+
+
+@compiled
+def _search(
+    offsets,
+    visits,
+    movable,
+    zone_of,
+    previous,
+    last,
+    cost,
+    draws,
+    reach,
+    patience,
+    low,
+    latest_enter,
+    latest_leave,
+    next_visit,
+    length_out,
+    headway_out,
+    zone_out,
+    first_from,
+    first_to,
+    second_from,
+    second_to,
+    zone_time,
+):  # type: ignore[no-untyped-def]
+    position = np.empty(visits.shape[0], dtype=np.int64)
+    for k in range(visits.shape[0]):
+        position[visits[k]] = k
+    status, times = _earliest(
+        offsets, visits, low, latest_enter, latest_leave, next_visit, length_out, headway_out, zone_out,
+        first_from, first_to, second_from, second_to, zone_time, True,
+    )  # fmt: skip
+    if status != FEASIBLE:
+        return visits, 0, 0
+    best = _objective(times, last, cost)
+    trial = visits.copy()
+    trial_position = position.copy()
+    kept = 0
+    stalled = 0
+    tried = 0
+    for t in range(draws.shape[0]):
+        tried += 1
+        k = movable[draws[t, 0] % movable.shape[0]]
+        zone = zone_of[visits[k]]
+        j = max(offsets[zone], k - 1 - draws[t, 1] % reach)
+        trial[:] = visits
+        trial_position[:] = position
+        # forward: the later AGV goes right before the earlier; else the earlier right after the later
+        forward = draws[t, 2] % 2 == 0
+        moved = _carried(
+            trial, trial_position, visits[k], visits[j], forward, zone_of, previous, next_visit, zone_out
+        )
+        if moved:
+            status, times = _earliest(
+                offsets, trial, low, latest_enter, latest_leave, next_visit, length_out, headway_out,
+                zone_out, first_from, first_to, second_from, second_to, zone_time, True,
+            )  # fmt: skip
+            if status == FEASIBLE:
+                value = _objective(times, last, cost)
+                if value < best - 1e-9 * max(1.0, abs(best)):
+                    best = value
+                    visits[:] = trial
+                    position[:] = trial_position
+                    kept += 1
+                    stalled = 0
+                    continue
+        stalled += 1
+        if stalled >= patience:
+            break
+    return visits, kept, tried
+
+
+@compiled
+def _objective(times, last, cost):  # type: ignore[no-untyped-def]
+    total = 0.0
+    for i in range(last.shape[0]):
+        total += cost[i] * times[2 * last[i] + 1]
+    return total
+
+
+@compiled
+def _carried(visits, position, later, earlier, forward, zone_of, previous, next_visit, zone_out):  # type: ignore[no-untyped-def]
+    """Put visit ``later`` before visit ``earlier`` at their zone (moving ``later`` forward, or
+    ``earlier`` back), then the same along every lane the two share; False if that never ends."""
+    ahead = np.empty(MAX_CARRIED, dtype=np.int64)  # pairs still to settle: ahead[i] before behind[i]
+    behind = np.empty(MAX_CARRIED, dtype=np.int64)
+    ahead[0], behind[0] = later, earlier
+    pending = 1
+    settled = 0
+    while pending > 0:
+        pending -= 1
+        x, y = ahead[pending], behind[pending]
+        px, py = position[x], position[y]
+        if px < py:
+            continue
+        settled += 1
+        if settled > MAX_CARRIED:
+            return False
+        if forward:  # x from px to py, the ones between one place back
+            for p in range(px, py, -1):
+                visits[p] = visits[p - 1]
+                position[visits[p]] = p
+            visits[py] = x
+            position[x] = py
+        else:  # y from py to px, the ones between one place forward
+            for p in range(py, px):
+                visits[p] = visits[p + 1]
+                position[visits[p]] = p
+            visits[px] = y
+            position[y] = px
+        if pending + 2 > MAX_CARRIED:
+            return False
+        if next_visit[x] >= 0 and next_visit[y] >= 0 and zone_out[x] == zone_out[y]:
+            ahead[pending], behind[pending] = next_visit[x], next_visit[y]
+            pending += 1
+        if previous[x] >= 0 and previous[y] >= 0 and zone_of[previous[x]] == zone_of[previous[y]]:
+            ahead[pending], behind[pending] = previous[x], previous[y]
+            pending += 1
+    return True
+
+
+@dataclass(frozen=True)
+class OrderMoves:
+    """The search's arm of order moves (:func:`improve_orders` on the incumbent, in the pool
+    beside the CP-SAT sub-models) instead of a sub-model. It frees no AGVs, since a move may
+    touch any; what it changes is merged like a sub-solution when the incumbent moved on."""
+
+    name: str = "moves"
+
+    def available(self, context: object) -> bool:
+        """Only with the compiled kernel: in plain Python a move costs a hundred times more."""
+        from agv_rl.timetable_jit import kernel
+
+        return kernel() is not None
+
+    def choose(self, context: object, size: int, rng: object) -> list[str]:
+        return []
