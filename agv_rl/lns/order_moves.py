@@ -6,8 +6,10 @@ most of the order pairs that separate a 30-s LNS answer from the 300-s one are a
 costs one earliest timetable (a longest-path pass, about 0.1 ms compiled at 200 AGVs), so
 thousands of small re-sequencings are tried per second, at every zone.
 
-A move takes one AGV at a zone and puts it up to ``reach`` places earlier there (or one AGV up
-to ``reach`` places later). Where the two AGVs whose relative order changed travel the same lane
+A move takes one AGV at a zone and puts it some places earlier there (or one AGV some places
+later): up to a power of two, itself drawn uniformly up to ``reach``, so that short moves are
+tried most and long ones still often (a hub's best order can differ from a start's by dozens of
+places). Where the two AGVs whose relative order changed travel the same lane
 into or out of that zone, their order on that lane's other zone must change too (no
 overtaking), so the move carries over along shared lanes until none is left. The earliest
 timetable of the new orders (:mod:`agv_rl.timetable`) is then the best timetable for them; the
@@ -50,7 +52,7 @@ def improve_orders(
     start: Schedule,
     *,
     trials: int = 2000,
-    reach: int = 8,
+    reach: int = 128,
     patience: int | None = None,
     seed: int = 0,
 ) -> MovesOutcome:
@@ -181,6 +183,9 @@ def _search(
     if status != FEASIBLE:
         return visits, 0, 0
     best = _objective(times, last, cost)
+    levels = 1
+    while 1 << levels <= reach:
+        levels += 1
     trial = visits.copy()
     trial_position = position.copy()
     kept = 0
@@ -190,7 +195,10 @@ def _search(
         tried += 1
         k = movable[draws[t, 0] % movable.shape[0]]
         zone = zone_of[visits[k]]
-        j = max(offsets[zone], k - 1 - draws[t, 1] % reach)
+        # how far: uniform up to a power of two itself drawn uniformly (1, 2, 4, ... up to reach),
+        # so short moves are tried most and long ones still often
+        scale = min(reach, 1 << (draws[t, 2] // 2 % levels))
+        j = max(offsets[zone], k - 1 - draws[t, 1] % scale)
         trial[:] = visits
         trial_position[:] = position
         # forward: the later AGV goes right before the earlier; else the earlier right after the later

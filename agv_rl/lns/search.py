@@ -125,10 +125,14 @@ class LnsSettings:
     # at 30 s 0.9954 of the rounds' on average, better on 6 of 6 (0.989 to 0.998)
     pipelined: bool = True
     # an arm of order moves beside the CP-SAT kinds (agv_rl.lns.order_moves): each step tries up
-    # to ``move_trials`` moves of an AGV up to ``move_reach`` places at its zone on the incumbent
+    # to ``move_trials`` moves of an AGV up to ``move_reach`` places at its zone on the incumbent.
+    # Measured at 30 s (ppo+lns, factory-200 seeds 2, 3, 5, line-200 seed 1, one run each): without
+    # it 287.1 and 286.1 on factory 2 and 3; reach 8, drawn uniformly: 277.7, 276.8, 362.8, 130.5;
+    # 32 uniformly: 272.2, 273.7, 363.4, 131.0; up to 32 and up to 128 on a scale of powers of
+    # two (the kernel's draw): 274.2, 276.4, 359.6, 130.3 and 269.0, 274.6, 362.4, 129.3
     order_moves: bool = True
     move_trials: int = 4000
-    move_reach: int = 8
+    move_reach: int = 128
 
     @property
     def limits(self) -> tuple[float, ...]:
