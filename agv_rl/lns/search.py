@@ -9,8 +9,13 @@ stops at the time limit and returns the best timetable, with the history of impr
 per-kind figures in ``info["lns"]``.
 
 Which kind of neighbourhood to try next is an epsilon-greedy bandit rewarded by improvement per
-second (each kind is tried once first). The neighbourhood size adapts: it grows while CP-SAT
-proves sub-models optimal well within the step limit and shrinks when it runs out of time.
+second (each kind is tried once first). Beside the kinds that free AGVs for a CP-SAT sub-model,
+the bandit has an arm of order moves (:mod:`agv_rl.lns.order_moves`, ``LnsSettings.order_moves``):
+a step of it tries thousands of single-AGV re-sequencings on the incumbent, each costed by the
+compiled earliest timetable, in the same pool (the kernel releases the GIL), one such step in
+flight at a time; what it finds is accepted or merged as a sub-solution is. The neighbourhood
+size adapts: it grows while CP-SAT proves sub-models optimal well within the step limit and
+shrinks when it runs out of time.
 
 Rounds. With ``parallel`` above 1 (by default one per CP-SAT worker), each round frees that many
 disjoint neighbourhoods of the same incumbent and solves their sub-models at once, one CP-SAT
@@ -129,7 +134,9 @@ class LnsSettings:
     # Measured at 30 s (ppo+lns, factory-200 seeds 2, 3, 5, line-200 seed 1, one run each): without
     # it 287.1 and 286.1 on factory 2 and 3; reach 8, drawn uniformly: 277.7, 276.8, 362.8, 130.5;
     # 32 uniformly: 272.2, 273.7, 363.4, 131.0; up to 32 and up to 128 on a scale of powers of
-    # two (the kernel's draw): 274.2, 276.4, 359.6, 130.3 and 269.0, 274.6, 362.4, 129.3
+    # two (the kernel's draw): 274.2, 276.4, 359.6, 130.3 and 269.0, 274.6, 362.4, 129.3. With
+    # against without (benchmarks/lns_speed.py --proposer ppo --old '{"order_moves": false}',
+    # factory and line-200, seeds 1-5, 30 s): 0.9728 of the objective, better on 10 of 10
     order_moves: bool = True
     move_trials: int = 4000
     move_reach: int = 128
@@ -511,7 +518,7 @@ class _Loop:
             self.index,
             search.incumbent,
             freed,
-            band=getattr(kind, "band", settings.band),
+            band=settings.band,
             timeline=self.timeline,
             relabel=settings.relabel_identical,
         )
@@ -553,7 +560,7 @@ class _Loop:
         if gain > 0:
             self.context = Context(search.instance, search.incumbent, search.confidence)
             self.timeline = None
-        if isinstance(step.solution, _MovesSolution):  # no step limit, no size; the rate bounds the next
+        if isinstance(step.solution, _MovesSolution):  # no limit, no size; its rate bounds the next
             self.moves_in_flight = False
             self.move_rate = step.solution.trials / max(1e-6, step.solution.seconds)
             return
