@@ -107,6 +107,23 @@ class VisitTables:
             np.ascontiguousarray(track[:, 3]),
         )
 
+    def kernel_arguments(self) -> tuple[Any, ...]:
+        """The static arrays :func:`_earliest` takes after the orders, in its order."""
+        return (
+            self.low,
+            self.latest_enter,
+            self.latest_leave,
+            self.next_visit,
+            self.length_out,
+            self.headway_out,
+            self.zone_out,
+            self.track_first_from,
+            self.track_first_to,
+            self.track_second_from,
+            self.track_second_to,
+            self.zone_time,
+        )
+
     def ordered_visits(self, zone_orders: Mapping[str, Sequence[AgvId]]) -> tuple[np.ndarray, np.ndarray]:
         """Every zone's visits in order, as offsets (one per zone, and the end) and visits."""
         visit_of = self.visit_of
@@ -145,23 +162,7 @@ def earliest_times(
     """Enter and leave times of the earliest timetable keeping ``zone_orders`` (which must list
     each AGV passing a zone exactly once), or None when the orders are infeasible."""
     offsets, visits = tables.ordered_visits(zone_orders)
-    status, times = _earliest(
-        offsets,
-        visits,
-        tables.low,
-        tables.latest_enter,
-        tables.latest_leave,
-        tables.next_visit,
-        tables.length_out,
-        tables.headway_out,
-        tables.zone_out,
-        tables.track_first_from,
-        tables.track_first_to,
-        tables.track_second_from,
-        tables.track_second_to,
-        tables.zone_time,
-        check_windows,
-    )
+    status, times = _earliest(offsets, visits, *tables.kernel_arguments(), check_windows)
     if status != FEASIBLE:
         return None
     found = times.tolist()

@@ -12,7 +12,6 @@ from agv_rl.lns.order_moves import (
     OrderMoves,
     _carried,
     _costs,
-    _kernel_tables,
     _last_visits,
     _movable_positions,
     _previous_visits,
@@ -142,7 +141,7 @@ def test_the_compiled_search_and_the_plain_one_agree():
         draws,
         6,
         10_000,
-        *_kernel_tables(tables),
+        *tables.kernel_arguments(),
     ]
     fast = _search(offsets, visits.copy(), *arguments)
     plain = _search.py_func(offsets, visits.copy(), *arguments)

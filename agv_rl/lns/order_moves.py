@@ -82,7 +82,7 @@ def improve_orders(
         draws,
         reach,
         patience or trials + 1,
-        *_kernel_tables(tables),
+        *tables.kernel_arguments(),
     )
     if kept == 0:
         return MovesOutcome(start, int(tried), 0)
@@ -129,23 +129,6 @@ def _last_visits(instance: Instance, tables: VisitTables) -> np.ndarray:
 def _costs(instance: Instance) -> np.ndarray:
     """Each AGV's objective cost per time unit of its finish (weight / window)."""
     return np.array([agv.weight / instance.window(agv) for agv in instance.agvs], dtype=np.float64)
-
-
-def _kernel_tables(tables: VisitTables) -> tuple[object, ...]:
-    return (
-        tables.low,
-        tables.latest_enter,
-        tables.latest_leave,
-        tables.next_visit,
-        tables.length_out,
-        tables.headway_out,
-        tables.zone_out,
-        tables.track_first_from,
-        tables.track_first_to,
-        tables.track_second_from,
-        tables.track_second_to,
-        tables.zone_time,
-    )
 
 
 @compiled
