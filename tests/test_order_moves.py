@@ -141,7 +141,7 @@ def test_the_compiled_search_and_the_plain_one_agree():
         draws,
         6,
         10_000,
-        *tables.kernel_arguments(),
+        tables.kernel_arguments(),
     ]
     fast = _search(offsets, visits.copy(), *arguments)
     plain = _search.py_func(offsets, visits.copy(), *arguments)

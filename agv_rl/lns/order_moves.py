@@ -33,7 +33,7 @@ from agv_rl.instance import Instance
 from agv_rl.jit import compiled
 from agv_rl.schedule import Schedule
 from agv_rl.timetable import earliest_timetable
-from agv_rl.timetable_jit import FEASIBLE, VisitTables, _earliest, tables_of
+from agv_rl.timetable_jit import FEASIBLE, VisitTables, _earliest, kernel, tables_of
 
 MAX_CARRIED = 256  # pairs a move may carry over along shared lanes before it is given up
 
@@ -82,7 +82,7 @@ def improve_orders(
         draws,
         reach,
         patience or trials + 1,
-        *tables.kernel_arguments(),
+        tables.kernel_arguments(),
     )
     if kept == 0:
         return MovesOutcome(start, int(tried), 0)
@@ -143,26 +143,13 @@ def _search(
     draws,
     reach,
     patience,
-    low,
-    latest_enter,
-    latest_leave,
-    next_visit,
-    length_out,
-    headway_out,
-    zone_out,
-    first_from,
-    first_to,
-    second_from,
-    second_to,
-    zone_time,
+    static,  # VisitTables.kernel_arguments(): what _earliest takes after the orders
 ):  # type: ignore[no-untyped-def]
+    next_visit, zone_out = static[3], static[6]
     position = np.empty(visits.shape[0], dtype=np.int64)
     for k in range(visits.shape[0]):
         position[visits[k]] = k
-    status, times = _earliest(
-        offsets, visits, low, latest_enter, latest_leave, next_visit, length_out, headway_out, zone_out,
-        first_from, first_to, second_from, second_to, zone_time, True,
-    )  # fmt: skip
+    status, times = _earliest(offsets, visits, *static, True)
     if status != FEASIBLE:
         return visits, 0, 0
     best = _objective(times, last, cost)
@@ -190,10 +177,7 @@ def _search(
             trial, trial_position, visits[k], visits[j], forward, zone_of, previous, next_visit, zone_out
         )
         if moved:
-            status, times = _earliest(
-                offsets, trial, low, latest_enter, latest_leave, next_visit, length_out, headway_out,
-                zone_out, first_from, first_to, second_from, second_to, zone_time, True,
-            )  # fmt: skip
+            status, times = _earliest(offsets, trial, *static, True)
             if status == FEASIBLE:
                 value = _objective(times, last, cost)
                 if value < best - 1e-9 * max(1.0, abs(best)):
@@ -268,8 +252,6 @@ class OrderMoves:
 
     def available(self, context: object) -> bool:
         """Only with the compiled kernel: in plain Python a move costs a hundred times more."""
-        from agv_rl.timetable_jit import kernel
-
         return kernel() is not None
 
     def choose(self, context: object, size: int, rng: object) -> list[str]:
