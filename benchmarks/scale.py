@@ -9,11 +9,14 @@ best of all methods at the longest limit, in this run), how far above the best k
 the gap to the best bound available (the best of: a separate CP-SAT run's bound on the whole
 model, the CP-SAT runs' own bounds, and the objective if no AGV ever waited).
 
-``--long-limit 300 --long-methods ppo+lns`` runs those methods for 300 s instead (their rows at
-5, 10 and 30 s are read off the same long run, whose first 30 s are what a 30-s run does: the
-LNS steps do not depend on the time left), and the best known becomes the best of every run at
-its own limit, as issue 11 asks ("the best of all methods at 300 s", here with the other methods
-at the longest of --limits, to fit the machine):
+``--long-limit 300 --long-methods ppo+lns`` runs those methods for 300 s as well, in a run of their
+own with a row at 300 s only, and the best known becomes the best of every run at its own limit,
+as issue 11 asks ("the best of all methods at 300 s", here with the other methods at the longest
+of --limits, to fit the machine). A long run's first 30 s are not what a 30-s run does: the LNS
+anneals the start for a share of the time it is given (``LnsSettings.anneal_share``) and takes
+what that ends at only then. For the same reason an LNS row at a limit below the longest of
+--limits, read off the longer run's history, is what the LNS had by then, not what a run of that
+limit gives; run each limit on its own (``--limits 30``, then ``--limits 10``) to compare them.
 
     nice -n 10 python benchmarks/scale.py --sizes 200 --limits 5 10 30 --long-limit 300
 
@@ -63,6 +66,7 @@ class Run:
     wall_s: float
     limit: float  # the run's own time limit
     note: str = ""
+    long: bool = False  # a --long-limit run: a row at its own limit only
 
     def objective_at(self, seconds: float) -> float | None:
         value = None
@@ -82,13 +86,10 @@ class Run:
         return None
 
 
-def run_all(
-    instance: Instance, methods: list[str], limits: dict[str, float], workers: int, seed: int
-) -> list[Run]:
-    """Every method once, each for its own limit (``limits[method]``)."""
+def run_all(instance: Instance, plan: list[tuple[str, float, bool]], workers: int, seed: int) -> list[Run]:
+    """Every (method, limit, long) of ``plan`` once."""
     runs = []
-    for name in methods:
-        limit = limits[name]
+    for name, limit, long in plan:
         began = time.perf_counter()
         try:
             result = run_method(
@@ -97,7 +98,8 @@ def run_all(
             note = ""
         except AgvRlError as error:  # e.g. the policy's AGV cap: reported, not hidden
             result, note = None, f"n/a: {error}"
-        run = Run(instance.name, name, result, time.perf_counter() - began, limit, note)
+        label = f"{name} ({limit:g} s run)" if long else name
+        run = Run(instance.name, label, result, time.perf_counter() - began, limit, note, long)
         runs.append(run)
         status = result.status if result else "-"
         found = f"{status} {run.objective_at(limit)} (first at {run.first_s})"
@@ -149,8 +151,8 @@ def table(
         by_method = {r.method: r.objective_at(limit) for r in runs}
         cold, hint = by_method.get("cold"), by_method.get("rule:fcfs+hint")
         for run in runs:
-            if limit > run.limit:
-                continue  # only the long runs have a row at the long limit
+            if limit > run.limit or (run.long and limit != run.limit):
+                continue  # the long runs have a row at the long limit only
             value = by_method[run.method]
             if run.result is None:
                 rows.append(f"| {instance.name} | {limit:g} | {run.method} | {run.note[:60]} | | | | | |")
@@ -250,8 +252,8 @@ def main() -> None:
         "--long-limit",
         type=float,
         default=None,
-        help="run --long-methods this long (the best known is then the best of all runs, each at "
-        "its own limit; their rows at the shorter limits are read off the same long run)",
+        help="run --long-methods this long as well, in runs of their own (the best known is then "
+        "the best of all runs, each at its own limit)",
     )
     parser.add_argument("--long-methods", nargs="*", default=["ppo+lns"])
     parser.add_argument(
@@ -282,8 +284,9 @@ def main() -> None:
         print("\n".join(rows))
         return
     limits = sorted(args.limits)
-    long = set(args.long_methods) if args.long_limit else set()
-    run_limits = {m: (args.long_limit if m in long else limits[-1]) for m in args.methods}
+    plan = [(m, limits[-1], False) for m in args.methods]
+    if args.long_limit:
+        plan += [(m, args.long_limit, True) for m in args.long_methods]
     lines = list(HEADER)
     raw = []
     for family in args.families:
@@ -291,7 +294,7 @@ def main() -> None:
             for seed in args.seeds:
                 instance = generate(family, size, seed, window_slack=args.window_slack)
                 print(f"{instance.name} (d_max {instance.d_max})", flush=True)
-                runs = run_all(instance, args.methods, run_limits, args.workers, seed)
+                runs = run_all(instance, plan, args.workers, seed)
                 whole = whole_model_bound(instance, args.bound_limit or limits[-1], args.workers)
                 no_wait = DispatchPlan.of(instance).initial_bound
                 print(f"  whole-model bound: {whole} (no-waiting bound {no_wait})", flush=True)

@@ -67,25 +67,58 @@ def improve_orders(
         raise InputError("patience", patience, "must be a whole number >= 1, or None")
     tables = tables_of(instance)
     offsets, visits = tables.ordered_visits(start.zone_orders)
-    movable = _movable_positions(offsets)
-    if trials == 0 or movable.size == 0:
+    moves = MoveTables.of(instance, tables, offsets, visits)
+    if trials == 0 or moves.movable.size == 0:
         return MovesOutcome(start, 0, 0)
     draws = np.random.default_rng(seed).integers(0, 2**31 - 1, size=(trials, 3), dtype=np.int64)
     found, kept, tried = _search(
         offsets,
         visits.copy(),
-        movable,
-        _zone_of(offsets, visits, len(tables.keys)),
-        _previous_visits(tables),
-        _last_visits(instance, tables),
-        _costs(instance),
+        *moves.arguments(),
         draws,
         reach,
         patience or trials + 1,
         tables.kernel_arguments(),
     )
-    if kept == 0:
+    better = better_than(instance, start, offsets, found) if kept else None
+    if better is None:
         return MovesOutcome(start, int(tried), 0)
+    return MovesOutcome(better, int(tried), int(kept))
+
+
+@dataclass(frozen=True)
+class MoveTables:
+    """What a move needs of an instance beside the timetable's own tables (the kernels' arguments
+    after the orders, in :meth:`arguments`' order)."""
+
+    movable: np.ndarray  # every position in the orders with an AGV before it at its zone
+    zone_of: np.ndarray  # each visit's zone
+    previous: np.ndarray  # each visit's predecessor on its AGV's route, -1 at the first zone
+    last: np.ndarray  # each AGV's last visit
+    cost: np.ndarray  # each AGV's objective cost per time unit of its finish
+
+    @classmethod
+    def of(
+        cls, instance: Instance, tables: VisitTables, offsets: np.ndarray, visits: np.ndarray
+    ) -> MoveTables:
+        return cls(
+            _movable_positions(offsets),
+            _zone_of(offsets, visits, len(tables.keys)),
+            _previous_visits(tables),
+            _last_visits(instance, tables),
+            _costs(instance),
+        )
+
+    def arguments(self) -> tuple[np.ndarray, ...]:
+        return (self.movable, self.zone_of, self.previous, self.last, self.cost)
+
+
+def better_than(
+    instance: Instance, start: Schedule, offsets: np.ndarray, found: np.ndarray
+) -> Schedule | None:
+    """The earliest timetable of the orders ``found`` by a kernel, by the reference path, if it
+    keeps every window and is better than ``start``; else None."""
+    tables = tables_of(instance)
     orders = {
         zone: [tables.keys[v][0] for v in found[offsets[z] : offsets[z + 1]]]
         for z, zone in enumerate(tables.zones)
@@ -94,10 +127,10 @@ def improve_orders(
     try:
         better = earliest_timetable(instance, orders, status=start.status)
     except OrdersInfeasible:  # the kernel and the reference disagree: a bug, but never shipped
-        return MovesOutcome(start, int(tried), 0)
+        return None
     if better.violations() or better.objective >= start.objective:
-        return MovesOutcome(start, int(tried), 0)
-    return MovesOutcome(better, int(tried), int(kept))
+        return None
+    return better
 
 
 def _movable_positions(offsets: np.ndarray) -> np.ndarray:
@@ -145,7 +178,6 @@ def _search(
     patience,
     static,  # VisitTables.kernel_arguments(): what _earliest takes after the orders
 ):  # type: ignore[no-untyped-def]
-    next_visit, zone_out = static[3], static[6]
     position = np.empty(visits.shape[0], dtype=np.int64)
     for k in range(visits.shape[0]):
         position[visits[k]] = k
@@ -153,9 +185,7 @@ def _search(
     if status != FEASIBLE:
         return visits, 0, 0
     best = _objective(times, last, cost)
-    levels = 1
-    while 1 << levels <= reach:
-        levels += 1
+    levels = _levels(reach)
     trial = visits.copy()
     trial_position = position.copy()
     kept = 0
@@ -163,18 +193,19 @@ def _search(
     tried = 0
     for t in range(draws.shape[0]):
         tried += 1
-        k = movable[draws[t, 0] % movable.shape[0]]
-        zone = zone_of[visits[k]]
-        # how far: uniform up to a power of two itself drawn uniformly (1, 2, 4, ... up to reach),
-        # so short moves are tried most and long ones still often
-        scale = min(reach, 1 << (draws[t, 2] // 2 % levels))
-        j = max(offsets[zone], k - 1 - draws[t, 1] % scale)
-        trial[:] = visits
-        trial_position[:] = position
-        # forward: the later AGV goes right before the earlier; else the earlier right after the later
-        forward = draws[t, 2] % 2 == 0
-        moved = _carried(
-            trial, trial_position, visits[k], visits[j], forward, zone_of, previous, next_visit, zone_out
+        moved = _propose(
+            trial,
+            trial_position,
+            visits,
+            position,
+            offsets,
+            movable,
+            zone_of,
+            previous,
+            static,
+            draws[t],
+            reach,
+            levels,
         )
         if moved:
             status, times = _earliest(offsets, trial, *static, True)
@@ -191,6 +222,36 @@ def _search(
         if stalled >= patience:
             break
     return visits, kept, tried
+
+
+@compiled
+def _levels(reach):  # type: ignore[no-untyped-def]
+    """How many powers of two (1, 2, 4, ...) a move's scale is drawn among, up to ``reach``."""
+    levels = 1
+    while 1 << levels <= reach:
+        levels += 1
+    return levels
+
+
+@compiled
+def _propose(
+    trial, trial_position, visits, position, offsets, movable, zone_of, previous, static, draw, reach, levels
+):  # type: ignore[no-untyped-def]
+    """``trial`` (and its positions): ``visits`` with the move that ``draw`` (three random whole
+    numbers) picks; False if it cannot be carried over."""
+    k = movable[draw[0] % movable.shape[0]]
+    zone = zone_of[visits[k]]
+    # how far: uniform up to a power of two itself drawn uniformly (1, 2, 4, ... up to reach),
+    # so short moves are tried most and long ones still often
+    scale = min(reach, 1 << (draw[2] // 2 % levels))
+    j = max(offsets[zone], k - 1 - draw[1] % scale)
+    trial[:] = visits
+    trial_position[:] = position
+    # forward: the later AGV goes right before the earlier; else the earlier right after the later
+    forward = draw[2] % 2 == 0
+    return _carried(
+        trial, trial_position, visits[k], visits[j], forward, zone_of, previous, static[3], static[6]
+    )
 
 
 @compiled
