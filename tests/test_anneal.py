@@ -139,6 +139,20 @@ def test_the_search_anneals_first_and_every_step_stays_valid():
 
 
 @compiled_only
+def test_two_chains_anneal_at_once_and_the_best_is_kept():
+    instance = generate("factory", 60, 3, window_slack=1)
+    proposal = propose("rule:fcfs", instance)
+    settings = LnsSettings(whole_model_agvs=0, step_time=0.2, anneal_share=0.5, anneal_chains=2)
+    result = solve_lns(instance, proposal, time_limit=2, workers=2, settings=settings)
+    anneal = result.info["lns"]["anneal"]
+    assert anneal["chains"] == 2 and anneal["taken"]
+    assert result.schedule.violations() == [] and result.objective <= anneal["ended"] < anneal["from"]
+    # one worker: one chain, whatever is asked
+    alone = solve_lns(instance, proposal, time_limit=1, workers=1, settings=settings)
+    assert alone.info["lns"]["anneal"]["chains"] == 1
+
+
+@compiled_only
 def test_with_one_worker_the_search_anneals_before_the_sub_models():
     instance = generate("line", 60, 2, window_slack=1)
     proposal = propose("rule:fcfs", instance)
@@ -157,3 +171,6 @@ def test_annealing_settings_are_checked():
         with pytest.raises(InputError, match="anneal_temperatures"):
             LnsSettings(anneal_temperatures=value)
     assert LnsSettings(anneal_temperatures=[0.3, 0.01]).anneal_temperatures == (0.3, 0.01)
+    for value in (0, 1.5, True):
+        with pytest.raises(InputError, match="anneal_chains"):
+            LnsSettings(anneal_chains=value)

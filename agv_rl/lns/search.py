@@ -17,6 +17,14 @@ flight at a time; what it finds is accepted or merged as a sub-solution is. The 
 size adapts: it grows while CP-SAT proves sub-models optimal well within the step limit and
 shrinks when it runs out of time.
 
+Annealing first. Order moves that keep only improvements stall in a local optimum well above
+the best known; simulated annealing on the same moves (:mod:`agv_rl.lns.anneal`) does not. The
+search's first step anneals the start's orders for ``LnsSettings.anneal_share`` of the time, in
+the pool beside the sub-models (with one worker, before them: it holds the pool's one thread).
+When it ends, what it found replaces the incumbent if it is better, however far the sub-models
+took the incumbent meanwhile; it changed most orders, so it is never merged. The rest of the
+time polishes whichever won.
+
 Rounds. With ``parallel`` above 1 (by default one per CP-SAT worker), each round frees that many
 disjoint neighbourhoods of the same incumbent and solves their sub-models at once, one CP-SAT
 worker each, in threads (CP-SAT releases the GIL while it searches, so two sub-models on two
@@ -149,6 +157,11 @@ class LnsSettings:
     # objective without it): share 0.5 0.9929 (better on 7 of 10), 0.8 0.9898 (8 of 10), 1.0
     # 0.9904 (9 of 10); factory seeds 2 and 3 from 271.0 and 277.3 (the sixth run) to 265.5, 267.9
     anneal_share: float = 0.8
+    # annealing runs at once, each from the start with its own seed, one per pool thread at most
+    # (those then solve no sub-models until they end); the best is taken. Measured not better: 2
+    # chains against 1 on 2 cores ended at 1.0002 of its objective at 30 s, better on 5 of 10
+    # (ppo+lns, factory and line-200, seeds 1-5, one process, 0.990 to 1.010 per instance)
+    anneal_chains: int = 1
     # its temperatures, first and last, as shares of the start's mean cost per AGV
     anneal_temperatures: tuple[float, float] = TEMPERATURES
 
@@ -201,6 +214,12 @@ class LnsSettings:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise InputError(name, value, "must be a whole number >= 1")
+        if (
+            isinstance(self.anneal_chains, bool)
+            or not isinstance(self.anneal_chains, int)
+            or self.anneal_chains < 1
+        ):
+            raise InputError("anneal_chains", self.anneal_chains, "must be a whole number >= 1")
         share = self.anneal_share
         if isinstance(share, bool) or not isinstance(share, int | float) or not 0 <= share <= 1:
             raise InputError("anneal_share", share, "must lie between 0 and 1")
@@ -445,13 +464,23 @@ class _Search:
         gain = self._accept(solution.schedule)
         self.steps += 1
         self.accept_s += time.perf_counter() - accepting
-        self.anneal = {
-            "seconds": round(solution.seconds, 4),
-            "trials": solution.trials,
-            "accepted": solution.accepted,
+        if self.log:
+            ended = _objective_of(solution) if solution.schedule is not None else base.objective
+            print(
+                f"lns annealing: {solution.trials} moves in {solution.seconds:.1f} s, ended at {ended:.4f} "
+                f"({'taken' if gain > 0 else 'not better than the incumbent'})",
+                file=sys.stderr,
+            )
+        ended = _objective_of(solution) if solution.schedule is not None else base.objective
+        before = self.anneal or {"chains": 0, "seconds": 0.0, "trials": 0, "accepted": 0, "ended": ended}
+        self.anneal = {  # over every chain so far: the longest, the sums, the best
+            "chains": before["chains"] + 1,
+            "seconds": max(before["seconds"], round(solution.seconds, 4)),
+            "trials": before["trials"] + solution.trials,
+            "accepted": before["accepted"] + solution.accepted,
             "from": base.objective,
-            "ended": _objective_of(solution) if solution.schedule is not None else base.objective,
-            "taken": gain > 0,
+            "ended": min(before["ended"], ended),
+            "taken": gain > 0 or bool(before.get("taken")),
         }
         return gain
 
@@ -524,10 +553,13 @@ class _Loop:
     in_flight: dict[Future[SubSolution], tuple[_Step, Schedule]] = field(init=False, default_factory=dict)
     move_rate: float | None = field(init=False, default=None)  # order moves tried per second
     moves_in_flight: bool = field(init=False, default=False)
-    anneal_pending: bool = field(init=False)  # the annealing step is still to be launched
+    anneal_pending: int = field(init=False)  # annealing chains still to be launched
+    anneal_until: float | None = field(init=False, default=None)  # when they end, once launched
 
     def __post_init__(self) -> None:
-        self.anneal_pending = self.search.settings.anneal_share > 0 and kernel() is not None
+        settings = self.search.settings
+        annealing = settings.anneal_share > 0 and kernel() is not None
+        self.anneal_pending = min(settings.anneal_chains, self.parallel) if annealing else 0
         size = min(self.search.settings.size, len(self.search.instance.agvs))
         arms = [StepLimit(seconds) for seconds in self.search.settings.limits]
         self.sizes = dict.fromkeys(arms, size)
@@ -634,10 +666,14 @@ class _Loop:
         return _Step(kind, [], None, time.perf_counter(), future, StepLimit(0.0))
 
     def _launch_anneal(self, pool: ThreadPoolExecutor) -> _Step:
-        """Submit the annealing step on the incumbent, for its share of the time left."""
+        """Submit an annealing chain on the incumbent; every chain ends after the share of the
+        time left when the first was launched."""
         search, settings = self.search, self.search.settings
-        self.anneal_pending = False
-        seconds = max(0.01, settings.anneal_share * (search.deadline - time.perf_counter()))
+        self.anneal_pending -= 1
+        now = time.perf_counter()
+        if self.anneal_until is None:
+            self.anneal_until = now + settings.anneal_share * (search.deadline - now)
+        seconds = max(0.01, self.anneal_until - now)
         future = pool.submit(
             _annealed, search.instance, search.incumbent, seconds, settings, self.rng.randrange(2**31)
         )
