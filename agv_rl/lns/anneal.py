@@ -5,6 +5,9 @@ optimum: at 200 AGVs on the factory layout, 100,000 moves from the policy's star
 and 282.7 on seeds 2 and 3, while the best known are 262.0 and 266.9 (issue 11). Taking a worse
 move now and then, less and less often, gets out of such optima: the same moves, a million of
 them annealed over 37 s, ended at 259.3 on seed 2 (below the best known) and at 270.4 on seed 3.
+Runs vary by about 5% with their seed (seed 2, 24 s each: 260.5 to 272.2 over four seeds), and
+a longer run is not reliably better (271.7 after 120 s): which basin a run falls into matters
+more than its length (measured in the fourteenth stop; README, "Annealing first").
 
 A move is the one :mod:`agv_rl.lns.order_moves` draws, costed the same way (the earliest
 timetable of the new orders). It is taken when that timetable exists, keeps every window, and is
