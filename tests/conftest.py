@@ -51,3 +51,26 @@ def paper_instance_json(tmp_path):
         return str(path)
 
     return write
+
+
+def fcfs(instance: Instance) -> Schedule:
+    """The FCFS rule's timetable of ``instance`` (it keeps the windows of the generated ones)."""
+    from agv_rl.policies.rules import solve_with_rule
+
+    result = solve_with_rule(instance, "fcfs")
+    assert result.schedule is not None
+    return result.schedule
+
+
+def _small_fleets() -> dict[str, Instance]:
+    from agv_rl.generators import FactoryLayout, factory_instance, generate
+
+    return {
+        "factory": generate("factory", 60, 3, window_slack=1),
+        "line": generate("line", 60, 2, window_slack=1),
+        "single-track": factory_instance(40, 5, FactoryLayout(3, 3, 0.4, 0.6)),
+    }
+
+
+# three small instances for local searches on zone orders (tests of order moves and annealing)
+SMALL_FLEETS = _small_fleets()

@@ -6,35 +6,21 @@ import numpy as np
 import pytest
 
 from agv_rl.errors import InputError
-from agv_rl.generators import FactoryLayout, factory_instance, generate
+from agv_rl.generators import generate
 from agv_rl.jit import NUMBA
 from agv_rl.lns import solve_lns
 from agv_rl.lns.anneal import _anneal, anneal_orders
 from agv_rl.lns.order_moves import MoveTables, improve_orders
 from agv_rl.lns.search import LnsSettings
-from agv_rl.policies.rules import solve_with_rule
 from agv_rl.proposers import propose
 from agv_rl.timetable import earliest_timetable
 from agv_rl.timetable_jit import tables_of
+from tests.conftest import SMALL_FLEETS, fcfs
 
 compiled_only = pytest.mark.skipif(NUMBA is None, reason="annealing in the search needs numba's kernel")
 
 
-def fcfs(instance):
-    result = solve_with_rule(instance, "fcfs")
-    assert result.schedule is not None
-    return result.schedule
-
-
-@pytest.mark.parametrize(
-    "instance",
-    [
-        generate("factory", 60, 3, window_slack=1),
-        generate("line", 60, 2, window_slack=1),
-        factory_instance(40, 5, FactoryLayout(3, 3, 0.4, 0.6)),  # single tracks
-    ],
-    ids=["factory", "line", "single-track"],
-)
+@pytest.mark.parametrize("instance", SMALL_FLEETS.values(), ids=SMALL_FLEETS.keys())
 def test_annealing_improves_fcfs_and_returns_a_valid_earliest_timetable(instance):
     start = fcfs(instance)
     outcome = anneal_orders(instance, start, trials=4000, seed=1)
@@ -101,7 +87,7 @@ def test_the_compiled_kernel_and_the_plain_one_agree():
             best,
             start.objective,
             start.objective,
-            *moves.arguments(),
+            moves.arguments(),
             draws,
             chances,
             8,

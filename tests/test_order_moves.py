@@ -5,44 +5,27 @@ from __future__ import annotations
 import pytest
 
 from agv_rl.errors import InputError
-from agv_rl.generators import FactoryLayout, factory_instance, generate
+from agv_rl.generators import generate
 from agv_rl.jit import NUMBA
 from agv_rl.lns import solve_lns
 from agv_rl.lns.order_moves import (
+    MoveTables,
     OrderMoves,
     _carried,
-    _costs,
-    _last_visits,
-    _movable_positions,
     _previous_visits,
     _search,
     _zone_of,
     improve_orders,
 )
 from agv_rl.lns.search import LnsSettings
-from agv_rl.policies.rules import solve_with_rule
 from agv_rl.proposers import propose
 from agv_rl.timetable_jit import tables_of
-from tests.conftest import agv, lane, make_instance
+from tests.conftest import SMALL_FLEETS, agv, fcfs, lane, make_instance
 
 compiled_only = pytest.mark.skipif(NUMBA is None, reason="the moves arm needs numba's kernel")
 
 
-def fcfs(instance):
-    result = solve_with_rule(instance, "fcfs")
-    assert result.schedule is not None
-    return result.schedule
-
-
-@pytest.mark.parametrize(
-    "instance",
-    [
-        generate("factory", 60, 3, window_slack=1),
-        generate("line", 60, 2, window_slack=1),
-        factory_instance(40, 5, FactoryLayout(3, 3, 0.4, 0.6)),  # single tracks
-    ],
-    ids=["factory", "line", "single-track"],
-)
+@pytest.mark.parametrize("instance", SMALL_FLEETS.values(), ids=SMALL_FLEETS.keys())
 def test_moves_improve_fcfs_and_what_they_return_is_valid(instance):
     start = fcfs(instance)
     outcome = improve_orders(instance, start, trials=3000, seed=1)
@@ -132,17 +115,8 @@ def test_the_compiled_search_and_the_plain_one_agree():
     tables = tables_of(instance)
     offsets, visits = tables.ordered_visits(fcfs(instance).zone_orders)
     draws = np.random.default_rng(5).integers(0, 2**31 - 1, size=(1500, 3), dtype=np.int64)
-    arguments = [
-        _movable_positions(offsets),
-        _zone_of(offsets, visits, len(tables.keys)),
-        _previous_visits(tables),
-        _last_visits(instance, tables),
-        _costs(instance),
-        draws,
-        6,
-        10_000,
-        tables.kernel_arguments(),
-    ]
+    moves = MoveTables.of(instance, tables, offsets, visits).arguments()
+    arguments = [moves, draws, 6, 10_000, tables.kernel_arguments()]
     fast = _search(offsets, visits.copy(), *arguments)
     plain = _search.py_func(offsets, visits.copy(), *arguments)
     assert fast[0].tolist() == plain[0].tolist() and fast[1:] == plain[1:] and fast[1] > 0

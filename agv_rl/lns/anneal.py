@@ -32,9 +32,9 @@ import numpy as np
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
 from agv_rl.jit import compiled
-from agv_rl.lns.order_moves import MoveTables, _levels, _objective, _propose, better_than
+from agv_rl.lns.order_moves import MoveTables, _levels, _move_value, better_than
 from agv_rl.schedule import Schedule
-from agv_rl.timetable_jit import FEASIBLE, _earliest, tables_of
+from agv_rl.timetable_jit import tables_of
 
 # shares of the mean cost per AGV; chosen on factory-200 seeds 2 and 3, 300,000 moves from the
 # policy's start: (0.2, 0.002) 270.5 / 273.9, (0.07, 0.0007) 271.0 / 274.0, (0.02, 0.0002)
@@ -92,7 +92,7 @@ def anneal_orders(
             state.best_visits,
             state.current,
             state.best,
-            *moves.arguments(),
+            moves.arguments(),
             draws,
             chances,
             reach,
@@ -159,11 +159,7 @@ def _anneal(
     best_visits,
     current,
     best,
-    movable,
-    zone_of,
-    previous,
-    last,
-    cost,
+    moves,  # MoveTables.arguments()
     draws,
     chances,
     reach,
@@ -184,25 +180,11 @@ def _anneal(
     taken = 0
     improved = 0
     for t in range(count):
-        if not _propose(
-            trial,
-            trial_position,
-            visits,
-            position,
-            offsets,
-            movable,
-            zone_of,
-            previous,
-            static,
-            draws[t],
-            reach,
-            levels,
-        ):
+        value = _move_value(
+            trial, trial_position, visits, position, offsets, moves, static, draws[t], reach, levels
+        )
+        if value == np.inf:
             continue
-        status, times = _earliest(offsets, trial, *static, True)
-        if status != FEASIBLE:
-            continue
-        value = _objective(times, last, cost)
         temperature = hot * (cold / hot) ** (t / count)
         if value <= current or chances[t] < math.exp((current - value) / temperature):
             current = value

@@ -74,7 +74,7 @@ def improve_orders(
     found, kept, tried = _search(
         offsets,
         visits.copy(),
-        *moves.arguments(),
+        moves.arguments(),
         draws,
         reach,
         patience or trials + 1,
@@ -168,11 +168,7 @@ def _costs(instance: Instance) -> np.ndarray:
 def _search(
     offsets,
     visits,
-    movable,
-    zone_of,
-    previous,
-    last,
-    cost,
+    moves,  # MoveTables.arguments()
     draws,
     reach,
     patience,
@@ -184,7 +180,7 @@ def _search(
     status, times = _earliest(offsets, visits, *static, True)
     if status != FEASIBLE:
         return visits, 0, 0
-    best = _objective(times, last, cost)
+    best = _objective(times, moves[3], moves[4])
     levels = _levels(reach)
     trial = visits.copy()
     trial_position = position.copy()
@@ -193,31 +189,16 @@ def _search(
     tried = 0
     for t in range(draws.shape[0]):
         tried += 1
-        moved = _propose(
-            trial,
-            trial_position,
-            visits,
-            position,
-            offsets,
-            movable,
-            zone_of,
-            previous,
-            static,
-            draws[t],
-            reach,
-            levels,
+        value = _move_value(
+            trial, trial_position, visits, position, offsets, moves, static, draws[t], reach, levels
         )
-        if moved:
-            status, times = _earliest(offsets, trial, *static, True)
-            if status == FEASIBLE:
-                value = _objective(times, last, cost)
-                if value < best - 1e-9 * max(1.0, abs(best)):
-                    best = value
-                    visits[:] = trial
-                    position[:] = trial_position
-                    kept += 1
-                    stalled = 0
-                    continue
+        if value < best - 1e-9 * max(1.0, abs(best)):
+            best = value
+            visits[:] = trial
+            position[:] = trial_position
+            kept += 1
+            stalled = 0
+            continue
         stalled += 1
         if stalled >= patience:
             break
@@ -234,11 +215,11 @@ def _levels(reach):  # type: ignore[no-untyped-def]
 
 
 @compiled
-def _propose(
-    trial, trial_position, visits, position, offsets, movable, zone_of, previous, static, draw, reach, levels
-):  # type: ignore[no-untyped-def]
-    """``trial`` (and its positions): ``visits`` with the move that ``draw`` (three random whole
-    numbers) picks; False if it cannot be carried over."""
+def _move_value(trial, trial_position, visits, position, offsets, moves, static, draw, reach, levels):  # type: ignore[no-untyped-def]
+    """The objective of the earliest timetable after the move that ``draw`` (three random whole
+    numbers) picks, left in ``trial`` (and its positions); infinity when the move cannot be
+    carried over or that timetable does not exist."""
+    movable, zone_of, previous, last, cost = moves
     k = movable[draw[0] % movable.shape[0]]
     zone = zone_of[visits[k]]
     # how far: uniform up to a power of two itself drawn uniformly (1, 2, 4, ... up to reach),
@@ -249,9 +230,14 @@ def _propose(
     trial_position[:] = position
     # forward: the later AGV goes right before the earlier; else the earlier right after the later
     forward = draw[2] % 2 == 0
-    return _carried(
+    if not _carried(
         trial, trial_position, visits[k], visits[j], forward, zone_of, previous, static[3], static[6]
-    )
+    ):
+        return np.inf
+    status, times = _earliest(offsets, trial, *static, True)
+    if status != FEASIBLE:
+        return np.inf
+    return _objective(times, last, cost)
 
 
 @compiled
