@@ -306,7 +306,13 @@ def test_with_log_every_new_incumbent_is_a_line_on_stderr(capsys):
     )
     lines = capsys.readouterr().err.strip().splitlines()
     assert lines[0].startswith("lns") and lines[0].endswith("start (proposal)")
-    assert len(lines) == len(result.history) + 1  # the start, each improvement, the summary
+    # the annealing step says how it ended, once
+    annealing = [line for line in lines if line.startswith("lns annealing: ")]
+    assert len(annealing) == ("anneal" in result.info["lns"]) and all(
+        "moves in" in line for line in annealing
+    )
+    # besides: the start, each improvement, the summary
+    assert len(lines) - len(annealing) == len(result.history) + 1
     assert lines[-1] == (
         f"lns done: {result.info['lns']['steps']} steps, {result.info['lns']['improvements']} improvements, "
         f"objective {result.objective:.4f}"

@@ -464,14 +464,13 @@ class _Search:
         gain = self._accept(solution.schedule)
         self.steps += 1
         self.accept_s += time.perf_counter() - accepting
+        ended = _objective_of(solution) if solution.schedule is not None else base.objective
         if self.log:
-            ended = _objective_of(solution) if solution.schedule is not None else base.objective
             print(
                 f"lns annealing: {solution.trials} moves in {solution.seconds:.1f} s, ended at {ended:.4f} "
                 f"({'taken' if gain > 0 else 'not better than the incumbent'})",
                 file=sys.stderr,
             )
-        ended = _objective_of(solution) if solution.schedule is not None else base.objective
         before = self.anneal or {"chains": 0, "seconds": 0.0, "trials": 0, "accepted": 0, "ended": ended}
         self.anneal = {  # over every chain so far: the longest, the sums, the best
             "chains": before["chains"] + 1,
