@@ -125,7 +125,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "--log",
         action="store_true",
         default=None,
-        help="print the solver's search log to stderr (--mode lns: a line per improvement)",
+        help="print the solver's search log to stderr "
+        "(--mode lns: a line per improvement, and one when its annealing ends)",
     )
     parser.add_argument(
         "--warm-start",
