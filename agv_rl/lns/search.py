@@ -155,7 +155,8 @@ class LnsSettings:
     # ends at becomes the incumbent when it is better. 0: none. Needs numba, as the moves do.
     # Measured at 30 s (ppo+lns, factory and line-200, seeds 1-5, one run each, ratio to the
     # objective without it): share 0.5 0.9929 (better on 7 of 10), 0.8 0.9898 (8 of 10), 1.0
-    # 0.9904 (9 of 10); factory seeds 2 and 3 from 271.0 and 277.3 (the sixth run) to 265.5, 267.9
+    # 0.9904 (9 of 10); factory seeds 2 and 3 (not rerun without it: against the sixth run's
+    # 271.0 and 277.3) to 265.5 and 267.9 with 0.8
     anneal_share: float = 0.8
     # annealing runs at once, each from the start with its own seed, one per pool thread at most
     # (those then solve no sub-models until they end); the best is taken. Measured not better: 2
