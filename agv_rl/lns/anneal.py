@@ -128,8 +128,20 @@ def _check(trials: int | None, seconds: float | None, temperatures: tuple[float,
         raise InputError("seconds", seconds, "must be a positive number of seconds")
     if isinstance(reach, bool) or not isinstance(reach, int) or reach < 1:
         raise InputError("reach", reach, "must be a whole number >= 1")
-    if len(temperatures) != 2 or not 0 < temperatures[1] <= temperatures[0]:
-        raise InputError("temperatures", temperatures, "must be two positive shares, the first the larger")
+    checked_temperatures("temperatures", temperatures)
+
+
+def checked_temperatures(name: str, value: object) -> tuple[float, float]:
+    """``value`` as a first and a last temperature, if it is two positive shares, the first the
+    larger; else an InputError naming ``name``."""
+    if (
+        not isinstance(value, list | tuple)
+        or len(value) != 2
+        or not all(isinstance(t, int | float) and not isinstance(t, bool) for t in value)
+        or not 0 < value[1] <= value[0]
+    ):
+        raise InputError(name, value, "must be two positive shares, the first the larger")
+    return float(value[0]), float(value[1])
 
 
 def _next_chunk(

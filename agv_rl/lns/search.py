@@ -68,7 +68,7 @@ from typing import Any, Generic, Protocol, TypeVar
 
 from agv_rl.errors import InputError, OrdersInfeasible
 from agv_rl.instance import AgvId, Instance
-from agv_rl.lns.anneal import TEMPERATURES, anneal_orders
+from agv_rl.lns.anneal import TEMPERATURES, anneal_orders, checked_temperatures
 from agv_rl.lns.neighbourhoods import Context, Neighbourhood, default_neighbourhoods
 from agv_rl.lns.order_moves import OrderMoves, improve_orders
 from agv_rl.result import Result
@@ -211,30 +211,17 @@ class LnsSettings:
                 raise InputError(name, value, "must be a whole number >= 0, or None for CP-SAT's default")
         if not 0 <= self.epsilon <= 1:
             raise InputError("epsilon", self.epsilon, "must lie between 0 and 1")
-        for name in ("move_trials", "move_reach"):
+        for name in ("move_trials", "move_reach", "anneal_chains"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise InputError(name, value, "must be a whole number >= 1")
-        if (
-            isinstance(self.anneal_chains, bool)
-            or not isinstance(self.anneal_chains, int)
-            or self.anneal_chains < 1
-        ):
-            raise InputError("anneal_chains", self.anneal_chains, "must be a whole number >= 1")
         share = self.anneal_share
         if isinstance(share, bool) or not isinstance(share, int | float) or not 0 <= share <= 1:
             raise InputError("anneal_share", share, "must lie between 0 and 1")
-        hot_cold = self.anneal_temperatures
-        if (
-            not isinstance(hot_cold, list | tuple)
-            or len(hot_cold) != 2
-            or not all(isinstance(t, int | float) and not isinstance(t, bool) for t in hot_cold)
-            or not 0 < hot_cold[1] <= hot_cold[0]
-        ):
-            raise InputError(
-                "anneal_temperatures", hot_cold, "must be two positive shares, the first the larger"
-            )
-        object.__setattr__(self, "anneal_temperatures", (float(hot_cold[0]), float(hot_cold[1])))
+        # a list (from JSON) as a tuple: the settings stay hashable
+        object.__setattr__(
+            self, "anneal_temperatures", checked_temperatures("anneal_temperatures", self.anneal_temperatures)
+        )
 
     def kinds(self) -> tuple[Neighbourhood, ...]:
         """The arms a search with these settings chooses among by default."""
