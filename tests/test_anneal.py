@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -10,7 +12,7 @@ from agv_rl.generators import generate
 from agv_rl.jit import NUMBA
 from agv_rl.lns import solve_lns
 from agv_rl.lns.anneal import _anneal, anneal_orders
-from agv_rl.lns.order_moves import MoveTables, improve_orders
+from agv_rl.lns.order_moves import MoveTables, better_than, improve_orders
 from agv_rl.lns.search import LnsSettings
 from agv_rl.proposers import propose
 from agv_rl.timetable import earliest_timetable
@@ -136,6 +138,62 @@ def test_two_chains_anneal_at_once_and_the_best_is_kept():
     # one worker: one chain, whatever is asked
     alone = solve_lns(instance, proposal, time_limit=1, workers=1, settings=settings)
     assert alone.info["lns"]["anneal"]["chains"] == 1
+
+
+@compiled_only
+def test_the_second_chain_anneals_from_the_start_not_taken():
+    instance = generate("factory", 60, 3, window_slack=1)
+    proposal = propose("rule:weighted_shortest@rankguard", instance, fallback=True)
+    assert proposal.fallback is not None
+    starts = sorted(
+        earliest_timetable(instance, p.zone_orders).objective for p in (proposal, proposal.fallback)
+    )
+    assert starts[0] < starts[1]  # two different starts, both keeping the windows
+    settings = LnsSettings(whole_model_agvs=0, step_time=0.2, anneal_share=0.5, anneal_chains=2)
+    result = solve_lns(instance, proposal, time_limit=2, workers=2, settings=settings)
+    anneal = result.info["lns"]["anneal"]
+    assert sorted(anneal["starts"]) == pytest.approx(starts) and anneal["from"] == pytest.approx(starts[0])
+    assert result.schedule.violations() == [] and result.objective <= anneal["ended"] < starts[0]
+    same = replace(settings, anneal_other_start=False)
+    alike = solve_lns(instance, proposal, time_limit=1, workers=2, settings=same).info["lns"]["anneal"]
+    assert alike["starts"] == pytest.approx([starts[0]] * 2)
+
+
+def test_annealing_offers_its_best_so_far_as_it_goes():
+    instance = SMALL_FLEETS["factory"]
+    start = fcfs(instance)
+    offered = []
+    outcome = anneal_orders(
+        instance, start, seconds=0.5, seed=2, on_better=lambda value, visits: offered.append((value, visits))
+    )
+    values = [value for value, _ in offered]
+    assert len(values) > 1 and values == sorted(values, reverse=True) and values[0] < start.objective
+    assert outcome.schedule.objective == pytest.approx(values[-1])
+    tables = tables_of(instance)
+    offsets = tables.ordered_visits(start.zone_orders)[0]
+    checked = better_than(instance, start, offsets, offered[-1][1])  # what the search would take
+    assert checked is not None and checked.enter == outcome.schedule.enter
+
+
+@compiled_only
+def test_the_search_takes_the_annealing_s_best_before_its_chains_end():
+    instance = generate("factory", 60, 3, window_slack=1)
+    proposal = propose("rule:weighted_shortest@rankguard", instance, fallback=True)
+    settings = LnsSettings(whole_model_agvs=0, step_time=0.2, anneal_share=0.8, anneal_chains=2)
+    result = solve_lns(instance, proposal, time_limit=3, workers=2, settings=settings)
+    anneal = result.info["lns"]["anneal"]
+    assert anneal["taken_early"] > 0 and anneal["taken"]
+    # improvements recorded while both chains were annealing (they hold both workers until 2.4 s)
+    during = [at for at, _ in result.history if proposal.seconds + 0.2 < at < proposal.seconds + 2.2]
+    assert during
+    objectives = [value for _, value in result.history]
+    assert objectives == sorted(objectives, reverse=True) and result.schedule.violations() == []
+    assert result.info["lns"]["rejected_invalid"] == 0
+
+
+def test_the_other_start_setting_is_checked():
+    with pytest.raises(InputError, match="anneal_other_start"):
+        LnsSettings(anneal_other_start="yes")
 
 
 @compiled_only

@@ -110,8 +110,13 @@ def test_the_search_history_only_improves_and_its_result_passes_the_validator():
     assert result.objective == objectives[-1] <= solve_with_rule(instance, "fcfs").objective
     info = result.info["lns"]
     assert info["rejected_invalid"] == 0 and info["improvements"] == len(objectives) - 1
-    # every step is a try of a kind, or the annealing step
-    assert sum(kind["tries"] for kind in info["kinds"].values()) + ("anneal" in info) == info["steps"] > 0
+    # every step is a try of a kind, or an annealing chain
+    assert sum(kind["tries"] for kind in info["kinds"].values()) + annealing_chains(info) == info["steps"] > 0
+
+
+def annealing_chains(info: dict) -> int:
+    """The annealing chains among an LNS run's steps."""
+    return info["anneal"]["chains"] if "anneal" in info else 0
 
 
 def test_rounds_solve_one_sub_model_per_worker_by_default():
@@ -135,8 +140,8 @@ def test_parallel_sub_models_merge_into_valid_improvements(pipelined):
     info = result.info["lns"]
     assert info["parallel"] == 2 and info["rejected_invalid"] == 0
     assert info["improvements"] == len(objectives) - 1 >= info["merged"]
-    # every step is a try of a kind, or the annealing step
-    assert sum(kind["tries"] for kind in info["kinds"].values()) + ("anneal" in info) == info["steps"] > 0
+    # every step is a try of a kind, or an annealing chain
+    assert sum(kind["tries"] for kind in info["kinds"].values()) + annealing_chains(info) == info["steps"] > 0
 
 
 def test_pipelined_sub_models_in_flight_together_free_disjoint_agvs(monkeypatch):
@@ -161,7 +166,7 @@ def test_pipelined_sub_models_in_flight_together_free_disjoint_agvs(monkeypatch)
     settings = LnsSettings(step_time=0.2, whole_model_agvs=0, parallel=3, size=6)
     result = solve_lns(instance, propose("rule:fcfs", instance), time_limit=2, workers=3, settings=settings)
     moves = result.info["lns"]["kinds"].get("moves", {"tries": 0})["tries"]
-    annealed = "anneal" in result.info["lns"]
+    annealed = annealing_chains(result.info["lns"])
     assert result.info["lns"]["steps"] == len(calls) + moves + annealed and len(calls) > 3
     overlapping = 0
     for k, (began, ended, freed, _) in enumerate(calls):

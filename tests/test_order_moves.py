@@ -126,7 +126,8 @@ def test_the_compiled_search_and_the_plain_one_agree():
 def test_the_search_tries_the_moves_arm_and_every_step_stays_valid():
     instance = generate("factory", 60, 3, window_slack=1)
     proposal = propose("rule:fcfs", instance)
-    settings = LnsSettings(whole_model_agvs=0, step_time=0.2)
+    # no annealing first: it leaves little that single improving moves can still find
+    settings = LnsSettings(whole_model_agvs=0, step_time=0.2, anneal_share=0)
     result = solve_lns(instance, proposal, time_limit=3, workers=2, settings=settings)
     assert result.schedule.violations() == [] and result.info["lns"]["rejected_invalid"] == 0
     objectives = [value for _, value in result.history]

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,10 +66,16 @@ def anneal_orders(
     temperatures: tuple[float, float] = TEMPERATURES,
     reach: int = 128,
     seed: int = 0,
+    on_better: Callable[[float, np.ndarray], None] | None = None,
 ) -> AnnealOutcome:
     """Anneal ``start``'s zone orders for ``trials`` moves or for ``seconds`` (exactly one).
 
-    The answer is never worse than ``start`` and always passes our validator."""
+    The answer is never worse than ``start`` and always passes our validator. ``on_better``, if
+    given, is called between chunks of moves (20 times a second) whenever the best so far
+    improved, with its objective (by the compiled kernel) and a copy of its orders as visits,
+    zone by zone at the offsets :meth:`agv_rl.timetable_jit.VisitTables.ordered_visits` gives
+    for any orders of the instance: whoever runs the annealing in a thread may take that before
+    the run ends, once checked (:func:`agv_rl.lns.order_moves.better_than`)."""
     began = time.perf_counter()
     _check(trials, seconds, temperatures, reach)
     tables = tables_of(instance)
@@ -103,6 +110,8 @@ def anneal_orders(
         done += count
         accepted += taken
         improved += better
+        if better and on_better is not None:
+            on_better(state.best, state.best_visits.copy())
     found = better_than(instance, start, offsets, state.best_visits) if improved else None
     return AnnealOutcome(
         found or start, done, accepted, improved if found else 0, time.perf_counter() - began

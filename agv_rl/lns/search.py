@@ -60,6 +60,7 @@ from __future__ import annotations
 
 import random
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
@@ -70,7 +71,7 @@ from agv_rl.errors import InputError, OrdersInfeasible
 from agv_rl.instance import AgvId, Instance
 from agv_rl.lns.anneal import TEMPERATURES, anneal_orders, checked_temperatures
 from agv_rl.lns.neighbourhoods import Context, Neighbourhood, default_neighbourhoods
-from agv_rl.lns.order_moves import OrderMoves, improve_orders
+from agv_rl.lns.order_moves import OrderMoves, better_than, improve_orders
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
 from agv_rl.solvers.submodel import (
@@ -82,11 +83,14 @@ from agv_rl.solvers.submodel import (
     solve_submodel,
 )
 from agv_rl.timetable import earliest_timetable
-from agv_rl.timetable_jit import kernel
+from agv_rl.timetable_jit import kernel, tables_of
 from agv_rl.warmstart import Evaluated, Proposal, clipped_to_windows, evaluate_proposal
 
 IMPROVEMENT = 1e-9  # smaller objective changes are not improvements
 MAX_PARALLEL = 8  # sub-models per round by default, however many workers there are
+# how often, at most, the search takes what an annealing chain in flight has found so far, so
+# that the history (and a log) show the search's best by then, not only when the chain ends
+PEEK_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -158,11 +162,20 @@ class LnsSettings:
     # 0.9904 (9 of 10); factory seeds 2 and 3 (not rerun without it: against the sixth run's
     # 271.0 and 277.3) to 265.5 and 267.9 with 0.8
     anneal_share: float = 0.8
-    # annealing runs at once, each from the start with its own seed, one per pool thread at most
-    # (those then solve no sub-models until they end); the best is taken. Measured not better: 2
-    # chains against 1 on 2 cores ended at 1.0002 of its objective at 30 s, better on 5 of 10
-    # (ppo+lns, factory and line-200, seeds 1-5, one process, 0.990 to 1.010 per instance)
-    anneal_chains: int = 1
+    # annealing runs at once, each with its own seed, one per pool thread at most (those then
+    # solve no sub-models until they end); the best is taken, and so is each chain's best so far
+    # when it beats the incumbent (PEEK_S). From the same start, 2 chains against 1 on 2 cores
+    # ended at 1.0002 of its objective at 30 s, better on 5 of 10 (ppo+lns, factory and
+    # line-200, seeds 1-5, one process, 0.990 to 1.010 per instance). With the second from the
+    # other start (below), 0.9979, better on 5 of 10 (0.972 on factory seed 2, where annealing
+    # from FCFS ends lower, 1.015 on line seed 1; benchmarks/lns_speed.py --proposer ppo --old
+    # '{"anneal_chains": 1}' --new '{"anneal_chains": 2}'): the default since the fifteenth stop
+    anneal_chains: int = 2
+    # the second chain anneals from the other start, where there is one that keeps the windows:
+    # the proposal when the search starts from its fallback (rule:fcfs), else that fallback. On
+    # factory-200 seed 2, 500,000 moves of annealing alone (4 seeds each) ended at 258.98 on
+    # average from FCFS's start and at 264.78 from the policy's (seed 1: 405.6 and 399.5)
+    anneal_other_start: bool = True
     # its temperatures, first and last, as shares of the start's mean cost per AGV
     anneal_temperatures: tuple[float, float] = TEMPERATURES
 
@@ -215,6 +228,8 @@ class LnsSettings:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise InputError(name, value, "must be a whole number >= 1")
+        if not isinstance(self.anneal_other_start, bool):
+            raise InputError("anneal_other_start", self.anneal_other_start, "must be true or false")
         share = self.anneal_share
         if isinstance(share, bool) or not isinstance(share, int | float) or not 0 <= share <= 1:
             raise InputError("anneal_share", share, "must lie between 0 and 1")
@@ -320,7 +335,27 @@ class _Step:
     began: float  # perf_counter() when its neighbourhood was chosen
     future: Future[SubSolution]
     limit: StepLimit
+    so_far: _AnnealBest | None = None  # an annealing chain's best so far
     solution: SubSolution = field(init=False)
+
+
+@dataclass
+class _AnnealBest:
+    """The best an annealing chain in flight has passed through, offered from its thread
+    (``anneal_orders``' ``on_better``) for the search to take before the chain ends."""
+
+    objective: float = float("inf")
+    visits: Any = None  # its orders, as the kernel's visits
+    taken: int = 0  # times the search took it before the chain ended
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def offer(self, objective: float, visits: Any) -> None:
+        with self.lock:
+            self.objective, self.visits = objective, visits
+
+    def latest(self) -> tuple[float, Any]:
+        with self.lock:
+            return self.objective, self.visits
 
 
 def _moved(base: Schedule, moved: Schedule | None) -> list[AgvId]:
@@ -354,12 +389,19 @@ class Annealing:
 class _AnnealSolution(SubSolution):
     trials: int = 0  # moves tried
     accepted: int = 0  # moves taken, worse ones included
+    start: float = 0.0  # the objective it started from
 
 
 def _annealed(
-    instance: Instance, incumbent: Schedule, seconds: float, settings: LnsSettings, seed: int
+    instance: Instance,
+    incumbent: Schedule,
+    seconds: float,
+    settings: LnsSettings,
+    seed: int,
+    so_far: _AnnealBest,
 ) -> _AnnealSolution:
-    """The annealing step, as a sub-solution (``feasible`` when it ended better)."""
+    """The annealing step, as a sub-solution (``feasible`` when it ended better); its best so
+    far is offered to ``so_far`` as it goes."""
     outcome = anneal_orders(
         instance,
         incumbent,
@@ -367,10 +409,13 @@ def _annealed(
         temperatures=settings.anneal_temperatures,
         reach=settings.move_reach,
         seed=seed,
+        on_better=so_far.offer,
     )
     better = outcome.schedule if outcome.improved else None
     status = "feasible" if better is not None else "unknown"
-    return _AnnealSolution(status, better, outcome.seconds, outcome.trials, outcome.accepted)
+    return _AnnealSolution(
+        status, better, outcome.seconds, outcome.trials, outcome.accepted, incumbent.objective
+    )
 
 
 def _moves(instance: Instance, incumbent: Schedule, trials: int, reach: int, seed: int) -> _MovesSolution:
@@ -406,6 +451,7 @@ class _Search:
     merged: int = 0  # improvements merged into an incumbent newer than the one they were built on
     log: bool = False  # one line on stderr per new incumbent
     anneal: dict[str, Any] | None = None  # the annealing step's figures, once it settled
+    other_start: Schedule | None = None  # the start not taken (LnsSettings.anneal_other_start)
 
     def run(self, kinds: Sequence[Neighbourhood]) -> tuple[Bandit[Neighbourhood], Bandit[StepLimit] | None]:
         rng = random.Random(self.seed)
@@ -429,7 +475,7 @@ class _Search:
         seconds run from its build to its settling, so a kind is charged the wall time it took."""
         accepting = time.perf_counter()
         if isinstance(step.solution, _AnnealSolution):
-            return self._annealing_settled(step.solution, base, accepting)
+            return self._annealing_settled(step, base, accepting)
         if self.incumbent is base:
             gain = self._accept(step.solution.schedule)
         else:
@@ -446,29 +492,55 @@ class _Search:
         self.accept_s += time.perf_counter() - accepting
         return gain
 
-    def _annealing_settled(self, solution: _AnnealSolution, base: Schedule, accepting: float) -> float:
+    def _annealing_settled(self, step: _Step, base: Schedule, accepting: float) -> float:
         """The annealing step replaces the incumbent when it ended better than it, however far the
         sub-models took the incumbent meanwhile (it changed most orders: a merge would not hold)."""
+        solution = step.solution
+        assert isinstance(solution, _AnnealSolution)
         gain = self._accept(solution.schedule)
+        early = step.so_far.taken if step.so_far is not None else 0
         self.steps += 1
         self.accept_s += time.perf_counter() - accepting
-        ended = _objective_of(solution) if solution.schedule is not None else base.objective
+        ended = _objective_of(solution) if solution.schedule is not None else solution.start
         if self.log:
             print(
-                f"lns annealing: {solution.trials} moves in {solution.seconds:.1f} s, ended at {ended:.4f} "
-                f"({'taken' if gain > 0 else 'not better than the incumbent'})",
+                f"lns annealing: {solution.trials} moves in {solution.seconds:.1f} s "
+                f"from {solution.start:.4f}, ended at {ended:.4f} ({_fate(gain, early)})",
                 file=sys.stderr,
             )
-        before = self.anneal or {"chains": 0, "seconds": 0.0, "trials": 0, "accepted": 0, "ended": ended}
+        before = self.anneal or {
+            "chains": 0,
+            "seconds": 0.0,
+            "trials": 0,
+            "accepted": 0,
+            "from": base.objective,
+            "starts": [],
+            "ended": ended,
+        }
         self.anneal = {  # over every chain so far: the longest, the sums, the best
             "chains": before["chains"] + 1,
             "seconds": max(before["seconds"], round(solution.seconds, 4)),
             "trials": before["trials"] + solution.trials,
             "accepted": before["accepted"] + solution.accepted,
-            "from": base.objective,
+            "from": before["from"],  # the incumbent when the first chain settled
+            "starts": [*before["starts"], solution.start],  # what each chain started from
             "ended": min(before["ended"], ended),
-            "taken": gain > 0 or bool(before.get("taken")),
+            "taken": gain > 0 or early > 0 or bool(before.get("taken")),
+            "taken_early": before.get("taken_early", 0) + early,  # best-so-far takes (PEEK_S)
         }
+        return gain
+
+    def take_annealed_so_far(self, so_far: _AnnealBest) -> float:
+        """The gain of taking what an annealing chain in flight has found so far, when our
+        validator accepts it and it beats the incumbent; else 0."""
+        objective, visits = so_far.latest()
+        if visits is None or objective >= self.incumbent.objective - IMPROVEMENT:
+            return 0.0
+        offsets = tables_of(self.instance).ordered_visits(self.incumbent.zone_orders)[0]
+        found = better_than(self.instance, self.incumbent, offsets, visits)
+        gain = self._accept(found)
+        if gain > 0:
+            so_far.taken += 1
         return gain
 
     def _accept(self, candidate: Schedule | None) -> float:
@@ -522,6 +594,12 @@ class _Search:
         return gain
 
 
+def _fate(gain: float, early: int) -> str:
+    if gain > 0:
+        return "taken"
+    return "taken as it went" if early else "not better than the incumbent"
+
+
 @dataclass
 class _Loop:
     """The search's two ways to keep the pool busy: in rounds, or pipelined (module docstring)."""
@@ -542,6 +620,8 @@ class _Loop:
     moves_in_flight: bool = field(init=False, default=False)
     anneal_pending: int = field(init=False)  # annealing chains still to be launched
     anneal_until: float | None = field(init=False, default=None)  # when they end, once launched
+    anneal_launched: int = field(init=False, default=0)
+    peeked: float = field(init=False, default=0.0)  # when annealing chains were last looked at
 
     def __post_init__(self) -> None:
         settings = self.search.settings
@@ -569,7 +649,7 @@ class _Loop:
                     steps.append(step)
                     taken.update(step.freed)
             for step in steps:
-                step.solution = step.future.result()
+                step.solution = self._result_of(step, steps)
             for step in sorted(steps, key=lambda step: _objective_of(step.solution)):
                 self._settled(step, base)
 
@@ -586,13 +666,36 @@ class _Loop:
                 self.in_flight[step.future] = (step, self.search.incumbent)
             if not self.in_flight:
                 return
-            done, _ = wait(self.in_flight, return_when=FIRST_COMPLETED)
+            flying = [step for step, _ in self.in_flight.values()]
+            timeout = PEEK_S if any(step.so_far is not None for step in flying) else None
+            done, _ = wait(self.in_flight, timeout=timeout, return_when=FIRST_COMPLETED)
+            self._take_annealed_so_far(flying)
             # solved together: the best first, as a round settles them
             finished = [self.in_flight.pop(future) for future in done]
             for step, _ in finished:
                 step.solution = step.future.result()
             for step, base in sorted(finished, key=lambda pair: _objective_of(pair[0].solution)):
                 self._settled(step, base)
+
+    def _result_of(self, step: _Step, steps: list[_Step]) -> SubSolution:
+        """``step``'s solution, once solved; meanwhile what annealing chains have so far."""
+        while True:
+            try:
+                return step.future.result(timeout=PEEK_S if step.so_far is not None else None)
+            except TimeoutError:
+                self._take_annealed_so_far(steps)
+
+    def _take_annealed_so_far(self, steps: list[_Step]) -> None:
+        """Take the best so far of the annealing chains among ``steps`` that beats the incumbent,
+        at most every PEEK_S."""
+        now = time.perf_counter()
+        if now - self.peeked < PEEK_S:
+            return
+        self.peeked = now
+        for step in steps:
+            if step.so_far is not None and self.search.take_annealed_so_far(step.so_far) > 0:
+                self.context = Context(self.search.instance, self.search.incumbent, self.search.confidence)
+                self.timeline = None
 
     def _launch(self, pool: ThreadPoolExecutor, taken: set[AgvId], first: bool) -> _Step | None:
         """Build and submit one sub-model around the incumbent, its freed AGVs outside ``taken``
@@ -661,10 +764,16 @@ class _Loop:
         if self.anneal_until is None:
             self.anneal_until = now + settings.anneal_share * (search.deadline - now)
         seconds = max(0.01, self.anneal_until - now)
+        start = search.incumbent
+        second = self.anneal_launched == 1
+        if second and settings.anneal_other_start and search.other_start is not None:
+            start = search.other_start
+        self.anneal_launched += 1
+        so_far = _AnnealBest()
         future = pool.submit(
-            _annealed, search.instance, search.incumbent, seconds, settings, self.rng.randrange(2**31)
+            _annealed, search.instance, start, seconds, settings, self.rng.randrange(2**31), so_far
         )
-        return _Step(Annealing(), [], None, time.perf_counter(), future, StepLimit(seconds))
+        return _Step(Annealing(), [], None, time.perf_counter(), future, StepLimit(seconds), so_far)
 
     def _settled(self, step: _Step, base: Schedule) -> None:
         search = self.search
@@ -747,7 +856,17 @@ def solve_lns(
         incumbent = repair.schedule
         history += [(offset + s, v) for s, v in repair.history]
     search = _Search(
-        instance, incumbent, proposal.confidence, settings, workers, seed, deadline, started, offset, log=log
+        instance,
+        incumbent,
+        proposal.confidence,
+        settings,
+        workers,
+        seed,
+        deadline,
+        started,
+        offset,
+        log=log,
+        other_start=start.other,
     )
     search.history = history
     if log:
@@ -773,6 +892,7 @@ class _Start:
     incumbent: Schedule | None
     history: list[tuple[float, float]]  # when each start was ready, as validated timetables
     info: dict[str, Any]
+    other: Schedule | None = None  # the valid start not taken (the proposal or its fallback)
 
     @classmethod
     def of(cls, instance: Instance, proposal: Proposal, started: float) -> _Start:
@@ -781,7 +901,7 @@ class _Start:
             "objective": evaluated.objective,
             "window_violations": evaluated.window_violations,
         }
-        incumbent, history = None, []
+        incumbent, history, other = None, [], None
         quick = proposal.fallback
         if quick is not None:
             fallback = evaluate_proposal(instance, quick)
@@ -789,15 +909,16 @@ class _Start:
             if fallback.objective is not None:
                 incumbent = fallback.schedule
                 history.append((quick.seconds, fallback.objective))
-        if evaluated.objective is not None and (
-            incumbent is None or evaluated.objective < incumbent.objective - IMPROVEMENT
-        ):
-            incumbent = evaluated.schedule
-            history.append((proposal.seconds + time.perf_counter() - started, evaluated.objective))
+        if evaluated.objective is not None:
+            if incumbent is None or evaluated.objective < incumbent.objective - IMPROVEMENT:
+                other, incumbent = incumbent, evaluated.schedule
+                history.append((proposal.seconds + time.perf_counter() - started, evaluated.objective))
+            else:
+                other = evaluated.schedule
         info["from"] = (
             "none" if incumbent is None else ("proposal" if incumbent is evaluated.schedule else "fallback")
         )
-        return cls(evaluated, incumbent, history, info)
+        return cls(evaluated, incumbent, history, info, other)
 
 
 def _whole_model(
