@@ -141,22 +141,28 @@ def test_two_chains_anneal_at_once_and_the_best_is_kept():
 
 
 @compiled_only
-def test_the_second_chain_anneals_from_the_start_not_taken():
+def test_the_chains_anneal_from_the_start_the_other_start_and_smith_s_rule():
     instance = generate("factory", 60, 3, window_slack=1)
-    proposal = propose("rule:weighted_shortest@rankguard", instance, fallback=True)
+    proposal = propose("rule:shortest_remaining@rankguard", instance, fallback=True)
     assert proposal.fallback is not None
-    starts = sorted(
+    taken, other = sorted(
         earliest_timetable(instance, p.zone_orders).objective for p in (proposal, proposal.fallback)
     )
-    assert starts[0] < starts[1]  # two different starts, both keeping the windows
-    settings = LnsSettings(whole_model_agvs=0, step_time=0.2, anneal_share=0.5, anneal_chains=2)
+    smith = earliest_timetable(instance, propose("rule:weighted_shortest@rankguard", instance).zone_orders)
+    assert len({taken, other, smith.objective}) == 3  # three starts, each keeping the windows
+    settings = LnsSettings(whole_model_agvs=0, step_time=0.2, anneal_share=0.5)
     result = solve_lns(instance, proposal, time_limit=2, workers=2, settings=settings)
     anneal = result.info["lns"]["anneal"]
-    assert sorted(anneal["starts"]) == pytest.approx(starts) and anneal["from"] == pytest.approx(starts[0])
-    assert result.schedule.violations() == [] and result.objective <= anneal["ended"] < starts[0]
-    same = replace(settings, anneal_other_start=False)
+    assert sorted(anneal["starts"]) == pytest.approx(sorted([taken, other, smith.objective]))
+    assert anneal["chains"] == 3 and anneal["from"] == pytest.approx(taken)
+    assert result.schedule.violations() == [] and result.objective <= anneal["ended"] < min(anneal["starts"])
+    # two chains: the start and the other; without the other start, the start twice
+    two = replace(settings, anneal_chains=2)
+    found = solve_lns(instance, proposal, time_limit=1, workers=2, settings=two).info["lns"]["anneal"]
+    assert sorted(found["starts"]) == pytest.approx([taken, other])
+    same = replace(two, anneal_other_start=False)
     alike = solve_lns(instance, proposal, time_limit=1, workers=2, settings=same).info["lns"]["anneal"]
-    assert alike["starts"] == pytest.approx([starts[0]] * 2)
+    assert alike["starts"] == pytest.approx([taken] * 2)
 
 
 def test_annealing_offers_its_best_so_far_as_it_goes():
@@ -191,9 +197,13 @@ def test_the_search_takes_the_annealing_s_best_before_its_chains_end():
     assert result.info["lns"]["rejected_invalid"] == 0
 
 
-def test_the_other_start_setting_is_checked():
+def test_the_other_starts_settings_are_checked():
     with pytest.raises(InputError, match="anneal_other_start"):
         LnsSettings(anneal_other_start="yes")
+    for bad in ("rule:nonsense", 3):
+        with pytest.raises(InputError, match="anneal_rule_start"):
+            LnsSettings(anneal_rule_start=bad)
+    assert LnsSettings(anneal_rule_start=None).anneal_rule_start is None
 
 
 @compiled_only

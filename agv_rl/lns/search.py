@@ -19,10 +19,15 @@ shrinks when it runs out of time.
 
 Annealing first. Order moves that keep only improvements stall in a local optimum well above
 the best known; simulated annealing on the same moves (:mod:`agv_rl.lns.anneal`) does not. The
-search's first step anneals the start's orders for ``LnsSettings.anneal_share`` of the time, in
-the pool beside the sub-models (with one worker, before them: it holds the pool's one thread).
-When it ends, what it found replaces the incumbent if it is better, however far the sub-models
-took the incumbent meanwhile; it changed most orders, so it is never merged. The rest of the
+search's first steps anneal for ``LnsSettings.anneal_share`` of the time, one chain per pool
+thread up to ``anneal_chains`` (two), the first from the search's start and the second from the
+other start (the proposal or its FCFS fallback, whichever the search did not start from): which
+basin a chain ends in depends on where it began, and on some instances FCFS's start anneals
+lower. Threads left over solve sub-models on the start meanwhile (with one worker the one chain
+runs before them). Every ``PEEK_S`` the search takes a chain's best so far if it beats the
+incumbent, once our validator accepts it, so the history shows what the search had by then; when
+a chain ends, what it found replaces the incumbent if it is better, however far the sub-models
+took the incumbent meanwhile (it changed most orders, so it is never merged). The rest of the
 time polishes whichever won.
 
 Rounds. With ``parallel`` above 1 (by default one per CP-SAT worker), each round frees that many
@@ -169,13 +174,20 @@ class LnsSettings:
     # line-200, seeds 1-5, one process, 0.990 to 1.010 per instance). With the second from the
     # other start (below), 0.9979, better on 5 of 10 (0.972 on factory seed 2, where annealing
     # from FCFS ends lower, 1.015 on line seed 1; benchmarks/lns_speed.py --proposer ppo --old
-    # '{"anneal_chains": 1}' --new '{"anneal_chains": 2}'): the default since the fifteenth stop
-    anneal_chains: int = 2
+    # '{"anneal_chains": 1}' --new '{"anneal_chains": 2}'). A third from Smith's rule's rollout
+    # (anneal_rule_start) against two: 0.9968, better on 5 of 10 (0.980 on factory seed 2, 0.988
+    # on seed 4, where Smith's start anneals lowest; at worst 1.0041, line seed 4; --old
+    # '{"anneal_chains": 2}' --new '{}'); at 10 s 1.0013. Three since the fifteenth stop
+    anneal_chains: int = 3
     # the second chain anneals from the other start, where there is one that keeps the windows:
     # the proposal when the search starts from its fallback (rule:fcfs), else that fallback. On
     # factory-200 seed 2, 500,000 moves of annealing alone (4 seeds each) ended at 258.98 on
     # average from FCFS's start and at 264.78 from the policy's (seed 1: 405.6 and 399.5)
     anneal_other_start: bool = True
+    # the third chain anneals from this proposer's rollout, made in its own thread (Smith's rule
+    # under the ranked guard: 0.1 to 0.5 s at 200 AGVs), when it keeps the windows; None: from
+    # the search's start. A third chain shares 2 cores with the other two
+    anneal_rule_start: str | None = "rule:weighted_shortest@rankguard"
     # its temperatures, first and last, as shares of the start's mean cost per AGV
     anneal_temperatures: tuple[float, float] = TEMPERATURES
 
@@ -230,6 +242,13 @@ class LnsSettings:
                 raise InputError(name, value, "must be a whole number >= 1")
         if not isinstance(self.anneal_other_start, bool):
             raise InputError("anneal_other_start", self.anneal_other_start, "must be true or false")
+        if self.anneal_rule_start is not None:
+            from agv_rl.proposers import ProposerSpec
+
+            try:
+                ProposerSpec.parse(self.anneal_rule_start)
+            except InputError as error:
+                raise InputError("anneal_rule_start", self.anneal_rule_start, error.problem) from None
         share = self.anneal_share
         if isinstance(share, bool) or not isinstance(share, int | float) or not 0 <= share <= 1:
             raise InputError("anneal_share", share, "must lie between 0 and 1")
@@ -399,13 +418,19 @@ def _annealed(
     settings: LnsSettings,
     seed: int,
     so_far: _AnnealBest,
+    rule: str | None = None,
 ) -> _AnnealSolution:
     """The annealing step, as a sub-solution (``feasible`` when it ended better); its best so
-    far is offered to ``so_far`` as it goes."""
+    far is offered to ``so_far`` as it goes. With ``rule`` (a proposer) it anneals from that
+    rule's rollout instead of ``incumbent`` when the rollout keeps the windows, in the same
+    ``seconds``."""
+    ends = time.perf_counter() + seconds
+    if rule is not None:
+        incumbent = _rolled_out(instance, rule) or incumbent
     outcome = anneal_orders(
         instance,
         incumbent,
-        seconds=seconds,
+        seconds=max(0.01, ends - time.perf_counter()),
         temperatures=settings.anneal_temperatures,
         reach=settings.move_reach,
         seed=seed,
@@ -416,6 +441,14 @@ def _annealed(
     return _AnnealSolution(
         status, better, outcome.seconds, outcome.trials, outcome.accepted, incumbent.objective
     )
+
+
+def _rolled_out(instance: Instance, rule: str) -> Schedule | None:
+    """``rule``'s timetable, if it keeps every window."""
+    from agv_rl.proposers import propose
+
+    evaluated = evaluate_proposal(instance, propose(rule, instance))
+    return evaluated.schedule if evaluated.objective is not None else None
 
 
 def _moves(instance: Instance, incumbent: Schedule, trials: int, reach: int, seed: int) -> _MovesSolution:
@@ -462,7 +495,7 @@ class _Search:
         # the sub-models at once share the workers (at least one each)
         workers = max(1, min(self.settings.sub_workers, self.workers // parallel))
         loop = _Loop(self, bandit, index, rng, parallel, workers, context)
-        with ThreadPoolExecutor(max_workers=parallel) as pool:
+        with ThreadPoolExecutor(max_workers=max(parallel, loop.anneal_pending)) as pool:
             if self.settings.pipelined and parallel > 1:
                 loop.pipelined(pool)
             else:
@@ -626,7 +659,9 @@ class _Loop:
     def __post_init__(self) -> None:
         settings = self.search.settings
         annealing = settings.anneal_share > 0 and kernel() is not None
-        self.anneal_pending = min(settings.anneal_chains, self.parallel) if annealing else 0
+        # one chain per pool thread, and more on 2 or more (they share the cores a while)
+        chains = settings.anneal_chains if self.parallel > 1 else 1
+        self.anneal_pending = chains if annealing else 0
         size = min(self.search.settings.size, len(self.search.instance.agvs))
         arms = [StepLimit(seconds) for seconds in self.search.settings.limits]
         self.sizes = dict.fromkeys(arms, size)
@@ -643,7 +678,7 @@ class _Loop:
             base = self.search.incumbent
             steps: list[_Step] = []
             taken: set[AgvId] = set()
-            for _ in range(self.parallel):
+            for _ in range(max(self.parallel, self.anneal_pending)):
                 step = self._launch(pool, taken, first=not steps)
                 if step is not None:
                     steps.append(step)
@@ -658,7 +693,7 @@ class _Loop:
         (merged when the incumbent moved on since it was built) and replaced at once, so no
         worker waits for the slowest of a round."""
         while True:
-            while len(self.in_flight) < self.parallel and self._time_left():
+            while (len(self.in_flight) < self.parallel or self.anneal_pending) and self._time_left():
                 taken = {agv for step, _ in self.in_flight.values() for agv in step.freed}
                 step = self._launch(pool, taken, first=not self.in_flight)
                 if step is None:
@@ -764,14 +799,15 @@ class _Loop:
         if self.anneal_until is None:
             self.anneal_until = now + settings.anneal_share * (search.deadline - now)
         seconds = max(0.01, self.anneal_until - now)
-        start = search.incumbent
-        second = self.anneal_launched == 1
-        if second and settings.anneal_other_start and search.other_start is not None:
+        start, rule = search.incumbent, None
+        if self.anneal_launched == 1 and settings.anneal_other_start and search.other_start is not None:
             start = search.other_start
+        elif self.anneal_launched == 2:
+            rule = settings.anneal_rule_start
         self.anneal_launched += 1
         so_far = _AnnealBest()
         future = pool.submit(
-            _annealed, search.instance, start, seconds, settings, self.rng.randrange(2**31), so_far
+            _annealed, search.instance, start, seconds, settings, self.rng.randrange(2**31), so_far, rule
         )
         return _Step(Annealing(), [], None, time.perf_counter(), future, StepLimit(seconds), so_far)
 
