@@ -163,6 +163,10 @@ def test_the_chains_anneal_from_the_start_the_other_start_and_smith_s_rule():
     same = replace(two, anneal_other_start=False)
     alike = solve_lns(instance, proposal, time_limit=1, workers=2, settings=same).info["lns"]["anneal"]
     assert alike["starts"] == pytest.approx([taken] * 2)
+    # a larger fleet than anneal_chains_agvs: one chain, from the start
+    large = replace(settings, anneal_chains_agvs=59)
+    one = solve_lns(instance, proposal, time_limit=1, workers=2, settings=large).info["lns"]["anneal"]
+    assert one["starts"] == pytest.approx([taken])
 
 
 def test_annealing_offers_its_best_so_far_as_it_goes():

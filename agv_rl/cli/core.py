@@ -126,7 +126,7 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         default=None,
         help="print the solver's search log to stderr "
-        "(--mode lns: a line per improvement, and one when its annealing ends)",
+        "(--mode lns: a line per improvement, and one as each annealing chain ends)",
     )
     parser.add_argument(
         "--warm-start",

@@ -167,18 +167,24 @@ class LnsSettings:
     # 0.9904 (9 of 10); factory seeds 2 and 3 (not rerun without it: against the sixth run's
     # 271.0 and 277.3) to 265.5 and 267.9 with 0.8
     anneal_share: float = 0.8
-    # annealing runs at once, each with its own seed, one per pool thread at most (those then
-    # solve no sub-models until they end); the best is taken, and so is each chain's best so far
-    # when it beats the incumbent (PEEK_S). From the same start, 2 chains against 1 on 2 cores
-    # ended at 1.0002 of its objective at 30 s, better on 5 of 10 (ppo+lns, factory and
-    # line-200, seeds 1-5, one process, 0.990 to 1.010 per instance). With the second from the
-    # other start (below), 0.9979, better on 5 of 10 (0.972 on factory seed 2, where annealing
-    # from FCFS ends lower, 1.015 on line seed 1; benchmarks/lns_speed.py --proposer ppo --old
-    # '{"anneal_chains": 1}' --new '{"anneal_chains": 2}'). A third from Smith's rule's rollout
-    # (anneal_rule_start) against two: 0.9968, better on 5 of 10 (0.980 on factory seed 2, 0.988
-    # on seed 4, where Smith's start anneals lowest; at worst 1.0041, line seed 4; --old
-    # '{"anneal_chains": 2}' --new '{}'); at 10 s 1.0013. Three since the fifteenth stop
+    # annealing runs at once, each with its own seed and in its own pool thread (the pool has
+    # as many, and solves no sub-models until they end; with one worker, one chain); the best is
+    # taken, and so is each chain's best so far when it beats the incumbent (PEEK_S). Measured
+    # at 30 s (benchmarks/lns_speed.py --proposer ppo, factory and line-200, seeds 1-5, one
+    # process each): from the same start, 2 chains against 1 ended at 1.0002 of its objective,
+    # better on 5 of 10 (0.990 to 1.010); with the second from the other start (below), 0.9979,
+    # better on 5 of 10 (0.972 on factory seed 2, where annealing from FCFS ends lower; 1.015 on
+    # line seed 1; --old '{"anneal_chains": 1}' --new '{"anneal_chains": 2}'); a third from
+    # Smith's rule (anneal_rule_start) against two, 0.9968, better on 5 of 10 (0.980 on factory
+    # seed 2, 0.988 on seed 4, where Smith's start anneals lowest; 1.0041 at worst, line seed 4;
+    # --old '{"anneal_chains": 2}' --new '{}'), 1.0013 at 10 s. Three since the fifteenth stop
     anneal_chains: int = 3
+    # above this many AGVs, one chain: a move costs more there and a run is far from done in 30 s,
+    # so a third of the moves each is worth less than three starts. At 500 AGVs (factory and line
+    # seeds 1-3, Smith's start, 30 s, a throwaway) three chains ended worse than one on 6 of 6:
+    # by 0.9%, 0.8% and 0.1% on factory, 0.05%, 0.06% and 0.25% on line; at 200 three are better
+    # (above). 300 lies between the sizes measured, and was not measured itself
+    anneal_chains_agvs: int = 300
     # the second chain anneals from the other start, where there is one that keeps the windows:
     # the proposal when the search starts from its fallback (rule:fcfs), else that fallback. On
     # factory-200 seed 2, 500,000 moves of annealing alone (4 seeds each) ended at 258.98 on
@@ -236,7 +242,7 @@ class LnsSettings:
                 raise InputError(name, value, "must be a whole number >= 0, or None for CP-SAT's default")
         if not 0 <= self.epsilon <= 1:
             raise InputError("epsilon", self.epsilon, "must lie between 0 and 1")
-        for name in ("move_trials", "move_reach", "anneal_chains"):
+        for name in ("move_trials", "move_reach", "anneal_chains", "anneal_chains_agvs"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise InputError(name, value, "must be a whole number >= 1")
@@ -659,8 +665,9 @@ class _Loop:
     def __post_init__(self) -> None:
         settings = self.search.settings
         annealing = settings.anneal_share > 0 and kernel() is not None
-        # one chain per pool thread, and more on 2 or more (they share the cores a while)
-        chains = settings.anneal_chains if self.parallel > 1 else 1
+        # every chain at once, sharing the cores a while; with one thread, one (it holds the pool)
+        many = self.parallel > 1 and len(self.search.instance.agvs) <= settings.anneal_chains_agvs
+        chains = settings.anneal_chains if many else 1
         self.anneal_pending = chains if annealing else 0
         size = min(self.search.settings.size, len(self.search.instance.agvs))
         arms = [StepLimit(seconds) for seconds in self.search.settings.limits]
