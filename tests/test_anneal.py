@@ -169,6 +169,7 @@ def test_the_chains_anneal_from_the_start_the_other_start_and_smith_s_rule():
     assert one["starts"] == pytest.approx([taken])
 
 
+@compiled_only  # a timed run: in plain Python its first chunk of moves alone outlasts it
 def test_annealing_offers_its_best_so_far_as_it_goes():
     instance = SMALL_FLEETS["factory"]
     start = fcfs(instance)
