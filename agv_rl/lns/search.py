@@ -65,7 +65,6 @@ from __future__ import annotations
 
 import random
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
@@ -74,7 +73,8 @@ from typing import Any, Generic, Protocol, TypeVar
 
 from agv_rl.errors import InputError, OrdersInfeasible
 from agv_rl.instance import AgvId, Instance
-from agv_rl.lns.anneal import TEMPERATURES, anneal_orders, checked_temperatures
+from agv_rl.lns.anneal import TEMPERATURES, checked_temperatures
+from agv_rl.lns.chains import AnnealBest, Annealing, AnnealSolution, annealed, fate
 from agv_rl.lns.neighbourhoods import Context, Neighbourhood, default_neighbourhoods
 from agv_rl.lns.order_moves import OrderMoves, better_than, improve_orders
 from agv_rl.result import Result
@@ -360,27 +360,8 @@ class _Step:
     began: float  # perf_counter() when its neighbourhood was chosen
     future: Future[SubSolution]
     limit: StepLimit
-    so_far: _AnnealBest | None = None  # an annealing chain's best so far
+    so_far: AnnealBest | None = None  # an annealing chain's best so far
     solution: SubSolution = field(init=False)
-
-
-@dataclass
-class _AnnealBest:
-    """The best an annealing chain in flight has passed through, offered from its thread
-    (``anneal_orders``' ``on_better``) for the search to take before the chain ends."""
-
-    objective: float = float("inf")
-    visits: Any = None  # its orders, as the kernel's visits
-    taken: int = 0  # times the search took it before the chain ended
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-    def offer(self, objective: float, visits: Any) -> None:
-        with self.lock:
-            self.objective, self.visits = objective, visits
-
-    def latest(self) -> tuple[float, Any]:
-        with self.lock:
-            return self.objective, self.visits
 
 
 def _moved(base: Schedule, moved: Schedule | None) -> list[AgvId]:
@@ -400,61 +381,6 @@ def _moved(base: Schedule, moved: Schedule | None) -> list[AgvId]:
 @dataclass(frozen=True)
 class _MovesSolution(SubSolution):
     trials: int = 0  # order moves tried
-
-
-@dataclass(frozen=True)
-class Annealing:
-    """The search's first step of simulated annealing (``LnsSettings.anneal_share``): not an arm
-    of the bandit, but a step in its pool."""
-
-    name: str = "anneal"
-
-
-@dataclass(frozen=True)
-class _AnnealSolution(SubSolution):
-    trials: int = 0  # moves tried
-    accepted: int = 0  # moves taken, worse ones included
-    start: float = 0.0  # the objective it started from
-
-
-def _annealed(
-    instance: Instance,
-    incumbent: Schedule,
-    seconds: float,
-    settings: LnsSettings,
-    seed: int,
-    so_far: _AnnealBest,
-    rule: str | None = None,
-) -> _AnnealSolution:
-    """The annealing step, as a sub-solution (``feasible`` when it ended better); its best so
-    far is offered to ``so_far`` as it goes. With ``rule`` (a proposer) it anneals from that
-    rule's rollout instead of ``incumbent`` when the rollout keeps the windows, in the same
-    ``seconds``."""
-    ends = time.perf_counter() + seconds
-    if rule is not None:
-        incumbent = _rolled_out(instance, rule) or incumbent
-    outcome = anneal_orders(
-        instance,
-        incumbent,
-        seconds=max(0.01, ends - time.perf_counter()),
-        temperatures=settings.anneal_temperatures,
-        reach=settings.move_reach,
-        seed=seed,
-        on_better=so_far.offer,
-    )
-    better = outcome.schedule if outcome.improved else None
-    status = "feasible" if better is not None else "unknown"
-    return _AnnealSolution(
-        status, better, outcome.seconds, outcome.trials, outcome.accepted, incumbent.objective
-    )
-
-
-def _rolled_out(instance: Instance, rule: str) -> Schedule | None:
-    """``rule``'s timetable, if it keeps every window."""
-    from agv_rl.proposers import propose
-
-    evaluated = evaluate_proposal(instance, propose(rule, instance))
-    return evaluated.schedule if evaluated.objective is not None else None
 
 
 def _moves(instance: Instance, incumbent: Schedule, trials: int, reach: int, seed: int) -> _MovesSolution:
@@ -513,7 +439,7 @@ class _Search:
         the incumbent, else merged into it (``base``: what it was built on); its gain. A step's
         seconds run from its build to its settling, so a kind is charged the wall time it took."""
         accepting = time.perf_counter()
-        if isinstance(step.solution, _AnnealSolution):
+        if isinstance(step.solution, AnnealSolution):
             return self._annealing_settled(step, base, accepting)
         if self.incumbent is base:
             gain = self._accept(step.solution.schedule)
@@ -535,7 +461,7 @@ class _Search:
         """The annealing step replaces the incumbent when it ended better than it, however far the
         sub-models took the incumbent meanwhile (it changed most orders: a merge would not hold)."""
         solution = step.solution
-        assert isinstance(solution, _AnnealSolution)
+        assert isinstance(solution, AnnealSolution)
         gain = self._accept(solution.schedule)
         early = step.so_far.taken if step.so_far is not None else 0
         self.steps += 1
@@ -544,7 +470,7 @@ class _Search:
         if self.log:
             print(
                 f"lns annealing: {solution.trials} moves in {solution.seconds:.1f} s "
-                f"from {solution.start:.4f}, ended at {ended:.4f} ({_fate(gain, early)})",
+                f"from {solution.start:.4f}, ended at {ended:.4f} ({fate(gain, early)})",
                 file=sys.stderr,
             )
         before = self.anneal or {
@@ -569,7 +495,7 @@ class _Search:
         }
         return gain
 
-    def take_annealed_so_far(self, so_far: _AnnealBest) -> float:
+    def take_annealed_so_far(self, so_far: AnnealBest) -> float:
         """The gain of taking what an annealing chain in flight has found so far, when our
         validator accepts it and it beats the incumbent; else 0."""
         objective, visits = so_far.latest()
@@ -631,12 +557,6 @@ class _Search:
                 f"lns {at:8.2f} s  objective {better.objective:.4f}  step {self.steps + 1}", file=sys.stderr
             )
         return gain
-
-
-def _fate(gain: float, early: int) -> str:
-    if gain > 0:
-        return "taken"
-    return "taken as it went" if early else "not better than the incumbent"
 
 
 @dataclass
@@ -812,9 +732,9 @@ class _Loop:
         elif self.anneal_launched == 2:
             rule = settings.anneal_rule_start
         self.anneal_launched += 1
-        so_far = _AnnealBest()
+        so_far = AnnealBest()
         future = pool.submit(
-            _annealed, search.instance, start, seconds, settings, self.rng.randrange(2**31), so_far, rule
+            annealed, search.instance, start, seconds, settings, self.rng.randrange(2**31), so_far, rule
         )
         return _Step(Annealing(), [], None, time.perf_counter(), future, StepLimit(seconds), so_far)
 
@@ -824,7 +744,7 @@ class _Loop:
         if gain > 0:
             self.context = Context(search.instance, search.incumbent, search.confidence)
             self.timeline = None
-        if isinstance(step.solution, _AnnealSolution):
+        if isinstance(step.solution, AnnealSolution):
             return
         if isinstance(step.solution, _MovesSolution):  # no limit, no size; its rate bounds the next
             self.moves_in_flight = False
