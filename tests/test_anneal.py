@@ -233,3 +233,19 @@ def test_annealing_settings_are_checked():
     for value in (0, 1.5, True):
         with pytest.raises(InputError, match="anneal_chains"):
             LnsSettings(anneal_chains=value)
+
+
+def test_a_rule_start_that_fails_leaves_its_chain_on_the_search_s_start(monkeypatch):
+    import agv_rl.proposers as proposers
+    from agv_rl.errors import AgvRlError
+    from agv_rl.lns.chains import rolled_out
+
+    instance = SMALL_FLEETS["factory"]
+    smith = rolled_out(instance, "rule:weighted_shortest@rankguard")
+    assert smith is not None and smith.violations() == []
+
+    def failing(*args, **kwargs):
+        raise AgvRlError("the rollout failed")
+
+    monkeypatch.setattr(proposers, "propose", failing)
+    assert rolled_out(instance, "rule:weighted_shortest@rankguard") is None

@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from agv_rl.errors import AgvRlError
 from agv_rl.instance import Instance
 from agv_rl.lns.anneal import anneal_orders
 from agv_rl.schedule import Schedule
@@ -75,10 +76,14 @@ def annealed(
 
 
 def rolled_out(instance: Instance, rule: str) -> Schedule | None:
-    """``rule``'s timetable, if it keeps every window."""
+    """``rule``'s timetable, if it keeps every window; None also when the rollout fails (an
+    extra start is not worth the search)."""
     from agv_rl.proposers import propose
 
-    evaluated = evaluate_proposal(instance, propose(rule, instance))
+    try:
+        evaluated = evaluate_proposal(instance, propose(rule, instance))
+    except AgvRlError:
+        return None
     return evaluated.schedule if evaluated.objective is not None else None
 
 
