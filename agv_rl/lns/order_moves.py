@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agv_rl.errors import InputError, OrdersInfeasible
-from agv_rl.instance import Instance
+from agv_rl.instance import AgvId, Instance
 from agv_rl.jit import compiled
 from agv_rl.schedule import Schedule
 from agv_rl.timetable import earliest_timetable
@@ -118,19 +118,23 @@ def better_than(
 ) -> Schedule | None:
     """The earliest timetable of the orders ``found`` by a kernel, by the reference path, if it
     keeps every window and is better than ``start``; else None."""
-    tables = tables_of(instance)
-    orders = {
-        zone: [tables.keys[v][0] for v in found[offsets[z] : offsets[z + 1]]]
-        for z, zone in enumerate(tables.zones)
-        if offsets[z + 1] > offsets[z]
-    }
     try:
-        better = earliest_timetable(instance, orders, status=start.status)
+        better = earliest_timetable(instance, orders_of(instance, offsets, found), status=start.status)
     except OrdersInfeasible:  # the kernel and the reference disagree: a bug, but never shipped
         return None
     if better.violations() or better.objective >= start.objective:
         return None
     return better
+
+
+def orders_of(instance: Instance, offsets: np.ndarray, visits: np.ndarray) -> dict[str, list[AgvId]]:
+    """The zone orders a kernel's ``visits`` stand for (per zone, at ``offsets``)."""
+    tables = tables_of(instance)
+    return {
+        zone: [tables.keys[v][0] for v in visits[offsets[z] : offsets[z + 1]]]
+        for z, zone in enumerate(tables.zones)
+        if offsets[z + 1] > offsets[z]
+    }
 
 
 def _movable_positions(offsets: np.ndarray) -> np.ndarray:

@@ -19,16 +19,18 @@ shrinks when it runs out of time.
 
 Annealing first. Order moves that keep only improvements stall in a local optimum well above
 the best known; simulated annealing on the same moves (:mod:`agv_rl.lns.anneal`) does not. The
-search's first steps anneal for ``LnsSettings.anneal_share`` of the time, one chain per pool
-thread up to ``anneal_chains`` (two), the first from the search's start and the second from the
-other start (the proposal or its FCFS fallback, whichever the search did not start from): which
-basin a chain ends in depends on where it began, and on some instances FCFS's start anneals
-lower. Threads left over solve sub-models on the start meanwhile (with one worker the one chain
-runs before them). Every ``PEEK_S`` the search takes a chain's best so far if it beats the
-incumbent, once our validator accepts it, so the history shows what the search had by then; when
-a chain ends, what it found replaces the incumbent if it is better, however far the sub-models
-took the incumbent meanwhile (it changed most orders, so it is never merged). The rest of the
-time polishes whichever won.
+search's first steps anneal for ``LnsSettings.anneal_share`` of the time, ``anneal_chains``
+chains at once (three, up to ``anneal_chains_agvs`` AGVs; one above, or with one worker), each
+in a pool thread of its own (:mod:`agv_rl.lns.chains`): the first from the search's start, the
+second from the other start (the proposal or its FCFS fallback, whichever the search did not
+start from), the third from Smith's rule's rollout. Which basin a chain ends in depends on where
+it began, and which start anneals lowest differs from instance to instance. Pool threads
+beyond the chains (with one chain on two or more workers) solve sub-models on the start
+meanwhile; with one worker the one chain runs before them. Every ``PEEK_S`` the search takes a
+chain's best so far if it beats the incumbent, once our validator accepts it, so the history
+shows what the search had by then; when a chain ends, what it found replaces the incumbent if
+it is better, however far the sub-models took the incumbent meanwhile (it changed most orders,
+so it is never merged). The rest of the time polishes whichever won.
 
 Rounds. With ``parallel`` above 1 (by default one per CP-SAT worker), each round frees that many
 disjoint neighbourhoods of the same incumbent and solves their sub-models at once, one CP-SAT
@@ -66,7 +68,7 @@ from __future__ import annotations
 import random
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field, replace
 from typing import Any, Generic, Protocol, TypeVar
@@ -76,7 +78,7 @@ from agv_rl.instance import AgvId, Instance
 from agv_rl.lns.anneal import TEMPERATURES, checked_temperatures
 from agv_rl.lns.chains import AnnealBest, Annealing, AnnealSolution, annealed, fate
 from agv_rl.lns.neighbourhoods import Context, Neighbourhood, default_neighbourhoods
-from agv_rl.lns.order_moves import OrderMoves, better_than, improve_orders
+from agv_rl.lns.order_moves import OrderMoves, improve_orders, orders_of
 from agv_rl.result import Result
 from agv_rl.schedule import Schedule
 from agv_rl.solvers.submodel import (
@@ -427,7 +429,7 @@ class _Search:
         # the sub-models at once share the workers (at least one each)
         workers = max(1, min(self.settings.sub_workers, self.workers // parallel))
         loop = _Loop(self, bandit, index, rng, parallel, workers, context)
-        with ThreadPoolExecutor(max_workers=max(parallel, loop.anneal_pending)) as pool:
+        with ThreadPoolExecutor(max_workers=max(parallel, loop.anneal_chains)) as pool:
             if self.settings.pipelined and parallel > 1:
                 loop.pipelined(pool)
             else:
@@ -502,8 +504,7 @@ class _Search:
         if visits is None or objective >= self.incumbent.objective - IMPROVEMENT:
             return 0.0
         offsets = tables_of(self.instance).ordered_visits(self.incumbent.zone_orders)[0]
-        found = better_than(self.instance, self.incumbent, offsets, visits)
-        gain = self._accept(found)
+        gain = self._accept_orders(orders_of(self.instance, offsets, visits))
         if gain > 0:
             so_far.taken += 1
         return gain
@@ -512,9 +513,20 @@ class _Search:
         """The gain if ``candidate``'s earliest timetable is valid and better, else 0."""
         if candidate is None or candidate.objective >= self.incumbent.objective - IMPROVEMENT:
             return 0.0
+        return self._accept_orders(candidate.zone_orders, candidate)
+
+    def _accept_orders(
+        self, orders: Mapping[str, Sequence[AgvId]], candidate: Schedule | None = None
+    ) -> float:
+        """The gain if the earliest timetable of ``orders`` is valid and better, else 0; where the
+        reference finds the orders infeasible, ``candidate``'s own times are judged instead (with
+        none, the orders count as invalid: a kernel and the reference disagreed)."""
         try:  # the same orders, every AGV as early as they allow (never later than candidate)
-            shifted = earliest_timetable(self.instance, candidate.zone_orders)
+            shifted = earliest_timetable(self.instance, orders)
         except OrdersInfeasible:
+            if candidate is None:
+                self.rejected_invalid += 1
+                return 0.0
             shifted = candidate
         if shifted.violations():
             self.rejected_invalid += 1
@@ -577,7 +589,7 @@ class _Loop:
     in_flight: dict[Future[SubSolution], tuple[_Step, Schedule]] = field(init=False, default_factory=dict)
     move_rate: float | None = field(init=False, default=None)  # order moves tried per second
     moves_in_flight: bool = field(init=False, default=False)
-    anneal_pending: int = field(init=False)  # annealing chains still to be launched
+    anneal_chains: int = field(init=False)  # annealing chains of this run
     anneal_until: float | None = field(init=False, default=None)  # when they end, once launched
     anneal_launched: int = field(init=False, default=0)
     peeked: float = field(init=False, default=0.0)  # when annealing chains were last looked at
@@ -588,12 +600,17 @@ class _Loop:
         # every chain at once, sharing the cores a while; with one thread, one (it holds the pool)
         many = self.parallel > 1 and len(self.search.instance.agvs) <= settings.anneal_chains_agvs
         chains = settings.anneal_chains if many else 1
-        self.anneal_pending = chains if annealing else 0
+        self.anneal_chains = chains if annealing else 0
         size = min(self.search.settings.size, len(self.search.instance.agvs))
         arms = [StepLimit(seconds) for seconds in self.search.settings.limits]
         self.sizes = dict.fromkeys(arms, size)
         if len(arms) > 1:  # one limit draws nothing from the rng: runs as before step_times
             self.limits = Bandit(arms, self.search.settings.epsilon, self.rng)
+
+    @property
+    def anneal_pending(self) -> int:
+        """Annealing chains still to be launched."""
+        return self.anneal_chains - self.anneal_launched
 
     def _time_left(self) -> bool:
         return bool(self.bandit.kinds) and time.perf_counter() < self.search.deadline - 0.02
@@ -721,7 +738,6 @@ class _Loop:
         """Submit an annealing chain on the incumbent; every chain ends after the share of the
         time left when the first was launched."""
         search, settings = self.search, self.search.settings
-        self.anneal_pending -= 1
         now = time.perf_counter()
         if self.anneal_until is None:
             self.anneal_until = now + settings.anneal_share * (search.deadline - now)
