@@ -210,6 +210,13 @@ def main() -> None:
         help="leave the heuristics' ranked-guard forms (rule:NAME@rankguard, rule:random@rankguard) out",
     )
     parser.add_argument("--seed", type=int, default=0, help="draws the sizes of the instances")
+    parser.add_argument(
+        "--first-seed",
+        type=int,
+        default=HELD_OUT_SEED,
+        help=f"seed of the first generated instance (default: {HELD_OUT_SEED:_}, the held-out set; "
+        "choose networks on another, e.g. 12_000_000, so that the held-out set stays unseen)",
+    )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/learning.json"))
     parser.add_argument(
         "--report",
@@ -227,7 +234,9 @@ def main() -> None:
     methods = method_names(args)
     groups = {
         "paper": [] if args.no_paper else [load_instance(n) for n in BEST_KNOWN],
-        "generated": generated_instances(args.instances, tuple(args.agvs), args.window_slack, args.seed),
+        "generated": generated_instances(
+            args.instances, tuple(args.agvs), args.window_slack, args.seed, first_seed=args.first_seed
+        ),
         "held-out family (loop)": loop_instances(
             args.loop_instances, tuple(args.loop_agvs), args.window_slack, args.seed
         ),
