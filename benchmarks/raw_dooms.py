@@ -36,7 +36,7 @@ from agv_rl.proposers import resolve
 @dataclass
 class Doom:
     decision: int  # 1 for the first decision of the rollout
-    rank: int  # the choice's index among the candidates, earliest arrival first (FCFS: 0)
+    rank: int  # the choice's index among the candidates, earliest arrival first (FCFS: 0); -1: WAIT
     candidates: int
     probability: float
 
@@ -68,7 +68,8 @@ def trace(policy_spec: str, instance: Instance) -> Trace:
         now_safe = finish_first_come(process).window_excess <= TOLERANCE
         if safe and not now_safe:
             probability = float(probabilities[action]) if probabilities is not None else 1.0
-            dooms.append(Doom(decisions, int(action), int(np.count_nonzero(mask[:-1])), probability))
+            rank = -1 if action == len(mask) - 1 else int(action)
+            dooms.append(Doom(decisions, rank, int(np.count_nonzero(mask[:-1])), probability))
         recoveries += now_safe and not safe
         safe = now_safe
     return Trace(instance.name, len(instance.agvs), decisions, process.window_excess, dooms, recoveries)
@@ -87,8 +88,10 @@ def summary(traces: list[Trace]) -> str:
             f"{max(decisions)}), within the first 50 on {sum(d <= 50 for d in decisions)}/{len(first)}, "
             f"at {statistics.median(share):.0%} of the rollout (median)"
         )
+        waits = sum(d.rank < 0 for d in first)
+        ranks = [d.rank for d in first if d.rank >= 0] or [-1]
         lines.append(
-            f"  its choice: rank median {statistics.median(d.rank for d in first):g}, among "
+            f"  its choice: WAIT on {waits}; else rank median {statistics.median(ranks):g}, among "
             f"{statistics.median(d.candidates for d in first):g} candidates (median), the network's "
             f"probability {statistics.median(d.probability for d in first):.2f} (median)"
         )
