@@ -27,6 +27,7 @@ import numpy as np
 from learning import generated_instances
 
 from agv_rl.dispatch import DispatchProcess
+from agv_rl.errors import AgvRlError
 from agv_rl.instance import Instance
 from agv_rl.policies.base import _choose, rollout_encoder
 from agv_rl.policies.guard import TOLERANCE, finish_first_come
@@ -121,6 +122,10 @@ def main() -> None:
     args = parser.parse_args()
     instances = generated_instances(args.instances, tuple(args.agvs), args.window_slack, args.seed)
     for spec in args.policies:
+        try:
+            resolve(spec + "@raw")
+        except AgvRlError as error:  # a bad name or path: one line, before any rollout
+            parser.error(f"--policies: {error}")
         traces = []
         for instance in instances:
             traces.append(trace(spec, instance))
