@@ -24,7 +24,7 @@ import statistics
 from dataclasses import dataclass, field
 
 import numpy as np
-from learning import generated_instances
+from learning import HELD_OUT_SEED, generated_instances
 
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.errors import AgvRlError
@@ -113,6 +113,13 @@ def main() -> None:
     parser.add_argument("--window-slack", type=float, default=1.0)
     parser.add_argument("--seed", type=int, default=0, help="draws the sizes, as benchmarks/learning.py's")
     parser.add_argument(
+        "--first-seed",
+        type=int,
+        default=HELD_OUT_SEED,
+        help=f"seed of the first instance (default: {HELD_OUT_SEED:_}, the held-out set; the DAgger "
+        "rounds of training/configs/dagger-large-more*.toml were chosen on 12_000_000 on, --seed 5)",
+    )
+    parser.add_argument(
         "--policies",
         nargs="+",
         default=["ppo-alone"],
@@ -120,7 +127,9 @@ def main() -> None:
     )
     parser.add_argument("--verbose", action="store_true", help="a line per instance")
     args = parser.parse_args()
-    instances = generated_instances(args.instances, tuple(args.agvs), args.window_slack, args.seed)
+    instances = generated_instances(
+        args.instances, tuple(args.agvs), args.window_slack, args.seed, first_seed=args.first_seed
+    )
     for spec in args.policies:
         try:
             resolve(spec + "@raw")
