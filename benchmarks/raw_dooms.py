@@ -29,7 +29,7 @@ from learning import HELD_OUT_SEED, generated_instances
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.errors import AgvRlError
 from agv_rl.instance import Instance
-from agv_rl.policies.base import _choose, rollout_encoder
+from agv_rl.policies.base import Policy, _choose, rollout_encoder
 from agv_rl.policies.guard import TOLERANCE, finish_first_come
 from agv_rl.proposers import resolve
 
@@ -45,16 +45,15 @@ class Doom:
 @dataclass
 class Trace:
     instance: str
-    agvs: int
     decisions: int
     window_excess: float
     dooms: list[Doom] = field(default_factory=list)
     recoveries: int = 0
 
 
-def trace(policy_spec: str, instance: Instance) -> Trace:
-    """The greedy raw rollout of ``policy_spec`` on ``instance``, its dooms and recoveries."""
-    policy, max_agvs = resolve(policy_spec + "@raw")
+def trace(policy: Policy, max_agvs: int, instance: Instance) -> Trace:
+    """The greedy raw rollout of ``policy`` (as :func:`agv_rl.proposers.resolve` gives it, with the
+    rows it reads) on ``instance``, its dooms and recoveries."""
     encoder = rollout_encoder(policy, instance, max_agvs)
     process = DispatchProcess(instance, bounds=True)
     safe = finish_first_come(process).window_excess <= TOLERANCE
@@ -73,7 +72,7 @@ def trace(policy_spec: str, instance: Instance) -> Trace:
             dooms.append(Doom(decisions, rank, int(np.count_nonzero(mask[:-1])), probability))
         recoveries += now_safe and not safe
         safe = now_safe
-    return Trace(instance.name, len(instance.agvs), decisions, process.window_excess, dooms, recoveries)
+    return Trace(instance.name, decisions, process.window_excess, dooms, recoveries)
 
 
 def summary(traces: list[Trace]) -> str:
@@ -132,12 +131,12 @@ def main() -> None:
     )
     for spec in args.policies:
         try:
-            resolve(spec + "@raw")
+            policy, max_agvs = resolve(spec + "@raw")
         except AgvRlError as error:  # a bad name or path: one line, before any rollout
             parser.error(f"--policies: {error}")
         traces = []
         for instance in instances:
-            traces.append(trace(spec, instance))
+            traces.append(trace(policy, max_agvs, instance))
             if args.verbose:
                 t = traces[-1]
                 first = t.dooms[:3]
