@@ -213,7 +213,9 @@ def resolve(spec: str, *, seed: int = 0) -> tuple[Policy, int]:
     Smith's rule as a prior (:mod:`agv_rl.policies.rule_prior`), unless it says ``ppo-alone``;
     ``@raw`` and ``@learnedguard``, which have no look-ahead to repair what the prior breaks,
     read the network alone (with the prior, raw greedy kept every window on 6 of 50 held-out
-    instances, against 16 alone)."""
+    instances, against 16 alone). ``@raw`` reads the bundle's raw actor when it carries one: a
+    network trained to keep windows itself, which no guard would then repair
+    (:func:`agv_rl.policies.ppo.save_raw_actor`)."""
     parsed = ProposerSpec.parse(spec)
     source = parsed.source
     if source.startswith("rule:"):
@@ -222,6 +224,8 @@ def resolve(spec: str, *, seed: int = 0) -> tuple[Policy, int]:
     policy = _ppo(path)
     if prior and parsed.guard and parsed.policy_guard != "learned":
         return WithRulePrior(policy), policy.max_agvs
+    if not parsed.guard and parsed.policy_guard is None and policy.raw_actor is not None:
+        return policy.raw_actor, policy.max_agvs
     return policy, policy.max_agvs
 
 

@@ -41,6 +41,7 @@ class PpoSettings:
     hidden: int = 64  # width of the candidate scorer (see agv_rl/policies/network.py)
     value_hidden: int = 64
     critic_globals: bool = False  # the critic reads the global features too (network.py)
+    pooling: str = "mean"  # "mean_max": the context also holds maxima over the AGVs and candidates
 
 
 @dataclass(frozen=True)
@@ -252,6 +253,10 @@ def _check(config: TrainingConfig) -> None:
         raise InputError("window_penalty", config.window_penalty, "must be >= 0")
     if config.ppo.learning_rate <= 0:
         raise InputError("ppo.learning_rate", config.ppo.learning_rate, "must be > 0")
+    from agv_rl.policies.network import POOLINGS
+
+    if config.ppo.pooling not in POOLINGS:
+        raise InputError("ppo.pooling", config.ppo.pooling, f"must be one of {', '.join(POOLINGS)}")
 
 
 def _check_stage(stage: Stage, where: str, most: int, most_text: str) -> None:

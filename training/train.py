@@ -267,6 +267,7 @@ def network(config: TrainingConfig) -> dict[str, Any]:
         "hidden": config.ppo.hidden,
         "value_hidden": config.ppo.value_hidden,
         "critic_globals": config.ppo.critic_globals,
+        "pooling": config.ppo.pooling,
     }
 
 
@@ -422,13 +423,18 @@ def start_from_bundle(model: MaskablePPO, path: str) -> None:
     train one for the new bundle with training/learned_guard.py)."""
     from safetensors.torch import load_file
 
-    from agv_rl.policies.ppo import LEARNED_GUARD_PREFIX
+    from agv_rl.policies.network import widened
+    from agv_rl.policies.ppo import LEARNED_GUARD_PREFIX, RAW_ACTOR_PREFIX
 
     tensors = load_file(path)
-    skipped = ("mlp_extractor.value_net", "value_net", LEARNED_GUARD_PREFIX)
-    actor = {k: v for k, v in tensors.items() if not k.startswith(skipped)}
+    skipped = ("mlp_extractor.value_net", "value_net", LEARNED_GUARD_PREFIX, RAW_ACTOR_PREFIX)
+    # a mean-pooled actor starts a mean_max network as the same policy (network.py)
+    actor = widened(
+        {k: v for k, v in tensors.items() if not k.startswith(skipped)}, model.policy.state_dict()
+    )
     missing, unexpected = model.policy.load_state_dict(actor, strict=False)
     # pi_/vf_features_extractor are the shared features_extractor under other names
     allowed = ("mlp_extractor.value_net", "value_net", "pi_features_extractor", "vf_features_extractor")
+    allowed += ("features_extractor.candidate_embedding",)  # new in a widened network
     if unexpected or any(not k.startswith(allowed) for k in missing):
         raise ValueError(f"{path}: not this network's actor (missing {missing}, unexpected {unexpected})")

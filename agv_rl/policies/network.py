@@ -14,6 +14,13 @@ first come, first served) grows with both; a critic blind to them cannot explain
 variance, and PPO's advantages are then mostly noise.
 
 The candidate scores *are* the action logits: the policy's ``action_net`` is the identity.
+
+Why ``pooling = "mean_max"``. What dooms a window raw is a choice that delays the one AGV with
+the least slack (benchmarks/raw_dooms.py), and a mean over the AGVs' embeddings blurs the one
+AGV into the many. ``mean_max`` appends to the context the elementwise maximum of the same AGV
+embeddings and of a candidate embedding, so that every candidate's score can read the tightest
+AGV and the other candidates. The extra columns come last, so a ``mean`` network's weights are
+a prefix of a ``mean_max`` one's: :func:`widened` starts the wider network as the same policy.
 """
 
 from __future__ import annotations
@@ -33,32 +40,60 @@ def _mlp(inputs: int, hidden: int, outputs: int) -> nn.Sequential:
     )
 
 
-class CandidateSetEncoder(BaseFeaturesExtractor):
-    """Observation dict -> [action logits (rows + 1) | pooled context (hidden) | globals]."""
+POOLINGS = ("mean", "mean_max")
 
-    def __init__(self, observation_space: spaces.Dict, hidden: int = 64) -> None:
+
+def context_size(hidden: int, global_features: int, pooling: str = "mean") -> int:
+    """Columns of the context: the mean AGV embedding, the globals, and with ``mean_max`` the
+    maximum AGV embedding and the maximum candidate embedding."""
+    return hidden + global_features + (2 * hidden if pooling == "mean_max" else 0)
+
+
+class CandidateSetEncoder(BaseFeaturesExtractor):
+    """Observation dict -> [action logits (rows + 1) | context], the context being
+    [mean AGV embedding (hidden) | globals] and with ``mean_max`` then
+    [max AGV embedding (hidden) | max candidate embedding (hidden)]."""
+
+    def __init__(self, observation_space: spaces.Dict, hidden: int = 64, pooling: str = "mean") -> None:
+        if pooling not in POOLINGS:
+            raise ValueError(f"pooling {pooling!r}: must be one of {', '.join(POOLINGS)}")
         agv_rows, agv_features = observation_space["agvs"].shape
         _, candidate_features = observation_space["candidates"].shape
         global_features = observation_space["globals"].shape[0]
         self.actions = agv_rows + 1
-        self.context_dim = hidden + global_features
+        self.pooling = pooling
+        self.context_dim = context_size(hidden, global_features, pooling)
         super().__init__(observation_space, features_dim=self.actions + self.context_dim)
         self.agv_net = _mlp(agv_features, hidden, hidden)
-        context = hidden + global_features
-        self.candidate_net = _mlp(candidate_features + context, hidden, 1)
-        self.wait_net = _mlp(context, hidden, 1)
+        if pooling == "mean_max":
+            self.candidate_embedding = _mlp(candidate_features, hidden, hidden)
+        self.candidate_net = _mlp(candidate_features + self.context_dim, hidden, 1)
+        self.wait_net = _mlp(self.context_dim, hidden, 1)
 
     def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
         agvs = observations["agvs"]
         present = agvs[..., :1]  # feature 0 is "present": padding rows pool to nothing
-        embedded = self.agv_net(agvs) * present
+        raw_embedded = self.agv_net(agvs)
+        embedded = raw_embedded * present
         pooled = embedded.sum(dim=1) / present.sum(dim=1).clamp(min=1.0)
-        context = th.cat([pooled, observations["globals"]], dim=-1)
         candidates = observations["candidates"]
+        parts = [pooled, observations["globals"]]
+        if self.pooling == "mean_max":
+            parts += [
+                _masked_max(raw_embedded, present),
+                _masked_max(self.candidate_embedding(candidates), candidates[..., :1]),
+            ]
+        context = th.cat(parts, dim=-1)
         expanded = context.unsqueeze(1).expand(-1, candidates.shape[1], -1)
         scores = self.candidate_net(th.cat([candidates, expanded], dim=-1)).squeeze(-1)
         wait = self.wait_net(context)
         return th.cat([scores, wait, context], dim=-1)
+
+
+def _masked_max(embedded: th.Tensor, present: th.Tensor) -> th.Tensor:
+    """The elementwise maximum over the present rows (0 where there are none)."""
+    masked = embedded.masked_fill(present <= 0, float("-inf")).amax(dim=1)
+    return th.where(th.isfinite(masked), masked, th.zeros_like(masked))
 
 
 class _SplitHeads(nn.Module):
@@ -66,10 +101,16 @@ class _SplitHeads(nn.Module):
     globals with ``critic_globals``). Both slice from the end, so any row count works."""
 
     def __init__(
-        self, actions: int, hidden: int, value_hidden: int, global_features: int, critic_globals: bool
+        self,
+        actions: int,
+        hidden: int,
+        value_hidden: int,
+        global_features: int,
+        critic_globals: bool,
+        pooling: str = "mean",
     ) -> None:
         super().__init__()
-        self.context = hidden + global_features
+        self.context = context_size(hidden, global_features, pooling)
         self.hidden = hidden
         self.critic_globals = critic_globals
         self.latent_dim_pi = actions
@@ -97,20 +138,22 @@ class CandidateScoringPolicy(MaskableMultiInputActorCriticPolicy):
         hidden: int = 64,
         value_hidden: int = 64,
         critic_globals: bool = False,
+        pooling: str = "mean",
         **kwargs: Any,
     ) -> None:
         self.hidden = hidden
         self.value_hidden = value_hidden
         self.critic_globals = critic_globals
+        self.pooling = pooling
         kwargs["features_extractor_class"] = CandidateSetEncoder
-        kwargs["features_extractor_kwargs"] = {"hidden": hidden}
+        kwargs["features_extractor_kwargs"] = {"hidden": hidden, "pooling": pooling}
         super().__init__(*args, **kwargs)
 
     def _build_mlp_extractor(self) -> None:
         global_features = self.observation_space["globals"].shape[0]
-        actions = self.features_dim - self.hidden - global_features
+        actions = self.features_dim - context_size(self.hidden, global_features, self.pooling)
         self.mlp_extractor = _SplitHeads(
-            actions, self.hidden, self.value_hidden, global_features, self.critic_globals
+            actions, self.hidden, self.value_hidden, global_features, self.critic_globals, self.pooling
         )
 
     def _build(self, lr_schedule: Any) -> None:
@@ -120,7 +163,28 @@ class CandidateScoringPolicy(MaskableMultiInputActorCriticPolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(hidden=self.hidden, value_hidden=self.value_hidden, critic_globals=self.critic_globals)
+        data.update(
+            hidden=self.hidden,
+            value_hidden=self.value_hidden,
+            critic_globals=self.critic_globals,
+            pooling=self.pooling,
+        )
         data.pop("features_extractor_class", None)
         data.pop("features_extractor_kwargs", None)
         return data
+
+
+def widened(tensors: dict[str, th.Tensor], target: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
+    """``tensors`` (a ``mean`` network's) fitted to ``target``'s shapes (a ``mean_max`` one's):
+    a first-layer weight that reads the context gets zero columns for the context's new end, so
+    the wider network scores every action as the narrower one did; new tensors are left out
+    (they keep their initialisation, and feed only those zero columns)."""
+    fitted = {}
+    for name, value in tensors.items():
+        shape = target[name].shape if name in target else None
+        if shape is not None and value.shape != shape and value.dim() == 2 and value.shape[0] == shape[0]:
+            grown = th.zeros(shape, dtype=value.dtype)
+            grown[:, : value.shape[1]] = value
+            value = grown
+        fitted[name] = value
+    return fitted

@@ -130,6 +130,9 @@ class PpoPolicy:
     # above which it lets an action stand
     learned_guard: Any = None
     learned_guard_threshold: float = 0.0
+    # the network ppo@raw runs when the bundle carries one (trained to keep windows with no
+    # look-ahead, README "Where learning helps"); every guarded use reads ``network``
+    raw_actor: PpoPolicy | None = None
 
     @property
     def max_agvs(self) -> int:
@@ -217,38 +220,50 @@ def masked_softmax(logits: np.ndarray, legal: np.ndarray) -> np.ndarray:
 def load_bundle(path: str | Path | None = None) -> PpoPolicy:
     """Load a bundle (the shipped one when ``path`` is None) after checking compatibility."""
     torch = _torch()
-    from safetensors.torch import load_model
-
-    from agv_rl.policies.network import CandidateScoringPolicy
 
     target = Path(path) if path is not None else bundled_policy_path()
     if not target.is_file():
         raise InputError("policy", str(target), "no such policy bundle")
     metadata = read_metadata(target)
     check_compatible(metadata, target)
-    max_agvs = metadata["max_agvs"]
-    network_settings = metadata["network"]
+    network = _network(metadata["network"], metadata["max_agvs"])
+    tensors, _ = _bundle_tensors(target, prefix=None)
+    _load_tensors(network, tensors, target)
+    torch.set_num_threads(1)  # tiny networks: more threads only add contention
+    head, threshold = _learned_guard(metadata, target, network)
+    raw_actor = _raw_actor(metadata, target)
+    return PpoPolicy(network, metadata, str(target), head, threshold, raw_actor)
+
+
+def _network(settings: Mapping[str, Any], max_agvs: int) -> Any:
+    """An untrained CandidateScoringPolicy of a bundle's network settings."""
     from gymnasium import spaces
 
-    network = CandidateScoringPolicy(
+    from agv_rl.policies.network import CandidateScoringPolicy
+
+    return CandidateScoringPolicy(
         Encoder(max_agvs).observation_space(),
         spaces.Discrete(Encoder(max_agvs).actions),
         lambda _: 0.0,
-        hidden=int(network_settings.get("hidden", 64)),
-        value_hidden=int(network_settings.get("value_hidden", 64)),
-        critic_globals=bool(network_settings.get("critic_globals", False)),
+        hidden=int(settings.get("hidden", 64)),
+        value_hidden=int(settings.get("value_hidden", 64)),
+        critic_globals=bool(settings.get("critic_globals", False)),
+        pooling=str(settings.get("pooling", "mean")),
     )
-    missing, unexpected = load_model(network, str(target), strict=False)
-    foreign = [name for name in unexpected if not name.startswith(LEARNED_GUARD_PREFIX)]
-    if missing or foreign:
-        raise IncompatibleBundle(f"{target}: tensors missing {sorted(missing)}, unknown {sorted(foreign)}")
+
+
+def _load_tensors(network: Any, tensors: Mapping[str, Any], target: Path) -> None:
+    missing, unexpected = network.load_state_dict(dict(tensors), strict=False)
+    # pi_/vf_features_extractor are the shared features_extractor under other names, which a
+    # file stores once
+    missing = [name for name in missing if f"features_extractor.{name.partition('.')[2]}" not in tensors]
+    if missing or unexpected:
+        raise IncompatibleBundle(f"{target}: tensors missing {sorted(missing)}, unknown {sorted(unexpected)}")
     network.set_training_mode(False)
-    torch.set_num_threads(1)  # tiny networks: more threads only add contention
-    head, threshold = _learned_guard(metadata, target, network)
-    return PpoPolicy(network, metadata, str(target), head, threshold)
 
 
 LEARNED_GUARD_PREFIX = "learned_guard."  # the learned guard head's tensor names in a bundle
+RAW_ACTOR_PREFIX = "raw_actor."  # the raw actor's (a whole network of its own) tensor names
 
 
 def _learned_guard(metadata: Mapping[str, Any], target: Path, network: Any) -> tuple[Any, float]:
@@ -259,24 +274,34 @@ def _learned_guard(metadata: Mapping[str, Any], target: Path, network: Any) -> t
     from agv_rl.policies.learned_guard import LearnedGuardHead
 
     head = LearnedGuardHead.for_network(network, hidden=int(settings.get("hidden", 64)))
-    tensors, _ = _bundle_tensors(target, learned_guard=True)
+    tensors, _ = _bundle_tensors(target, prefix=LEARNED_GUARD_PREFIX)
     head.load_state_dict({key.removeprefix(LEARNED_GUARD_PREFIX): value for key, value in tensors.items()})
     head.eval()
     return head, float(settings.get("threshold", 0.0))
 
 
-def _bundle_tensors(path: str | Path, *, learned_guard: bool) -> tuple[dict[str, Any], dict[str, str]]:
-    """A bundle's learned-guard tensors (``learned_guard``) or all its others, by their names
-    in the file, and its metadata."""
+PREFIXES = (LEARNED_GUARD_PREFIX, RAW_ACTOR_PREFIX)  # the parts a bundle may carry beside its network
+
+
+def _bundle_tensors(path: str | Path, *, prefix: str | None) -> tuple[dict[str, Any], dict[str, str]]:
+    """A bundle's tensors whose names start with ``prefix`` (the prefix removed), or with
+    ``prefix=None`` its network's own (those of no part in PREFIXES); and its metadata."""
     from safetensors import safe_open
 
     with safe_open(str(path), framework="pt") as handle:
-        tensors = {
-            key: handle.get_tensor(key)
-            for key in handle.keys()  # noqa: SIM118 (a safetensors handle, not a dict)
-            if key.startswith(LEARNED_GUARD_PREFIX) == learned_guard
-        }
+        names = list(handle.keys())
+        if prefix is None:
+            chosen = {name: name for name in names if not name.startswith(PREFIXES)}
+        else:
+            chosen = {name: name.removeprefix(prefix) for name in names if name.startswith(prefix)}
+        tensors = {key: handle.get_tensor(name) for name, key in chosen.items()}
         return tensors, dict(handle.metadata() or {})
+
+
+def _all_tensors(path: str | Path) -> tuple[dict[str, Any], dict[str, str]]:
+    """Every tensor of a bundle by its name in the file, and its metadata."""
+    tensors, metadata = _bundle_tensors(path, prefix="")
+    return tensors, metadata
 
 
 def save_learned_guard(bundle: str | Path, head: Any, settings: Mapping[str, Any], path: str | Path) -> Path:
@@ -284,9 +309,48 @@ def save_learned_guard(bundle: str | Path, head: Any, settings: Mapping[str, Any
     size, threshold, how it was trained) in its metadata."""
     from safetensors.torch import save_file
 
-    tensors, metadata = _bundle_tensors(bundle, learned_guard=False)
+    tensors, metadata = _all_tensors(bundle)
+    tensors = {name: value for name, value in tensors.items() if not name.startswith(LEARNED_GUARD_PREFIX)}
     tensors.update({LEARNED_GUARD_PREFIX + k: v.detach().contiguous() for k, v in head.state_dict().items()})
     metadata["learned_guard"] = json.dumps(dict(settings))
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    save_file(tensors, str(target), metadata=metadata)
+    return target
+
+
+def _raw_actor(metadata: Mapping[str, Any], target: Path) -> PpoPolicy | None:
+    """The bundle's raw actor as a policy of its own, None when it carries none."""
+    settings = json.loads(metadata.get("raw_actor", "null") or "null")
+    if not settings:
+        return None
+    network = _network(settings["network"], int(metadata["max_agvs"]))
+    tensors, _ = _bundle_tensors(target, prefix=RAW_ACTOR_PREFIX)
+    _load_tensors(network, tensors, target)
+    raw_metadata = {**metadata, "network": settings["network"], "raw_actor_of": str(target)}
+    return PpoPolicy(network, raw_metadata, f"{target} (raw actor)")
+
+
+def save_raw_actor(
+    bundle: str | Path, raw: str | Path, settings: Mapping[str, Any], path: str | Path
+) -> Path:
+    """A copy of ``bundle`` carrying the network of bundle ``raw`` as its raw actor (what
+    ``ppo@raw`` runs: :func:`agv_rl.proposers.resolve`), with ``settings`` (how it was trained,
+    what it scored) and its network settings in the metadata. ``raw`` must read the same
+    observations; its own learned guard and raw actor, if any, are left behind."""
+    from safetensors.torch import save_file
+
+    raw_metadata = read_metadata(raw)
+    check_compatible(raw_metadata, raw)
+    main_metadata = read_metadata(bundle)
+    if raw_metadata["max_agvs"] != main_metadata["max_agvs"]:
+        problem = f"has max_agvs {raw_metadata['max_agvs']}, the bundle {main_metadata['max_agvs']}"
+        raise InputError("raw", str(raw), problem)
+    tensors, metadata = _all_tensors(bundle)
+    tensors = {name: value for name, value in tensors.items() if not name.startswith(RAW_ACTOR_PREFIX)}
+    actor, _ = _bundle_tensors(raw, prefix=None)
+    tensors.update({RAW_ACTOR_PREFIX + name: value.contiguous() for name, value in actor.items()})
+    metadata["raw_actor"] = json.dumps({**settings, "network": raw_metadata["network"]})
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(target), metadata=metadata)
