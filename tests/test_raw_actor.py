@@ -1,6 +1,8 @@
 """A bundle's raw actor (agv_rl/policies/ppo.py: what ``ppo@raw`` runs) and the ``mean_max``
 network it may be (agv_rl/policies/network.py)."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -135,3 +137,18 @@ def test_a_raw_actor_of_other_rows_is_refused_by_name(tmp_path):
     )
     with pytest.raises(InputError, match=r"raw.*max_agvs 32"):
         save_raw_actor(bundled_policy_path(), other_rows, {}, tmp_path / "out.safetensors")
+
+
+def test_the_raw_actor_script_writes_a_bundle_and_refuses_a_missing_one_in_one_line(tmp_path, capsys):
+    from training.raw_actor import main
+
+    out = tmp_path / "with-raw.safetensors"
+    main(["--raw", OTHER, "--source", "a test", "--out", str(out)])
+    loaded = load_bundle(out)
+    assert loaded.raw_actor is not None
+    assert json.loads(loaded.metadata["raw_actor"])["source"] == "a test"
+    with pytest.raises(SystemExit) as caught:
+        main(["--raw", str(tmp_path / "missing.safetensors"), "--source", "x", "--out", str(out)])
+    assert caught.value.code == 2
+    error = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "error: raw: no such policy bundle" in error

@@ -340,6 +340,9 @@ def save_raw_actor(
     observations; its own learned guard and raw actor, if any, are left behind."""
     from safetensors.torch import save_file
 
+    for name, given in (("bundle", bundle), ("raw", raw)):
+        if not Path(given).is_file():
+            raise InputError(name, str(given), "no such policy bundle")
     raw_metadata = read_metadata(raw)
     check_compatible(raw_metadata, raw)
     main_metadata = read_metadata(bundle)
