@@ -370,6 +370,21 @@ def slack_windows(instance: Instance, slack: float, seed: int) -> Instance:
     return shaped
 
 
+def tightened_windows(instance: Instance, margin: float) -> Instance:
+    """``instance`` with every AGV's window cut by the share ``margin`` (0 <= margin < 1), but
+    never below its lateness under first come, first served, so FCFS still keeps every window.
+    For judging choices with room to spare (training/dagger.py's ``dagger_window_margin``), not
+    for solving: the windows are not rounded to CP-SAT's steps."""
+    if not 0 <= margin < 1:
+        raise InputError("margin", margin, "must lie in [0, 1)")
+    first_come = _dispatch_lateness(instance, None)
+    fleet = tuple(
+        replace(agv, d_max=max(1, first_come[agv.id], math.floor(instance.window(agv) * (1 - margin))))
+        for agv in instance.agvs
+    )
+    return replace(instance, name=f"{instance.name}-tightened{margin:g}", agvs=fleet)
+
+
 def window_step(window: int) -> int:
     """The smallest ``5 * 2**k`` or ``15 * 2**k`` at least ``window``.
 

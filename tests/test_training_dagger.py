@@ -251,3 +251,44 @@ def test_cloning_to_standing_targets_moves_the_mass_onto_the_actions_that_stand(
     network.optimizer = torch.optim.Adam(network.parameters(), lr=3e-4)
     clone(network, groups, epochs=10, batch_size=64, seed=0, log=None)
     assert mass_that_stands() > before
+
+
+def test_with_a_window_margin_a_label_stands_only_if_it_keeps_the_tightened_windows_too(learner):
+    from agv_rl.generators import tightened_windows
+    from agv_rl.policies.guard import finish_first_come
+
+    instance = generate("factory", 30, 2, window_slack=1.0)
+    cut = tightened_windows(instance, 0.3)
+    assert finish_first_come(DispatchProcess(cut)).window_excess == 0  # FCFS still keeps them
+    pairs = [(cut.window(c), instance.window(a)) for c, a in zip(cut.agvs, instance.agvs, strict=True)]
+    assert all(tight <= loose for tight, loose in pairs) and any(tight < loose for tight, loose in pairs)
+    encoder = Encoder(64)
+    plain = label_rollout(learner, instance, encoder)
+    margin = label_rollout(learner, instance, encoder, window_margin=0.3)
+    assert np.array_equal(plain.raw, margin.raw)  # the same raw rollout, only the labels differ
+    stricter = margin.labels != plain.labels
+    assert stricter.any() and set(margin.labels[stricter]) == {0}  # FCFS's choice, where they differ
+    # every label that stands keeps the tightened windows as well as FCFS would from there
+    process, tightened = DispatchProcess(instance), DispatchProcess(cut)
+    for label, step in zip(margin.labels, margin.followed, strict=True):
+        assert [c.agv for c in process.decision.candidates] == [c.agv for c in tightened.decision.candidates]
+        if label != 0:
+            standing = finish_first_come(tightened).window_excess
+            twin = tightened.clone(bounds=False)
+            encoder.apply(twin, int(label))
+            assert finish_first_come(twin).window_excess <= standing + 1e-9
+        encoder.apply(process, int(step))
+        encoder.apply(tightened, int(step))
+    assert process.done and tightened.done
+
+
+def test_a_window_margin_outside_zero_to_one_is_refused_by_name():
+    from agv_rl.errors import InputError
+    from agv_rl.generators import tightened_windows
+    from training.config import config_from_dict
+
+    with pytest.raises(InputError) as caught:
+        config_from_dict({"imitation": {"dagger_window_margin": 1.0}})
+    assert caught.value.field == "imitation.dagger_window_margin"
+    with pytest.raises(InputError, match="margin"):
+        tightened_windows(generate("line", 5, 0), -0.1)

@@ -84,6 +84,9 @@ class ImitationSettings:
     # > 0: an overruled choice's label is the first of the network's next this many choices that
     # the guard lets stand (FCFS's if none), instead of FCFS's
     dagger_alternatives: int = 0
+    # a label that stands is FCFS's choice all the same if, with every window cut by this share,
+    # its FCFS completion would exceed them more than FCFS's own (training/dagger.py MarginCheck)
+    dagger_window_margin: float = 0.0
     # "guard": each state's label is the guarded policy's action (above); "standing": the target
     # is the network's own distribution cut to the actions the guard lets stand there (FCFS's
     # always does) and renormalised, so cloning removes only the mass on choices the guard
@@ -221,6 +224,9 @@ def _check(config: TrainingConfig) -> None:
     if config.imitation.dagger_alternatives < 0:
         alternatives = config.imitation.dagger_alternatives
         raise InputError("imitation.dagger_alternatives", alternatives, "must be >= 0")
+    if not 0 <= config.imitation.dagger_window_margin < 1:
+        margin = config.imitation.dagger_window_margin
+        raise InputError("imitation.dagger_window_margin", margin, "must lie in [0, 1)")
     if not 0 <= config.imitation.dagger_beta <= 1:
         raise InputError("imitation.dagger_beta", config.imitation.dagger_beta, "must lie between 0 and 1")
     if config.imitation.expert == "rollout" and not config.init_bundle:

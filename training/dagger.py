@@ -31,6 +31,7 @@ among the choices that stand, the ranked guard's material, is kept.
 from __future__ import annotations
 
 import dataclasses
+import math
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +43,14 @@ from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
 from agv_rl.instance import Instance
 from agv_rl.policies.base import Policy, _choose, ranked_by_probability
-from agv_rl.policies.guard import FIRST_COME, FirstComeGuard, finish_first_come
+from agv_rl.policies.guard import (
+    FIRST_COME,
+    TOLERANCE,
+    FirstComeGuard,
+    Outcome,
+    _finish_within,
+    finish_first_come,
+)
 from training.config import TrainingConfig, stage_generator
 
 ROW_BUCKET = 32  # a larger instance's rows are rounded up to this, so labels stack in few shapes
@@ -78,6 +86,7 @@ def label_rollout(
     beta_rng: np.random.Generator | None = None,
     alternatives: int = 0,
     standing_targets: bool = False,
+    window_margin: float = 0.0,
 ) -> LabelledRollout:
     """Roll ``policy`` out raw (greedy, or sampled with ``rng``) and label each state it visits
     with the guarded greedy policy's action; with probability ``beta`` a step follows the label.
@@ -87,9 +96,12 @@ def label_rollout(
     teach the network its own noise). With ``alternatives`` the label of an overruled choice is
     instead the first of the network's next ``alternatives`` choices that the guard lets stand
     (FCFS's if none does): what a guard that tries the runner-up before FCFS would carry out.
-    With ``standing_targets`` each state also gets its standing target (module docstring)."""
+    With ``standing_targets`` each state also gets its standing target (module docstring).
+    With ``window_margin`` a label that stands is FCFS's choice all the same where it leaves
+    less room than that (:class:`MarginCheck`)."""
     process = DispatchProcess(instance)
     guard = FirstComeGuard(process, encoder)
+    margin = MarginCheck(instance, window_margin) if window_margin > 0 else None
     rows: list[dict[str, np.ndarray]] = []
     labels, raws, followed, targets = [], [], [], []
     while not process.done:
@@ -101,8 +113,12 @@ def label_rollout(
             targets.append(standing_target(guard, process, mask, probabilities))
         # the standing completion is this state's (see the module's docstring)
         label = guarded_label(guard, process, raw, probabilities, alternatives)
+        if margin is not None and label != FIRST_COME and margin.breaks(label, encoder):
+            label = FIRST_COME
         step = label if beta > 0 and beta_rng is not None and beta_rng.random() < beta else choice
         encoder.apply(process, step)
+        if margin is not None:
+            margin.follow(step, encoder)
         if step != label:  # off the guarded trajectory: its FCFS completion is the new standing
             guard.standing = finish_first_come(process)
         rows.append(observation)
@@ -119,6 +135,36 @@ def label_rollout(
         process.window_excess,
         np.stack(targets) if standing_targets else None,
     )
+
+
+class MarginCheck:
+    """Does a choice leave room to spare? The same rollout on the instance with every window cut
+    by ``margin`` (:func:`agv_rl.generators.tightened_windows`; FCFS still keeps them there), and
+    the window excess of its FCFS completion from the current state: a choice breaks the margin
+    if its own FCFS completion there exceeds more than that.
+
+    Why. A raw network that imitates the guard exactly keeps every window, but one that imitates
+    it nearly errs at the guard's boundary, and raw nothing catches the error: DAgger's raw
+    networks kept every window on 84 to 88 of 100 selection instances, however many rounds
+    (training/configs/dagger-large-*.toml). Labels with room to spare put that boundary inside
+    the windows (``imitation.dagger_window_margin``)."""
+
+    def __init__(self, instance: Instance, margin: float) -> None:
+        from agv_rl.generators import tightened_windows
+
+        self.process = DispatchProcess(tightened_windows(instance, margin))
+        self.standing = finish_first_come(self.process).window_excess
+
+    def breaks(self, action: int, encoder: Encoder) -> bool:
+        """Whether ``action``'s FCFS completion exceeds the tightened windows more than FCFS's own."""
+        outcome = _finish_within(self.process, action, Outcome(self.standing, math.inf), encoder)
+        return outcome is None or outcome.window_excess > self.standing + TOLERANCE
+
+    def follow(self, action: int, encoder: Encoder) -> None:
+        """Carry out what the rollout carried out; FCFS's own choice keeps the standing completion."""
+        encoder.apply(self.process, action)
+        if action != FIRST_COME:
+            self.standing = finish_first_come(self.process).window_excess
 
 
 def standing_actions(guard: FirstComeGuard, process: DispatchProcess, mask: np.ndarray) -> np.ndarray:
@@ -190,14 +236,14 @@ def round_instances(config: TrainingConfig, round_index: int) -> list[Instance]:
     ]
 
 
-def _label_job(job: tuple[str, Instance, int, int, float, int, bool, int]) -> list[LabelledRollout]:
+def _label_job(job: tuple[str, Instance, int, int, float, int, bool, float, int]) -> list[LabelledRollout]:
     """All rollouts of one instance: one greedy, then ``samples - 1`` sampled."""
     import torch
 
     from agv_rl.policies.ppo import load_bundle
 
     torch.set_num_threads(1)
-    bundle, instance, max_agvs, samples, beta, alternatives, standing, seed = job
+    bundle, instance, max_agvs, samples, beta, alternatives, standing, margin, seed = job
     policy = load_bundle(bundle)
     encoder = labelling_encoder(instance, max_agvs)
     rng = np.random.default_rng(seed)
@@ -207,6 +253,7 @@ def _label_job(job: tuple[str, Instance, int, int, float, int, bool, int]) -> li
         "beta_rng": beta_rng,
         "alternatives": alternatives,
         "standing_targets": standing,
+        "window_margin": margin,
     }
     rollouts = [label_rollout(policy, instance, encoder, **options)]
     for _ in range(samples - 1):
@@ -226,6 +273,7 @@ def collect_round(config: TrainingConfig, bundle: Path, round_index: int) -> lis
             settings.dagger_beta,
             settings.dagger_alternatives,
             settings.dagger_target == "standing",
+            settings.dagger_window_margin,
             seed,
         )
         for seed, instance in enumerate(round_instances(config, round_index), start=config.seed * 1000)
