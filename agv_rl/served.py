@@ -46,6 +46,7 @@ class ServedPolicy:
     max_agvs: int
     sha256: str
     learned_guard: bool = False  # the bundle carries a learned guard: ppo@learnedguard works
+    raw_actor: bool = False  # the bundle carries a raw actor: what ppo@raw runs (agv_rl/policies/ppo.py)
 
     def describe(self) -> dict[str, Any]:
         from agv_rl.policies.rule_prior import RULE_PRIOR_STRENGTH
@@ -58,6 +59,7 @@ class ServedPolicy:
             "max_agvs": self.max_agvs,
             "sha256": self.sha256,
             "learned_guard": self.learned_guard,
+            "raw_actor": self.raw_actor,
             # guarded ppo proposals add Smith's rule to the network's choices (ppo-alone: none)
             "rule_prior": {"rule": "weighted_shortest", "strength": RULE_PRIOR_STRENGTH},
         }
@@ -85,6 +87,7 @@ def load_policy(choice: str | Path | None) -> ServedPolicy | None:
         max_agvs=max_agvs,
         sha256=hashlib.sha256(Path(policy.path).read_bytes()).hexdigest(),
         learned_guard=getattr(policy, "learned_guard", None) is not None,
+        raw_actor=getattr(policy, "raw_actor", None) is not None,
     )
 
 

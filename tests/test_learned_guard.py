@@ -137,11 +137,14 @@ def test_a_tiny_learned_guard_run_writes_each_rounds_bundle_with_its_log(tmp_pat
     assert policy.learned_guard is not None and policy.learned_guard_threshold == settings["threshold"]
 
 
-def test_the_shipped_bundle_carries_its_learned_guard_and_it_keeps_windows_raw_breaks():
+def test_the_shipped_bundle_carries_its_learned_guard_and_it_keeps_windows_its_network_breaks_raw():
+    from agv_rl.policies.base import rollout
+
     shipped = load_bundle()
     assert shipped.learned_guard is not None and shipped.learned_guard_threshold == 1.0
-    instance = generate("line", 120, 4, window_slack=1.0)  # raw, the policy breaks a window here
-    assert rollout_result(instance, "ppo@raw").status == "infeasible"
+    instance = generate("line", 120, 4, window_slack=1.0)
+    # raw, the bundle's own network breaks a window here (ppo@raw runs its raw actor instead)
+    assert rollout(shipped, instance, max_agvs=shipped.max_agvs).window_excess > 0
     learned = rollout_result(instance, "ppo@learnedguard")
     assert learned.status == "feasible" and not learned.schedule.violations()
 

@@ -152,3 +152,15 @@ def test_the_raw_actor_script_writes_a_bundle_and_refuses_a_missing_one_in_one_l
     assert caught.value.code == 2
     error = capsys.readouterr().err.strip().splitlines()[-1]
     assert "error: raw: no such policy bundle" in error
+
+
+def test_the_shipped_raw_actor_keeps_the_windows_its_guarded_network_breaks_raw():
+    from agv_rl.policies.base import rollout
+
+    shipped = load_bundle()
+    assert shipped.raw_actor is not None and shipped.learned_guard is not None
+    assert json.loads(shipped.metadata["raw_actor"])["network"]["pooling"] == "mean"
+    instance = generate("line", 120, 4, window_slack=1.0)
+    assert rollout(shipped, instance, max_agvs=shipped.max_agvs).window_excess > 0  # its own network
+    raw = rollout_result(instance, "ppo@raw")
+    assert raw.status == "feasible" and not raw.schedule.violations()

@@ -103,6 +103,7 @@ def test_health_names_the_loaded_policy(client):
     assert policy["name"] == SHIPPED and policy["format"] == "agv-rl-policy/1"
     assert policy["file"] == bundled_policy_path().name and isinstance(policy["training_steps"], int)
     assert policy["learned_guard"] is True  # the shipped bundle carries one: ppo@learnedguard works
+    assert policy["raw_actor"] is True  # and a raw actor, which ppo@raw runs
     assert policy["rule_prior"] == {"rule": "weighted_shortest", "strength": 4.0}
     assert policy["sha256"] == hashlib.sha256(bundled_policy_path().read_bytes()).hexdigest()
 
