@@ -10,7 +10,8 @@ probability the policy gave that choice; for a pair that no decision contested, 
 
 A suffix chooses the guard (:mod:`agv_rl.policies.guard`): ``@guard`` runs the rollout under the
 first-come guard, ``@rankguard`` under the ranked guard (a choice the first-come guard overrules
-is followed by the policy's, or rule's, next two preferences before FCFS's), ``@raw`` under none.
+is followed by the policy's, or rule's, next two preferences before FCFS's), ``@raw`` under none
+(a PPO proposer then runs the bundle's raw actor where it carries one: :func:`resolve`).
 A PPO proposal may instead say ``@selfguard`` or ``@bestguard``: guards whose look-ahead finishes
 with the policy's own choices (:mod:`agv_rl.policies.policy_guard`); ``@autoguard``: the ranked
 guard, then on instances of at most 40 AGVs the ``best`` policy guard starting from its rollout

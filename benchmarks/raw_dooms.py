@@ -122,7 +122,7 @@ def main() -> None:
         "--policies",
         nargs="+",
         default=["ppo-alone"],
-        help="ppo-alone (the shipped network, the default) or ppo-alone:PATH; run raw",
+        help="ppo-alone (the shipped bundle, the default: its raw actor) or ppo-alone:PATH; run raw",
     )
     parser.add_argument("--verbose", action="store_true", help="a line per instance")
     args = parser.parse_args()
