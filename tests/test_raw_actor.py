@@ -159,8 +159,38 @@ def test_the_shipped_raw_actor_keeps_the_windows_its_guarded_network_breaks_raw(
 
     shipped = load_bundle()
     assert shipped.raw_actor is not None and shipped.learned_guard is not None
-    assert json.loads(shipped.metadata["raw_actor"])["network"]["pooling"] == "mean"
+    settings = json.loads(shipped.metadata["raw_actor"])
+    assert settings["network"]["pooling"] == "mean" and settings["first_come_weight"] == 6.0
+    assert shipped.raw_actor.first_come_weight == 6.0 and shipped.first_come_weight == 1.0
     instance = generate("line", 120, 4, window_slack=1.0)
     assert rollout(shipped, instance, max_agvs=shipped.max_agvs).window_excess > 0  # its own network
     raw = rollout_result(instance, "ppo@raw")
     assert raw.status == "feasible" and not raw.schedule.violations()
+
+
+def test_a_first_come_weight_makes_fcfs_choice_that_much_more_likely_and_greedy_follows_it(tmp_path):
+    plain = load_bundle(save_raw_actor(bundled_policy_path(), OTHER, {}, tmp_path / "plain.safetensors"))
+    weighted_path = save_raw_actor(
+        bundled_policy_path(), OTHER, {}, tmp_path / "w.safetensors", first_come_weight=6.0
+    )
+    weighted = load_bundle(weighted_path).raw_actor
+    assert plain.raw_actor.first_come_weight == 1.0 and weighted.first_come_weight == 6.0
+    instance = generate("factory", 40, 3, window_slack=1.0)
+    flipped = 0
+    for observation in _observations(instance, weighted, 60):
+        mask = observation["action_mask"].astype(bool)
+        before, after = (
+            plain.raw_actor.probabilities(observation, mask),
+            weighted.probabilities(observation, mask),
+        )
+        assert after.sum() == pytest.approx(1.0) and np.array_equal(after > 0, before > 0)
+        others = np.flatnonzero(mask)[1:] if mask[0] else []
+        for action in others:  # odds against FCFS's choice six times as long
+            assert after[0] / after[action] == pytest.approx(6.0 * before[0] / before[action], rel=1e-4)
+        action, _ = weighted.predict(observation, action_masks=mask)
+        assert action == int(np.argmax(after))
+        flipped += int(np.argmax(before)) != action
+    assert flipped > 0  # the weight changes some greedy choices here
+    with pytest.raises(InputError) as caught:
+        save_raw_actor(bundled_policy_path(), OTHER, {}, tmp_path / "bad.safetensors", first_come_weight=0.0)
+    assert caught.value.field == "first_come_weight"

@@ -38,9 +38,21 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--bundle", default=str(bundled_policy_path()), help="default: the shipped bundle")
     parser.add_argument("--out", required=True, help="where to write the bundle (may be --bundle itself)")
+    parser.add_argument(
+        "--first-come-weight",
+        type=float,
+        default=1.0,
+        help="how much more likely FCFS's choice is made than the network says (default: 1, none)",
+    )
     args = parser.parse_args(argv)
     try:
-        written = save_raw_actor(Path(args.bundle), Path(args.raw), {"source": args.source}, Path(args.out))
+        written = save_raw_actor(
+            Path(args.bundle),
+            Path(args.raw),
+            {"source": args.source},
+            Path(args.out),
+            first_come_weight=args.first_come_weight,
+        )
         load_bundle(written)  # it loads, raw actor and all, before anyone relies on it
     except AgvRlError as error:  # a missing or foreign bundle: one line, exit 2
         parser.error(str(error))

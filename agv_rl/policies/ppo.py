@@ -133,6 +133,9 @@ class PpoPolicy:
     # the network ppo@raw runs when the bundle carries one (trained to keep windows with no
     # look-ahead, README "Where learning helps"); every guarded use reads ``network``
     raw_actor: PpoPolicy | None = None
+    # how much more likely FCFS's choice (action 0) is made than the network says: a raw actor's
+    # prior (:func:`save_raw_actor`), 1 elsewhere
+    first_come_weight: float = 1.0
 
     @property
     def max_agvs(self) -> int:
@@ -146,6 +149,12 @@ class PpoPolicy:
         deterministic: bool = True,
         action_masks: np.ndarray | None = None,
     ) -> tuple[Any, Any]:
+        if self.first_come_weight != 1.0:  # SB3's predict knows no prior
+            from agv_rl.policies.base import most_probable
+
+            if not deterministic:
+                raise ValueError("a policy with a first-come weight samples through probabilities()")
+            return most_probable(self, observation, action_masks), state
         return self.network.predict(
             observation, state, episode_start, deterministic, action_masks=action_masks
         )
@@ -171,6 +180,8 @@ class PpoPolicy:
         logits = np.full(legal.shape, -np.inf, dtype=scores.dtype)
         logits[:found] = scores[:found]
         logits[-1] = scores[found]  # the wait score follows the candidates'
+        if self.first_come_weight != 1.0 and legal[0]:
+            logits[0] += np.log(self.first_come_weight)
         return masked_softmax(logits, legal)
 
     def context(self, observation: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -328,18 +339,31 @@ def _raw_actor(metadata: Mapping[str, Any], target: Path) -> PpoPolicy | None:
     tensors, _ = _bundle_tensors(target, prefix=RAW_ACTOR_PREFIX)
     _load_tensors(network, tensors, target)
     raw_metadata = {**metadata, "network": settings["network"], "raw_actor_of": str(target)}
-    return PpoPolicy(network, raw_metadata, f"{target} (raw actor)")
+    weight = settings.get("first_come_weight", 1.0)
+    if isinstance(weight, bool) or not isinstance(weight, int | float) or not weight > 0:
+        raise IncompatibleBundle(f"{target}: raw actor first_come_weight {weight!r}, expected a number > 0")
+    return PpoPolicy(network, raw_metadata, f"{target} (raw actor)", first_come_weight=float(weight))
 
 
 def save_raw_actor(
-    bundle: str | Path, raw: str | Path, settings: Mapping[str, Any], path: str | Path
+    bundle: str | Path,
+    raw: str | Path,
+    settings: Mapping[str, Any],
+    path: str | Path,
+    *,
+    first_come_weight: float = 1.0,
 ) -> Path:
     """A copy of ``bundle`` carrying the network of bundle ``raw`` as its raw actor (what
     ``ppo@raw`` runs: :func:`agv_rl.proposers.resolve`), with ``settings`` (how it was trained,
     what it scored) and its network settings in the metadata. ``raw`` must read the same
-    observations; its own learned guard and raw actor, if any, are left behind."""
+    observations; its own learned guard and raw actor, if any, are left behind.
+
+    ``first_come_weight`` > 1 makes FCFS's choice that much more likely than the network says
+    (a prior, as Smith's rule is the guarded policy's): raw, nothing repairs a bold choice."""
     from safetensors.torch import save_file
 
+    if isinstance(first_come_weight, bool) or not first_come_weight > 0:
+        raise InputError("first_come_weight", first_come_weight, "must be a number > 0")
     for name, given in (("bundle", bundle), ("raw", raw)):
         if not Path(given).is_file():
             raise InputError(name, str(given), "no such policy bundle")
@@ -353,7 +377,9 @@ def save_raw_actor(
     tensors = {name: value for name, value in tensors.items() if not name.startswith(RAW_ACTOR_PREFIX)}
     actor, _ = _bundle_tensors(raw, prefix=None)
     tensors.update({RAW_ACTOR_PREFIX + name: value.contiguous() for name, value in actor.items()})
-    metadata["raw_actor"] = json.dumps({**settings, "network": raw_metadata["network"]})
+    metadata["raw_actor"] = json.dumps(
+        {**settings, "network": raw_metadata["network"], "first_come_weight": float(first_come_weight)}
+    )
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(target), metadata=metadata)
