@@ -74,3 +74,21 @@ def _small_fleets() -> dict[str, Instance]:
 
 # three small instances for local searches on zone orders (tests of order moves and annealing)
 SMALL_FLEETS = _small_fleets()
+
+
+def random_walk_observations(instance: Instance, policy: Any, count: int) -> Any:
+    """Up to ``count`` observations of ``instance`` as ``policy`` reads them, along a seeded walk
+    of uniformly random legal actions (states a policy's own rollout may never reach)."""
+    import numpy as np
+
+    from agv_rl.dispatch import DispatchProcess
+    from agv_rl.encoding import Encoder
+
+    encoder = Encoder.for_instance(instance, policy.max_agvs)
+    process = DispatchProcess(instance)
+    rng = np.random.default_rng(0)
+    while not process.done and count:
+        observation = encoder.encode(process)
+        yield observation
+        count -= 1
+        encoder.apply(process, int(rng.choice(np.flatnonzero(observation["action_mask"]))))

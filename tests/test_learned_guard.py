@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from agv_rl.encoding import Encoder
 from agv_rl.errors import InputError
 from agv_rl.generators import generate
 from agv_rl.policies.ppo import IncompatibleBundle, bundled_policy_path, load_bundle, save_learned_guard
 from agv_rl.proposers import propose, rollout_result
+from tests.conftest import random_walk_observations
 from training.learned_guard import load, new_head
 
 HEADLESS = "training/starts/zone-order-ppo-fcfs-gain.safetensors"  # a bundle without a learned guard
@@ -27,20 +27,6 @@ def guarded_bundle(tmp_path_factory):
     return path, head
 
 
-def _states(instance, policy, count):
-    from agv_rl.dispatch import DispatchProcess
-
-    encoder = Encoder.for_instance(instance, policy.max_agvs)
-    process = DispatchProcess(instance)
-    rng = np.random.default_rng(0)
-    while not process.done and count:
-        observation = encoder.encode(process)
-        yield observation
-        count -= 1
-        legal = np.flatnonzero(observation["action_mask"])
-        encoder.apply(process, int(rng.choice(legal)))
-
-
 def test_a_bundle_with_a_learned_guard_keeps_its_policy_and_masks_what_the_head_refuses(guarded_bundle):
     path, head = guarded_bundle
     shipped, loaded = load_bundle(), load_bundle(path)
@@ -48,7 +34,7 @@ def test_a_bundle_with_a_learned_guard_keeps_its_policy_and_masks_what_the_head_
     assert load_bundle(HEADLESS).learned_guard is None
     instance = generate("factory", 70, 4, window_slack=1.0)
     refused = 0
-    for observation in _states(instance, shipped, 60):
+    for observation in random_walk_observations(instance, shipped, 60):
         mask = observation["action_mask"].astype(bool)
         plain = loaded.probabilities(observation, mask)
         assert np.array_equal(plain, shipped.probabilities(observation, mask))  # the policy unchanged

@@ -7,8 +7,6 @@ import numpy as np
 import pytest
 import torch
 
-from agv_rl.dispatch import DispatchProcess
-from agv_rl.encoding import Encoder
 from agv_rl.errors import InputError
 from agv_rl.generators import generate
 from agv_rl.policies.network import CandidateScoringPolicy, widened
@@ -21,24 +19,14 @@ from agv_rl.policies.ppo import (
 )
 from agv_rl.policies.rule_prior import WithRulePrior
 from agv_rl.proposers import _ppo, resolve, rollout_result
+from tests.conftest import random_walk_observations
 from training.learned_guard import new_head
 
 OTHER = "training/starts/zone-order-ppo-fcfs-gain.safetensors"  # another network of the same inputs
 
 
-def _observations(instance, policy, count):
-    encoder = Encoder.for_instance(instance, policy.max_agvs)
-    process = DispatchProcess(instance)
-    rng = np.random.default_rng(0)
-    while not process.done and count:
-        observation = encoder.encode(process)
-        yield observation
-        count -= 1
-        encoder.apply(process, int(rng.choice(np.flatnonzero(observation["action_mask"]))))
-
-
 def _same_policy(first, second, instance, count=40):
-    for observation in _observations(instance, first, count):
+    for observation in random_walk_observations(instance, first, count):
         mask = observation["action_mask"].astype(bool)
         if not np.allclose(
             first.probabilities(observation, mask), second.probabilities(observation, mask), atol=1e-5
@@ -177,7 +165,7 @@ def test_a_first_come_weight_makes_fcfs_choice_that_much_more_likely_and_greedy_
     assert plain.raw_actor.first_come_weight == 1.0 and weighted.first_come_weight == 6.0
     instance = generate("factory", 40, 3, window_slack=1.0)
     flipped = 0
-    for observation in _observations(instance, weighted, 60):
+    for observation in random_walk_observations(instance, weighted, 60):
         mask = observation["action_mask"].astype(bool)
         before, after = (
             plain.raw_actor.probabilities(observation, mask),
