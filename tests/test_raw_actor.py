@@ -179,6 +179,9 @@ def test_a_first_come_weight_makes_fcfs_choice_that_much_more_likely_and_greedy_
         assert action == int(np.argmax(after))
         flipped += int(np.argmax(before)) != action
     assert flipped > 0  # the weight changes some greedy choices here
-    with pytest.raises(InputError) as caught:
-        save_raw_actor(bundled_policy_path(), OTHER, {}, tmp_path / "bad.safetensors", first_come_weight=0.0)
-    assert caught.value.field == "first_come_weight"
+    for bad in (0.0, -1.0, float("inf"), float("nan")):
+        with pytest.raises(InputError) as caught:
+            save_raw_actor(
+                bundled_policy_path(), OTHER, {}, tmp_path / "bad.safetensors", first_come_weight=bad
+            )
+        assert caught.value.field == "first_come_weight"

@@ -10,6 +10,7 @@ observation spec differs from the current environment's, with a message saying w
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
@@ -286,7 +287,7 @@ def _learned_guard(metadata: Mapping[str, Any], target: Path, network: Any) -> t
 
     head = LearnedGuardHead.for_network(network, hidden=int(settings.get("hidden", 64)))
     tensors, _ = _bundle_tensors(target, prefix=LEARNED_GUARD_PREFIX)
-    head.load_state_dict({key.removeprefix(LEARNED_GUARD_PREFIX): value for key, value in tensors.items()})
+    head.load_state_dict(tensors)
     head.eval()
     return head, float(settings.get("threshold", 0.0))
 
@@ -340,9 +341,13 @@ def _raw_actor(metadata: Mapping[str, Any], target: Path) -> PpoPolicy | None:
     _load_tensors(network, tensors, target)
     raw_metadata = {**metadata, "network": settings["network"], "raw_actor_of": str(target)}
     weight = settings.get("first_come_weight", 1.0)
-    if isinstance(weight, bool) or not isinstance(weight, int | float) or not weight > 0:
+    if not _is_weight(weight):
         raise IncompatibleBundle(f"{target}: raw actor first_come_weight {weight!r}, expected a number > 0")
     return PpoPolicy(network, raw_metadata, f"{target} (raw actor)", first_come_weight=float(weight))
+
+
+def _is_weight(value: Any) -> bool:
+    return not isinstance(value, bool) and isinstance(value, int | float) and 0 < value < math.inf
 
 
 def save_raw_actor(
@@ -362,8 +367,8 @@ def save_raw_actor(
     (a prior, as Smith's rule is the guarded policy's): raw, nothing repairs a bold choice."""
     from safetensors.torch import save_file
 
-    if isinstance(first_come_weight, bool) or not first_come_weight > 0:
-        raise InputError("first_come_weight", first_come_weight, "must be a number > 0")
+    if not _is_weight(first_come_weight):
+        raise InputError("first_come_weight", first_come_weight, "must be a finite number > 0")
     for name, given in (("bundle", bundle), ("raw", raw)):
         if not Path(given).is_file():
             raise InputError(name, str(given), "no such policy bundle")
