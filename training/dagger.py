@@ -140,8 +140,8 @@ def label_rollout(
 class MarginCheck:
     """Does a choice leave room to spare? The same rollout on the instance with every window cut
     by ``margin`` (:func:`agv_rl.generators.tightened_windows`; FCFS still keeps them there), and
-    the window excess of its FCFS completion from the current state: a choice breaks the margin
-    if its own FCFS completion there exceeds more than that.
+    the window excess of the FCFS completion from its current state: a choice breaks the margin if
+    the FCFS completion after it exceeds the cut windows by more than that.
 
     Why. A raw network that imitates the guard exactly keeps every window, but one that imitates
     it nearly errs at the guard's boundary, and raw nothing catches the error: DAgger's raw

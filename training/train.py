@@ -420,7 +420,8 @@ def _freeze_actor(model: MaskablePPO, frozen: bool) -> None:
 def start_from_bundle(model: MaskablePPO, path: str) -> None:
     """Load a bundle's actor into ``model``; its critic is left freshly initialised, and a learned
     guard the bundle carries is left behind (it judged that network's choices, not the new one's:
-    train one for the new bundle with training/learned_guard.py)."""
+    train one for the new bundle with training/learned_guard.py), as is a raw actor (another
+    network: training/raw_actor.py gives the new bundle one)."""
     from safetensors.torch import load_file
 
     from agv_rl.policies.network import widened
