@@ -91,7 +91,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         help="cpsat (default), rule:NAME (a dispatching rule), ppo / ppo:BUNDLE (the policy's own "
         "rollout; unsuffixed, under the auto guard: the ranked guard, and up to 40 AGVs a look-ahead "
         "with the policy itself; @rankguard, @guard or @raw for the ranked guard, the first-come "
-        "guard or none, @selfguard/@bestguard for a guard that finishes with the policy itself, "
+        "guard or none (@raw: the bundle's raw actor, if it carries one), @selfguard/@bestguard "
+        "for a guard that finishes with the policy itself, "
         "@learnedguard for the bundle's learned guard; --samples K for the best of K; guarded, it "
         "reads Smith's rule as a prior, ppo-alone / ppo-alone:BUNDLE the network alone), or another "
         "registered solver",
@@ -135,7 +136,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         help="warm-start the solver with an ordering: ppo (the shipped policy; guarded, with Smith's "
         "rule as a prior), ppo-alone (the network alone), ppo:BUNDLE, rule:NAME; "
         "suffix @rankguard, @guard or @raw to run it under the ranked guard, the first-come guard "
-        "or none (default: ppo under the ranked guard, rules raw); ppo also takes @autoguard (the "
+        "or none (ppo@raw: the bundle's raw actor, if it carries one; default: ppo under the ranked "
+        "guard, rules raw); ppo also takes @autoguard (the "
         "ranked guard, then up to 40 AGVs a look-ahead with the policy itself), @selfguard or "
         "@bestguard (look-ahead with the policy itself) or @learnedguard (the bundle's learned "
         "guard, no look-ahead)",
