@@ -57,7 +57,8 @@ def main(argv: list[str] | None = None) -> None:
     except AgvRlError as error:  # a missing or foreign bundle: one line, exit 2
         parser.error(str(error))
     print(
-        f"wrote {written}: {args.bundle}'s network and learned guard, {args.raw}'s network as its raw actor"
+        f"wrote {written}: {args.bundle}'s network (and learned guard, if any), "
+        f"{args.raw}'s network as its raw actor"
     )
 
 
