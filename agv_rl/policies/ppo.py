@@ -310,25 +310,32 @@ def _bundle_tensors(path: str | Path, *, prefix: str | None) -> tuple[dict[str, 
         return tensors, dict(handle.metadata() or {})
 
 
-def _all_tensors(path: str | Path) -> tuple[dict[str, Any], dict[str, str]]:
-    """Every tensor of a bundle by its name in the file, and its metadata."""
-    tensors, metadata = _bundle_tensors(path, prefix="")
-    return tensors, metadata
+def _save_with_part(
+    bundle: str | Path,
+    prefix: str,
+    part: Mapping[str, Any],
+    key: str,
+    settings: Mapping[str, Any],
+    path: str | Path,
+) -> Path:
+    """A copy of ``bundle`` whose part under ``prefix`` (any it carried is dropped) is the
+    tensors ``part``, with ``settings`` as its metadata entry ``key``."""
+    from safetensors.torch import save_file
+
+    tensors, metadata = _bundle_tensors(bundle, prefix="")  # every tensor, by its name in the file
+    tensors = {name: value for name, value in tensors.items() if not name.startswith(prefix)}
+    tensors.update({prefix + name: value.detach().contiguous() for name, value in part.items()})
+    metadata[key] = json.dumps(dict(settings))
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    save_file(tensors, str(target), metadata=metadata)
+    return target
 
 
 def save_learned_guard(bundle: str | Path, head: Any, settings: Mapping[str, Any], path: str | Path) -> Path:
     """A copy of ``bundle`` carrying ``head`` as its learned guard, with ``settings`` (hidden
     size, threshold, how it was trained) in its metadata."""
-    from safetensors.torch import save_file
-
-    tensors, metadata = _all_tensors(bundle)
-    tensors = {name: value for name, value in tensors.items() if not name.startswith(LEARNED_GUARD_PREFIX)}
-    tensors.update({LEARNED_GUARD_PREFIX + k: v.detach().contiguous() for k, v in head.state_dict().items()})
-    metadata["learned_guard"] = json.dumps(dict(settings))
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(target), metadata=metadata)
-    return target
+    return _save_with_part(bundle, LEARNED_GUARD_PREFIX, head.state_dict(), "learned_guard", settings, path)
 
 
 def _raw_actor(metadata: Mapping[str, Any], target: Path) -> PpoPolicy | None:
@@ -365,8 +372,6 @@ def save_raw_actor(
 
     ``first_come_weight`` > 1 makes FCFS's choice that much more likely than the network says
     (a prior, as Smith's rule is the guarded policy's): raw, nothing repairs a bold choice."""
-    from safetensors.torch import save_file
-
     if not _is_weight(first_come_weight):
         raise InputError("first_come_weight", first_come_weight, "must be a finite number > 0")
     for name, given in (("bundle", bundle), ("raw", raw)):
@@ -378,14 +383,10 @@ def save_raw_actor(
     if raw_metadata["max_agvs"] != main_metadata["max_agvs"]:
         problem = f"has max_agvs {raw_metadata['max_agvs']}, the bundle {main_metadata['max_agvs']}"
         raise InputError("raw", str(raw), problem)
-    tensors, metadata = _all_tensors(bundle)
-    tensors = {name: value for name, value in tensors.items() if not name.startswith(RAW_ACTOR_PREFIX)}
     actor, _ = _bundle_tensors(raw, prefix=None)
-    tensors.update({RAW_ACTOR_PREFIX + name: value.contiguous() for name, value in actor.items()})
-    metadata["raw_actor"] = json.dumps(
-        {**settings, "network": raw_metadata["network"], "first_come_weight": float(first_come_weight)}
-    )
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(target), metadata=metadata)
-    return target
+    actor_settings = {
+        **settings,
+        "network": raw_metadata["network"],
+        "first_come_weight": float(first_come_weight),
+    }
+    return _save_with_part(bundle, RAW_ACTOR_PREFIX, actor, "raw_actor", actor_settings, path)
