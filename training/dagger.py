@@ -154,16 +154,25 @@ class MarginCheck:
 
         self.process = DispatchProcess(tightened_windows(instance, margin))
         self.standing = finish_first_come(self.process).window_excess
+        self._checked: tuple[int, float] | None = None  # the last action breaks() ran to its end
 
     def breaks(self, action: int, encoder: Encoder) -> bool:
         """Whether ``action``'s FCFS completion exceeds the tightened windows more than FCFS's own."""
         outcome = _finish_within(self.process, action, Outcome(self.standing, math.inf), encoder)
+        # with no objective limit a completion that keeps up with the standing one runs to its end
+        self._checked = None if outcome is None else (action, outcome.window_excess)
         return outcome is None or outcome.window_excess > self.standing + TOLERANCE
 
     def follow(self, action: int, encoder: Encoder) -> None:
-        """Carry out what the rollout carried out; FCFS's own choice keeps the standing completion."""
+        """Carry out what the rollout carried out; FCFS's own choice keeps the standing completion,
+        and an action just checked has its completion already."""
+        checked, self._checked = self._checked, None
         encoder.apply(self.process, action)
-        if action != FIRST_COME:
+        if action == FIRST_COME:
+            return
+        if checked is not None and checked[0] == action:
+            self.standing = checked[1]
+        else:
             self.standing = finish_first_come(self.process).window_excess
 
 
