@@ -9,8 +9,9 @@ import torch
 
 from agv_rl.errors import InputError
 from agv_rl.generators import generate
-from agv_rl.policies.network import CandidateScoringPolicy, widened
+from agv_rl.policies.network import widened
 from agv_rl.policies.ppo import (
+    _network,
     bundled_policy_path,
     load_bundle,
     save_bundle,
@@ -41,15 +42,7 @@ def widened_bundle(tmp_path_factory):
     shipped = load_bundle()
     settings = {**shipped.metadata["network"], "pooling": "mean_max"}
     torch.manual_seed(0)
-    wide = CandidateScoringPolicy(
-        shipped.network.observation_space,
-        shipped.network.action_space,
-        lambda _: 0.0,
-        hidden=int(settings["hidden"]),
-        value_hidden=int(settings["value_hidden"]),
-        critic_globals=bool(settings["critic_globals"]),
-        pooling="mean_max",
-    )
+    wide = _network(settings, shipped.max_agvs)  # as load_bundle builds it, untrained
     narrow = {k: v for k, v in shipped.network.state_dict().items() if "value_net" not in k}
     missing, unexpected = wide.load_state_dict(widened(narrow, wide.state_dict()), strict=False)
     assert not unexpected and all("candidate_embedding" in k or "value_net" in k for k in missing)
