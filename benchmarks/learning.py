@@ -74,6 +74,29 @@ def generated_instances(
     ]
 
 
+def add_generated_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options that pick the generated instances (:func:`chosen_generated`), as every benchmark
+    that reads this set takes them."""
+    parser.add_argument("--instances", type=int, default=50, help="held-out generated instances")
+    parser.add_argument("--agvs", type=int, nargs=2, default=(20, 200), metavar=("LOW", "HIGH"))
+    parser.add_argument("--window-slack", type=float, default=1.0)
+    parser.add_argument("--seed", type=int, default=0, help="draws the sizes of the instances")
+    parser.add_argument(
+        "--first-seed",
+        type=int,
+        default=HELD_OUT_SEED,
+        help=f"seed of the first generated instance (default: {HELD_OUT_SEED:_}, the held-out set; "
+        "choose networks on another, e.g. 12_000_000 or 13_000_000, so that the held-out set stays unseen)",
+    )
+
+
+def chosen_generated(args: argparse.Namespace) -> list[Instance]:
+    """The generated instances that :func:`add_generated_arguments`' options pick."""
+    return generated_instances(
+        args.instances, tuple(args.agvs), args.window_slack, args.seed, first_seed=args.first_seed
+    )
+
+
 def loop_instances(count: int, agvs: tuple[int, int], slack: float, seed: int) -> list[Instance]:
     rng = np.random.default_rng([seed, 1])
     return [
@@ -185,11 +208,9 @@ def criterion(rows: list[dict], policy: str) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    parser.add_argument("--instances", type=int, default=50, help="held-out generated instances")
-    parser.add_argument("--agvs", type=int, nargs=2, default=(20, 200), metavar=("LOW", "HIGH"))
+    add_generated_arguments(parser)  # --window-slack is the loop instances' too
     parser.add_argument("--loop-instances", type=int, default=10, help="held-out family instances")
     parser.add_argument("--loop-agvs", type=int, nargs=2, default=(20, 100), metavar=("LOW", "HIGH"))
-    parser.add_argument("--window-slack", type=float, default=1.0)
     parser.add_argument("--samples", type=int, default=8, help="K of the best-of-K policy rollouts")
     parser.add_argument(
         "--policy",
@@ -209,14 +230,6 @@ def main() -> None:
         action="store_true",
         help="leave the heuristics' ranked-guard forms (rule:NAME@rankguard, rule:random@rankguard) out",
     )
-    parser.add_argument("--seed", type=int, default=0, help="draws the sizes of the instances")
-    parser.add_argument(
-        "--first-seed",
-        type=int,
-        default=HELD_OUT_SEED,
-        help=f"seed of the first generated instance (default: {HELD_OUT_SEED:_}, the held-out set; "
-        "choose networks on another, e.g. 12_000_000, so that the held-out set stays unseen)",
-    )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/learning.json"))
     parser.add_argument(
         "--report",
@@ -234,9 +247,7 @@ def main() -> None:
     methods = method_names(args)
     groups = {
         "paper": [] if args.no_paper else [load_instance(n) for n in BEST_KNOWN],
-        "generated": generated_instances(
-            args.instances, tuple(args.agvs), args.window_slack, args.seed, first_seed=args.first_seed
-        ),
+        "generated": chosen_generated(args),
         "held-out family (loop)": loop_instances(
             args.loop_instances, tuple(args.loop_agvs), args.window_slack, args.seed
         ),

@@ -24,7 +24,7 @@ import statistics
 from dataclasses import dataclass, field
 
 import numpy as np
-from learning import HELD_OUT_SEED, generated_instances
+from learning import add_generated_arguments, chosen_generated
 
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.errors import AgvRlError
@@ -105,19 +105,7 @@ def summary(traces: list[Trace]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    parser.add_argument(
-        "--instances", type=int, default=50, help="held-out generated instances (default: 50)"
-    )
-    parser.add_argument("--agvs", type=int, nargs=2, default=(20, 200), metavar=("LOW", "HIGH"))
-    parser.add_argument("--window-slack", type=float, default=1.0)
-    parser.add_argument("--seed", type=int, default=0, help="draws the sizes, as benchmarks/learning.py's")
-    parser.add_argument(
-        "--first-seed",
-        type=int,
-        default=HELD_OUT_SEED,
-        help=f"seed of the first instance (default: {HELD_OUT_SEED:_}, the held-out set; the DAgger "
-        "rounds of training/configs/dagger-large-more*.toml were chosen on 12_000_000 on, --seed 5)",
-    )
+    add_generated_arguments(parser)  # the instances of benchmarks/learning.py
     parser.add_argument(
         "--policies",
         nargs="+",
@@ -126,9 +114,7 @@ def main() -> None:
     )
     parser.add_argument("--verbose", action="store_true", help="a line per instance")
     args = parser.parse_args()
-    instances = generated_instances(
-        args.instances, tuple(args.agvs), args.window_slack, args.seed, first_seed=args.first_seed
-    )
+    instances = chosen_generated(args)
     for spec in args.policies:
         try:
             policy, max_agvs = resolve(spec + "@raw")
