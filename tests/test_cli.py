@@ -282,6 +282,17 @@ def test_bad_instance_files_give_one_line_and_exit_2(tmp_path, content, expected
     assert expected in completed.stderr
 
 
+@pytest.mark.parametrize(
+    ("solver", "expected"),
+    [("ppo@nope", "has an unknown suffix @nope"), ("ppo@raw@guard", "takes one suffix at most")],
+)
+def test_a_policy_solver_with_a_bad_suffix_says_what_is_wrong_with_it(capsys, solver, expected):
+    assert main(["solve", "paper-2agv", "--solver", solver]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"agv-rl: error: solver: {expected}") and f"(got '{solver}')" in err
+    assert err.count("\n") == 1  # one line
+
+
 def test_unknown_instance_and_bad_options_exit_2(capsys):
     assert main(["solve", "no-such-instance"]) == 2
     assert "neither a bundled name" in capsys.readouterr().err

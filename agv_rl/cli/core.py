@@ -272,9 +272,16 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
 def _is_policy_solver(solver: str) -> bool:
     """``ppo``, ``ppo:BUNDLE``, ``ppo-alone`` or ``ppo-alone:BUNDLE``, with or without a guard
     suffix (``@raw``, ``@autoguard``, ...): the policy's rollout as the solver."""
-    from agv_rl.proposers import bundle_source, split_suffix
+    from agv_rl.proposers import ProposerSpec, bundle_source, split_suffix
 
-    return bundle_source(split_suffix(solver)[0]) is not None
+    if bundle_source(split_suffix(solver)[0]) is not None:
+        return True
+    if bundle_source(solver.partition("@")[0]) is not None:  # a policy with a suffix that is not one
+        try:
+            ProposerSpec.parse(solver)
+        except InputError as error:
+            raise InputError("solver", solver, error.problem) from None
+    return False
 
 
 def print_summary(result: Result, instance: Instance) -> None:
