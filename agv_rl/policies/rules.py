@@ -17,7 +17,10 @@ first. Rules never wait.
 =====================  ==========================================================
 
 ``random`` (uniform among all legal actions, waiting included; ``seed`` option) is there for
-tests and as a floor, not as a rule.
+tests and as a floor, not as a rule. ``lookahead`` lets each candidate pass in turn, finishes
+first come, first served from there, and takes the best completion (the pilot method:
+:mod:`agv_rl.policies.lookahead`); it ranks by look-ahead, not by a feature, so it is not in the
+table above either.
 """
 
 from __future__ import annotations
@@ -175,6 +178,7 @@ class RandomPolicy:
         return [int(a) for a in self._rng.permutation(np.flatnonzero(mask))]
 
 
+LOOKAHEAD = "lookahead"  # agv_rl.policies.lookahead: chooses by look-ahead, not by a feature
 WEIGHTED_SHORTEST = RulePolicy("weighted_shortest", "time_left", per_cost=True)  # Smith's rule
 
 
@@ -207,9 +211,13 @@ def make_policy(name: str, *, seed: int = 0) -> Policy:
     key = name.strip().lower().replace("-", "_")
     if key == "random":
         return RandomPolicy(seed)
+    if key == LOOKAHEAD:
+        from agv_rl.policies.lookahead import LookaheadPolicy
+
+        return LookaheadPolicy()
     rules = _rules()
     if key not in rules:
-        choices = ", ".join(f"rule:{rule}" for rule in [*rules, "random"])
+        choices = ", ".join(f"rule:{rule}" for rule in [*rules, LOOKAHEAD, "random"])
         raise InputError("solver", f"rule:{name}", f"unknown rule; choose from {choices}")
     return rules[key]
 

@@ -1,0 +1,81 @@
+"""rule:lookahead: each candidate finished first come, first served, the best completion taken."""
+
+from dataclasses import replace
+
+import pytest
+
+from agv_rl.catalog import load_instance
+from agv_rl.dispatch import DispatchProcess
+from agv_rl.generators import generate
+from agv_rl.policies import make_policy, rollout
+from agv_rl.policies.guard import TOLERANCE, Outcome
+from agv_rl.policies.lookahead import LookaheadPolicy
+from agv_rl.proposers import propose
+from agv_rl.solvers import solve
+from agv_rl.warmstart import evaluate_proposal
+
+
+def _completions(process: DispatchProcess) -> list[Outcome]:
+    return [Outcome(*process.first_come_outcome(i)) for i in range(len(process.decision.candidates))]
+
+
+def _key(outcome: Outcome) -> tuple[float, float]:
+    return outcome.window_excess, outcome.objective
+
+
+@pytest.mark.parametrize("instance", [generate("line", 16, 3), generate("factory", 18, 4)])
+def test_every_choice_is_the_first_candidate_with_the_best_first_come_completion(instance):
+    policy = LookaheadPolicy()
+    process = DispatchProcess(instance)
+    decisions = 0
+    while not process.done:
+        completions = _completions(process)
+        best = min(completions, key=_key)
+        chosen = policy.choose(process)
+        assert completions[chosen].at_least_as_good_as(best) and best.at_least_as_good_as(completions[chosen])
+        assert all(not c.at_least_as_good_as(best) for c in completions[:chosen])  # earlier: worse
+        ranked = policy.rank(process)
+        assert sorted(ranked) == list(range(len(completions)))
+        assert [_key(completions[i]) for i in ranked] == sorted(map(_key, completions))
+        process.dispatch(chosen)
+        decisions += 1
+    assert decisions > 20
+
+
+def _shrunk(instance, factor):
+    return replace(instance, name=f"{instance.name}-shrunk", d_max=max(1, int(instance.d_max * factor)))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_it_is_never_worse_than_fcfs_without_a_guard(seed):
+    family = "line" if seed % 2 == 0 else "factory"
+    kept = generate(family, 20 + 3 * seed, 500 + seed)
+    late = _shrunk(generate(family, 20 + 2 * seed, 900 + seed), 0.3)  # FCFS breaks windows here
+    for instance in (kept, late):
+        fcfs = rollout(make_policy("fcfs"), instance)
+        ahead = rollout(make_policy("lookahead"), instance)
+        assert ahead.window_excess <= fcfs.window_excess + TOLERANCE
+        if abs(ahead.window_excess - fcfs.window_excess) <= TOLERANCE:
+            assert ahead.objective <= fcfs.objective + TOLERANCE
+    assert rollout(make_policy("fcfs"), late).window_excess > 0  # the late instance is late
+
+
+def test_it_beats_fcfs_on_paper_21agv_and_solves_like_a_rule():
+    result = solve(load_instance("paper-21agv"), solver="rule:lookahead")
+    fcfs = solve(load_instance("paper-21agv"), solver="rule:fcfs")
+    assert result.status == "feasible" and result.schedule.violations() == []
+    assert result.objective < fcfs.objective
+
+
+def test_it_warm_starts_like_any_rule_and_under_the_ranked_guard():
+    instance = load_instance("paper-15agv")
+    plain = evaluate_proposal(instance, propose("rule:lookahead", instance))
+    ranked = evaluate_proposal(instance, propose("rule:lookahead@rankguard", instance))
+    fcfs = evaluate_proposal(instance, propose("rule:fcfs", instance))
+    assert plain.window_violations == 0 and ranked.window_violations == 0
+    assert plain.objective <= fcfs.objective and ranked.objective <= fcfs.objective
+
+
+def test_predict_on_an_observation_alone_says_how_to_run_it():
+    with pytest.raises(TypeError, match="roll it out"):
+        LookaheadPolicy().predict({})
