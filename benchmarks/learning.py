@@ -16,7 +16,9 @@ Methods: the policy greedy and best-of-K, raw (``ppo@raw``), under the first-com
 the policy's next two preferences before FCFS's choice) and under its default, the auto guard
 (``ppo``: the ranked guard, then on instances of at most 40 AGVs the policy guard ``best``
 starting from that rollout); the FCFS hint (``rule:fcfs``, which is also
-every guarded rollout's floor); every other rule under both guards (``rule:NAME@guard``,
+every guarded rollout's floor); the one-step look-ahead (``rule:lookahead``: each candidate
+finished FCFS, the best completion taken; never worse than FCFS, so it needs no guard); every
+other rule under both guards (``rule:NAME@guard``,
 ``rule:NAME@rankguard``: the rule's runner-ups) and uniform random choices under both
 (``rule:random@guard``, ``rule:random@rankguard``: random runner-ups, the control for what the
 policy's ranking is worth); and the policy greedy under the guards that finish with the policy
@@ -25,8 +27,8 @@ their look-aheads make best-of-K too slow here); and, for a bundle that carries 
 the policy greedy under it (``ppo@learnedguard``: agv_rl/policies/learned_guard.py, no
 look-ahead). A rollout that breaks a window counts as infeasible.
 
-Yardsticks, per instance: the *best guarded heuristic* (the best of ``rule:fcfs``, every
-``rule:NAME@guard`` and ``rule:random@guard``, and their ``@rankguard`` forms unless
+Yardsticks, per instance: the *best guarded heuristic* (the best of ``rule:fcfs``,
+``rule:lookahead``, every ``rule:NAME@guard`` and ``rule:random@guard``, and their ``@rankguard`` forms unless
 ``--no-rank-guard``) and the *best known*: the best objective of any
 method here, improved by a CP-SAT solve of ``--cpsat-seconds`` hinted by the best start of any
 method (0: no CP-SAT), or the README's best known for the paper instances.
@@ -109,7 +111,8 @@ def heuristics(ranked: bool = True) -> list[str]:
     # fcfs under the guard is fcfs itself (the guard only vets choices other than FCFS's)
     guards = ["@guard", "@rankguard"] if ranked else ["@guard"]
     rules = [f"rule:{r}{g}" for g in guards for r in rule_names() if r != "fcfs"]
-    return ["rule:fcfs", *rules, *(f"rule:random{g}" for g in guards)]
+    # the look-ahead needs no guard: FCFS's choice is always among those it weighs
+    return ["rule:fcfs", "rule:lookahead", *rules, *(f"rule:random{g}" for g in guards)]
 
 
 def policies(policy: str, samples: int) -> list[str]:
