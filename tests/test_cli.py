@@ -282,6 +282,15 @@ def test_bad_instance_files_give_one_line_and_exit_2(tmp_path, content, expected
     assert expected in completed.stderr
 
 
+def test_the_solver_help_names_every_rule(capsys):
+    from agv_rl.policies.rules import LOOKAHEAD, rule_names
+
+    with pytest.raises(SystemExit):
+        main(["solve", "--help"])
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps the help
+    assert all(name in text for name in [*rule_names(), LOOKAHEAD, "random"])
+
+
 @pytest.mark.parametrize(
     ("solver", "expected"),
     [("ppo@nope", "has an unknown suffix @nope"), ("ppo@raw@guard", "takes one suffix at most")],

@@ -88,7 +88,9 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--solver",
         default="cpsat",
-        help="cpsat (default), rule:NAME (a dispatching rule), ppo / ppo:BUNDLE (the policy's own "
+        help="cpsat (default), rule:NAME (a dispatching rule: fcfs, earliest_release, highest_weight, "
+        "least_slack, shortest_remaining, weighted_shortest; lookahead, each candidate finished first "
+        "come, first served and the best taken; random), ppo / ppo:BUNDLE (the policy's own "
         "rollout; unsuffixed, under the auto guard: the ranked guard, and up to 40 AGVs a look-ahead "
         "with the policy itself; @rankguard, @guard or @raw for the ranked guard, the first-come "
         "guard or none (@raw: the bundle's raw actor, if it carries one), @selfguard/@bestguard "
