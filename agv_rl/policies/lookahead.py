@@ -60,6 +60,8 @@ class LookaheadPolicy:
         decision = process.decision
         if decision is None:
             raise ValueError("the process is finished: there is nothing to choose")
+        if len(decision.candidates) == 1:
+            return 0  # nothing to weigh
         best_index, best = 0, Outcome(*_outcome(process, 0))
         for index in range(1, len(decision.candidates)):
             found = process.first_come_outcome(
