@@ -301,7 +301,8 @@ def report(
         if not args.no_rank_guard:  # the yardstick of the issue: the first-come-guard heuristics
             plain = [dict(row, best_guarded=_best(row, heuristics(ranked=False))) for row in rows]
             print(
-                "\nAgainst the first-come-guard heuristics only (fcfs, rule:NAME@guard, rule:random@guard):"
+                "\nAgainst the first-come-guard heuristics only "
+                "(fcfs, rule:lookahead, rule:NAME@guard, rule:random@guard):"
             )
             for name in names:
                 wins = sum(1 for row in plain if _beats(row, name))
