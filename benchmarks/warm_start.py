@@ -8,12 +8,12 @@ repeat counts as slower than any that did.
 With ``--intervals REFERENCE`` it also gives a 90% bootstrap interval of each median and of the
 ratio of REFERENCE's median to the method's (above 1: faster than REFERENCE), resampling the
 repeats (a repeat's methods together, as they ran under the same seed). CP-SAT's time to a target
-spreads widely between seeds (0.2 to 2.9 s on paper-21agv from the same hint), so a median of 7
-can differ from the next run's by more than the methods differ from each other.
+spreads widely between seeds (0.18 to 1.58 s to 17.55 on paper-21agv from FCFS's hint over 21
+repeats), so a median of 7 can differ from the next run's by more than the methods differ.
 
     python benchmarks/warm_start.py --repeats 7 --time-limit 15 --workers 2
-    python benchmarks/warm_start.py --instances paper-21agv --repeats 21 --time-limit 3 \
-        --methods ppo+hint rule:fcfs+hint rule:random@guard+hint --intervals rule:fcfs+hint
+    python benchmarks/warm_start.py --instances paper-21agv --repeats 21 --time-limit 4 --workers 2 \
+        --methods cold ppo+hint rule:fcfs+hint rule:random@guard+hint --intervals rule:fcfs+hint
 """
 
 from __future__ import annotations
