@@ -10,7 +10,10 @@ probability the policy gave that choice; for a pair that no decision contested, 
 
 A suffix chooses the guard (:mod:`agv_rl.policies.guard`): ``@guard`` runs the rollout under the
 first-come guard, ``@rankguard`` under the ranked guard (a choice the first-come guard overrules
-is followed by the policy's, or rule's, next two preferences before FCFS's), ``@raw`` under none
+is followed by the policy's, or rule's, next two preferences before FCFS's), ``@lookguard`` under
+the ranked guard with the one-step look-ahead in FCFS's place (:mod:`agv_rl.policies.lookahead`:
+where none of the tries stands, or the policy would take FCFS's choice, the candidate with the
+best FCFS completion passes), ``@raw`` under none
 (a PPO proposer then runs the bundle's raw actor where it carries one: :func:`resolve`).
 A PPO proposal may instead say ``@selfguard`` or ``@bestguard``: guards whose look-ahead finishes
 with the policy's own choices (:mod:`agv_rl.policies.policy_guard`); ``@autoguard``: the ranked
@@ -43,7 +46,7 @@ from agv_rl.errors import InputError
 from agv_rl.instance import AgvId, Instance, OrderPair
 from agv_rl.policies.base import Policy, Rollout, out_of_time, rollout
 from agv_rl.policies.base import rollout_result as as_result
-from agv_rl.policies.guard import GUARD_SUFFIXES, split_guard_suffix
+from agv_rl.policies.guard import GUARD_SUFFIXES, LOOK_AHEAD_GUARD, split_guard_suffix
 from agv_rl.policies.policy_guard import auto_guarded_rollout, policy_guarded_rollout
 from agv_rl.policies.rule_prior import WithRulePrior
 from agv_rl.policies.rules import make_policy
@@ -84,6 +87,7 @@ class ProposerSpec:
     # learned guard
     policy_guard: str | None = None
     runner_ups: int = 0  # tried before FCFS's choice by the ranked guard (@rankguard)
+    look_ahead: bool = False  # the look-ahead, not FCFS's choice, as the guard's fallback (@lookguard)
 
     @classmethod
     def parse(cls, spec: str, *, unsuffixed: str = DEFAULT_POLICY_GUARD) -> ProposerSpec:
@@ -109,14 +113,14 @@ class ProposerSpec:
             if source.startswith("rule:"):
                 return cls(source, False)
             return cls.parse(source + unsuffixed)
-        return cls(source, guard, policy_guard, runner_ups)
+        return cls(source, guard, policy_guard, runner_ups, spec.endswith(LOOK_AHEAD_GUARD))
 
 
 def _unknown(source: str) -> str:
     """Why ``source`` names no policy: an unknown suffix by name, else the forms that do."""
     forms = (
         "must be rule:NAME, ppo, ppo:PATH, ppo-alone or ppo-alone:PATH, optionally with @guard, "
-        "@rankguard or @raw (ppo also @selfguard, @bestguard, @autoguard or @learnedguard)"
+        "@rankguard, @lookguard or @raw (ppo also @selfguard, @bestguard, @autoguard or @learnedguard)"
     )
     head, at, suffix = source.rpartition("@")
     if at and f"@{suffix}" in SUFFIXES:
@@ -160,10 +164,11 @@ def best_rollout(
     policy_guard: str | None = None,
     runner_ups: int = 0,
     stop_at: float | None = None,
+    look_ahead: bool = False,
 ) -> Rollout:
     """The greedy rollout, or the best of it and ``samples - 1`` seeded sampled ones; with
-    ``policy_guard``, under that guard of :mod:`agv_rl.policies.policy_guard`; ``runner_ups``:
-    see :func:`agv_rl.policies.base.rollout`. ``stop_at`` (a ``time.perf_counter()`` value):
+    ``policy_guard``, under that guard of :mod:`agv_rl.policies.policy_guard`; ``runner_ups`` and
+    ``look_ahead``: see :func:`agv_rl.policies.base.rollout`. ``stop_at`` (a ``time.perf_counter()`` value):
     the rollout running then is finished first come, first served and no more samples start
     (the policy guards ``@selfguard`` and ``@bestguard`` run to their end)."""
     limit = max_agvs or None
@@ -178,7 +183,14 @@ def best_rollout(
         if policy_guard is not None:
             return policy_guarded_rollout(policy, instance, base=policy_guard, max_agvs=limit, rng=rng)
         return rollout(
-            policy, instance, max_agvs=limit, rng=rng, guard=guard, runner_ups=runner_ups, stop_at=stop_at
+            policy,
+            instance,
+            max_agvs=limit,
+            rng=rng,
+            guard=guard,
+            runner_ups=runner_ups,
+            stop_at=stop_at,
+            look_ahead=look_ahead,
         )
 
     rollouts = [one(None)]
@@ -332,5 +344,6 @@ def _timed_best_rollout(
         policy_guard=parsed.policy_guard,
         runner_ups=parsed.runner_ups,
         stop_at=None if time_budget is None else start + time_budget,
+        look_ahead=parsed.look_ahead,
     )
     return best, time.perf_counter() - start

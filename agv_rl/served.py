@@ -126,7 +126,7 @@ def _proposer(text: str, policy: ServedPolicy | None) -> str:
     from agv_rl.proposers import ALONE, ProposerSpec, resolve, split_suffix
 
     choices = (
-        "ppo, ppo-alone, rule:NAME or none (all take @guard, @rankguard or @raw; "
+        "ppo, ppo-alone, rule:NAME or none (all take @guard, @rankguard, @lookguard or @raw; "
         "ppo also @autoguard, @selfguard, @bestguard, @learnedguard)"
     )
     try:

@@ -216,7 +216,8 @@ def test_an_unknown_warm_start_rule_blames_the_warm_start(capsys):
 def test_a_rule_solver_with_a_suffix_rules_do_not_take_says_which_they_do(capsys, suffix):
     assert main(["solve", "paper-2agv", "--solver", f"rule:fcfs{suffix}"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("agv-rl: error: solver: a rule takes @guard, @rankguard or @raw") and suffix in err
+    assert err.startswith("agv-rl: error: solver: a rule takes @guard, @rankguard, @lookguard or @raw")
+    assert suffix in err
     assert err.count("\n") == 1  # one line
 
 

@@ -79,3 +79,45 @@ def test_it_warm_starts_like_any_rule_and_under_the_ranked_guard():
 def test_predict_on_an_observation_alone_says_how_to_run_it():
     with pytest.raises(TypeError, match="roll it out"):
         LookaheadPolicy().predict({})
+
+
+def test_under_the_look_ahead_guard_fcfs_defers_every_decision_to_the_look_ahead():
+    """FCFS always prefers its own choice, which @lookguard hands to the look-ahead: the same rollout."""
+    for instance in (generate("line", 30, 8), generate("factory", 26, 9), load_instance("paper-21agv")):
+        deferred = solve(instance, solver="rule:fcfs@lookguard")
+        assert deferred.schedule.zone_orders == solve(instance, solver="rule:lookahead").schedule.zone_orders
+
+
+@pytest.mark.parametrize(
+    "spec", ["ppo@lookguard", "rule:weighted_shortest@lookguard", "rule:random@lookguard"]
+)
+def test_the_look_ahead_guard_is_never_worse_than_fcfs(spec):
+    from agv_rl.proposers import resolve
+
+    policy, max_agvs = resolve(spec, seed=1)
+    for seed in range(3):
+        kept = generate("line" if seed % 2 else "factory", 22 + 4 * seed, 700 + seed)
+        late = _shrunk(generate("line" if seed % 2 == 0 else "factory", 20 + 2 * seed, 900 + seed), 0.3)
+        for instance in (kept, late):
+            fcfs = rollout(make_policy("fcfs"), instance)
+            guarded = rollout(
+                policy, instance, max_agvs=max_agvs or None, guard=True, runner_ups=2, look_ahead=True
+            )
+            assert guarded.window_excess <= fcfs.window_excess + TOLERANCE
+            if abs(guarded.window_excess - fcfs.window_excess) <= TOLERANCE:
+                assert guarded.objective <= fcfs.objective + TOLERANCE
+            assert guarded.schedule.violations() == [] or fcfs.window_excess > 0
+
+
+def test_the_look_ahead_guard_is_parsed_as_the_ranked_guard_with_the_look_ahead():
+    from agv_rl.policies.guard import RUNNER_UPS
+    from agv_rl.proposers import ProposerSpec
+
+    parsed = ProposerSpec.parse("ppo@lookguard")
+    assert (parsed.guard, parsed.runner_ups, parsed.look_ahead, parsed.policy_guard) == (
+        True,
+        RUNNER_UPS,
+        True,
+        None,
+    )
+    assert not ProposerSpec.parse("ppo@rankguard").look_ahead

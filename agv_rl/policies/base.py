@@ -107,6 +107,7 @@ def rollout(
     guard: bool = False,
     runner_ups: int = 0,
     stop_at: float | None = None,
+    look_ahead: bool = False,
 ) -> Rollout:
     """Let ``policy`` make every decision of ``instance`` (or every one until ``stop_at``).
 
@@ -119,7 +120,9 @@ def rollout(
     passes the first-come guard (:mod:`agv_rl.policies.guard`), so the rollout is never worse
     than first come, first served. With ``runner_ups`` as well, a choice the guard overrules is
     followed by the policy's next ``runner_ups`` preferences (:func:`ranked_choices`), the first
-    that stands carried out (the ranked guard, ``@rankguard``), FCFS's choice if none does.
+    that stands carried out (the ranked guard, ``@rankguard``), FCFS's choice if none does. With
+    ``look_ahead`` as well, the one-step look-ahead chooses instead of FCFS there, and wherever the
+    policy would take FCFS's choice (``@lookguard``, :class:`agv_rl.policies.lookahead.LookaheadGuard`).
 
     ``stop_at`` (a ``time.perf_counter()`` value): once it has passed, the rest of the instance
     is finished first come, first served, so that a proposal fits the time a caller has for it.
@@ -132,7 +135,7 @@ def rollout(
     # built and no finish bounds are kept, which is most of the cost on large fleets
     direct = getattr(policy, "choose", None)
     process = DispatchProcess(instance, bounds=direct is None)
-    vetting = FirstComeGuard(process, encoder) if guard else None
+    vetting = _guard(process, encoder, look_ahead) if guard else None
     actions: list[int] = []
     chosen: dict[OrderPair, float] = {}
     cut_after = None
@@ -158,6 +161,14 @@ def rollout(
         actions.append(action)
     overruled = None if vetting is None else vetting.overruled
     return Rollout.finished(process, actions, chosen, start, overruled, cut_after)
+
+
+def _guard(process: DispatchProcess, encoder: Encoder, look_ahead: bool) -> FirstComeGuard:
+    if not look_ahead:
+        return FirstComeGuard(process, encoder)
+    from agv_rl.policies.lookahead import LookaheadGuard  # it builds on the guard of this floor
+
+    return LookaheadGuard(process, encoder)
 
 
 def rollout_encoder(policy: Policy, instance: Instance, max_agvs: int | None) -> Encoder:

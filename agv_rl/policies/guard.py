@@ -36,8 +36,16 @@ TOLERANCE = 1e-9
 # 2 and 4 on 20 held-out instances (mean ratio to the best guarded heuristic 0.9991, 0.9821,
 # 0.9774, 0.9747): 2 keeps most of 4's gain (README "Learned warm starts")
 RUNNER_UPS = 2
+# the ranked guard whose fallback is the one-step look-ahead, not FCFS's choice
+# (agv_rl.policies.lookahead.LookaheadGuard)
+LOOK_AHEAD_GUARD = "@lookguard"
 # how a policy's name asks for a guard or not: suffix -> (guarded, runner-ups tried)
-GUARD_SUFFIXES = {"@guard": (True, 0), "@rankguard": (True, RUNNER_UPS), "@raw": (False, 0)}
+GUARD_SUFFIXES = {
+    "@guard": (True, 0),
+    "@rankguard": (True, RUNNER_UPS),
+    LOOK_AHEAD_GUARD: (True, RUNNER_UPS),
+    "@raw": (False, 0),
+}
 
 
 def split_guard_suffix(name: str) -> tuple[str, bool | None, int]:

@@ -21,14 +21,14 @@ ranked guard call; ``predict`` on an observation alone is refused.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from agv_rl.dispatch import DispatchProcess
-from agv_rl.policies.guard import TOLERANCE, Outcome
+from agv_rl.policies.guard import FIRST_COME, TOLERANCE, FirstComeGuard, Outcome
 
 
 def _strictly_better(new: Outcome, best: Outcome) -> bool:
@@ -62,17 +62,7 @@ class LookaheadPolicy:
             raise ValueError("the process is finished: there is nothing to choose")
         if len(decision.candidates) == 1:
             return 0  # nothing to weigh
-        best_index, best = 0, Outcome(*_outcome(process, 0))
-        for index in range(1, len(decision.candidates)):
-            found = process.first_come_outcome(
-                index,
-                excess_above=best.window_excess,
-                excess_floor=best.window_excess,
-                objective_above=best.objective + TOLERANCE,
-            )
-            if found is not None and _strictly_better(Outcome(*found), best):
-                best_index, best = index, Outcome(*found)
-        return best_index
+        return best_completion(process, Outcome(*_outcome(process, FIRST_COME)))[0]
 
     def rank(self, process: DispatchProcess, mask: np.ndarray | None = None) -> list[int]:
         """Every candidate, best completion first (arrival order among equals): the runner-ups
@@ -82,6 +72,52 @@ class LookaheadPolicy:
             raise ValueError("the process is finished: there is nothing to rank")
         outcomes = [_outcome(process, index) for index in range(len(decision.candidates))]
         return sorted(range(len(outcomes)), key=lambda index: outcomes[index])  # a stable sort
+
+
+def best_completion(process: DispatchProcess, first_come: Outcome) -> tuple[int, Outcome]:
+    """The first candidate whose FCFS completion is best, and that completion; ``first_come`` is
+    the completion after FCFS's own choice (the standing one, for a guard)."""
+    best_index, best = FIRST_COME, first_come
+    for index in range(1, len(process.decision.candidates)):
+        found = process.first_come_outcome(
+            index,
+            excess_above=best.window_excess,
+            excess_floor=best.window_excess,
+            objective_above=best.objective + TOLERANCE,
+        )
+        if found is not None and _strictly_better(Outcome(*found), best):
+            best_index, best = index, Outcome(*found)
+    return best_index, best
+
+
+class LookaheadGuard(FirstComeGuard):
+    """The ranked guard with the one-step look-ahead as its fallback (``@lookguard``).
+
+    The policy's choice and its runner-ups are vetted as the ranked guard vets them; where the
+    policy would take FCFS's choice, or none of its tries stands, the candidate with the best FCFS
+    completion passes instead of FCFS's (:func:`best_completion`, the standing completion being
+    the one after FCFS's choice). That completion is at least as good as the standing one, so it
+    becomes the standing one and the guarantee holds: never worse than FCFS.
+
+    Why. Alone, the look-ahead was as good as the policy; the policy where its choices stand and
+    the look-ahead where they do not were better than either, but with Smith's rule's ranking in
+    the policy's place nearly as good (README "Where learning helps").
+    """
+
+    def vet_ranked(self, process: DispatchProcess, ranked: Sequence[int], runner_ups: int) -> int:
+        for action in ranked[: 1 + runner_ups]:
+            if action == FIRST_COME:
+                break  # the look-ahead decides where the policy would defer to FCFS
+            if self._stands(process, action):
+                if action != ranked[0]:
+                    self.overruled += 1
+                return action
+        if ranked[0] != FIRST_COME:  # the policy's own choice did not stand
+            self.overruled += 1
+        chosen, outcome = best_completion(process, self.standing)
+        self.checks += len(process.decision.candidates) - 1
+        self.standing = outcome
+        return chosen
 
 
 def _outcome(process: DispatchProcess, index: int) -> tuple[float, float]:

@@ -37,7 +37,7 @@ from agv_rl.encoding import CANDIDATE_FEATURES, FEATURE_LIMIT
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
 from agv_rl.policies.base import Policy, rollout, rollout_result
-from agv_rl.policies.guard import split_guard_suffix
+from agv_rl.policies.guard import LOOK_AHEAD_GUARD, split_guard_suffix
 from agv_rl.result import Result
 
 
@@ -245,8 +245,11 @@ def solve_with_rule(
     rule, guard, runner_ups = split_guard_suffix(name)
     if "@" in rule:  # a suffix the rules do not take: say which they do, not "unknown rule"
         suffix = rule[rule.index("@") :]
-        raise InputError("solver", f"rule:{name}", f"a rule takes @guard, @rankguard or @raw, not {suffix}")
+        raise InputError(
+            "solver", f"rule:{name}", f"a rule takes @guard, @rankguard, @lookguard or @raw, not {suffix}"
+        )
     policy = make_policy(rule, seed=seed)
     start = time.perf_counter()
-    outcome = rollout(policy, instance, guard=bool(guard), runner_ups=runner_ups)
+    look_ahead = name.endswith(LOOK_AHEAD_GUARD)
+    outcome = rollout(policy, instance, guard=bool(guard), runner_ups=runner_ups, look_ahead=look_ahead)
     return rollout_result(outcome, f"rule:{name}", time.perf_counter() - start)
