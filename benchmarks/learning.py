@@ -21,15 +21,17 @@ finished FCFS, the best completion taken; never worse than FCFS, so it needs no 
 other rule under both guards (``rule:NAME@guard``,
 ``rule:NAME@rankguard``: the rule's runner-ups) and uniform random choices under both
 (``rule:random@guard``, ``rule:random@rankguard``: random runner-ups, the control for what the
-policy's ranking is worth); and the policy greedy under the guards that finish with the policy
+policy's ranking is worth); the policy, every rule and random under the look-ahead guard
+(``@lookguard``: the ranked guard with ``rule:lookahead`` deciding where no try stands or FCFS's
+choice is wanted); and the policy greedy under the guards that finish with the policy
 itself (``ppo@selfguard``, ``ppo@bestguard``: agv_rl/policies/policy_guard.py; greedy only,
 their look-aheads make best-of-K too slow here); and, for a bundle that carries a learned guard,
 the policy greedy under it (``ppo@learnedguard``: agv_rl/policies/learned_guard.py, no
 look-ahead). A rollout that breaks a window counts as infeasible.
 
 Yardsticks, per instance: the *best guarded heuristic* (the best of ``rule:fcfs``,
-``rule:lookahead``, every ``rule:NAME@guard`` and ``rule:random@guard``, and their ``@rankguard`` forms unless
-``--no-rank-guard``) and the *best known*: the best objective of any
+``rule:lookahead``, every ``rule:NAME@guard`` and ``rule:random@guard``, and their ``@rankguard``
+and ``@lookguard`` forms unless ``--no-rank-guard``) and the *best known*: the best objective of any
 method here, improved by a CP-SAT solve of ``--cpsat-seconds`` hinted by the best start of any
 method (0: no CP-SAT), or the README's best known for the paper instances.
 
@@ -109,7 +111,9 @@ def loop_instances(count: int, agvs: tuple[int, int], slack: float, seed: int) -
 
 def heuristics(ranked: bool = True) -> list[str]:
     # fcfs under the guard is fcfs itself (the guard only vets choices other than FCFS's)
-    guards = ["@guard", "@rankguard"] if ranked else ["@guard"]
+    # under @lookguard every rule and random hand what FCFS would do to the look-ahead: the
+    # control for what the policy's choices add to it (rule:fcfs@lookguard is rule:lookahead)
+    guards = ["@guard", "@rankguard", "@lookguard"] if ranked else ["@guard"]
     rules = [f"rule:{r}{g}" for g in guards for r in rule_names() if r != "fcfs"]
     # the look-ahead needs no guard: FCFS's choice is always among those it weighs
     return ["rule:fcfs", "rule:lookahead", *rules, *(f"rule:random{g}" for g in guards)]
@@ -118,7 +122,7 @@ def heuristics(ranked: bool = True) -> list[str]:
 def policies(policy: str, samples: int) -> list[str]:
     # no suffix: the auto guard, the policy's default (agv_rl/proposers.py): the ranked guard,
     # improved by the policy guard on instances of at most 40 AGVs
-    names = [f"{policy}@raw", f"{policy}@guard", f"{policy}@rankguard", policy]
+    names = [f"{policy}@raw", f"{policy}@guard", f"{policy}@rankguard", f"{policy}@lookguard", policy]
     learned = [f"{policy}@learnedguard"] if has_learned_guard(policy) else []  # greedy only
     return names + ([f"{name} best-of-{samples}" for name in names] if samples > 1 else []) + learned
 
@@ -293,7 +297,7 @@ def report(
         print(f"\n### {group}: {len(rows)} instances, {min(sizes)}-{max(sizes)} AGVs\n")
         print(summary(rows, methods))
         print()
-        names = [args.policy, f"{args.policy}@rankguard", f"{args.policy}@guard"]
+        names = [args.policy, f"{args.policy}@rankguard", f"{args.policy}@guard", f"{args.policy}@lookguard"]
         names += [f"{name} best-of-{args.samples}" for name in names] if args.samples > 1 else []
         names += [] if args.no_policy_guards else policy_guards(args.policy)
         for name in names:
