@@ -38,7 +38,7 @@ def test_the_new_suffixes_parse_and_the_old_names_still_do():
     assert ProposerSpec.parse("ppo@guard") == ProposerSpec("ppo", True)
     assert ProposerSpec.parse("ppo@raw") == ProposerSpec("ppo", False)
     assert ProposerSpec.parse("rule:fcfs@guard") == ProposerSpec("rule:fcfs", True)
-    expected = r"unknown suffix @otherguard; use one of @guard, @rankguard, @raw, @selfguard"
+    expected = r"unknown suffix @otherguard; use one of @guard, @rankguard, @lookguard, @raw, @selfguard"
     with pytest.raises(InputError, match=expected):
         ProposerSpec.parse("ppo@otherguard")
     with pytest.raises(InputError, match="not a rule"):
