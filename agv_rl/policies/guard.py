@@ -128,13 +128,22 @@ class FirstComeGuard:
         Each try is vetted as :meth:`vet` vets one choice, against the standing completion that
         a choice which stands replaces, so the rollout argument (and the guarantee of the module's
         docstring) holds whichever of them is carried out; it costs one FCFS completion per try.
-        ``overruled`` counts the decisions where the policy's own choice did not stand."""
+        ``overruled`` counts the decisions where the policy's own choice did not stand. FCFS's own
+        choice, wanted or reached as a runner-up, needs no check: :meth:`_fallback` takes it."""
         for action in ranked[: 1 + runner_ups]:
+            if action == FIRST_COME:
+                break
             if self._stands(process, action):
                 if action != ranked[0]:
                     self.overruled += 1
                 return action
-        self.overruled += 1
+        if ranked[0] != FIRST_COME:  # the policy's own choice did not stand
+            self.overruled += 1
+        return self._fallback(process)
+
+    def _fallback(self, process: DispatchProcess) -> int:
+        """What passes where no try stands, or FCFS's choice is wanted: that choice, whose FCFS
+        completion is the standing one."""
         return FIRST_COME
 
     def would_stand(self, process: DispatchProcess, action: int) -> bool:

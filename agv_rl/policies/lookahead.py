@@ -21,7 +21,7 @@ ranked guard call; ``predict`` on an observation alone is refused.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -104,16 +104,7 @@ class LookaheadGuard(FirstComeGuard):
     the policy's place nearly as good (README "Where learning helps").
     """
 
-    def vet_ranked(self, process: DispatchProcess, ranked: Sequence[int], runner_ups: int) -> int:
-        for action in ranked[: 1 + runner_ups]:
-            if action == FIRST_COME:
-                break  # the look-ahead decides where the policy would defer to FCFS
-            if self._stands(process, action):
-                if action != ranked[0]:
-                    self.overruled += 1
-                return action
-        if ranked[0] != FIRST_COME:  # the policy's own choice did not stand
-            self.overruled += 1
+    def _fallback(self, process: DispatchProcess) -> int:
         chosen, outcome = best_completion(process, self.standing)
         self.checks += len(process.decision.candidates) - 1
         self.standing = outcome
