@@ -45,6 +45,14 @@ Guard. With ``guard=True`` every action passes the first-come guard
 first-come completion is worse than the standing one is replaced by the first-come choice, and
 ``info["overruled"]`` says so. The agent then learns in the setting it is deployed in, where its
 choices only count when they improve on first come, first served.
+
+Look-ahead guard. With ``look_ahead=True`` as well the guard is the look-ahead guard
+(:class:`agv_rl.policies.lookahead.LookaheadGuard`, a proposer's ``@lookguard``): where the
+agent takes FCFS's choice (action 0), or its choice is overruled, the one-step look-ahead chooses
+instead (the candidate whose FCFS completion is best). Action 0 then means "leave it to the
+look-ahead", and with ``fcfs_gain`` the return is the improvement over FCFS of the look-ahead
+where the agent defers and of the agent where it does not: the agent is taught where to depart
+from the strongest cheap rule measured (README "Where learning helps"), not from FCFS.
 """
 
 from __future__ import annotations
@@ -101,6 +109,7 @@ class ZoneOrderEnv(gym.Env):
         window_penalty: float = 1.0,
         guard: bool = False,
         reward: str = "objective",
+        look_ahead: bool = False,
         render_mode: str | None = None,
     ) -> None:
         # Nothing to render; the argument is accepted (and ignored) because vector-env helpers
@@ -110,6 +119,8 @@ class ZoneOrderEnv(gym.Env):
             raise InputError("window_penalty", window_penalty, "must be a number >= 0")
         if reward not in REWARDS:
             raise InputError("reward", reward, f"must be one of {', '.join(REWARDS)}")
+        if look_ahead and not guard:
+            raise InputError("look_ahead", look_ahead, "needs guard=True: it is the guard's fallback")
         self.reward = reward
         self._standing: Outcome | None = None  # fcfs_gain: the standing FCFS completion
         self._gain_unit = 1.0
@@ -121,6 +132,7 @@ class ZoneOrderEnv(gym.Env):
         )
         self.window_penalty = float(window_penalty)
         self.guard = bool(guard)
+        self.look_ahead = bool(look_ahead)
         self._vetting: FirstComeGuard | None = None
         self._source = instance
         self._fixed_plan = None if callable(instance) else self._plan_of(instance)
@@ -136,7 +148,7 @@ class ZoneOrderEnv(gym.Env):
         super().reset(seed=seed)
         plan, instance_seed = self._episode_plan(options or {})
         self._process = DispatchProcess(plan)
-        self._vetting = FirstComeGuard(self._process, self.encoder) if self.guard else None
+        self._vetting = self._guard_kind()(self._process, self.encoder) if self.guard else None
         if self.reward == "fcfs_gain":
             self._standing = self._vetting.standing if self._vetting else finish_first_come(self._process)
             self._gain_unit = max(self._score(self._standing), 1e-9) / 100.0
@@ -209,6 +221,13 @@ class ZoneOrderEnv(gym.Env):
                 raise InputError("instance", instance, "the generator must return an Instance")
             return self._plan_of(instance), instance_seed
         return self._plan_of(source), None
+
+    def _guard_kind(self) -> type[FirstComeGuard]:
+        if not self.look_ahead:
+            return FirstComeGuard
+        from agv_rl.policies.lookahead import LookaheadGuard
+
+        return LookaheadGuard
 
     def _require_process(self) -> DispatchProcess:
         if self._process is None:

@@ -317,6 +317,37 @@ def test_fcfs_gain_rewards_sum_to_the_improvement_over_fcfs_in_percent(guard):
         assert min(rewards) >= -1e-9
 
 
+def test_under_the_look_ahead_guard_action_0_leaves_the_choice_to_the_look_ahead():
+    from agv_rl.policies import solve_with_rule
+    from agv_rl.proposers import rollout_result
+
+    instance = load_instance("paper-21agv")
+    fcfs = solve_with_rule(instance, "fcfs").objective
+    look_ahead = rollout_result(instance, "rule:lookahead").objective
+    assert look_ahead < fcfs - 1e-9  # so that deferring is seen to do something
+    env = ZoneOrderEnv(instance, guard=True, look_ahead=True, reward="fcfs_gain")
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*unconventional shape.*")
+        gymnasium_check_env(env)
+    _, rewards, info = play(env, seed=0, choose=first_candidate)
+    assert info["objective"] == pytest.approx(look_ahead, abs=1e-9)
+    assert sum(rewards) == pytest.approx((fcfs - look_ahead) / fcfs * 100, abs=1e-9)
+    assert min(rewards) >= -1e-9  # the standing completion only improves
+    for seed in range(3):  # the agent's own choices: still never worse than FCFS
+        assert play(env, seed=seed, choose=random_legal)[2]["objective"] <= fcfs + 1e-9
+
+
+def test_the_look_ahead_guard_needs_the_guard():
+    from training.config import config_from_dict
+
+    with pytest.raises(InputError) as error:
+        ZoneOrderEnv("paper-4agv", look_ahead=True)
+    assert error.value.field == "look_ahead"
+    with pytest.raises(InputError) as error:
+        config_from_dict({"look_ahead": True})
+    assert error.value.field == "look_ahead"
+
+
 def test_unknown_rewards_are_refused():
     with pytest.raises(InputError) as error:
         ZoneOrderEnv("paper-4agv", reward="profit")

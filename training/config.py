@@ -108,6 +108,9 @@ class TrainingConfig:
     max_agvs: int = 64
     window_penalty: float = 1.0  # reward per unit of window excess (see envs/zone_order.py)
     guard: bool = False  # train under the first-come guard (agv_rl/policies/guard.py)
+    # with guard: the guard's fallback is the one-step look-ahead, not FCFS's choice (@lookguard,
+    # envs/zone_order.py "Look-ahead guard"); validation rollouts run under the same guard
+    look_ahead: bool = False
     reward: str = "objective"  # or "fcfs_gain": improvement over the standing FCFS completion
     mix_stages: bool = False  # draw every episode's stage by share, instead of stage after stage
     # start from this bundle's actor (e.g. the shipped behaviour-cloned one) instead of imitation;
@@ -209,6 +212,8 @@ def _check(config: TrainingConfig) -> None:
         _check_stage(stage, where, config.max_agvs, f"max_agvs of the env ({config.max_agvs})")
         if stage.share <= 0:
             raise InputError(f"{where}.share", stage.share, "must be > 0")
+    if config.look_ahead and not config.guard:
+        raise InputError("look_ahead", True, "needs guard = true: it is the guard's fallback")
     if config.imitation.instances < 0 or config.imitation.epochs < 0:
         raise InputError("imitation", config.imitation, "instances and epochs must be >= 0")
     if config.imitation.expert not in EXPERTS:

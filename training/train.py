@@ -142,7 +142,8 @@ def score_policy(
     scores = EvaluationScores(steps)
     for instance, target in validation:
         outcome = best_rollout(
-            view, instance, max_agvs=config.max_agvs, samples=1, seed=0, guard=config.guard
+            view, instance, max_agvs=config.max_agvs, samples=1, seed=0, guard=config.guard,
+            look_ahead=config.look_ahead,
         )
         feasible = outcome.window_excess == 0 and not outcome.schedule.violations()
         objective = outcome.schedule.objective if feasible else None
@@ -296,6 +297,7 @@ def stage_env(config: TrainingConfig, generator: Any, index: int) -> Any:
             "window_penalty": config.window_penalty,
             "guard": config.guard,
             "reward": config.reward,
+            "look_ahead": config.look_ahead,
         },
         vec_env_cls=SubprocVecEnv if config.n_envs > 1 else DummyVecEnv,
     )
