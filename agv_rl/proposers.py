@@ -166,7 +166,8 @@ def best_rollout(
     stop_at: float | None = None,
     look_ahead: bool = False,
 ) -> Rollout:
-    """The greedy rollout, or the best of it and ``samples - 1`` seeded sampled ones; with
+    """The greedy rollout, or the best of it and ``samples - 1`` seeded sampled ones (for
+    ``rule:random``, which has no greedy rollout, the best of ``samples`` draws); with
     ``policy_guard``, under that guard of :mod:`agv_rl.policies.policy_guard`; ``runner_ups`` and
     ``look_ahead``: see :func:`agv_rl.policies.base.rollout`. ``stop_at`` (a ``time.perf_counter()`` value):
     the rollout running then is finished first come, first served and no more samples start
@@ -195,11 +196,12 @@ def best_rollout(
 
     rollouts = [one(None)]
     rng = np.random.default_rng(seed)
-    if hasattr(policy, "probabilities"):
+    sampler = hasattr(policy, "probabilities")
+    if sampler or getattr(policy, "samples_itself", False):  # rule:random: its next draws
         for _ in range(samples - 1):
             if out_of_time(stop_at):
                 break
-            rollouts.append(one(rng))
+            rollouts.append(one(rng if sampler else None))
     return min(rollouts, key=lambda r: r.score)
 
 

@@ -23,7 +23,10 @@ other rule under both guards (``rule:NAME@guard``,
 (``rule:random@guard``, ``rule:random@rankguard``: random runner-ups, the control for what the
 policy's ranking is worth); the policy, every rule and random under the look-ahead guard
 (``@lookguard``: the ranked guard with ``rule:lookahead`` deciding where no try stands or FCFS's
-choice is wanted); and the policy greedy under the guards that finish with the policy
+choice is wanted); with ``--samples`` K > 1, random choices with the same search, the best of K
+draws under the ranked and the look-ahead guard (``rule:random@rankguard best-of-K``,
+``rule:random@lookguard best-of-K``: not yardsticks, the controls of the policy's best-of-K); and
+the policy greedy under the guards that finish with the policy
 itself (``ppo@selfguard``, ``ppo@bestguard``: agv_rl/policies/policy_guard.py; greedy only,
 their look-aheads make best-of-K too slow here); and, for a bundle that carries a learned guard,
 the policy greedy under it (``ppo@learnedguard``: agv_rl/policies/learned_guard.py, no
@@ -125,6 +128,14 @@ def policies(policy: str, samples: int) -> list[str]:
     names = [f"{policy}@raw", f"{policy}@guard", f"{policy}@rankguard", f"{policy}@lookguard", policy]
     learned = [f"{policy}@learnedguard"] if has_learned_guard(policy) else []  # greedy only
     return names + ([f"{name} best-of-{samples}" for name in names] if samples > 1 else []) + learned
+
+
+def search_controls(samples: int) -> list[str]:
+    """Random choices with the policy's search budget: the best of ``samples`` draws under the
+    ranked and the look-ahead guard (not yardsticks: the controls of the policy's best-of-K)."""
+    if samples <= 1:
+        return []
+    return [f"rule:random{guard} best-of-{samples}" for guard in ("@rankguard", "@lookguard")]
 
 
 def has_learned_guard(policy: str) -> bool:
@@ -283,6 +294,7 @@ def main() -> None:
 
 def method_names(args: argparse.Namespace) -> list[str]:
     methods = policies(args.policy, args.samples) + heuristics(not args.no_rank_guard)
+    methods += search_controls(args.samples)
     methods += [] if args.no_policy_guards else policy_guards(args.policy)
     return methods + (policies(args.compare_policy, 1) if args.compare_policy else [])
 
@@ -290,6 +302,8 @@ def method_names(args: argparse.Namespace) -> list[str]:
 def report(
     results: dict[str, list[dict]], methods: list[str], args: argparse.Namespace, total: float | None
 ) -> None:
+    ran = [row["objectives"] for rows in results.values() for row in rows]
+    methods = [m for m in methods if all(m in objectives for objectives in ran)]  # an older --report
     for group, rows in results.items():
         if not rows:
             continue
@@ -311,8 +325,29 @@ def report(
             for name in names:
                 wins = sum(1 for row in plain if _beats(row, name))
                 print(f"{criterion(plain, name)}; beats all of them on {wins}/{len(plain)}")
+        controls = [c for c in search_controls(args.samples) if c in methods]
+        if controls:
+            print("\nThe same search budget for random choices (per instance, objective to the control's):")
+        for control in controls:
+            for name in (args.policy, f"{args.policy}@lookguard"):
+                print(head_to_head(rows, f"{name} best-of-{args.samples}", control))
     if total is not None:
         print(f"\n(total {total:.0f} s)")
+
+
+def head_to_head(rows: list[dict], method: str, control: str) -> str:
+    """``method`` against ``control`` on the instances where both keep every window."""
+    pairs = [
+        (row["objectives"][method], row["objectives"][control])
+        for row in rows
+        if row["objectives"].get(method) is not None and row["objectives"].get(control) is not None
+    ]
+    if not pairs:
+        return f"{method} against {control}: no instance where both are feasible"
+    better = sum(1 for mine, theirs in pairs if mine < theirs - 1e-9)
+    worse = sum(1 for mine, theirs in pairs if mine > theirs + 1e-9)
+    ratio = statistics.mean(mine / theirs for mine, theirs in pairs)
+    return f"{method} against {control}: {ratio:.4f}, better on {better}, worse on {worse} of {len(pairs)}"
 
 
 def _best(row: dict, yardsticks: list[str]) -> float | None:

@@ -166,3 +166,31 @@ def test_solve_cli_with_the_policy_as_solver(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["solver"] == "ppo@raw"
     assert main(["solve", "paper-7agv", "--solver", "ppo:/no/such.safetensors"]) == 2
     assert "no such policy bundle" in capsys.readouterr().err
+
+
+def test_random_choices_sampled_are_the_best_of_that_many_draws():
+    instance = load_instance("paper-21agv")
+    draws = make_policy("random", seed=3)  # one stream: each rollout is its next draw
+    objectives = [rollout(draws, instance, guard=True).schedule.objective for _ in range(6)]
+    assert len(set(objectives)) > 1  # the draws differ, so the best of them is a real choice
+    sampled = rollout_result(instance, "rule:random@guard", seed=3, samples=6).checked()
+    assert sampled.objective == min(objectives)
+    assert rollout_result(instance, "rule:random@guard", seed=3).objective == objectives[0]
+    # a rule without randomness has one rollout, however many samples are asked for
+    once = rollout_result(instance, "rule:weighted_shortest@guard").objective
+    assert rollout_result(instance, "rule:weighted_shortest@guard", samples=6).objective == once
+
+
+def test_solve_cli_samples_random_choices_and_refuses_samples_for_other_rules(tmp_path, capsys):
+    out = tmp_path / "s.json"
+    args = ["solve", "paper-12agv", "--solver", "rule:random@guard", "--samples", "4", "--out", str(out)]
+    assert main(args) == 0
+    assert (
+        json.loads(out.read_text())["objective"]
+        == rollout_result(load_instance("paper-12agv"), "rule:random@guard", samples=4).objective
+    )
+    assert main(["validate", "paper-12agv", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["solve", "paper-12agv", "--solver", "rule:fcfs", "--samples", "4"]) == 2
+    error = capsys.readouterr().err
+    assert "--samples" in error and "rule:random" in error and "(got 4)" in error

@@ -142,7 +142,12 @@ def score_policy(
     scores = EvaluationScores(steps)
     for instance, target in validation:
         outcome = best_rollout(
-            view, instance, max_agvs=config.max_agvs, samples=1, seed=0, guard=config.guard,
+            view,
+            instance,
+            max_agvs=config.max_agvs,
+            samples=1,
+            seed=0,
+            guard=config.guard,
             look_ahead=config.look_ahead,
         )
         feasible = outcome.window_excess == 0 and not outcome.schedule.violations()

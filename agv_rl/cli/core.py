@@ -163,7 +163,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         type=positive_int,
         default=None,
         metavar="K",
-        help="policy rollouts: 1 = greedy (default), K = best of greedy and K-1 sampled",
+        help="policy rollouts: 1 = greedy (default), K = best of greedy and K-1 sampled "
+        "(rule:random: the best of K draws)",
     )
     parser.add_argument(
         "--option",
@@ -228,7 +229,8 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
     from agv_rl.solvers import solve
 
     warm_flags = {"--mode": args.mode, "--fix-fraction": args.fix_fraction, "--samples": args.samples}
-    if args.warm_start is None and _is_policy_solver(args.solver):
+    sampled_rule = args.samples is not None and _is_random_rule(args.solver)
+    if args.warm_start is None and (_is_policy_solver(args.solver) or sampled_rule):
         from agv_rl.proposers import rollout_result
 
         seed, budget = options.get("seed", 0), options.get("time_limit")  # no limit unless given
@@ -238,7 +240,8 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
     if args.warm_start is None:
         given = [flag for flag, value in warm_flags.items() if value is not None]
         if given:
-            raise InputError(given[0], warm_flags[given[0]], "only applies with --warm-start")
+            where = "with --warm-start" if given[0] != "--samples" else SAMPLED_SOLVERS
+            raise InputError(given[0], warm_flags[given[0]], f"only applies {where}")
         return solve(instance, solver=args.solver, **options)
     if args.solver != "cpsat":
         if args.mode is not None or args.fix_fraction is not None:
@@ -269,6 +272,16 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
         time_limit=max(0.05, time_limit - proposal.seconds),
         **options,
     ).checked()
+
+
+SAMPLED_SOLVERS = "to --solver ppo (or ppo:BUNDLE, ppo-alone), to --solver rule:random, or with --warm-start"
+
+
+def _is_random_rule(solver: str) -> bool:
+    """``rule:random`` with or without a guard suffix: its best of ``--samples`` draws."""
+    from agv_rl.policies.guard import split_guard_suffix
+
+    return split_guard_suffix(solver)[0] == "rule:random"
 
 
 def _is_policy_solver(solver: str) -> bool:

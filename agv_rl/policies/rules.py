@@ -28,7 +28,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -149,8 +149,12 @@ def _slack(process: DispatchProcess, candidate: Candidate) -> int:
 
 @dataclass(frozen=True)
 class RandomPolicy:
-    """Uniform among the legal actions, waiting included (a floor and a test driver)."""
+    """Uniform among the legal actions, waiting included (a floor and a test driver).
 
+    It draws from its own stream, seeded once: each rollout of one instance of it is another
+    draw, which is how a best-of-K proposal samples it (``samples_itself``)."""
+
+    samples_itself: ClassVar[bool] = True
     seed: int = 0
     _rng: np.random.Generator = field(init=False, repr=False, compare=False)
 
