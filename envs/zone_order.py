@@ -172,7 +172,8 @@ class ZoneOrderEnv(gym.Env):
             chosen = action_index(action)
             if self._vetting is not None:  # an illegal action fails in vet() as it would below
                 carried_out = self._vetting.vet(process, chosen)
-                overruled = carried_out != chosen
+                # under the look-ahead guard action 0 defers to the look-ahead: not overruled
+                overruled = chosen != FIRST_COME and carried_out != chosen
                 chosen = carried_out
             self.encoder.apply(process, chosen)
             gain = self._gain(chosen)

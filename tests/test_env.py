@@ -329,7 +329,14 @@ def test_under_the_look_ahead_guard_action_0_leaves_the_choice_to_the_look_ahead
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*unconventional shape.*")
         gymnasium_check_env(env)
-    _, rewards, info = play(env, seed=0, choose=first_candidate)
+    env.reset(seed=0)
+    rewards, done, deferred = [], False, 0
+    while not done:
+        _, reward, done, _, info = env.step(0)
+        rewards.append(reward)
+        assert not info["overruled"]  # deferring to the look-ahead is not being overruled
+        deferred += reward > 1e-9
+    assert deferred > 0
     assert info["objective"] == pytest.approx(look_ahead, abs=1e-9)
     assert sum(rewards) == pytest.approx((fcfs - look_ahead) / fcfs * 100, abs=1e-9)
     assert min(rewards) >= -1e-9  # the standing completion only improves

@@ -72,7 +72,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=positive_int,
         default=1,
         metavar="K",
-        help="policy rollouts per proposal: 1 = greedy, K > 1 = best of greedy and K-1 sampled (default: 1)",
+        help="policy rollouts per proposal: 1 = greedy, K > 1 = best of greedy and K-1 sampled; "
+        "rule:random: the best of K draws (default: 1)",
     )
     parser.add_argument(
         "--deterministic-time",
