@@ -14,9 +14,11 @@ the raw policy's choices instead, see "measured" below):
     better, so that a tie keeps the policy's).
 ``best`` (suffix ``@bestguard``): the driving policy's choice is finished both FCFS and by the
     policy; it stands if the better of the two is at least as good as the standing one.
-``auto`` (suffix ``@autoguard``, ``ppo`` as a solver of its own): the ranked-guard rollout
-    (``@rankguard``), then, on instances of at most ``LOOK_AHEAD_AGVS`` AGVs, the ``best`` guard
-    with that rollout as one more standing completion to start from, so never worse than it.
+``auto`` (suffix ``@autoguard``, ``ppo`` as a solver of its own): the look-ahead-guard rollout
+    (``@lookguard``: the ranked guard, with the one-step look-ahead where FCFS's choice would
+    pass), then, on instances of at most ``LOOK_AHEAD_AGVS`` AGVs, the ``best`` guard with that
+    rollout as one more standing completion to start from, so never worse than it. (Until the
+    nineteenth stop its first rollout was the ranked guard's, ``@rankguard``; see "measured".)
 
 The standing completion starts as the better of the FCFS completion and the policy's
 completion of the whole instance (with the guarded look-ahead that one *is* the first-come
@@ -48,6 +50,16 @@ better on 12, 0.9955, but 2.5 to 5.5 s a rollout at 66 to 75 AGVs. Hence the thr
 With the raw policy as the look-ahead both guards gave the first-come guarded rollout back on
 every generated and loop instance (the raw policy breaks windows on 9 of 10 of them, so its
 completions give up), at 4 to 18 times its time; hence the guarded look-ahead is the default.
+
+Why the ``auto`` guard starts from the look-ahead guard (the nineteenth stop). Under the look-ahead
+guard the greedy policy was the best method without search on the held-out instances of
+benchmarks/learning.py (1.0049 of the best of twenty heuristics against 1.0092 for the auto guard
+of then, on the loop family 1.0042 against 1.0119), but worse where the auto guard's policy
+look-ahead runs (validation, 16 instances of 20 to 64 AGVs: 1.0063 of its objective; paper-21agv
+17.65 against 17.6). Starting the auto guard from it instead was chosen on instances apart from
+the held-out ones: 30 selection instances (seeds 13,000,000 on, 20 to 200 AGVs) 0.9972 of the old
+auto guard's objective (better on 16, worse on 12), validation 1.0001 (better on 9, worse on 4),
+paper-21agv 17.575 against 17.6; paper-7agv, -12agv and -15agv unchanged.
 """
 
 from __future__ import annotations
@@ -298,7 +310,7 @@ def auto_guarded_rollout(
     look_ahead_agvs: int = LOOK_AHEAD_AGVS,
     stop_at: float | None = None,
 ) -> Rollout:
-    """The ranked-guard rollout (``@rankguard``); on an instance of at most ``look_ahead_agvs``
+    """The look-ahead-guard rollout (``@lookguard``); on an instance of at most ``look_ahead_agvs``
     AGVs, that rollout improved by the ``best`` policy guard, which starts from it too and so
     never ends worse than it (proposer suffix ``@autoguard``: ``ppo`` as a solver of its own).
 
@@ -307,15 +319,22 @@ def auto_guarded_rollout(
     second or two and it improves the ranked rollout on most instances; above it, it would
     break the 2 s a 200-AGV proposal may take (measured: module docstring).
 
-    ``stop_at``: the ranked rollout's (:func:`agv_rl.policies.base.rollout`), and no policy guard
+    ``stop_at``: the first rollout's (:func:`agv_rl.policies.base.rollout`), and no policy guard
     after a rollout it cut, or once it has passed.
     """
     start = time.perf_counter()
-    ranked = rollout(
-        policy, instance, max_agvs=max_agvs, rng=rng, guard=True, runner_ups=RUNNER_UPS, stop_at=stop_at
+    looked = rollout(
+        policy,
+        instance,
+        max_agvs=max_agvs,
+        rng=rng,
+        guard=True,
+        runner_ups=RUNNER_UPS,
+        stop_at=stop_at,
+        look_ahead=True,
     )
     if len(instance.agvs) > look_ahead_agvs or out_of_time(stop_at):  # a cut rollout is out of time
-        return ranked
+        return looked
     return policy_guarded_rollout(
-        policy, instance, base="best", max_agvs=max_agvs, rng=rng, also_from=(ranked,), started=start
+        policy, instance, base="best", max_agvs=max_agvs, rng=rng, also_from=(looked,), started=start
     )
