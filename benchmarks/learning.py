@@ -44,6 +44,10 @@ seconds. Then the issue's criterion: the policy's mean gap to the best known aga
 best guarded heuristic's (for ``ppo``, ``ppo@rankguard`` and ``ppo@guard``, greedy and best-of-K).
 
     python benchmarks/learning.py --instances 50 --loop-instances 10 --samples 8 --cpsat-seconds 30
+
+A changed method can be read against a saved run without running it all again: ``--report
+runs/x.json --rerun ppo`` runs ``ppo`` on that run's instances and reports it against that run's
+yardsticks and best known (lowered where it beats it); the other methods are as saved.
 """
 
 from __future__ import annotations
@@ -253,23 +257,31 @@ def main() -> None:
         "--report",
         type=Path,
         default=None,
-        help="print the tables of a saved --out file again, running nothing",
+        help="print the tables of a saved --out file again, running nothing (but --rerun)",
+    )
+    parser.add_argument(
+        "--rerun",
+        action="append",
+        default=[],
+        metavar="METHOD",
+        help="with --report: run METHOD (say ppo, after its default changed) again on the saved run's "
+        "instances, and report it against the saved run's yardsticks and best known (repeatable)",
     )
     args = parser.parse_args()
+    if args.rerun and not args.report:
+        parser.error("--rerun needs --report: the saved run whose instances and yardsticks it reads")
     if args.report:  # the saved run's own arguments say which methods it ran
         saved = json.loads(args.report.read_text())
+        rerun = args.rerun
         args = argparse.Namespace(**(vars(args) | saved["args"]))
+        rerun_methods(saved["results"], rerun, args)
         report(saved["results"], method_names(args), args, saved["args"].get("total_s"))
+        if rerun:
+            print(f"({', '.join(rerun)}: run again now, on the saved run's instances; the rest as saved)")
         return
     ranked = not args.no_rank_guard
     methods = method_names(args)
-    groups = {
-        "paper": [] if args.no_paper else [load_instance(n) for n in BEST_KNOWN],
-        "generated": chosen_generated(args),
-        "held-out family (loop)": loop_instances(
-            args.loop_instances, tuple(args.loop_agvs), args.window_slack, args.seed
-        ),
-    }
+    groups = instance_groups(args)
     started = time.perf_counter()
     results: dict[str, list[dict]] = {}
     for group, instances in groups.items():
@@ -290,6 +302,36 @@ def main() -> None:
     saved_args = vars(args) | {"out": str(args.out), "report": None, "total_s": round(total)}
     args.out.write_text(json.dumps({"args": saved_args, "results": results}, indent=2))
     report(results, methods, args, total)
+
+
+def instance_groups(args: argparse.Namespace) -> dict[str, list[Instance]]:
+    return {
+        "paper": [] if args.no_paper else [load_instance(n) for n in BEST_KNOWN],
+        "generated": chosen_generated(args),
+        "held-out family (loop)": loop_instances(
+            args.loop_instances, tuple(args.loop_agvs), args.window_slack, args.seed
+        ),
+    }
+
+
+def rerun_methods(results: dict[str, list[dict]], methods: list[str], args: argparse.Namespace) -> None:
+    """Run ``methods`` again on a saved run's instances (rebuilt from its arguments), in place:
+    their objectives and seconds replaced, the best known lowered where they beat it."""
+    if not methods:
+        return
+    yardsticks = heuristics(not args.no_rank_guard)
+    for group, instances in instance_groups(args).items():
+        for instance, row in zip(instances, results.get(group, []), strict=True):
+            if instance.name != row["instance"]:
+                raise SystemExit(f"--rerun: the saved instance {row['instance']} is not {instance.name}")
+            for method in methods:
+                spec, _, best_of = method.partition(" best-of-")
+                result = rollout_result(instance, spec, samples=int(best_of or 1))
+                row["objectives"][method] = result.objective
+                row["seconds"][method] = result.runtime
+                if result.objective is not None and row["best_known"] is not None:
+                    row["best_known"] = min(row["best_known"], result.objective)
+            row["best_guarded"] = _best(row, yardsticks)
 
 
 def method_names(args: argparse.Namespace) -> list[str]:
