@@ -75,6 +75,7 @@ from agv_rl.encoding import (
 )
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
+from agv_rl.policies.base import guard_for
 from agv_rl.policies.guard import FIRST_COME, FirstComeGuard, Outcome, finish_first_come
 
 InstanceSource = str | Path | Instance | Callable[[int], Instance]
@@ -148,7 +149,7 @@ class ZoneOrderEnv(gym.Env):
         super().reset(seed=seed)
         plan, instance_seed = self._episode_plan(options or {})
         self._process = DispatchProcess(plan)
-        self._vetting = self._guard_kind()(self._process, self.encoder) if self.guard else None
+        self._vetting = guard_for(self._process, self.encoder, self.look_ahead) if self.guard else None
         if self.reward == "fcfs_gain":
             self._standing = self._vetting.standing if self._vetting else finish_first_come(self._process)
             self._gain_unit = max(self._score(self._standing), 1e-9) / 100.0
@@ -222,13 +223,6 @@ class ZoneOrderEnv(gym.Env):
                 raise InputError("instance", instance, "the generator must return an Instance")
             return self._plan_of(instance), instance_seed
         return self._plan_of(source), None
-
-    def _guard_kind(self) -> type[FirstComeGuard]:
-        if not self.look_ahead:
-            return FirstComeGuard
-        from agv_rl.policies.lookahead import LookaheadGuard
-
-        return LookaheadGuard
 
     def _require_process(self) -> DispatchProcess:
         if self._process is None:

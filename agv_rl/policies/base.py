@@ -135,7 +135,7 @@ def rollout(
     # built and no finish bounds are kept, which is most of the cost on large fleets
     direct = getattr(policy, "choose", None)
     process = DispatchProcess(instance, bounds=direct is None)
-    vetting = _guard(process, encoder, look_ahead) if guard else None
+    vetting = guard_for(process, encoder, look_ahead) if guard else None
     actions: list[int] = []
     chosen: dict[OrderPair, float] = {}
     cut_after = None
@@ -163,7 +163,9 @@ def rollout(
     return Rollout.finished(process, actions, chosen, start, overruled, cut_after)
 
 
-def _guard(process: DispatchProcess, encoder: Encoder, look_ahead: bool) -> FirstComeGuard:
+def guard_for(process: DispatchProcess, encoder: Encoder, look_ahead: bool) -> FirstComeGuard:
+    """The guard of one rollout (or episode) of ``process``: the first-come guard, or with
+    ``look_ahead`` the look-ahead guard (``@lookguard``)."""
     if not look_ahead:
         return FirstComeGuard(process, encoder)
     from agv_rl.policies.lookahead import LookaheadGuard  # it builds on the guard of this floor
