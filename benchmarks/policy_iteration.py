@@ -28,7 +28,7 @@ from learning import generated_instances
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
 from agv_rl.instance import Instance
-from agv_rl.policies.base import _choose, ranked_choices, rollout_encoder
+from agv_rl.policies.base import decide, finish, rollout_encoder
 from agv_rl.policies.guard import FIRST_COME, RUNNER_UPS, Outcome
 from agv_rl.policies.lookahead import LookaheadGuard, best_completion
 from agv_rl.proposers import resolve, rollout_result
@@ -38,19 +38,12 @@ BASE = "ppo@lookguard"
 
 def guarded_choice(policy, process: DispatchProcess, encoder: Encoder, guard: LookaheadGuard) -> int:
     """What ``ppo@lookguard`` carries out in this state (its guard's standing completion moves on)."""
-    observation = encoder.encode(process)
-    mask = observation["action_mask"].astype(bool)
-    action, probabilities = _choose(policy, observation, mask, None)
-    wanted = action != FIRST_COME
-    ranked = ranked_choices(policy, process, mask, action, probabilities) if wanted else (action,)
-    return guard.vet_ranked(process, ranked, RUNNER_UPS)
+    return decide(policy, process, encoder, guard, runner_ups=RUNNER_UPS)[0]
 
 
-def finish(policy, process: DispatchProcess, encoder: Encoder) -> tuple[float, float]:
+def finished(policy, process: DispatchProcess, encoder: Encoder) -> tuple[float, float]:
     """Finish ``process`` (in place) with ``ppo@lookguard``, from a guard fresh at this state."""
-    guard = LookaheadGuard(process, encoder)
-    while not process.done:
-        encoder.apply(process, guarded_choice(policy, process, encoder, guard))
+    finish(policy, process, encoder, guard=True, runner_ups=RUNNER_UPS, look_ahead=True)
     return process.window_excess, process.objective()
 
 
@@ -69,7 +62,7 @@ def improved(policy, instance: Instance, max_agvs: int) -> tuple[float, float, i
             for choice in (action, look_ahead):
                 twin = process.clone()
                 encoder.apply(twin, choice)
-                finishes[choice] = finish(policy, twin, encoder)
+                finishes[choice] = finished(policy, twin, encoder)
             if finishes[look_ahead] < finishes[action]:
                 action, switched = look_ahead, switched + 1
                 guard = None  # off the base's trajectory: a fresh guard after this step

@@ -121,3 +121,23 @@ def test_the_look_ahead_guard_is_parsed_as_the_ranked_guard_with_the_look_ahead(
         None,
     )
     assert not ProposerSpec.parse("ppo@rankguard").look_ahead
+
+
+@pytest.mark.parametrize("spec", ["ppo@lookguard", "rule:weighted_shortest@lookguard"])
+def test_finish_from_the_start_is_the_rollout_and_from_a_midway_state_no_worse_than_fcfs_from_it(spec):
+    from agv_rl.policies.base import finish, rollout_encoder
+    from agv_rl.proposers import resolve
+
+    policy, max_agvs = resolve(spec)
+    instance = generate("factory", 26, 9)
+    guarded = {"guard": True, "runner_ups": 2, "look_ahead": True}
+    whole = rollout(policy, instance, max_agvs=max_agvs or None, **guarded)
+    encoder = rollout_encoder(policy, instance, max_agvs or None)
+    bounds = getattr(policy, "choose", None) is None
+    assert tuple(finish(policy, DispatchProcess(instance, bounds=bounds), encoder, **guarded)) == whole.actions
+    midway = DispatchProcess(instance, bounds=bounds)
+    for action in whole.actions[: len(whole.actions) // 2]:
+        encoder.apply(midway, action)
+    fcfs = Outcome(*midway.first_come_outcome())
+    finish(policy, midway, encoder, **guarded)
+    assert midway.done and Outcome(midway.window_excess, midway.objective()).at_least_as_good_as(fcfs)

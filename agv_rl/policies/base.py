@@ -133,8 +133,7 @@ def rollout(
     start = time.perf_counter()
     # a policy with choose(process) (the rules) reads the candidates directly: no observation is
     # built and no finish bounds are kept, which is most of the cost on large fleets
-    direct = getattr(policy, "choose", None)
-    process = DispatchProcess(instance, bounds=direct is None)
+    process = DispatchProcess(instance, bounds=getattr(policy, "choose", None) is None)
     vetting = guard_for(process, encoder, look_ahead) if guard else None
     actions: list[int] = []
     chosen: dict[OrderPair, float] = {}
@@ -145,22 +144,62 @@ def rollout(
             process.finish_first_come()
             break
         decision = process.decision
-        mask = None
-        if direct is not None:
-            action, probabilities = direct(process), None
-        else:
-            observation = encoder.encode(process)
-            mask = observation["action_mask"].astype(bool)
-            action, probabilities = _choose(policy, observation, mask, rng)
-        if vetting is not None:
-            wanted = action != FIRST_COME and runner_ups > 0  # FCFS's own choice always stands
-            ranked = ranked_choices(policy, process, mask, action, probabilities) if wanted else (action,)
-            action = vetting.vet_ranked(process, ranked, runner_ups)
+        action, probabilities = decide(policy, process, encoder, vetting, rng=rng, runner_ups=runner_ups)
         record_choice(chosen, decision, action, probabilities)
         encoder.apply(process, action)
         actions.append(action)
     overruled = None if vetting is None else vetting.overruled
     return Rollout.finished(process, actions, chosen, start, overruled, cut_after)
+
+
+def decide(
+    policy: Policy,
+    process: DispatchProcess,
+    encoder: Encoder,
+    vetting: FirstComeGuard | None,
+    *,
+    rng: np.random.Generator | None = None,
+    runner_ups: int = 0,
+) -> tuple[int, np.ndarray | None]:
+    """One decision of a rollout of ``process``: the policy's choice (sampled with ``rng``) as
+    ``vetting``, a guard of this process, lets it stand (its next ``runner_ups`` preferences tried
+    first, see :func:`rollout`), and the policy's probabilities when it has them. The caller
+    carries the action out."""
+    direct = getattr(policy, "choose", None)
+    mask = None
+    if direct is not None:
+        action, probabilities = direct(process), None
+    else:
+        observation = encoder.encode(process)
+        mask = observation["action_mask"].astype(bool)
+        action, probabilities = _choose(policy, observation, mask, rng)
+    if vetting is not None:
+        wanted = action != FIRST_COME and runner_ups > 0  # FCFS's own choice always stands
+        ranked = ranked_choices(policy, process, mask, action, probabilities) if wanted else (action,)
+        action = vetting.vet_ranked(process, ranked, runner_ups)
+    return action, probabilities
+
+
+def finish(
+    policy: Policy,
+    process: DispatchProcess,
+    encoder: Encoder,
+    *,
+    guard: bool = False,
+    runner_ups: int = 0,
+    look_ahead: bool = False,
+) -> list[int]:
+    """Drive ``process`` (in place) to its end with the policy's greedy choices, from whatever
+    state it is in, under a guard fresh at that state (``guard``, ``runner_ups``, ``look_ahead``:
+    as :func:`rollout` takes them); returns the actions. What a look-ahead that finishes a copy of
+    a process with the policy itself calls."""
+    vetting = guard_for(process, encoder, look_ahead) if guard else None
+    actions = []
+    while not process.done:
+        action, _ = decide(policy, process, encoder, vetting, runner_ups=runner_ups)
+        encoder.apply(process, action)
+        actions.append(action)
+    return actions
 
 
 def guard_for(process: DispatchProcess, encoder: Encoder, look_ahead: bool) -> FirstComeGuard:
