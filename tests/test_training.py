@@ -210,3 +210,80 @@ def test_expert_iteration_labels_are_the_guarded_best_rollouts_own_decisions():
         fcfs = rollout(make_policy("fcfs"), instance)  # the guarded expert is never worse than FCFS
         assert (process.window_excess, process.objective()) <= (fcfs.window_excess, fcfs.objective + 1e-9)
     assert start == len(data)
+
+
+@pytest.mark.slow  # expert rollouts of 14 and 70 AGVs in worker processes
+def test_expert_iteration_under_the_look_ahead_guard_labels_large_fleets_with_the_prior_as_inference_reads():
+    """expert_guard = "lookguard" with Smith's prior and a stage beyond max_agvs: the labels replay
+    the expert's best rollout (ppo@lookguard's own best of 2), pool by row count, and the prior
+    in the cloning loss gives the very distribution the policy with the prior has at inference."""
+    import numpy as np
+    import torch
+
+    from agv_rl.dispatch import DispatchProcess
+    from agv_rl.policies.guard import RUNNER_UPS
+    from agv_rl.policies.rule_prior import WithRulePrior
+    from agv_rl.proposers import best_rollout
+    from training.dagger import labelling_encoder
+    from training.imitation import collect, demonstration_instances, expert_policy, log_distribution
+
+    bundle = "agv_rl/data/policies/zone-order-ppo.safetensors"
+    stages = [
+        {"family": "line", "min_agvs": 14, "max_agvs": 14},
+        {"family": "factory", "min_agvs": 70, "max_agvs": 70},
+    ]
+    config = config_from_dict(
+        {
+            "init_bundle": bundle,
+            "imitation": {
+                "instances": 2,
+                "expert": "rollout",
+                "expert_samples": 2,
+                "expert_guard": "lookguard",
+                "expert_prior": 4.0,
+                "dagger_stages": stages,
+            },
+        }
+    )
+    groups = collect(config, log=None)
+    assert [group.observations["agvs"].shape[1] for group in groups] == [64, 96]
+    assert [group.instances for group in groups] == [1, 1]
+    policy = expert_policy(bundle, 4.0)
+    assert isinstance(policy, WithRulePrior) and policy.strength == 4.0
+    for seed, (instance, group) in enumerate(zip(demonstration_instances(config), groups, strict=True)):
+        expert = best_rollout(
+            policy,
+            instance,
+            max_agvs=64,
+            samples=2,
+            seed=seed,
+            guard=True,
+            runner_ups=RUNNER_UPS,
+            look_ahead=True,
+        )
+        encoder = labelling_encoder(instance, 64)
+        process = DispatchProcess(instance)
+        for action in group.actions:
+            encoder.apply(process, int(action))
+        assert process.done and process.objective() == pytest.approx(expert.objective)
+        # the cloning loss's distribution, prior included, is the policy's at inference
+        at = len(group) // 2
+        observation = {key: values[at] for key, values in group.observations.items()}
+        mask = observation["action_mask"].astype(bool)
+        with torch.no_grad():
+            tensors = {
+                key: torch.as_tensor(values[at : at + 1]) for key, values in group.observations.items()
+            }
+            trained = log_distribution(
+                policy.policy.network, tensors, mask[None], torch.as_tensor(group.priors[at : at + 1])
+            )
+        assert np.allclose(np.exp(trained.numpy()[0]), policy.probabilities(observation, mask), atol=1e-5)
+
+
+def test_an_unknown_expert_guard_or_a_negative_prior_is_refused_by_name():
+    for table, field in (
+        ({"expert_guard": "rankguard"}, "imitation.expert_guard"),
+        ({"expert_prior": -1.0}, "imitation.expert_prior"),
+    ):
+        with pytest.raises(InputError, match=field):
+            config_from_dict({"imitation": table})

@@ -58,6 +58,7 @@ EXPERTS = ("cpsat", "rollout", "guard_dagger")  # who labels the imitation data 
 # what a DAgger state is cloned towards (training/dagger.py): "guard", the guarded policy's one
 # action; "standing", every legal action the guard would let stand, weighted by the network
 DAGGER_TARGETS = ("guard", "standing")
+EXPERT_GUARDS = ("guard", "lookguard")  # what expert "rollout"'s rollouts run under
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,13 @@ class ImitationSettings:
     # first-come guard's verdict, pooled over ``dagger_iterations`` rounds of ``epochs`` each
     expert: str = "cpsat"
     expert_samples: int = 8
+    # expert "rollout": the guard its rollouts run under ("guard": the first-come guard;
+    # "lookguard": the look-ahead guard, as ppo@lookguard runs) and the strength of Smith's rule
+    # as a prior on the init_bundle's choices (0: the network alone; 4: as a guarded ``ppo``
+    # reads it, agv_rl/policies/rule_prior.py). With a prior, cloning adds it to the network's
+    # logits too: the network learns what the policy *with* the prior should choose
+    expert_guard: str = "guard"
+    expert_prior: float = 0.0
     dagger_iterations: int = 3
     dagger_beta: float = 0.0  # probability that a DAgger step carries out the label, not the raw choice
     # > 0: an overruled choice's label is the first of the network's next this many choices that
@@ -92,7 +100,8 @@ class ImitationSettings:
     # always does) and renormalised, so cloning removes only the mass on choices the guard
     # would overrule and keeps the network's preferences among the rest
     dagger_target: str = "guard"
-    # where DAgger rounds draw their instances (in turn, ``share`` unused); empty: the curriculum.
+    # where DAgger rounds (and expert "rollout"'s rollouts) draw their instances (in turn, ``share``
+    # unused); empty: the curriculum.
     # Unlike curriculum stages these may exceed max_agvs: a larger instance is encoded with a row
     # for every AGV and counts divided by its AGVs, as the bundle reads it at inference
     # (Encoder.for_instance), so the network is taught on the fleet sizes it will serve
@@ -236,6 +245,11 @@ def _check(config: TrainingConfig) -> None:
         raise InputError("imitation.dagger_beta", config.imitation.dagger_beta, "must lie between 0 and 1")
     if config.imitation.expert == "rollout" and not config.init_bundle:
         raise InputError("imitation.expert", "rollout", "needs init_bundle: the policy whose rollouts label")
+    if config.imitation.expert_guard not in EXPERT_GUARDS:
+        guard = config.imitation.expert_guard
+        raise InputError("imitation.expert_guard", guard, f"must be one of {', '.join(EXPERT_GUARDS)}")
+    if config.imitation.expert_prior < 0:
+        raise InputError("imitation.expert_prior", config.imitation.expert_prior, "must be >= 0")
     if config.imitation.expert_samples < 1:
         raise InputError("imitation.expert_samples", config.imitation.expert_samples, "must be at least 1")
     if config.imitation.time_limit <= 0:

@@ -11,7 +11,11 @@ evaluation holds out.
 With ``imitation.expert = "rollout"`` (expert iteration) the expert is instead the starting
 policy itself under the first-come guard, best of ``expert_samples`` rollouts (one greedy, the
 rest sampled): every decision of the best rollout, on the states that rollout visits, is a
-label. The policy thus learns to make greedily the choices its guarded search finds.
+label. The policy thus learns to make greedily the choices its guarded search finds. With
+``expert_guard = "lookguard"`` the rollouts run under the look-ahead guard (``ppo@lookguard``),
+with ``expert_prior`` Smith's rule is the policy's prior in them and in the cloning loss, and
+``dagger_stages`` may draw the instances beyond the env's ``max_agvs`` (each is then encoded
+with a row for every AGV, as inference reads it, and the labels pool by row count).
 
 With ``imitation.expert = "guard_dagger"`` (DAgger, training/dagger.py) the states are the raw
 network's own and the labels the first-come guard's verdicts there, pooled over rounds; its
@@ -23,6 +27,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -48,6 +53,9 @@ class Demonstrations:
     # a target distribution over the actions of every decision (DAgger's standing targets):
     # cloned by cross-entropy to it instead of to ``actions``
     targets: np.ndarray | None = None
+    # a fixed prior added to the network's logits of every decision before the softmax (Smith's
+    # rule, times its strength: what the policy reads with the network at inference)
+    priors: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -60,50 +68,117 @@ def _expert_orders(job: tuple[Instance, float, float | None]) -> dict[str, list[
 
 
 def demonstration_instances(config: TrainingConfig) -> list[Instance]:
+    """The imitation data's instances: the curriculum's stages in turn (expert "rollout": those
+    of ``imitation.dagger_stages`` when it has any), seeds of their own."""
     settings = config.imitation
+    stages = config.curriculum
+    if settings.expert == "rollout" and settings.dagger_stages:
+        stages = settings.dagger_stages
     instances = []
     for index in range(settings.instances):
-        stage = config.curriculum[index % len(config.curriculum)]
-        generator = stage_generator(stage)
+        generator = stage_generator(stages[index % len(stages)])
         instances.append(generator(IMITATION_SEED + config.seed * 100_000 + index))
     return instances
 
 
-def _rollout_actions(job: tuple[str, Instance, int, int, int]) -> list[int]:
-    """The actions of the bundle's best guarded rollout of ``samples`` (expert iteration)."""
-    from agv_rl.proposers import _ppo, best_rollout
+def expert_policy(bundle: str, prior: float) -> Any:
+    """The init_bundle's policy as expert "rollout" runs it: with Smith's rule as a prior of
+    strength ``prior`` (none at 0)."""
+    from agv_rl.proposers import _ppo
 
-    bundle, instance, max_agvs, samples, seed = job
-    best = best_rollout(_ppo(bundle), instance, max_agvs=max_agvs, samples=samples, seed=seed, guard=True)
-    return list(best.actions)
+    policy = _ppo(bundle)
+    if prior == 0:
+        return policy
+    from agv_rl.policies.rule_prior import WithRulePrior
+
+    return WithRulePrior(policy, prior)
 
 
-def collect_from_rollouts(config: TrainingConfig, log: object = print) -> Demonstrations:
-    """Expert iteration: label every decision of the starting policy's best guarded rollout."""
+def _rollout_actions(job: tuple[str, Instance, int, int, int, str, float]) -> list[int]:
+    """The actions of the bundle's best guarded rollout of ``samples`` (expert iteration), the
+    wait action as :func:`training.dagger.labelling_encoder` numbers it."""
+    from agv_rl.policies.base import rollout_encoder
+    from agv_rl.policies.guard import RUNNER_UPS
+    from agv_rl.proposers import best_rollout
+    from training.dagger import labelling_encoder
+
+    torch.set_num_threads(1)
+    bundle, instance, max_agvs, samples, seed, guard, prior = job
+    policy = expert_policy(bundle, prior)
+    look = guard == "lookguard"
+    best = best_rollout(
+        policy,
+        instance,
+        max_agvs=max_agvs,
+        samples=samples,
+        seed=seed,
+        guard=True,
+        runner_ups=RUNNER_UPS if look else 0,
+        look_ahead=look,
+    )
+    waits = rollout_encoder(policy, instance, max_agvs).wait_action
+    labelled = labelling_encoder(instance, max_agvs).wait_action
+    return [labelled if action == waits else action for action in best.actions]
+
+
+def collect_from_rollouts(
+    config: TrainingConfig, log: object = print
+) -> Demonstrations | list[Demonstrations]:
+    """Expert iteration: label every decision of the starting policy's best guarded rollout (one
+    Demonstrations per row count: several only when instances exceed ``max_agvs``)."""
+    from training.dagger import labelling_encoder
+
     instances = demonstration_instances(config)
     settings = config.imitation
     jobs = [
-        (config.init_bundle, instance, config.max_agvs, settings.expert_samples, config.seed + index)
+        (
+            config.init_bundle,
+            instance,
+            config.max_agvs,
+            settings.expert_samples,
+            config.seed + index,
+            settings.expert_guard,
+            settings.expert_prior,
+        )
         for index, instance in enumerate(instances)
     ]
     with ProcessPoolExecutor(max_workers=config.n_envs) as pool:
         labels = list(pool.map(_rollout_actions, jobs))
-    encoder = Encoder(config.max_agvs)
-    rows: list[tuple[dict[str, np.ndarray], int]] = []
-    for instance, actions in zip(instances, labels, strict=True):
+    by_rows: dict[int, list[tuple[dict[str, np.ndarray], int]]] = {}
+    counted: dict[int, set[int]] = {}
+    for index, (instance, actions) in enumerate(zip(instances, labels, strict=True)):
+        encoder = labelling_encoder(instance, config.max_agvs)
         process = DispatchProcess(instance)
         for action in actions:
-            rows.append((encoder.encode(process), action))
+            by_rows.setdefault(encoder.max_agvs, []).append((encoder.encode(process), action))
+            counted.setdefault(encoder.max_agvs, set()).add(index)
             encoder.apply(process, action)
+    groups = [_stacked(rows, len(counted[n]), settings.expert_prior) for n, rows in sorted(by_rows.items())]
     if callable(log):
-        log(f"imitation (expert iteration): {len(instances)} guarded best-of rollouts, {len(rows)} decisions")
+        decisions = sum(len(group) for group in groups)
+        log(f"imitation (expert iteration): {len(instances)} guarded best-of rollouts, {decisions} decisions")
+    return groups[0] if len(groups) == 1 else groups
+
+
+def _stacked(rows: list[tuple[dict[str, np.ndarray], int]], instances: int, prior: float) -> Demonstrations:
+    from agv_rl.policies.rule_prior import rule_prior
+
     observations = {key: np.stack([obs[key] for obs, _ in rows]) for key in rows[0][0]}
-    return Demonstrations(observations, np.array([a for _, a in rows], dtype=np.int64), len(instances))
+    priors = None
+    if prior > 0:
+        legal = observations["action_mask"].astype(bool)
+        priors = np.stack(
+            [prior * rule_prior(obs["candidates"], ok) for (obs, _), ok in zip(rows, legal, strict=True)]
+        )
+        priors = priors.astype(np.float32)
+    actions = np.array([a for _, a in rows], dtype=np.int64)
+    return Demonstrations(observations, actions, instances, priors=priors)
 
 
-def collect(config: TrainingConfig, log: object = print) -> Demonstrations:
+def collect(config: TrainingConfig, log: object = print) -> Demonstrations | list[Demonstrations]:
     """Solve the demonstration instances (one process per env slot, or one Ray task each when
-    ``imitation.ray`` names a cluster) and replay their orders."""
+    ``imitation.ray`` names a cluster) and replay their orders (expert "rollout": see
+    :func:`collect_from_rollouts`)."""
     if config.imitation.expert == "rollout":
         return collect_from_rollouts(config, log)
     instances = demonstration_instances(config)
@@ -167,12 +242,13 @@ def clone(
         for group, batch in _batches(groups, batch_size, rng):
             observations = {k: torch.as_tensor(v[batch]) for k, v in group.observations.items()}
             masks = group.observations["action_mask"][batch].astype(bool)
+            priors = None if group.priors is None else torch.as_tensor(group.priors[batch])
             if group.targets is None:
                 actions = torch.as_tensor(group.actions[batch])
-                loss = -log_probabilities(policy, observations, actions, masks).mean()
+                loss = -log_probabilities(policy, observations, actions, masks, priors).mean()
             else:
                 targets = torch.as_tensor(group.targets[batch])
-                loss = -(targets * log_distribution(policy, observations, masks)).sum(dim=1).mean()
+                loss = -(targets * log_distribution(policy, observations, masks, priors)).sum(dim=1).mean()
             policy.optimizer.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), 0.5)
@@ -198,24 +274,35 @@ def _batches(
 
 
 def log_distribution(
-    policy: torch.nn.Module, observations: dict[str, torch.Tensor], masks: np.ndarray
+    policy: torch.nn.Module,
+    observations: dict[str, torch.Tensor],
+    masks: np.ndarray,
+    priors: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The policy's masked log-probabilities of every action (illegal ones about -1e8, so a
     target that gives them no weight adds nothing), straight through the network whose scores
-    are the logits (agv_rl/policies/network.py), for observations of any row count."""
+    are the logits (agv_rl/policies/network.py), for observations of any row count; ``priors``
+    are added to the logits first (Demonstrations.priors)."""
     features = policy.pi_features_extractor(observations)
     logits = policy.mlp_extractor.forward_actor(features)
+    if priors is not None:
+        logits = logits + priors
     logits = logits.masked_fill(~torch.as_tensor(masks), -1e8)  # as SB3's MaskableCategorical
     return torch.log_softmax(logits, dim=-1)
 
 
 def log_probabilities(
-    policy: torch.nn.Module, observations: dict[str, torch.Tensor], actions: torch.Tensor, masks: np.ndarray
+    policy: torch.nn.Module,
+    observations: dict[str, torch.Tensor],
+    actions: torch.Tensor,
+    masks: np.ndarray,
+    priors: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The policy's masked log-probability of each action. SB3's ``evaluate_actions`` takes only
-    observations of the env's row count; any other count goes straight through the network,
-    whose scores are the logits (agv_rl/policies/network.py), as inference does (ppo.py)."""
-    if masks.shape[1] == policy.action_space.n:
+    observations of the env's row count and no prior; any other count, or a prior, goes straight
+    through the network, whose scores are the logits (agv_rl/policies/network.py), as inference
+    does (ppo.py)."""
+    if priors is None and masks.shape[1] == policy.action_space.n:
         _, log_prob, _ = policy.evaluate_actions(observations, actions, action_masks=masks)
         return log_prob
-    return log_distribution(policy, observations, masks).gather(1, actions.unsqueeze(1)).squeeze(1)
+    return log_distribution(policy, observations, masks, priors).gather(1, actions.unsqueeze(1)).squeeze(1)

@@ -92,7 +92,10 @@ def imitate(
     )
     keeper.model = model
     scores = keeper.evaluate()
-    log[-1]["imitation"] = {"instances": data.instances, "decisions": len(data), "losses": losses}
+    groups = data if isinstance(data, list) else [data]  # one per row count
+    decisions = sum(len(group) for group in groups)
+    instances = sum(group.instances for group in groups)
+    log[-1]["imitation"] = {"instances": instances, "decisions": decisions, "losses": losses}
     print(f"imitation: held-out mean ratio {scores.mean_ratio:.4f}", flush=True)
 
 
