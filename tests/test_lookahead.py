@@ -134,7 +134,8 @@ def test_finish_from_the_start_is_the_rollout_and_from_a_midway_state_no_worse_t
     whole = rollout(policy, instance, max_agvs=max_agvs or None, **guarded)
     encoder = rollout_encoder(policy, instance, max_agvs or None)
     bounds = getattr(policy, "choose", None) is None
-    assert tuple(finish(policy, DispatchProcess(instance, bounds=bounds), encoder, **guarded)) == whole.actions
+    fresh = DispatchProcess(instance, bounds=bounds)
+    assert tuple(finish(policy, fresh, encoder, **guarded)) == whole.actions
     midway = DispatchProcess(instance, bounds=bounds)
     for action in whole.actions[: len(whole.actions) // 2]:
         encoder.apply(midway, action)
