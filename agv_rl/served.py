@@ -120,9 +120,10 @@ def warm_start_of(
     return WarmStart(_proposer(text, policy), chosen_mode, True)
 
 
-def _proposer(text: str, policy: ServedPolicy | None) -> str:
+def _proposer(text: str, policy: ServedPolicy | None, field: str = "warm_start") -> str:
     """A requested proposer: ``ppo`` (the loaded policy), ``ppo-alone`` (its network without the
-    rule prior) or ``rule:NAME``, with a guard suffix."""
+    rule prior) or ``rule:NAME``, with a guard suffix; ``field``: the query option that named it,
+    which every refusal names."""
     from agv_rl.proposers import ALONE, ProposerSpec, resolve, split_suffix
 
     choices = (
@@ -133,21 +134,21 @@ def _proposer(text: str, policy: ServedPolicy | None) -> str:
         ProposerSpec.parse(text)
     except InputError as error:  # an unknown rule says so; anything else lists the choices
         problem = error.problem if text.startswith("rule:") else f"must be {choices}"
-        raise HttpError(422, f"warm_start: {problem} (got {text!r})", "warm_start") from None
+        raise HttpError(422, f"{field}: {problem} (got {text!r})", field) from None
     base = split_suffix(text)[0]
     if base.startswith(("ppo:", f"{ALONE}:")):  # a client must not make the server open files by name
         raise HttpError(
             422,
-            "warm_start: a bundle path is not taken over HTTP; ppo is the policy the service "
+            f"{field}: a bundle path is not taken over HTTP; ppo is the policy the service "
             "loaded (agv-rl serve --policy)",
-            "warm_start",
+            field,
         )
     if base in ("ppo", ALONE):
         if policy is None:
             raise HttpError(
                 422,
-                "warm_start: no policy is loaded (start the service with --policy bundled or a bundle path)",
-                "warm_start",
+                f"{field}: no policy is loaded (start the service with --policy bundled or a bundle path)",
+                field,
             )
         # the loaded bundle, read as asked: with the rule prior (ppo) or without it (ppo-alone)
         spec = policy.spec if base == "ppo" else ALONE + policy.spec.removeprefix("ppo")
@@ -155,8 +156,43 @@ def _proposer(text: str, policy: ServedPolicy | None) -> str:
     try:
         resolve(text)  # an unknown rule is refused now, by name
     except InputError as error:
-        raise HttpError(422, f"warm_start: {error.problem} (got {text!r})", "warm_start") from None
+        raise HttpError(422, f"{field}: {error.problem} (got {text!r})", field) from None
     return text
+
+
+# ----- the policy (or random choices) as the solver -------------------------------------------
+# the query options a policy rollout takes; the rest are CP-SAT's (or a warm start's)
+ROLLOUT_OPTIONS = frozenset({"solver", "time_limit", "seed", "samples"})
+SAMPLED = "solver ppo, ppo-alone (with any guard suffix) and rule:random (with any guard)"
+
+
+def rollout_solver(solver: str, policy: ServedPolicy | None, samples_given: bool) -> str | None:
+    """The proposer whose own rollout answers for ``solver``, or None for a solver proper:
+    ``ppo``/``ppo-alone`` with any suffix (the loaded policy, as ``agv-rl solve --solver ppo``
+    rolls out the shipped one), and ``rule:random`` (any guard) when ``samples`` asks for the
+    best of several draws (without it a rule is the registered solver it always was)."""
+    from agv_rl.policies.guard import split_guard_suffix
+    from agv_rl.proposers import ALONE
+
+    base = solver.partition("@")[0]
+    if base in ("ppo", ALONE) or base.startswith(("ppo:", f"{ALONE}:")):
+        return _proposer(solver, policy, "solver")
+    if samples_given and split_guard_suffix(solver)[0] == "rule:random":
+        return _proposer(solver, policy, "solver")
+    return None
+
+
+def _rolled_out(instance: Instance, spec: str, options: SolveOptions, policy: ServedPolicy | None) -> Result:
+    """The proposer's best of ``samples`` rollouts within the request's time limit, validated; the
+    policy's name and hash in ``info`` when the loaded policy made it."""
+    from agv_rl.proposers import rollout_result
+
+    result = rollout_result(
+        instance, spec, seed=options.seed or 0, samples=options.samples or 1, time_budget=options.time_limit
+    ).checked()
+    if policy is not None and spec.startswith(policy.spec):
+        result = result.with_info(policy=policy.name, policy_sha256=policy.sha256)
+    return result
 
 
 @dataclass(frozen=True)
@@ -171,6 +207,7 @@ class SolveOptions:
     elastic_windows: bool = False  # re-plans: windows grow as far as the repaired old plan needs
     warm_start: str | None = None
     mode: str | None = None
+    samples: int | None = None  # a policy (or rule:random) solver: the best of this many rollouts
     given: frozenset[str] = frozenset()  # the options the request named (the rest are defaults)
 
     def checked(self, settings: Settings) -> SolveOptions:
@@ -189,6 +226,10 @@ class SolveOptions:
                 422,
                 f"workers: must lie between 1 and {settings.max_solver_workers} (got {workers})",
                 "workers",
+            )
+        if self.samples is not None and not 1 <= self.samples <= settings.max_samples:
+            raise HttpError(
+                422, f"samples: must lie between 1 and {settings.max_samples} (got {self.samples})", "samples"
             )
         return replace(self, time_limit=limit, workers=workers)
 
@@ -216,6 +257,15 @@ class SolveOptions:
         of its plan and the repaired previous one warm-starts CP-SAT; ``none`` solves cold."""
         from agv_rl.scheduler import WARM_STARTS, Scheduler
 
+        if "samples" in self.given:
+            raise HttpError(422, f"samples: applies to /schedule with {SAMPLED} only", "samples")
+        if rollout_solver(self.solver, policy, False) is not None:
+            raise HttpError(
+                422,
+                f"solver: a re-plan is solved by a solver ({self.solver} is a policy); "
+                "warm_start=ppo lets the policy propose its orders",
+                "solver",
+            )
         modes = tuple(mode for mode in WARM_STARTS if mode is not None)
         warm = warm_start_of(self.warm_start, self.mode, policy, modes)
         cold = warm.requested and warm.spec is None  # warm_start=none: not even the repaired plan
@@ -260,6 +310,14 @@ def plan(instance: Instance, options: SolveOptions, policy: ServedPolicy | None)
     """The work of one /schedule request, checked now (422s before the request queues)."""
     from agv_rl.warmstart import MODES
 
+    spec = rollout_solver(options.solver, policy, "samples" in options.given)
+    if spec is not None:
+        others = sorted(options.given - ROLLOUT_OPTIONS)  # a rollout has no workers, mode, warm start
+        if others:
+            raise HttpError(422, f"{others[0]}: is not an option of solver {options.solver}", others[0])
+        return lambda: _rolled_out(instance, spec, options, policy)
+    if "samples" in options.given:
+        raise HttpError(422, f"samples: applies to {SAMPLED} only (got solver {options.solver})", "samples")
     warm = warm_start_of(options.warm_start, options.mode, policy, MODES)
     values = options.solver_options()
     if options.solver == "cpsat":

@@ -24,6 +24,11 @@ FastAPI on uvicorn (``agv-rl serve``). Design choices, and why:
   ``/reschedule`` takes the same ``warm_start`` and ``mode``: the policy orders the future
   behind the frozen past, and the better of its plan and the repaired previous plan
   (:mod:`agv_rl.replan`) is CP-SAT's hint; ``warm_start=none`` re-plans cold.
+* **The policy is a solver too.** ``/schedule?solver=ppo`` answers with the loaded policy's own
+  rollout (the auto guard; ``ppo@lookguard``, ``ppo@raw``, ``ppo-alone`` and the other suffixes
+  as on the command line), ``samples=K`` with the best of K, all within ``time_limit``, and its
+  timetable validated like any solver's; ``solver=rule:random@GUARD&samples=K`` is its control,
+  the best of K random draws. A re-plan is always a solver's (``warm_start=ppo`` there).
 * **Every registered solver.** A request's options go to a solver only if it takes them; an
   option it does not take is refused by name when the request gave it, and dropped when it is
   a service default (``time_limit``, ``workers``, the default warm start).
@@ -87,6 +92,7 @@ class Settings:
     solver_workers: int = 1  # CP-SAT workers per solve unless the request asks for more
     max_solver_workers: int = 4
     max_pending: int = 64  # requests running or waiting for the pool
+    max_samples: int = 64  # rollouts a policy solver (solver=ppo&samples=K) may take the best of
 
     def __post_init__(self) -> None:
         for item in fields(self):
@@ -408,6 +414,11 @@ def create_app(settings: Settings | None = None, policy: "str | Path | ServedPol
         mode: str | None = fastapi.Query(
             None, description="how CP-SAT uses the warm start: hint, fix or lns"
         ),
+        samples: int | None = fastapi.Query(
+            None,
+            description="solver=ppo (the loaded policy's own rollout, any guard suffix) or "
+            "rule:random@GUARD: the best of this many rollouts within time_limit (default 1)",
+        ),
     ) -> SolveOptions:
         named = {
             "time_limit": time_limit,
@@ -416,10 +427,11 @@ def create_app(settings: Settings | None = None, policy: "str | Path | ServedPol
             "seed": seed,
             "warm_start": warm_start,
             "mode": mode,
+            "samples": samples,
         }
         given = frozenset(key for key, value in named.items() if value is not None)
         return SolveOptions(
-            solver, time_limit, workers, formulation, seed, elastic_windows, warm_start, mode, given
+            solver, time_limit, workers, formulation, seed, elastic_windows, warm_start, mode, samples, given
         ).checked(settings)
 
     Options = fastapi.Depends(solve_options)

@@ -595,3 +595,73 @@ def test_the_policy_guards_warm_start_with_the_loaded_policy(client):
     warm = document["info"]["warm_start"]
     assert warm["source"] == "ppo@bestguard" and warm["policy"] == SHIPPED
     validated(document, PAPER7)
+
+
+@needs_rl
+@pytest.mark.parametrize("solver", ["ppo", "ppo@lookguard", "ppo-alone@rankguard", "ppo@raw"])
+def test_the_loaded_policy_answers_as_a_solver_of_its_own_as_the_cli_rolls_it_out(client, solver):
+    from agv_rl.proposers import rollout_result
+
+    data = load_instance("paper-12agv").to_dict()
+    document = client.post("/schedule", params={"solver": solver, "time_limit": 5}, json=data).json()
+    expected = rollout_result(Instance.from_dict(data), solver, time_budget=5)
+    assert document["objective"] == pytest.approx(expected.objective)
+    assert document["info"]["policy"] == SHIPPED
+    validated(document, data)
+
+
+@needs_rl
+def test_samples_take_the_best_of_several_rollouts_of_the_policy_and_of_random_choices(client):
+    from agv_rl.proposers import rollout_result
+
+    instance = load_instance("paper-15agv")
+    for solver in ("ppo@lookguard", "rule:random@lookguard"):
+        answers = {
+            k: client.post(
+                "/schedule", params={"solver": solver, "samples": k, "seed": 3}, json=instance.to_dict()
+            ).json()
+            for k in (1, 6)
+        }
+        assert answers[6]["objective"] <= answers[1]["objective"] + 1e-9
+        expected = rollout_result(
+            instance, solver, seed=3, samples=6, time_budget=SETTINGS.default_time_limit
+        )
+        assert answers[6]["objective"] == pytest.approx(expected.objective)
+        validated(answers[6], instance.to_dict())
+
+
+@pytest.mark.parametrize(
+    ("params", "field", "says"),
+    [
+        ({"solver": "ppo:/etc/passwd"}, "solver", "not taken over HTTP"),
+        ({"solver": "ppo@nowhere"}, "solver", "ppo, ppo-alone, rule:NAME"),
+        ({"solver": "ppo", "workers": 2}, "workers", "not an option of solver ppo"),
+        ({"solver": "ppo", "mode": "fix"}, "mode", "not an option of solver ppo"),
+        ({"solver": "ppo", "warm_start": "rule:fcfs"}, "warm_start", "not an option of solver ppo"),
+        ({"solver": "ppo", "samples": 0}, "samples", "between 1 and 64"),
+        ({"solver": "ppo", "samples": 65}, "samples", "between 1 and 64"),
+        ({"solver": "cpsat", "samples": 2}, "samples", "applies to solver ppo"),
+        ({"solver": "rule:fcfs", "samples": 2}, "samples", "rule:random"),
+    ],
+)
+def test_a_policy_solvers_options_are_refused_by_name(client, params, field, says):
+    answer = client.post("/schedule", params=params, json=load_instance("paper-2agv").to_dict())
+    assert answer.status_code == 422, answer.text
+    assert answer.json()["field"] == field and says in answer.json()["detail"]
+
+
+def test_without_a_loaded_policy_the_policy_solver_is_refused_by_name():
+    with running(create_app(SETTINGS, policy=None)) as url, httpx.Client(base_url=url, timeout=30) as plain:
+        answer = plain.post("/schedule", params={"solver": "ppo"}, json=PAPER7)
+        assert answer.status_code == 422 and answer.json()["field"] == "solver"
+        assert "no policy is loaded" in answer.json()["detail"]
+        drawn = plain.post("/schedule", params={"solver": "rule:random@guard", "samples": 3}, json=PAPER7)
+        assert drawn.status_code == 200, drawn.text  # random draws need no policy
+        validated(drawn.json(), PAPER7)
+
+
+def test_a_re_plan_refuses_the_policy_as_its_solver_and_samples(client, replan_body):
+    for params, field in (({"solver": "ppo"}, "solver"), ({"samples": 2}, "samples")):
+        answer = client.post("/reschedule", params=params, json=replan_body)
+        assert answer.status_code == 422, answer.text
+        assert answer.json()["field"] == field
