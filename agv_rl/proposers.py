@@ -16,17 +16,18 @@ where none of the tries stands, or the policy would take FCFS's choice, the cand
 best FCFS completion passes), ``@raw`` under none
 (a PPO proposer then runs the bundle's raw actor where it carries one: :func:`resolve`).
 A PPO proposal may instead say ``@selfguard`` or ``@bestguard``: guards whose look-ahead finishes
-with the policy's own choices (:mod:`agv_rl.policies.policy_guard`); ``@autoguard``: the look-ahead
-guard (``@lookguard``), then on instances of at most 40 AGVs the ``best`` policy guard starting
-from its rollout (never worse than it); or ``@learnedguard``: no
+with the policy's own choices (:mod:`agv_rl.policies.policy_guard`); ``@autoguard``: the better of
+the look-ahead guard's (``@lookguard``) and the ranked guard's rollouts, then on instances of at
+most 40 AGVs the ``best`` policy guard starting from both (never worse than either); or
+``@learnedguard``: no
 look-ahead, the bundle's learned guard masking the choices it expects the first-come guard to
 refuse (:mod:`agv_rl.policies.learned_guard`; the bundle must carry one).
 
 A PPO proposer without a suffix runs under ``@autoguard`` as a solver of its own (``--solver
 ppo``, the evaluation method ``ppo``), since that is how the shipped policy is meant to be used
 (the ranked guard beat the first-come guard on held-out instances, the look-ahead guard beat the
-ranked guard, and the policy guard improves on it where it is affordable: README "Where learning
-helps"), and under ``@rankguard`` as a warm
+ranked guard on most, the better of the two beat either, and the policy guard improves on it
+where it is affordable: README "Where learning helps"), and under ``@rankguard`` as a warm
 start (:func:`propose`), where the policy guard's time was not won back (``WARM_START_GUARD``).
 A rule without one is raw, since a rule's name promises the classic rule (the baselines stay
 baselines).

@@ -122,18 +122,33 @@ def test_on_paper_21agv_the_policy_guards_improve_on_the_first_come_guard():
 
 @pytest.mark.parametrize("factor", [1.0, 0.3])
 @pytest.mark.parametrize("seed", range(3))
-def test_the_auto_guard_is_never_worse_than_the_look_ahead_guard_and_only_looks_ahead_when_small(
+def test_the_auto_guard_is_never_worse_than_either_guards_rollout_and_only_looks_ahead_when_small(
     factor, seed
 ):
     family = "factory" if seed % 2 else "line"
     instance = shrunk(generate(family, 18 + 4 * seed, 700 + seed), factor)
     policy, max_agvs = resolve("ppo")
     looked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS, look_ahead=True)
+    ranked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS)
     ours = auto_guarded_rollout(policy, instance, max_agvs=max_agvs)
-    assert no_worse(ours, looked)
+    assert no_worse(ours, looked) and no_worse(ours, ranked)
     assert no_worse(ours, rollout(make_policy("fcfs"), instance))
     above = auto_guarded_rollout(policy, instance, max_agvs=max_agvs, look_ahead_agvs=len(instance.agvs) - 1)
-    assert above.actions == looked.actions  # too large to look ahead: the look-ahead guard's rollout
+    # too large to look ahead: the better of the two rollouts, the look-ahead guard's on a tie
+    better = ranked if ranked.score < looked.score else looked
+    assert above.actions == better.actions
+
+
+def test_the_auto_guard_takes_the_ranked_guards_rollout_where_it_is_the_better_one():
+    """Measured: on this selection instance (43 AGVs, above the policy guard's 40) the ranked
+    guard's rollout is better than the look-ahead guard's (38.217 against 39.075), so the auto
+    guard must end on it."""
+    instance = generate("line", 43, 13_000_016, window_slack=1.0)
+    policy, max_agvs = resolve("ppo")
+    looked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS, look_ahead=True)
+    ranked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS)
+    assert ranked.objective < looked.objective - 0.01
+    assert auto_guarded_rollout(policy, instance, max_agvs=max_agvs).actions == ranked.actions
 
 
 def test_the_auto_guard_improves_on_the_look_ahead_guard_somewhere():

@@ -91,9 +91,9 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         help="cpsat (default), rule:NAME (a dispatching rule: fcfs, earliest_release, highest_weight, "
         "least_slack, shortest_remaining, weighted_shortest; lookahead, each candidate finished first "
         "come, first served and the best taken; random), ppo / ppo:BUNDLE (the policy's own "
-        "rollout; unsuffixed, under the auto guard: the look-ahead guard, and up to 40 AGVs a look-ahead "
-        "with the policy itself; @lookguard, @rankguard, @guard or @raw for the look-ahead guard, the "
-        "ranked guard, the first-come "
+        "rollout; unsuffixed, under the auto guard: the better of the look-ahead and the ranked "
+        "guard's rollouts, and up to 40 AGVs a look-ahead with the policy itself; @lookguard, "
+        "@rankguard, @guard or @raw for the look-ahead guard, the ranked guard, the first-come "
         "guard or none (@raw: the bundle's raw actor, if it carries one), @selfguard/@bestguard "
         "for a guard that finishes with the policy itself, "
         "@learnedguard for the bundle's learned guard; --samples K for the best of K; guarded, it "
@@ -140,8 +140,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "rule as a prior), ppo-alone (the network alone), ppo:BUNDLE, rule:NAME; "
         "suffix @rankguard, @guard or @raw to run it under the ranked guard, the first-come guard "
         "or none (ppo@raw: the bundle's raw actor, if it carries one; default: ppo under the ranked "
-        "guard, rules raw); ppo also takes @autoguard (the "
-        "look-ahead guard, then up to 40 AGVs a look-ahead with the policy itself), @selfguard or "
+        "guard, rules raw); ppo also takes @autoguard (the better of the look-ahead and the "
+        "ranked guard, then up to 40 AGVs a look-ahead with the policy itself), @selfguard or "
         "@bestguard (look-ahead with the policy itself) or @learnedguard (the bundle's learned "
         "guard, no look-ahead)",
     )

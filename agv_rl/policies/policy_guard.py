@@ -14,11 +14,13 @@ the raw policy's choices instead, see "measured" below):
     better, so that a tie keeps the policy's).
 ``best`` (suffix ``@bestguard``): the driving policy's choice is finished both FCFS and by the
     policy; it stands if the better of the two is at least as good as the standing one.
-``auto`` (suffix ``@autoguard``, ``ppo`` as a solver of its own): the look-ahead-guard rollout
-    (``@lookguard``: the ranked guard, with the one-step look-ahead where FCFS's choice would
-    pass), then, on instances of at most ``LOOK_AHEAD_AGVS`` AGVs, the ``best`` guard with that
-    rollout as one more standing completion to start from, so never worse than it. (Until the
-    nineteenth stop its first rollout was the ranked guard's, ``@rankguard``; see "measured".)
+``auto`` (suffix ``@autoguard``, ``ppo`` as a solver of its own): the better of the
+    look-ahead-guard rollout (``@lookguard``: the ranked guard, with the one-step look-ahead where
+    FCFS's choice would pass) and the ranked-guard rollout (``@rankguard``), then, on instances of
+    at most ``LOOK_AHEAD_AGVS`` AGVs, the ``best`` guard with both rollouts as standing
+    completions to start from, so never worse than either. (Until the nineteenth stop its first
+    rollout was the ranked guard's alone, until the twentieth the look-ahead guard's alone; see
+    "measured".)
 
 The standing completion starts as the better of the FCFS completion and the policy's
 completion of the whole instance (with the guarded look-ahead that one *is* the first-come
@@ -60,6 +62,17 @@ look-ahead runs (validation, 16 instances of 20 to 64 AGVs: 1.0063 of its object
 the held-out ones: 30 selection instances (seeds 13,000,000 on, 20 to 200 AGVs) 0.9972 of the old
 auto guard's objective (better on 16, worse on 12), validation 1.0001 (better on 9, worse on 4),
 paper-21agv 17.575 against 17.6; paper-7agv, -12agv and -15agv unchanged.
+
+Why it takes the better of both guards' rollouts (the twentieth stop). Neither guard's rollout
+is the better one everywhere: on a held-out factory instance of 428 AGVs the look-ahead guard's
+was 19% worse than the ranked guard's. On the 30 selection instances (20 to 200 AGVs) the better
+of the two was 0.9964 of the look-ahead guard's alone (the ranked guard's better on 12: 5 of 10 at
+41-100 AGVs, 7 of 18 at 101-200), on the 16 validation instances 0.9974 (better on 3), on six
+selection instances of 300 to 500 AGVs never better; paper instances unchanged. It costs the
+ranked guard's rollout on top: 1.25 s a rollout against 0.75 s on the selection instances, 2.0
+to 3.4 s at 200 AGVs against 1.1 to 1.9 s, 10.8 s against 7.8 s at 300 to 500. Under a time limit
+the ranked guard's rollout only starts if the first one finished in time, and is finished first
+come, first served where the limit cuts it.
 """
 
 from __future__ import annotations
@@ -67,7 +80,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -310,31 +323,41 @@ def auto_guarded_rollout(
     look_ahead_agvs: int = LOOK_AHEAD_AGVS,
     stop_at: float | None = None,
 ) -> Rollout:
-    """The look-ahead-guard rollout (``@lookguard``); on an instance of at most ``look_ahead_agvs``
-    AGVs, that rollout improved by the ``best`` policy guard, which starts from it too and so
-    never ends worse than it (proposer suffix ``@autoguard``: ``ppo`` as a solver of its own).
+    """The better of the look-ahead-guard rollout (``@lookguard``) and the ranked-guard rollout
+    (``@rankguard``); on an instance of at most ``look_ahead_agvs`` AGVs, that improved by the
+    ``best`` policy guard, which starts from both too and so never ends worse than either
+    (proposer suffix ``@autoguard``: ``ppo`` as a solver of its own).
 
-    Why by size: a policy look-ahead is a guarded rollout of the rest of the instance, so the
-    policy guard costs what some dozens of rollouts cost. Below the threshold that is under a
-    second or two and it improves the ranked rollout on most instances; above it, it would
-    break the 2 s a 200-AGV proposal may take (measured: module docstring).
+    Why both guards: neither is the better one everywhere, and the second rollout costs one more
+    greedy pass (module docstring, "the twentieth stop"). Why the policy guard by size: a policy
+    look-ahead is a guarded rollout of the rest of the instance, so it costs what some dozens of
+    rollouts cost. Below the threshold that is under a second or two and it improves the
+    rollouts on most instances; above it, it would cost seconds more a proposal.
 
-    ``stop_at``: the first rollout's (:func:`agv_rl.policies.base.rollout`), and no policy guard
-    after a rollout it cut, or once it has passed.
+    ``stop_at``: the rollouts' (:func:`agv_rl.policies.base.rollout`): no ranked-guard rollout or
+    policy guard after a rollout it cut, or once it has passed.
     """
     start = time.perf_counter()
-    looked = rollout(
-        policy,
-        instance,
-        max_agvs=max_agvs,
-        rng=rng,
-        guard=True,
-        runner_ups=RUNNER_UPS,
-        stop_at=stop_at,
-        look_ahead=True,
-    )
-    if len(instance.agvs) > look_ahead_agvs or out_of_time(stop_at):  # a cut rollout is out of time
-        return looked
+    done = [
+        rollout(
+            policy,
+            instance,
+            max_agvs=max_agvs,
+            rng=rng,
+            guard=True,
+            runner_ups=RUNNER_UPS,
+            stop_at=stop_at,
+            look_ahead=True,
+        )
+    ]
+    if not out_of_time(stop_at):  # a cut rollout is out of time
+        ranked = rollout(
+            policy, instance, max_agvs=max_agvs, rng=rng, guard=True, runner_ups=RUNNER_UPS, stop_at=stop_at
+        )
+        done.append(ranked)
+    if len(instance.agvs) > look_ahead_agvs or len(done) == 1 or out_of_time(stop_at):
+        best = min(done, key=lambda finished: finished.score)  # the look-ahead guard's on a tie
+        return replace(best, seconds=time.perf_counter() - start)
     return policy_guarded_rollout(
-        policy, instance, base="best", max_agvs=max_agvs, rng=rng, also_from=(looked,), started=start
+        policy, instance, base="best", max_agvs=max_agvs, rng=rng, also_from=tuple(done), started=start
     )
