@@ -172,14 +172,20 @@ def rollout_solver(solver: str, policy: ServedPolicy | None, samples_given: bool
     rolls out the shipped one), and ``rule:random`` (any guard) when ``samples`` asks for the
     best of several draws (without it a rule is the registered solver it always was)."""
     from agv_rl.policies.guard import split_guard_suffix
-    from agv_rl.proposers import ALONE
 
-    base = solver.partition("@")[0]
-    if base in ("ppo", ALONE) or base.startswith(("ppo:", f"{ALONE}:")):
+    if names_policy(solver):
         return _proposer(solver, policy, "solver")
     if samples_given and split_guard_suffix(solver)[0] == "rule:random":
         return _proposer(solver, policy, "solver")
     return None
+
+
+def names_policy(solver: str) -> bool:
+    """Whether ``solver`` names a policy (``ppo``, ``ppo-alone``, ``ppo:PATH``, any suffix)."""
+    from agv_rl.proposers import ALONE
+
+    base = solver.partition("@")[0]
+    return base in ("ppo", ALONE) or base.startswith(("ppo:", f"{ALONE}:"))
 
 
 def _rolled_out(instance: Instance, spec: str, options: SolveOptions, policy: ServedPolicy | None) -> Result:
@@ -259,7 +265,7 @@ class SolveOptions:
 
         if "samples" in self.given:
             raise HttpError(422, f"samples: applies to /schedule with {SAMPLED} only", "samples")
-        if rollout_solver(self.solver, policy, False) is not None:
+        if names_policy(self.solver):
             raise HttpError(
                 422,
                 f"solver: a re-plan is solved by a solver ({self.solver} is a policy); "
