@@ -127,8 +127,9 @@ def heuristics(ranked: bool = True) -> list[str]:
 
 
 def policies(policy: str, samples: int) -> list[str]:
-    # no suffix: the auto guard, the policy's default (agv_rl/proposers.py): the ranked guard,
-    # improved by the policy guard on instances of at most 40 AGVs
+    # no suffix: the auto guard, the policy's default (agv_rl/proposers.py): the better of the
+    # look-ahead and the ranked guard's rollouts, improved by the policy guard on instances of at
+    # most 40 AGVs
     names = [f"{policy}@raw", f"{policy}@guard", f"{policy}@rankguard", f"{policy}@lookguard", policy]
     learned = [f"{policy}@learnedguard"] if has_learned_guard(policy) else []  # greedy only
     return names + ([f"{name} best-of-{samples}" for name in names] if samples > 1 else []) + learned
