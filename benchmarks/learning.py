@@ -14,8 +14,8 @@ validation from 20_000_000 on; these start at 10_000_000):
 Methods: the policy greedy and best-of-K, raw (``ppo@raw``), under the first-come guard
 (``ppo@guard``), under the ranked guard (``ppo@rankguard``: an overruled choice is followed by
 the policy's next two preferences before FCFS's choice) and under its default, the auto guard
-(``ppo``: the ranked guard, then on instances of at most 40 AGVs the policy guard ``best``
-starting from that rollout); the FCFS hint (``rule:fcfs``, which is also
+(``ppo``: the better of the look-ahead and the ranked guard's rollouts, then on instances of
+at most 40 AGVs the policy guard ``best`` starting from both); the FCFS hint (``rule:fcfs``, which is also
 every guarded rollout's floor); the one-step look-ahead (``rule:lookahead``: each candidate
 finished FCFS, the best completion taken; never worse than FCFS, so it needs no guard); every
 other rule under both guards (``rule:NAME@guard``,
