@@ -287,3 +287,38 @@ def test_an_unknown_expert_guard_or_a_negative_prior_is_refused_by_name():
     ):
         with pytest.raises(InputError, match=field):
             config_from_dict({"imitation": table})
+
+
+@pytest.mark.slow  # sampled rollouts in a worker process
+def test_a_shared_baseline_iteration_writes_a_loadable_bundle_and_learns_nothing_from_equal_costs(tmp_path):
+    import numpy as np
+    import torch
+
+    from agv_rl.generators import generate
+    from agv_rl.policies.ppo import load_bundle
+    from training.shared_baseline import SampledRollout, _policy, loss, main, sampled_rollouts
+
+    tiny = ["--iterations", "1", "--instances", "2", "--samples", "3", "--agvs", "24", "30", "--workers", "1"]
+    main([*tiny, "--out", str(tmp_path)])
+    trained = load_bundle(tmp_path / "policy.safetensors")
+    assert (tmp_path / "iteration-1.pt").is_file() and trained.metadata["config"][
+        "name"
+    ] == "zone-order-shared-baseline"
+    policy = _policy(None, None)
+    rollouts = sampled_rollouts(policy, generate("factory", 26, 9, window_slack=1.0), 3, seed=1)
+    assert all(len(r.steps) > 0 for r in rollouts)
+    same = [SampledRollout(0.0, 10.0, rollouts[0].steps)] * 2
+    assert not loss(policy.policy.network, same).requires_grad  # one cost: no advantage, no step
+    costs = [SampledRollout(0.0, 10.0, rollouts[0].steps), SampledRollout(0.0, 11.0, rollouts[1].steps)]
+    assert loss(policy.policy.network, costs).requires_grad and torch.isfinite(
+        loss(policy.policy.network, costs)
+    )
+    assert np.isfinite(rollouts[0].cost)
+
+
+def test_the_shared_baseline_refuses_a_single_sample_by_name(capsys):
+    from training.shared_baseline import main
+
+    with pytest.raises(SystemExit) as stopped:
+        main(["--samples", "1"])
+    assert stopped.value.code == 2 and "--samples" in capsys.readouterr().err
