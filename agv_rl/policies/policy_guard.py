@@ -338,23 +338,16 @@ def auto_guarded_rollout(
     policy guard after a rollout it cut, or once it has passed.
     """
     start = time.perf_counter()
-    done = [
-        rollout(
-            policy,
-            instance,
-            max_agvs=max_agvs,
-            rng=rng,
-            guard=True,
-            runner_ups=RUNNER_UPS,
-            stop_at=stop_at,
-            look_ahead=True,
-        )
-    ]
+    ranked_guard = {
+        "max_agvs": max_agvs,
+        "rng": rng,
+        "guard": True,
+        "runner_ups": RUNNER_UPS,
+        "stop_at": stop_at,
+    }
+    done = [rollout(policy, instance, look_ahead=True, **ranked_guard)]  # the look-ahead guard's
     if not out_of_time(stop_at):  # a cut rollout is out of time
-        ranked = rollout(
-            policy, instance, max_agvs=max_agvs, rng=rng, guard=True, runner_ups=RUNNER_UPS, stop_at=stop_at
-        )
-        done.append(ranked)
+        done.append(rollout(policy, instance, **ranked_guard))
     if len(instance.agvs) > look_ahead_agvs or len(done) == 1 or out_of_time(stop_at):
         best = min(done, key=lambda finished: finished.score)  # the look-ahead guard's on a tie
         return replace(best, seconds=time.perf_counter() - start)
