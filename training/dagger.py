@@ -294,21 +294,9 @@ def collect_round(config: TrainingConfig, bundle: Path, round_index: int) -> lis
 def pooled(rollouts: list[LabelledRollout]) -> list[Any]:
     """The labels of ``rollouts`` as imitation.Demonstrations (observation -> guarded action),
     one per row count of their observations (one only, unless dagger_stages exceed max_agvs)."""
-    from training.imitation import Demonstrations
+    from training.imitation import Demonstrations, pooled_by_rows
 
-    by_rows: dict[int, list[LabelledRollout]] = {}
-    for labelled in rollouts:
-        by_rows.setdefault(labelled.observations["agvs"].shape[1], []).append(labelled)
-    groups = []
-    for _, group in sorted(by_rows.items()):
-        keys = group[0].observations.keys()
-        observations = {key: np.concatenate([r.observations[key] for r in group]) for key in keys}
-        labels = np.concatenate([r.labels for r in group])
-        targets = None
-        if all(r.targets is not None for r in group):
-            targets = np.concatenate([r.targets for r in group])  # type: ignore[misc]
-        groups.append(Demonstrations(observations, labels, len(group), targets))
-    return groups
+    return pooled_by_rows([Demonstrations(r.observations, r.labels, 1, r.targets) for r in rollouts])
 
 
 def round_stats(rollouts: list[LabelledRollout]) -> dict[str, Any]:

@@ -143,23 +143,25 @@ def collect_from_rollouts(
     ]
     with ProcessPoolExecutor(max_workers=config.n_envs) as pool:
         labels = list(pool.map(_rollout_actions, jobs))
-    by_rows: dict[int, list[tuple[dict[str, np.ndarray], int]]] = {}
-    counted: dict[int, set[int]] = {}
-    for index, (instance, actions) in enumerate(zip(instances, labels, strict=True)):
+    parts = []
+    for instance, actions in zip(instances, labels, strict=True):
         encoder = labelling_encoder(instance, config.max_agvs)
         process = DispatchProcess(instance)
+        rows = []
         for action in actions:
-            by_rows.setdefault(encoder.max_agvs, []).append((encoder.encode(process), action))
-            counted.setdefault(encoder.max_agvs, set()).add(index)
+            rows.append((encoder.encode(process), action))
             encoder.apply(process, action)
-    groups = [_stacked(rows, len(counted[n]), settings.expert_prior) for n, rows in sorted(by_rows.items())]
+        parts.append(_stacked(rows, settings.expert_prior))
+    groups = pooled_by_rows(parts)
     if callable(log):
         decisions = sum(len(group) for group in groups)
         log(f"imitation (expert iteration): {len(instances)} guarded best-of rollouts, {decisions} decisions")
     return groups[0] if len(groups) == 1 else groups
 
 
-def _stacked(rows: list[tuple[dict[str, np.ndarray], int]], instances: int, prior: float) -> Demonstrations:
+def _stacked(rows: list[tuple[dict[str, np.ndarray], int]], prior: float) -> Demonstrations:
+    """One instance's (observation, action) rows as Demonstrations, with Smith's prior times
+    ``prior`` for each (none at 0)."""
     from agv_rl.policies.rule_prior import rule_prior
 
     observations = {key: np.stack([obs[key] for obs, _ in rows]) for key in rows[0][0]}
@@ -171,7 +173,27 @@ def _stacked(rows: list[tuple[dict[str, np.ndarray], int]], instances: int, prio
         )
         priors = priors.astype(np.float32)
     actions = np.array([a for _, a in rows], dtype=np.int64)
-    return Demonstrations(observations, actions, instances, priors=priors)
+    return Demonstrations(observations, actions, 1, priors=priors)
+
+
+def pooled_by_rows(parts: Sequence[Demonstrations]) -> list[Demonstrations]:
+    """``parts`` concatenated into one Demonstrations per row count of their observations (sorted
+    by it, each part's rows in order), so that labels of several fleet sizes stack in few arrays;
+    targets and priors are kept where every part of a row count has them."""
+    by_rows: dict[int, list[Demonstrations]] = {}
+    for part in parts:
+        by_rows.setdefault(part.observations["agvs"].shape[1], []).append(part)
+    groups = []
+    for _, group in sorted(by_rows.items()):
+        keys = group[0].observations.keys()
+        observations = {key: np.concatenate([p.observations[key] for p in group]) for key in keys}
+        actions = np.concatenate([p.actions for p in group])
+        extras = {}
+        for name in ("targets", "priors"):
+            values = [getattr(p, name) for p in group]
+            extras[name] = None if any(v is None for v in values) else np.concatenate(values)
+        groups.append(Demonstrations(observations, actions, sum(p.instances for p in group), **extras))
+    return groups
 
 
 def collect(config: TrainingConfig, log: object = print) -> Demonstrations | list[Demonstrations]:
