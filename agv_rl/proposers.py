@@ -117,6 +117,31 @@ class ProposerSpec:
             return cls.parse(source + unsuffixed)
         return cls(source, guard, policy_guard, runner_ups, spec.endswith(LOOK_AHEAD_GUARD))
 
+    def best_rollout_of(
+        self,
+        policy: Policy,
+        instance: Instance,
+        *,
+        max_agvs: int,
+        samples: int,
+        seed: int,
+        stop_at: float | None = None,
+    ) -> Rollout:
+        """:func:`best_rollout` of ``policy`` under the guard this name gives (for a policy that
+        :func:`resolve` does not build, e.g. a bundle with another prior strength)."""
+        return best_rollout(
+            policy,
+            instance,
+            max_agvs=max_agvs,
+            samples=samples,
+            seed=seed,
+            guard=self.guard,
+            policy_guard=self.policy_guard,
+            runner_ups=self.runner_ups,
+            stop_at=stop_at,
+            look_ahead=self.look_ahead,
+        )
+
 
 def _unknown(source: str) -> str:
     """Why ``source`` names no policy: an unknown suffix by name, else the forms that do."""
@@ -338,16 +363,8 @@ def _timed_best_rollout(
     parsed = ProposerSpec.parse(spec, unsuffixed=unsuffixed)
     policy, max_agvs = resolve(spec, seed=seed)
     start = time.perf_counter()
-    best = best_rollout(
-        policy,
-        instance,
-        max_agvs=max_agvs,
-        samples=samples,
-        seed=seed,
-        guard=parsed.guard,
-        policy_guard=parsed.policy_guard,
-        runner_ups=parsed.runner_ups,
-        stop_at=None if time_budget is None else start + time_budget,
-        look_ahead=parsed.look_ahead,
+    stop_at = None if time_budget is None else start + time_budget
+    best = parsed.best_rollout_of(
+        policy, instance, max_agvs=max_agvs, samples=samples, seed=seed, stop_at=stop_at
     )
     return best, time.perf_counter() - start

@@ -98,23 +98,14 @@ def _rollout_actions(job: tuple[str, Instance, int, int, int, str, float]) -> li
     """The actions of the bundle's best guarded rollout of ``samples`` (expert iteration), the
     wait action as :func:`training.dagger.labelling_encoder` numbers it."""
     from agv_rl.policies.base import rollout_encoder
-    from agv_rl.proposers import ProposerSpec, best_rollout
+    from agv_rl.proposers import ProposerSpec
     from training.dagger import labelling_encoder
 
     torch.set_num_threads(1)
     bundle, instance, max_agvs, samples, seed, guard, prior = job
     policy = expert_policy(bundle, prior)
     parsed = ProposerSpec.parse(f"ppo@{guard}")  # the guard as the proposer suffix names it
-    best = best_rollout(
-        policy,
-        instance,
-        max_agvs=max_agvs,
-        samples=samples,
-        seed=seed,
-        guard=parsed.guard,
-        runner_ups=parsed.runner_ups,
-        look_ahead=parsed.look_ahead,
-    )
+    best = parsed.best_rollout_of(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed)
     waits = rollout_encoder(policy, instance, max_agvs).wait_action
     labelled = labelling_encoder(instance, max_agvs).wait_action
     return [labelled if action == waits else action for action in best.actions]
