@@ -64,8 +64,8 @@ class SampledRollout:
 def sampled_rollouts(policy: Any, instance: Instance, samples: int, seed: int) -> list[SampledRollout]:
     """``samples`` rollouts of ``policy`` (with the prior) under the look-ahead guard, sampled."""
     from agv_rl.dispatch import DispatchProcess
-    from agv_rl.policies.base import guard_for, ranked_choices, rollout_encoder
-    from agv_rl.policies.guard import FIRST_COME, RUNNER_UPS
+    from agv_rl.policies.base import guard_for, own_choice, rollout_encoder, vetted
+    from agv_rl.policies.guard import RUNNER_UPS
     from agv_rl.policies.rule_prior import rule_prior
     from training.dagger import labelling_encoder
 
@@ -77,17 +77,12 @@ def sampled_rollouts(policy: Any, instance: Instance, samples: int, seed: int) -
         guard = guard_for(process, encoder, look_ahead=True)
         steps = []
         while not process.done:
-            observation = encoder.encode(process)
-            mask = observation["action_mask"].astype(bool)
-            probabilities = policy.probabilities(observation, mask)
-            sampled = int(rng.choice(len(probabilities), p=probabilities))
+            sampled, probabilities, mask = own_choice(policy, process, encoder, rng)
             labelled = labelling.encode(process)
             action = labelling.wait_action if sampled == encoder.wait_action else sampled
             legal = labelled["action_mask"].astype(bool)
             steps.append((labelled, action, policy.strength * rule_prior(labelled["candidates"], legal)))
-            wanted = sampled != FIRST_COME
-            ranked = ranked_choices(policy, process, mask, sampled, probabilities) if wanted else (sampled,)
-            encoder.apply(process, guard.vet_ranked(process, ranked, RUNNER_UPS))
+            encoder.apply(process, vetted(policy, process, guard, sampled, probabilities, mask, RUNNER_UPS))
         found.append(SampledRollout(process.window_excess, process.objective(), steps))
     return found
 
@@ -129,15 +124,15 @@ def rollout_loss(network: Any, rollout: SampledRollout, advantage: float) -> Any
     sampled choices, the prior added to the network's logits as at inference."""
     import torch
 
+    from training.imitation import log_probabilities
+
     steps = rollout.steps
     observations = {key: np.stack([o[key] for o, _, _ in steps]) for key in steps[0][0]}
-    tensors = {key: torch.as_tensor(observations[key]) for key in ("agvs", "candidates", "globals")}
-    logits = network.mlp_extractor.forward_actor(network.pi_features_extractor(tensors))
-    logits = logits + torch.as_tensor(np.stack([p for _, _, p in steps]).astype(np.float32))
-    logits = logits.masked_fill(~torch.as_tensor(observations["action_mask"].astype(bool)), -1e8)
+    tensors = {key: torch.as_tensor(values) for key, values in observations.items()}
+    priors = torch.as_tensor(np.stack([p for _, _, p in steps]).astype(np.float32))
     actions = torch.as_tensor([a for _, a, _ in steps])
-    chosen = torch.log_softmax(logits, -1).gather(1, actions[:, None]).squeeze(1)
-    return -float(advantage) * chosen.mean()
+    masks = observations["action_mask"].astype(bool)
+    return -float(advantage) * log_probabilities(network, tensors, actions, masks, priors).mean()
 
 
 def loss(network: Any, rollouts: list[SampledRollout]) -> Any:

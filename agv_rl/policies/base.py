@@ -165,19 +165,41 @@ def decide(
     ``vetting``, a guard of this process, lets it stand (its next ``runner_ups`` preferences tried
     first, see :func:`rollout`), and the policy's probabilities when it has them. The caller
     carries the action out."""
-    direct = getattr(policy, "choose", None)
-    mask = None
-    if direct is not None:
-        action, probabilities = direct(process), None
-    else:
-        observation = encoder.encode(process)
-        mask = observation["action_mask"].astype(bool)
-        action, probabilities = _choose(policy, observation, mask, rng)
+    action, probabilities, mask = own_choice(policy, process, encoder, rng)
     if vetting is not None:
-        wanted = action != FIRST_COME and runner_ups > 0  # FCFS's own choice always stands
-        ranked = ranked_choices(policy, process, mask, action, probabilities) if wanted else (action,)
-        action = vetting.vet_ranked(process, ranked, runner_ups)
+        action = vetted(policy, process, vetting, action, probabilities, mask, runner_ups)
     return action, probabilities
+
+
+def own_choice(
+    policy: Policy, process: DispatchProcess, encoder: Encoder, rng: np.random.Generator | None = None
+) -> tuple[int, np.ndarray | None, np.ndarray | None]:
+    """The policy's own choice at ``process``'s decision (sampled with ``rng``), before any guard:
+    the action, its probabilities (None for a policy without them) and the legal-action mask
+    (None for a policy that reads the process, not an observation)."""
+    direct = getattr(policy, "choose", None)
+    if direct is not None:
+        return direct(process), None, None
+    observation = encoder.encode(process)
+    mask = observation["action_mask"].astype(bool)
+    action, probabilities = _choose(policy, observation, mask, rng)
+    return action, probabilities, mask
+
+
+def vetted(
+    policy: Policy,
+    process: DispatchProcess,
+    vetting: FirstComeGuard,
+    action: int,
+    probabilities: np.ndarray | None,
+    mask: np.ndarray | None,
+    runner_ups: int,
+) -> int:
+    """What ``vetting`` carries out of the policy's ``action``: it, or the first of its next
+    ``runner_ups`` preferences that stands, or the guard's fallback."""
+    wanted = action != FIRST_COME and runner_ups > 0  # FCFS's own choice always stands
+    ranked = ranked_choices(policy, process, mask, action, probabilities) if wanted else (action,)
+    return vetting.vet_ranked(process, ranked, runner_ups)
 
 
 def finish(
