@@ -182,10 +182,9 @@ def rollout_solver(solver: str, policy: ServedPolicy | None, samples_given: bool
 
 def names_policy(solver: str) -> bool:
     """Whether ``solver`` names a policy (``ppo``, ``ppo-alone``, ``ppo:PATH``, any suffix)."""
-    from agv_rl.proposers import ALONE
+    from agv_rl.proposers import bundle_source
 
-    base = solver.partition("@")[0]
-    return base in ("ppo", ALONE) or base.startswith(("ppo:", f"{ALONE}:"))
+    return bundle_source(solver.partition("@")[0]) is not None
 
 
 def _rolled_out(instance: Instance, spec: str, options: SolveOptions, policy: ServedPolicy | None) -> Result:
