@@ -15,10 +15,11 @@ the ranked guard with the one-step look-ahead in FCFS's place (:mod:`agv_rl.poli
 where none of the tries stands, or the policy would take FCFS's choice, the candidate with the
 best FCFS completion passes), ``@raw`` under none
 (a PPO proposer then runs the bundle's raw actor where it carries one: :func:`resolve`).
-A PPO proposal may instead say ``@selfguard`` or ``@bestguard``: guards whose look-ahead finishes
-with the policy's own choices (:mod:`agv_rl.policies.policy_guard`); ``@autoguard``: the better of
-the look-ahead guard's (``@lookguard``) and the ranked guard's rollouts, then on instances of at
-most 40 AGVs the ``best`` policy guard starting from both (never worse than either); or
+A proposal may instead say ``@selfguard`` or ``@bestguard``: guards whose look-ahead finishes
+with the policy's (or rule's) own choices (:mod:`agv_rl.policies.policy_guard`); ``@autoguard``:
+the better of the look-ahead guard's (``@lookguard``) and the ranked guard's rollouts, then on
+instances of at most 100 AGVs the ``best`` policy guard starting from both (never worse than
+either; ``rule:NAME@autoguard`` is the rule's control of the same search); or a PPO proposal
 ``@learnedguard``: no
 look-ahead, the bundle's learned guard masking the choices it expects the first-come guard to
 refuse (:mod:`agv_rl.policies.learned_guard`; the bundle must carry one).
@@ -60,7 +61,7 @@ POLICY_GUARD_SUFFIXES = {"@selfguard": "self", "@bestguard": "best", "@autoguard
 DEFAULT_POLICY_GUARD = "@autoguard"  # a PPO proposer's guard when its name has no suffix...
 # ...except as a warm start: from the auto guard's better start (17.625 against 17.675 on
 # paper-21agv) CP-SAT reached 17.55 later, 1.89 s against 1.14 s (median of 7, README "The auto
-# guard"): the policy guard's time was not won back. Beyond 40 AGVs the two are the same rollout
+# guard"): the policy guard's time was not won back
 WARM_START_GUARD = "@rankguard"
 LEARNED_GUARD_SUFFIX = "@learnedguard"  # the network's own learned guard, no look-ahead
 SUFFIXES = (*GUARD_SUFFIXES, *POLICY_GUARD_SUFFIXES, LEARNED_GUARD_SUFFIX)
@@ -100,12 +101,8 @@ class ProposerSpec:
         if not _names_a_policy(source):
             raise InputError("warm_start", spec, _unknown(source))
         if source.startswith("rule:"):
-            if policy_guard is not None:
-                raise InputError(
-                    "warm_start",
-                    spec,
-                    "@selfguard, @bestguard, @autoguard and @learnedguard take ppo or ppo-alone, not a rule",
-                )
+            if policy_guard == "learned":
+                raise InputError("warm_start", spec, "@learnedguard takes ppo or ppo-alone, not a rule")
             try:  # an unknown rule is the warm start's fault here, not the solver's
                 make_policy(source.removeprefix("rule:"))
             except InputError as error:
@@ -197,8 +194,8 @@ def best_rollout(
     ``rule:random``, which has no greedy rollout, the best of ``samples`` draws); with
     ``policy_guard``, under that guard of :mod:`agv_rl.policies.policy_guard`; ``runner_ups`` and
     ``look_ahead``: see :func:`agv_rl.policies.base.rollout`. ``stop_at`` (a ``time.perf_counter()`` value):
-    the rollout running then is finished first come, first served and no more samples start
-    (the policy guards ``@selfguard`` and ``@bestguard`` run to their end)."""
+    the rollout running then is finished first come, first served (under a policy guard, by its
+    standing completion) and no more samples start."""
     limit = max_agvs or None
 
     def one(rng: np.random.Generator | None) -> Rollout:
@@ -209,7 +206,9 @@ def best_rollout(
         if policy_guard == "auto":
             return auto_guarded_rollout(policy, instance, max_agvs=limit, rng=rng, stop_at=stop_at)
         if policy_guard is not None:
-            return policy_guarded_rollout(policy, instance, base=policy_guard, max_agvs=limit, rng=rng)
+            return policy_guarded_rollout(
+                policy, instance, base=policy_guard, max_agvs=limit, rng=rng, stop_at=stop_at
+            )
         return rollout(
             policy,
             instance,

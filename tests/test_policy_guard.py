@@ -41,8 +41,9 @@ def test_the_new_suffixes_parse_and_the_old_names_still_do():
     expected = r"unknown suffix @otherguard; use one of @guard, @rankguard, @lookguard, @raw, @selfguard"
     with pytest.raises(InputError, match=expected):
         ProposerSpec.parse("ppo@otherguard")
+    assert ProposerSpec.parse("rule:least_slack@bestguard") == ProposerSpec("rule:least_slack", True, "best")
     with pytest.raises(InputError, match="not a rule"):
-        ProposerSpec.parse("rule:least_slack@bestguard")
+        ProposerSpec.parse("rule:least_slack@learnedguard")
     method = Method.parse("ppo@bestguard+hint")
     assert (method.proposer, method.mode) == ("ppo@bestguard", "hint")
 
@@ -140,15 +141,44 @@ def test_the_auto_guard_is_never_worse_than_either_guards_rollout_and_only_looks
 
 
 def test_the_auto_guard_takes_the_ranked_guards_rollout_where_it_is_the_better_one():
-    """Measured: on this selection instance (43 AGVs, above the policy guard's 40) the ranked
-    guard's rollout is better than the look-ahead guard's (38.217 against 39.075), so the auto
-    guard must end on it."""
+    """Measured: on this selection instance (43 AGVs) the ranked guard's rollout is better than the
+    look-ahead guard's (38.217 against 39.075), so the auto guard must end on it where it runs no
+    policy guard, and its policy guard (the default here) must start from it."""
     instance = generate("line", 43, 13_000_016, window_slack=1.0)
     policy, max_agvs = resolve("ppo")
     looked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS, look_ahead=True)
     ranked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS)
     assert ranked.objective < looked.objective - 0.01
-    assert auto_guarded_rollout(policy, instance, max_agvs=max_agvs).actions == ranked.actions
+    below = auto_guarded_rollout(policy, instance, max_agvs=max_agvs, look_ahead_agvs=42)
+    assert below.actions == ranked.actions
+    assert no_worse(auto_guarded_rollout(policy, instance, max_agvs=max_agvs), ranked)
+
+
+def test_out_of_time_a_policy_guard_follows_its_standing_completion():
+    """Once ``stop_at`` has passed no look-ahead runs: the rollout ends on the best completion it
+    started from (here the two rollouts it is given), and says where it was cut."""
+    instance = generate("factory", 30, 703)
+    policy, max_agvs = resolve("ppo")
+    looked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS, look_ahead=True)
+    ranked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS)
+    cut = policy_guarded_rollout(
+        policy, instance, base="best", max_agvs=max_agvs, also_from=(looked, ranked), stop_at=0.0
+    )
+    assert cut.cut_after == 0
+    assert no_worse(cut, looked) and no_worse(cut, ranked)
+
+
+def test_smiths_rule_takes_the_auto_guard_as_the_policys_control():
+    """The same search for a rule (the control of ``ppo``): never worse than either of the rule's
+    guarded rollouts, a validated timetable like any solver's."""
+    instance = generate("line", 26, 704)
+    rule = make_policy("weighted_shortest")
+    result = rollout_result(instance, "rule:weighted_shortest@autoguard").checked()
+    for other in (
+        rollout(rule, instance, guard=True, runner_ups=RUNNER_UPS, look_ahead=True),
+        rollout(rule, instance, guard=True, runner_ups=RUNNER_UPS),
+    ):
+        assert result.objective <= other.objective + TOLERANCE
 
 
 def test_the_auto_guard_improves_on_the_look_ahead_guard_somewhere():

@@ -73,6 +73,20 @@ ranked guard's rollout on top: 1.25 s a rollout against 0.75 s on the selection 
 to 3.4 s at 200 AGVs against 1.1 to 1.9 s, 10.8 s against 7.8 s at 300 to 500. Under a time limit
 the ranked guard's rollout only starts if the first one finished in time, and is finished first
 come, first served where the limit cuts it.
+
+Why the policy guard runs up to 100 AGVs, with 48 look-aheads (the twenty-first stop). Until then
+it ran up to 40 AGVs with 16. With 16 it gained little above 40 (on the 10 selection instances
+of 41 to 100 AGVs 0.9976 of the two rollouts' better, on the 18 of 101 to 200 0.9999, at five
+times the time); the budget was spent on the first disagreements. With 48: 0.9955 at 41 to 100
+AGVs (better on 8 of 10, 3.8 s a rollout on average against 0.3 s, 8 to 10 s at 100 AGVs), on
+the 16 validation instances (20 to 64 AGVs) 0.9979 of the old auto guard (better on 7, worse on
+none), unchanged at 40 AGVs or fewer. At 101 to 200 AGVs even 96 look-aheads gave only 0.9987
+(6 of the selection instances, 25 s a rollout against 1.1 s), hence the threshold. Spending the
+policy look-ahead only where the FCFS one would overrule the choice gave the same rollouts at 48;
+cutting the look-aheads after 25 or 50 decisions (then FCFS) lost the gain (0.9991 with 200 of
+25 decisions). The same guard for Smith's rule (``rule:weighted_shortest@autoguard``) gains as
+much, so the policy stays ahead of the rule under it: 0.9954 of the rule's objective at 41 to
+100 AGVs (better on 8 of 10), against 0.9958 under the two guards' rollouts alone.
 """
 
 from __future__ import annotations
@@ -91,9 +105,11 @@ from agv_rl.policies.base import Policy, Rollout, out_of_time, record_choice, ro
 from agv_rl.policies.guard import FIRST_COME, RUNNER_UPS, TOLERANCE, FirstComeGuard, Outcome
 
 BASES = ("self", "best")
-DEFAULT_BUDGET = 16  # policy completions per rollout; see the module docstring
-# the largest instance on which the default guard (@autoguard) also runs the policy guard
-LOOK_AHEAD_AGVS = 40
+DEFAULT_BUDGET = 16  # policy completions per rollout (@selfguard, @bestguard); see the module docstring
+# the largest instance on which the default guard (@autoguard) also runs the policy guard, and the
+# policy completions it may spend there (module docstring, "the twenty-first stop")
+LOOK_AHEAD_AGVS = 100
+AUTO_BUDGET = 48
 
 
 @dataclass
@@ -230,6 +246,12 @@ class PolicyGuard:
         self.standing.advance()
         return chosen
 
+    def follow(self) -> int:
+        """The standing completion's next action, carried out without a look-ahead (out of time)."""
+        action = self.standing.next_action()
+        self.standing.advance()
+        return action
+
     def _try(self, process: DispatchProcess, action: int, *, strictly: bool = False) -> bool:
         """Whether ``action`` can be finished at least as well as the standing completion (better,
         with ``strictly``); if so, that completion (``action`` first) becomes the standing one."""
@@ -268,6 +290,7 @@ def policy_guarded_rollout(
     guarded_look_ahead: bool = True,
     also_from: Sequence[Rollout] = (),
     started: float | None = None,
+    stop_at: float | None = None,
 ) -> Rollout:
     """``policy`` rolled out under a :class:`PolicyGuard` (greedy, or sampled with ``rng``).
 
@@ -275,7 +298,9 @@ def policy_guarded_rollout(
     best-of-K proposal explores around the policy while every rollout keeps the guarantee.
     ``also_from``: finished rollouts of ``instance`` the guard starts from too, so that this one
     is never worse than any of them (:func:`auto_guarded_rollout`); ``started``: the
-    ``perf_counter()`` its seconds count from (default: now).
+    ``perf_counter()`` its seconds count from (default: now). ``stop_at`` (a ``perf_counter()``
+    value): once it has passed, the rest follows the standing completion, no look-ahead run
+    (``Rollout.cut_after`` says where), so the guarantee holds and the rest costs next to nothing.
     """
     encoder = rollout_encoder(policy, instance, max_agvs)
     start = time.perf_counter() if started is None else started
@@ -297,16 +322,22 @@ def policy_guarded_rollout(
     )
     actions: list[int] = []
     chosen: dict[OrderPair, float] = {}
+    cut_after = None
     while not process.done:
         decision = process.decision
-        action, probabilities = _greedy(policy, encoder, process)
-        if rng is not None and probabilities is not None:
-            action = int(rng.choice(len(probabilities), p=probabilities))
-        action = guard.vet(process, action)
+        if cut_after is None and out_of_time(stop_at):
+            cut_after = len(actions)
+        if cut_after is not None:
+            action, probabilities = guard.follow(), None
+        else:
+            action, probabilities = _greedy(policy, encoder, process)
+            if rng is not None and probabilities is not None:
+                action = int(rng.choice(len(probabilities), p=probabilities))
+            action = guard.vet(process, action)
         record_choice(chosen, decision, action, probabilities)
         encoder.apply(process, action)
         actions.append(action)
-    return Rollout.finished(process, actions, chosen, start, guard.overruled)
+    return Rollout.finished(process, actions, chosen, start, guard.overruled, cut_after)
 
 
 def _as_completion(done: Rollout) -> Completion:
@@ -331,11 +362,13 @@ def auto_guarded_rollout(
     Why both guards: neither is the better one everywhere, and the second rollout costs one more
     greedy pass (module docstring, "the twentieth stop"). Why the policy guard by size: a policy
     look-ahead is a guarded rollout of the rest of the instance, so it costs what some dozens of
-    rollouts cost. Below the threshold that is under a second or two and it improves the
-    rollouts on most instances; above it, it would cost seconds more a proposal.
+    rollouts cost. Up to 100 AGVs its ``AUTO_BUDGET`` look-aheads cost a few seconds and improve
+    the rollouts on most instances; above, they would cost tens of seconds for less (module
+    docstring, "the twenty-first stop").
 
     ``stop_at``: the rollouts' (:func:`agv_rl.policies.base.rollout`): no ranked-guard rollout or
-    policy guard after a rollout it cut, or once it has passed.
+    policy guard after a rollout it cut, or once it has passed; a policy guard running then
+    follows its standing completion to the end (:func:`policy_guarded_rollout`).
     """
     start = time.perf_counter()
     ranked_guard = {
@@ -352,5 +385,13 @@ def auto_guarded_rollout(
         best = min(done, key=lambda finished: finished.score)  # the look-ahead guard's on a tie
         return replace(best, seconds=time.perf_counter() - start)
     return policy_guarded_rollout(
-        policy, instance, base="best", max_agvs=max_agvs, rng=rng, also_from=tuple(done), started=start
+        policy,
+        instance,
+        base="best",
+        max_agvs=max_agvs,
+        rng=rng,
+        budget=AUTO_BUDGET,
+        also_from=tuple(done),
+        started=start,
+        stop_at=stop_at,
     )
