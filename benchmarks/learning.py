@@ -15,10 +15,11 @@ Methods: the policy greedy and best-of-K, raw (``ppo@raw``), under the first-com
 (``ppo@guard``), under the ranked guard (``ppo@rankguard``: an overruled choice is followed by
 the policy's next two preferences before FCFS's choice) and under its default, the auto guard
 (``ppo``: the better of the look-ahead and the ranked guard's rollouts, then on instances of
-at most 40 AGVs the policy guard ``best`` starting from both); the FCFS hint (``rule:fcfs``, which is also
-every guarded rollout's floor); the one-step look-ahead (``rule:lookahead``: each candidate
-finished FCFS, the best completion taken; never worse than FCFS, so it needs no guard); every
-other rule under both guards (``rule:NAME@guard``,
+at most 100 AGVs the policy guard ``best`` starting from both; its control, the same guard for
+Smith's rule: ``rule:weighted_shortest@autoguard``, not a yardstick); the FCFS hint
+(``rule:fcfs``, which is also every guarded rollout's floor); the one-step look-ahead
+(``rule:lookahead``: each candidate finished FCFS, the best completion taken; never worse than
+FCFS, so it needs no guard); every other rule under both guards (``rule:NAME@guard``,
 ``rule:NAME@rankguard``: the rule's runner-ups) and uniform random choices under both
 (``rule:random@guard``, ``rule:random@rankguard``: random runner-ups, the control for what the
 policy's ranking is worth); the policy, every rule and random under the look-ahead guard
@@ -129,7 +130,7 @@ def heuristics(ranked: bool = True) -> list[str]:
 def policies(policy: str, samples: int) -> list[str]:
     # no suffix: the auto guard, the policy's default (agv_rl/proposers.py): the better of the
     # look-ahead and the ranked guard's rollouts, improved by the policy guard on instances of at
-    # most 40 AGVs
+    # most 100 AGVs
     names = [f"{policy}@raw", f"{policy}@guard", f"{policy}@rankguard", f"{policy}@lookguard", policy]
     learned = [f"{policy}@learnedguard"] if has_learned_guard(policy) else []  # greedy only
     return names + ([f"{name} best-of-{samples}" for name in names] if samples > 1 else []) + learned
@@ -141,6 +142,11 @@ def search_controls(samples: int) -> list[str]:
     if samples <= 1:
         return []
     return [f"rule:random{guard} best-of-{samples}" for guard in ("@rankguard", "@lookguard")]
+
+
+# Smith's rule, the strongest rule, under the policy's own default guard (the auto guard, its
+# policy look-ahead included): the control for what the policy adds to that search (not a yardstick)
+GUARD_CONTROL = "rule:weighted_shortest@autoguard"
 
 
 def has_learned_guard(policy: str) -> bool:
@@ -276,7 +282,9 @@ def main() -> None:
         rerun = args.rerun
         args = argparse.Namespace(**(vars(args) | saved["args"]))
         rerun_methods(saved["results"], rerun, args)
-        report(saved["results"], method_names(args), args, saved["args"].get("total_s"))
+        methods = method_names(args)  # a method run again that the saved run lacked is reported too
+        methods += [m for m in rerun if m not in methods]
+        report(saved["results"], methods, args, saved["args"].get("total_s"))
         if rerun:
             print(f"({', '.join(rerun)}: run again now, on the saved run's instances; the rest as saved)")
         return
@@ -337,7 +345,7 @@ def rerun_methods(results: dict[str, list[dict]], methods: list[str], args: argp
 
 def method_names(args: argparse.Namespace) -> list[str]:
     methods = policies(args.policy, args.samples) + heuristics(not args.no_rank_guard)
-    methods += search_controls(args.samples)
+    methods += [*search_controls(args.samples), GUARD_CONTROL]
     methods += [] if args.no_policy_guards else policy_guards(args.policy)
     return methods + (policies(args.compare_policy, 1) if args.compare_policy else [])
 
@@ -357,6 +365,7 @@ def report(
         names = [args.policy, f"{args.policy}@rankguard", f"{args.policy}@guard", f"{args.policy}@lookguard"]
         names += [f"{name} best-of-{args.samples}" for name in names] if args.samples > 1 else []
         names += [] if args.no_policy_guards else policy_guards(args.policy)
+        names += [GUARD_CONTROL] if GUARD_CONTROL in methods else []  # an older --report may lack it
         for name in names:
             print(criterion(rows, name))
         if not args.no_rank_guard:  # the yardstick of the issue: the first-come-guard heuristics
