@@ -18,8 +18,9 @@ best FCFS completion passes), ``@raw`` under none
 A proposal may instead say ``@selfguard`` or ``@bestguard``: guards whose look-ahead finishes
 with the policy's (or rule's) own choices (:mod:`agv_rl.policies.policy_guard`); ``@autoguard``:
 the better of the look-ahead guard's (``@lookguard``) and the ranked guard's rollouts, then on
-instances of at most 100 AGVs the ``best`` policy guard starting from both (never worse than
-either; ``rule:NAME@autoguard`` is the rule's control of the same search); or a PPO proposal
+instances of at most 200 AGVs the ``best`` policy guard starting from both (never worse than
+either; its look-aheads finished by the policy up to 40 AGVs, by Smith's rule above;
+``rule:NAME@autoguard`` is the rule's control of the same search); or a PPO proposal
 ``@learnedguard``: no
 look-ahead, the bundle's learned guard masking the choices it expects the first-come guard to
 refuse (:mod:`agv_rl.policies.learned_guard`; the bundle must carry one).

@@ -15,7 +15,8 @@ Methods: the policy greedy and best-of-K, raw (``ppo@raw``), under the first-com
 (``ppo@guard``), under the ranked guard (``ppo@rankguard``: an overruled choice is followed by
 the policy's next two preferences before FCFS's choice) and under its default, the auto guard
 (``ppo``: the better of the look-ahead and the ranked guard's rollouts, then on instances of
-at most 100 AGVs the policy guard ``best`` starting from both; its control, the same guard for
+at most 200 AGVs the policy guard ``best`` starting from both, its look-aheads finished by the
+policy up to 40 AGVs and by Smith's rule above; its control, the same guard for
 Smith's rule: ``rule:weighted_shortest@autoguard``, not a yardstick); the FCFS hint
 (``rule:fcfs``, which is also every guarded rollout's floor); the one-step look-ahead
 (``rule:lookahead``: each candidate finished FCFS, the best completion taken; never worse than
@@ -130,7 +131,7 @@ def heuristics(ranked: bool = True) -> list[str]:
 def policies(policy: str, samples: int) -> list[str]:
     # no suffix: the auto guard, the policy's default (agv_rl/proposers.py): the better of the
     # look-ahead and the ranked guard's rollouts, improved by the policy guard on instances of at
-    # most 100 AGVs
+    # most 200 AGVs
     names = [f"{policy}@raw", f"{policy}@guard", f"{policy}@rankguard", f"{policy}@lookguard", policy]
     learned = [f"{policy}@learnedguard"] if has_learned_guard(policy) else []  # greedy only
     return names + ([f"{name} best-of-{samples}" for name in names] if samples > 1 else []) + learned

@@ -134,7 +134,10 @@ def test_the_auto_guard_is_never_worse_than_either_guards_rollout_and_only_looks
     ours = auto_guarded_rollout(policy, instance, max_agvs=max_agvs)
     assert no_worse(ours, looked) and no_worse(ours, ranked)
     assert no_worse(ours, rollout(make_policy("fcfs"), instance))
-    above = auto_guarded_rollout(policy, instance, max_agvs=max_agvs, look_ahead_agvs=len(instance.agvs) - 1)
+    smaller = len(instance.agvs) - 1
+    above = auto_guarded_rollout(
+        policy, instance, max_agvs=max_agvs, look_ahead_agvs=smaller, rule_look_ahead_agvs=smaller
+    )
     # too large to look ahead: the better of the two rollouts, the look-ahead guard's on a tie
     better = ranked if ranked.score < looked.score else looked
     assert above.actions == better.actions
@@ -149,9 +152,37 @@ def test_the_auto_guard_takes_the_ranked_guards_rollout_where_it_is_the_better_o
     looked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS, look_ahead=True)
     ranked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS)
     assert ranked.objective < looked.objective - 0.01
-    below = auto_guarded_rollout(policy, instance, max_agvs=max_agvs, look_ahead_agvs=42)
-    assert below.actions == ranked.actions
+    unlooked = auto_guarded_rollout(
+        policy, instance, max_agvs=max_agvs, look_ahead_agvs=42, rule_look_ahead_agvs=42
+    )
+    assert unlooked.actions == ranked.actions
     assert no_worse(auto_guarded_rollout(policy, instance, max_agvs=max_agvs), ranked)
+
+
+@pytest.mark.parametrize("factor", [1.0, 0.4])
+def test_above_40_agvs_the_auto_guard_looks_ahead_with_smiths_rule(factor):
+    """From 41 to 200 AGVs the policy drives and Smith's rule finishes the look-aheads: the rollout
+    is exactly that guard's, and never worse than either guard's rollout or FCFS."""
+    from agv_rl.policies.policy_guard import RULE_LOOK_AHEAD_BUDGET
+    from agv_rl.policies.rules import WEIGHTED_SHORTEST
+
+    instance = shrunk(generate("factory", 46, 705), factor)
+    policy, max_agvs = resolve("ppo")
+    looked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS, look_ahead=True)
+    ranked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS)
+    ours = auto_guarded_rollout(policy, instance, max_agvs=max_agvs)
+    by_rule = policy_guarded_rollout(
+        policy,
+        instance,
+        base="best",
+        max_agvs=max_agvs,
+        budget=RULE_LOOK_AHEAD_BUDGET,
+        also_from=(looked, ranked),
+        finisher=WEIGHTED_SHORTEST,
+    )
+    assert ours.actions == by_rule.actions
+    for other in (looked, ranked, rollout(make_policy("fcfs"), instance)):
+        assert no_worse(ours, other)
 
 
 def test_out_of_time_a_policy_guard_follows_its_standing_completion():

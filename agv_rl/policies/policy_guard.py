@@ -17,8 +17,9 @@ the raw policy's choices instead, see "measured" below):
 ``auto`` (suffix ``@autoguard``, ``ppo`` as a solver of its own): the better of the
     look-ahead-guard rollout (``@lookguard``: the ranked guard, with the one-step look-ahead where
     FCFS's choice would pass) and the ranked-guard rollout (``@rankguard``), then, on instances of
-    at most ``LOOK_AHEAD_AGVS`` AGVs, the ``best`` guard with both rollouts as standing
-    completions to start from, so never worse than either. (Until the nineteenth stop its first
+    at most ``RULE_LOOK_AHEAD_AGVS`` AGVs, the ``best`` guard with both rollouts as standing
+    completions to start from, so never worse than either; its look-aheads finish with the
+    policy up to ``LOOK_AHEAD_AGVS`` AGVs, with Smith's rule above. (Until the nineteenth stop its first
     rollout was the ranked guard's alone, until the twentieth the look-ahead guard's alone; see
     "measured".)
 
@@ -74,19 +75,20 @@ to 3.4 s at 200 AGVs against 1.1 to 1.9 s, 10.8 s against 7.8 s at 300 to 500. U
 the ranked guard's rollout only starts if the first one finished in time, and is finished first
 come, first served where the limit cuts it.
 
-Why the policy guard runs up to 100 AGVs, with 48 look-aheads (the twenty-first stop). Until then
-it ran up to 40 AGVs with 16. With 16 it gained little above 40 (on the 10 selection instances
-of 41 to 100 AGVs 0.9976 of the two rollouts' better, on the 18 of 101 to 200 0.9999, at five
-times the time); the budget was spent on the first disagreements. With 48: 0.9955 at 41 to 100
-AGVs (better on 8 of 10, 3.8 s a rollout on average against 0.3 s, 8 to 10 s at 100 AGVs), on
-the 16 validation instances (20 to 64 AGVs) 0.9979 of the old auto guard (better on 7, worse on
-none), unchanged at 40 AGVs or fewer. At 101 to 200 AGVs even 96 look-aheads gave only 0.9987
-(6 of the selection instances, 25 s a rollout against 1.1 s), hence the threshold. Spending the
-policy look-ahead only where the FCFS one would overrule the choice gave the same rollouts at 48;
-cutting the look-aheads after 25 or 50 decisions (then FCFS) lost the gain (0.9991 with 200 of
-25 decisions). The same guard for Smith's rule (``rule:weighted_shortest@autoguard``) gains as
-much, so the policy stays ahead of the rule under it: 0.9954 of the rule's objective at 41 to
-100 AGVs (better on 8 of 10), against 0.9958 under the two guards' rollouts alone.
+Why it looks ahead with Smith's rule from 41 to 200 AGVs (the twenty-first stop). Until then the
+policy guard ran up to 40 AGVs only. With the policy's own look-aheads it gained little above
+that: on the 10 selection instances of 41 to 100 AGVs 0.9976 of the two rollouts' better with
+16 look-aheads (the budget went on the first disagreements), 0.9955 with 48 but at 3.8 s a
+rollout against 0.3 s; on 6 of 101 to 200 AGVs 0.9987 with 96, at 25 s. Cut after 25 or 50
+decisions (then FCFS), they lost the gain. Finished by Smith's rule (``rule:weighted_shortest``,
+each choice first-come guarded; unguarded it breaks windows and the look-aheads give up), a
+look-ahead costs a fraction of the network's, so 150 fit. On the 30 selection instances that
+gave 0.9972 of the old auto guard (better on 18, worse on none; at 41 to 100 AGVs 0.9950, 1.6 s a
+rollout against 0.3 s; at 101 to 200 0.9981, 6.9 s against 1.1 s), against 0.9981 with 48; on
+the 16 validation instances (20 to 64 AGVs) 0.9966 (better on 6, worse on none), against 0.9979
+for the policy's own 48. Up to 40 AGVs the policy's own look-ahead stays: on paper-21agv Smith's
+gives 17.65 against its 17.575. The same guard with Smith's rule driving as well
+(``rule:weighted_shortest@autoguard``) is the control of what the policy's choices add.
 """
 
 from __future__ import annotations
@@ -103,13 +105,17 @@ from agv_rl.encoding import Encoder
 from agv_rl.instance import Instance, OrderPair
 from agv_rl.policies.base import Policy, Rollout, out_of_time, record_choice, rollout, rollout_encoder
 from agv_rl.policies.guard import FIRST_COME, RUNNER_UPS, TOLERANCE, FirstComeGuard, Outcome
+from agv_rl.policies.rules import WEIGHTED_SHORTEST
 
 BASES = ("self", "best")
-DEFAULT_BUDGET = 16  # policy completions per rollout (@selfguard, @bestguard); see the module docstring
-# the largest instance on which the default guard (@autoguard) also runs the policy guard, and the
-# policy completions it may spend there (module docstring, "the twenty-first stop")
-LOOK_AHEAD_AGVS = 100
-AUTO_BUDGET = 48
+DEFAULT_BUDGET = 16  # policy completions per rollout; see the module docstring
+# the largest instance on which the default guard (@autoguard) also runs the policy guard with the
+# policy's own look-ahead...
+LOOK_AHEAD_AGVS = 40
+# ...and on which, above that, it runs it with look-aheads that Smith's rule finishes, and how many
+# of them (module docstring, "the twenty-first stop")
+RULE_LOOK_AHEAD_AGVS = 200
+RULE_LOOK_AHEAD_BUDGET = 150
 
 
 @dataclass
@@ -202,7 +208,8 @@ def _better(first: Completion | None, second: Completion | None) -> Completion |
 
 
 class PolicyGuard:
-    """Vets each choice of one rollout against a standing completion that the policy can make."""
+    """Vets each choice of one rollout against a standing completion that ``policy`` can make
+    (the policy that finishes the look-aheads, usually the one driving the rollout)."""
 
     def __init__(
         self,
@@ -291,11 +298,14 @@ def policy_guarded_rollout(
     also_from: Sequence[Rollout] = (),
     started: float | None = None,
     stop_at: float | None = None,
+    finisher: Policy | None = None,
 ) -> Rollout:
     """``policy`` rolled out under a :class:`PolicyGuard` (greedy, or sampled with ``rng``).
 
-    The look-aheads always finish greedily; ``rng`` only samples the driving choices, so that a
-    best-of-K proposal explores around the policy while every rollout keeps the guarantee.
+    The look-aheads always finish greedily, with ``finisher``'s choices (default: the policy's
+    own; the auto guard's above ``LOOK_AHEAD_AGVS``: Smith's rule, far cheaper than a network);
+    ``rng`` only samples the driving choices, so that a best-of-K proposal explores around the
+    policy while every rollout keeps the guarantee.
     ``also_from``: finished rollouts of ``instance`` the guard starts from too, so that this one
     is never worse than any of them (:func:`auto_guarded_rollout`); ``started``: the
     ``perf_counter()`` its seconds count from (default: now). ``stop_at`` (a ``perf_counter()``
@@ -314,7 +324,7 @@ def policy_guarded_rollout(
     guard = PolicyGuard(
         process,
         encoder,
-        policy,
+        policy if finisher is None else finisher,
         base=base,
         budget=budget,
         starts=starts,
@@ -352,19 +362,22 @@ def auto_guarded_rollout(
     max_agvs: int | None = None,
     rng: np.random.Generator | None = None,
     look_ahead_agvs: int = LOOK_AHEAD_AGVS,
+    rule_look_ahead_agvs: int = RULE_LOOK_AHEAD_AGVS,
     stop_at: float | None = None,
 ) -> Rollout:
     """The better of the look-ahead-guard rollout (``@lookguard``) and the ranked-guard rollout
-    (``@rankguard``); on an instance of at most ``look_ahead_agvs`` AGVs, that improved by the
-    ``best`` policy guard, which starts from both too and so never ends worse than either
-    (proposer suffix ``@autoguard``: ``ppo`` as a solver of its own).
+    (``@rankguard``), improved by the ``best`` policy guard, which starts from both too and so
+    never ends worse than either (proposer suffix ``@autoguard``: ``ppo`` as a solver of its
+    own): on an instance of at most ``look_ahead_agvs`` AGVs with the policy's own look-aheads,
+    on one of at most ``rule_look_ahead_agvs`` with look-aheads that Smith's rule finishes
+    (``RULE_LOOK_AHEAD_BUDGET`` of them), on a larger one not at all.
 
     Why both guards: neither is the better one everywhere, and the second rollout costs one more
-    greedy pass (module docstring, "the twentieth stop"). Why the policy guard by size: a policy
+    greedy pass (module docstring, "the twentieth stop"). Why the look-ahead by size: a policy
     look-ahead is a guarded rollout of the rest of the instance, so it costs what some dozens of
-    rollouts cost. Up to 100 AGVs its ``AUTO_BUDGET`` look-aheads cost a few seconds and improve
-    the rollouts on most instances; above, they would cost tens of seconds for less (module
-    docstring, "the twenty-first stop").
+    rollouts cost; up to 40 AGVs that is under a second or two. Above, Smith's rule finishes the
+    look-aheads at a fraction of the cost, and gains as much (module docstring, "the twenty-first
+    stop"); above 200 AGVs even those would cost tens of seconds.
 
     ``stop_at``: the rollouts' (:func:`agv_rl.policies.base.rollout`): no ranked-guard rollout or
     policy guard after a rollout it cut, or once it has passed; a policy guard running then
@@ -381,17 +394,20 @@ def auto_guarded_rollout(
     done = [rollout(policy, instance, look_ahead=True, **ranked_guard)]  # the look-ahead guard's
     if not out_of_time(stop_at):  # a cut rollout is out of time
         done.append(rollout(policy, instance, **ranked_guard))
-    if len(instance.agvs) > look_ahead_agvs or len(done) == 1 or out_of_time(stop_at):
+    agvs = len(instance.agvs)
+    if agvs > rule_look_ahead_agvs or len(done) == 1 or out_of_time(stop_at):
         best = min(done, key=lambda finished: finished.score)  # the look-ahead guard's on a tie
         return replace(best, seconds=time.perf_counter() - start)
+    by_rule = agvs > look_ahead_agvs
     return policy_guarded_rollout(
         policy,
         instance,
         base="best",
         max_agvs=max_agvs,
         rng=rng,
-        budget=AUTO_BUDGET,
+        budget=RULE_LOOK_AHEAD_BUDGET if by_rule else DEFAULT_BUDGET,
         also_from=tuple(done),
         started=start,
         stop_at=stop_at,
+        finisher=WEIGHTED_SHORTEST if by_rule else None,
     )
