@@ -275,16 +275,31 @@ def main() -> None:
         help="with --report: run METHOD (say ppo, after its default changed) again on the saved run's "
         "instances, and report it against the saved run's yardsticks and best known (repeatable)",
     )
+    parser.add_argument(
+        "--save-rerun",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="with --rerun: write the saved run with the methods run again (and any best known they "
+        "lowered) to PATH, to --report it later without running them again",
+    )
     args = parser.parse_args()
     if args.rerun and not args.report:
         parser.error("--rerun needs --report: the saved run whose instances and yardsticks it reads")
+    if args.save_rerun and not args.rerun:
+        parser.error("--save-rerun needs --rerun: without it there is nothing new to save")
     if args.report:  # the saved run's own arguments say which methods it ran
         saved = json.loads(args.report.read_text())
-        rerun = args.rerun
+        rerun, save_to = args.rerun, args.save_rerun
         args = argparse.Namespace(**(vars(args) | saved["args"]))
         rerun_methods(saved["results"], rerun, args)
-        methods = method_names(args)  # a method run again that the saved run lacked is reported too
-        methods += [m for m in rerun if m not in methods]
+        methods = method_names(args)  # methods run again that the saved run lacked are reported too
+        extra = [m for m in dict.fromkeys(saved["args"].get("extra_methods", []) + rerun) if m not in methods]
+        methods += extra
+        if save_to is not None:
+            saved["args"]["extra_methods"] = extra
+            save_to.parent.mkdir(parents=True, exist_ok=True)
+            save_to.write_text(json.dumps(saved, indent=2))
         report(saved["results"], methods, args, saved["args"].get("total_s"))
         if rerun:
             print(f"({', '.join(rerun)}: run again now, on the saved run's instances; the rest as saved)")
@@ -330,8 +345,15 @@ def rerun_methods(results: dict[str, list[dict]], methods: list[str], args: argp
     if not methods:
         return
     yardsticks = heuristics(not args.no_rank_guard)
+    started = time.perf_counter()
     for group, instances in instance_groups(args).items():
-        for instance, row in zip(instances, results.get(group, []), strict=True):
+        for index, (instance, row) in enumerate(zip(instances, results.get(group, []), strict=True)):
+            print(
+                f"[rerun {group} {index + 1}/{len(instances)}] {instance.name} "
+                f"({time.perf_counter() - started:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
             if instance.name != row["instance"]:
                 raise SystemExit(f"--rerun: the saved instance {row['instance']} is not {instance.name}")
             for method in methods:
