@@ -87,7 +87,10 @@ gave 0.9972 of the old auto guard (better on 18, worse on none; at 41 to 100 AGV
 rollout against 0.3 s; at 101 to 200 0.9981, 6.9 s against 1.1 s), against 0.9981 with 48; on
 the 16 validation instances (20 to 64 AGVs) 0.9966 (better on 6, worse on none), against 0.9979
 for the policy's own 48. Up to 40 AGVs the policy's own look-ahead stays: on paper-21agv Smith's
-gives 17.65 against its 17.575. The same guard with Smith's rule driving as well
+gives 17.65 against its 17.575. Least slack as the finisher instead was worse (1.0006 of Smith's on
+the 28 selection instances above 40 AGVs, better on 8 and worse on 14; 1.0065 on the 8 validation
+ones), shortest remaining too (1.0016 on 14), and a second pass of the policy guard, starting from
+the first one's rollout, changed none of 14. The same guard with Smith's rule driving as well
 (``rule:weighted_shortest@autoguard``) is the control of what the policy's choices add.
 """
 
