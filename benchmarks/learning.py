@@ -49,7 +49,9 @@ best guarded heuristic's (for ``ppo``, ``ppo@rankguard`` and ``ppo@guard``, gree
 
 A changed method can be read against a saved run without running it all again: ``--report
 runs/x.json --rerun ppo`` runs ``ppo`` on that run's instances and reports it against that run's
-yardsticks and best known (lowered where it beats it); the other methods are as saved.
+yardsticks and best known (lowered where it beats it); the other methods are as saved. A method
+the saved run lacked (say ``--rerun rule:weighted_shortest@autoguard``) is reported too, and
+``--save-rerun runs/y.json`` keeps the result, to ``--report`` it again without running anything.
 """
 
 from __future__ import annotations
