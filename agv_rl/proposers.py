@@ -51,14 +51,14 @@ from agv_rl.instance import AgvId, Instance, OrderPair
 from agv_rl.policies.base import Policy, Rollout, out_of_time, rollout
 from agv_rl.policies.base import rollout_result as as_result
 from agv_rl.policies.guard import GUARD_SUFFIXES, LOOK_AHEAD_GUARD, split_guard_suffix
-from agv_rl.policies.policy_guard import auto_guarded_rollout, policy_guarded_rollout
+from agv_rl.policies.policy_guard import SUFFIXES, guarded_rollout
 from agv_rl.policies.rule_prior import WithRulePrior
 from agv_rl.policies.rules import make_policy
 from agv_rl.result import Result
 from agv_rl.warmstart import Proposal
 
 # suffixes that put a policy under a guard finishing with the policy itself -> its base
-POLICY_GUARD_SUFFIXES = {"@selfguard": "self", "@bestguard": "best", "@autoguard": "auto"}
+POLICY_GUARD_SUFFIXES = SUFFIXES
 DEFAULT_POLICY_GUARD = "@autoguard"  # a PPO proposer's guard when its name has no suffix...
 # ...except as a warm start: from the auto guard's better start (17.625 against 17.675 on
 # paper-21agv) CP-SAT reached 17.55 later, 1.89 s against 1.14 s (median of 7, README "The auto
@@ -204,12 +204,8 @@ def best_rollout(
             from agv_rl.policies.learned_guard import LearnedGuarded
 
             return rollout(LearnedGuarded(policy), instance, max_agvs=limit, rng=rng, stop_at=stop_at)
-        if policy_guard == "auto":
-            return auto_guarded_rollout(policy, instance, max_agvs=limit, rng=rng, stop_at=stop_at)
         if policy_guard is not None:
-            return policy_guarded_rollout(
-                policy, instance, base=policy_guard, max_agvs=limit, rng=rng, stop_at=stop_at
-            )
+            return guarded_rollout(policy, instance, policy_guard, max_agvs=limit, rng=rng, stop_at=stop_at)
         return rollout(
             policy,
             instance,

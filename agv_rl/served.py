@@ -127,8 +127,8 @@ def _proposer(text: str, policy: ServedPolicy | None, field: str = "warm_start")
     from agv_rl.proposers import ALONE, ProposerSpec, resolve, split_suffix
 
     choices = (
-        "ppo, ppo-alone, rule:NAME or none (all take @guard, @rankguard, @lookguard or @raw; "
-        "ppo also @autoguard, @selfguard, @bestguard, @learnedguard)"
+        "ppo, ppo-alone, rule:NAME or none (all take @guard, @rankguard, @lookguard, @raw, "
+        "@autoguard, @selfguard or @bestguard; ppo also @learnedguard)"
     )
     try:
         ProposerSpec.parse(text)

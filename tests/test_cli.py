@@ -212,13 +212,28 @@ def test_an_unknown_warm_start_rule_blames_the_warm_start(capsys):
     assert err.startswith("agv-rl: error: warm_start: unknown rule") and "(got 'rule:nope')" in err
 
 
-@pytest.mark.parametrize("suffix", ["@selfguard", "@learnedguard", "@nope"])
+@pytest.mark.parametrize("suffix", ["@learnedguard", "@nope"])
 def test_a_rule_solver_with_a_suffix_rules_do_not_take_says_which_they_do(capsys, suffix):
     assert main(["solve", "paper-2agv", "--solver", f"rule:fcfs{suffix}"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("agv-rl: error: solver: a rule takes @guard, @rankguard, @lookguard or @raw")
+    assert err.startswith(
+        "agv-rl: error: solver: a rule takes @guard, @rankguard, @lookguard, @raw, @selfguard, "
+        "@bestguard or @autoguard"
+    )
     assert suffix in err
     assert err.count("\n") == 1  # one line
+
+
+def test_smiths_rule_under_the_auto_guard_is_a_solver_like_any_other(tmp_path, capsys):
+    """``ppo``'s control from the command line: the same objective as the proposer's rollout, and a
+    timetable that ``agv-rl validate`` accepts."""
+    from agv_rl.proposers import rollout_result
+
+    out, solver = tmp_path / "s.json", "rule:weighted_shortest@autoguard"
+    assert main(["solve", "paper-15agv", "--solver", solver, "--out", str(out)]) == 0
+    expected = rollout_result(load_instance("paper-15agv"), solver).objective
+    assert f"objective {expected:.6g}" in capsys.readouterr().out
+    assert main(["validate", "paper-15agv", str(out)]) == 0
 
 
 def test_validate_exits_2_for_files_it_cannot_read(tmp_path, capsys):

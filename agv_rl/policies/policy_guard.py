@@ -111,6 +111,8 @@ from agv_rl.policies.guard import FIRST_COME, RUNNER_UPS, TOLERANCE, FirstComeGu
 from agv_rl.policies.rules import WEIGHTED_SHORTEST
 
 BASES = ("self", "best")
+# proposer and solver suffix -> the guard it names (agv_rl.proposers, solve_with_rule)
+SUFFIXES = {"@selfguard": "self", "@bestguard": "best", "@autoguard": "auto"}
 DEFAULT_BUDGET = 16  # policy completions per rollout; see the module docstring
 # the largest instance on which the default guard (@autoguard) also runs the policy guard with the
 # policy's own look-ahead...
@@ -414,3 +416,19 @@ def auto_guarded_rollout(
         stop_at=stop_at,
         finisher=WEIGHTED_SHORTEST if by_rule else None,
     )
+
+
+def guarded_rollout(
+    policy: Policy,
+    instance: Instance,
+    guard: str,
+    *,
+    max_agvs: int | None = None,
+    rng: np.random.Generator | None = None,
+    stop_at: float | None = None,
+) -> Rollout:
+    """``policy`` rolled out under the guard of this module that ``guard`` names (``"self"``,
+    ``"best"`` or ``"auto"``, as :data:`SUFFIXES` maps them), with the default budgets."""
+    if guard == "auto":
+        return auto_guarded_rollout(policy, instance, max_agvs=max_agvs, rng=rng, stop_at=stop_at)
+    return policy_guarded_rollout(policy, instance, base=guard, max_agvs=max_agvs, rng=rng, stop_at=stop_at)

@@ -238,22 +238,42 @@ def solve_with_rule(
 
     The rule's orders are always conflict-free; when they push an AGV past its window the
     result is ``infeasible`` with no timetable and ``info["reason"]`` says which window.
-    ``NAME@guard`` runs the rule under the first-come guard (:mod:`agv_rl.policies.guard`).
-    ``time_limit`` and ``workers`` are accepted so that one set of options fits every solver: a
-    rule runs on one thread and finishes in milliseconds to seconds, so neither changes it.
+    ``NAME@guard`` runs the rule under the first-come guard (:mod:`agv_rl.policies.guard`),
+    ``@rankguard`` and ``@lookguard`` under the ranked and the look-ahead guard, and
+    ``@selfguard``, ``@bestguard`` and ``@autoguard`` under the guards that look ahead with the
+    rule itself (:mod:`agv_rl.policies.policy_guard`; ``@autoguard`` is ``ppo``'s default guard,
+    so ``rule:weighted_shortest@autoguard`` is the policy's control). ``workers`` is accepted so
+    that one set of options fits every solver, and changes nothing (a rule runs on one thread);
+    so does ``time_limit``, but under those last three guards, whose look-aheads take seconds on
+    large fleets: once it has passed, the rollout follows its best completion so far.
     """
     if time_limit is not None and not time_limit > 0:
         raise InputError("time_limit", time_limit, "must be a positive number of seconds")
     if workers is not None and workers < 1:
         raise InputError("workers", workers, "must be at least 1")
     rule, guard, runner_ups = split_guard_suffix(name)
-    if "@" in rule:  # a suffix the rules do not take: say which they do, not "unknown rule"
-        suffix = rule[rule.index("@") :]
-        raise InputError(
-            "solver", f"rule:{name}", f"a rule takes @guard, @rankguard, @lookguard or @raw, not {suffix}"
-        )
+    if "@" in rule:
+        return _policy_guarded(instance, name, seed, time_limit)
     policy = make_policy(rule, seed=seed)
     start = time.perf_counter()
     look_ahead = name.endswith(LOOK_AHEAD_GUARD)
     outcome = rollout(policy, instance, guard=bool(guard), runner_ups=runner_ups, look_ahead=look_ahead)
+    return rollout_result(outcome, f"rule:{name}", time.perf_counter() - start)
+
+
+def _policy_guarded(instance: Instance, name: str, seed: int, time_limit: float | None) -> Result:
+    """``NAME@selfguard``, ``@bestguard`` or ``@autoguard``; any other suffix is refused by name,
+    with the ones a rule takes (not as an unknown rule)."""
+    from agv_rl.policies.policy_guard import SUFFIXES, guarded_rollout  # it builds on this module
+
+    rule, at, suffix = name.partition("@")
+    base = SUFFIXES.get(at + suffix)
+    if base is None:
+        *most, last = ("@guard", "@rankguard", "@lookguard", "@raw", *SUFFIXES)
+        taken = f"{', '.join(most)} or {last}"
+        raise InputError("solver", f"rule:{name}", f"a rule takes {taken}, not {at + suffix}")
+    policy = make_policy(rule, seed=seed)
+    start = time.perf_counter()
+    stop_at = None if time_limit is None else start + time_limit
+    outcome = guarded_rollout(policy, instance, base, stop_at=stop_at)
     return rollout_result(outcome, f"rule:{name}", time.perf_counter() - start)
