@@ -243,9 +243,9 @@ def solve_with_rule(
     ``@selfguard``, ``@bestguard`` and ``@autoguard`` under the guards that look ahead with the
     rule itself (:mod:`agv_rl.policies.policy_guard`; ``@autoguard`` is ``ppo``'s default guard,
     so ``rule:weighted_shortest@autoguard`` is the policy's control). ``workers`` is accepted so
-    that one set of options fits every solver, and changes nothing (a rule runs on one thread);
-    so does ``time_limit``, but under those last three guards, whose look-aheads take seconds on
-    large fleets: once it has passed, the rollout follows its best completion so far.
+    that one set of options fits every solver, and changes nothing (a rule runs on one thread).
+    Nor does ``time_limit``, except under those last three guards, whose look-aheads take seconds
+    on large fleets: once it has passed, the rollout follows its best completion so far.
     """
     if time_limit is not None and not time_limit > 0:
         raise InputError("time_limit", time_limit, "must be a positive number of seconds")
