@@ -51,14 +51,13 @@ from agv_rl.instance import AgvId, Instance, OrderPair
 from agv_rl.policies.base import Policy, Rollout, out_of_time, rollout
 from agv_rl.policies.base import rollout_result as as_result
 from agv_rl.policies.guard import GUARD_SUFFIXES, LOOK_AHEAD_GUARD, split_guard_suffix
-from agv_rl.policies.policy_guard import SUFFIXES, guarded_rollout
+from agv_rl.policies.policy_guard import SUFFIXES as POLICY_GUARD_SUFFIXES
+from agv_rl.policies.policy_guard import guarded_rollout
 from agv_rl.policies.rule_prior import WithRulePrior
 from agv_rl.policies.rules import make_policy
 from agv_rl.result import Result
 from agv_rl.warmstart import Proposal
 
-# suffixes that put a policy under a guard finishing with the policy itself -> its base
-POLICY_GUARD_SUFFIXES = SUFFIXES
 DEFAULT_POLICY_GUARD = "@autoguard"  # a PPO proposer's guard when its name has no suffix...
 # ...except as a warm start: from the auto guard's better start (17.625 against 17.675 on
 # paper-21agv) CP-SAT reached 17.55 later, 1.89 s against 1.14 s (median of 7, README "The auto
