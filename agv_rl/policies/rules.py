@@ -37,7 +37,7 @@ from agv_rl.encoding import CANDIDATE_FEATURES, FEATURE_LIMIT
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
 from agv_rl.policies.base import Policy, rollout, rollout_result
-from agv_rl.policies.guard import LOOK_AHEAD_GUARD, split_guard_suffix
+from agv_rl.policies.guard import GUARD_SUFFIXES, LOOK_AHEAD_GUARD, split_guard_suffix
 from agv_rl.result import Result
 
 
@@ -269,7 +269,7 @@ def _policy_guarded(instance: Instance, name: str, seed: int, time_limit: float 
     rule, at, suffix = name.partition("@")
     base = SUFFIXES.get(at + suffix)
     if base is None:
-        *most, last = ("@guard", "@rankguard", "@lookguard", "@raw", *SUFFIXES)
+        *most, last = (*GUARD_SUFFIXES, *SUFFIXES)
         taken = f"{', '.join(most)} or {last}"
         raise InputError("solver", f"rule:{name}", f"a rule takes {taken}, not {at + suffix}")
     policy = make_policy(rule, seed=seed)
