@@ -23,6 +23,12 @@ def no_worse(candidate, other) -> bool:
     return candidate.objective <= other.objective + TOLERANCE
 
 
+def guards_rollouts(policy, instance, max_agvs):
+    """The two rollouts the auto guard starts from: the look-ahead guard's and the ranked guard's."""
+    looked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS, look_ahead=True)
+    return looked, rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS)
+
+
 def shrunk(instance, factor: float):
     return replace(instance, name=f"{instance.name}-shrunk", d_max=max(1, int(instance.d_max * factor)))
 
@@ -129,8 +135,7 @@ def test_the_auto_guard_is_never_worse_than_either_guards_rollout_and_only_looks
     family = "factory" if seed % 2 else "line"
     instance = shrunk(generate(family, 18 + 4 * seed, 700 + seed), factor)
     policy, max_agvs = resolve("ppo")
-    looked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS, look_ahead=True)
-    ranked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS)
+    looked, ranked = guards_rollouts(policy, instance, max_agvs)
     ours = auto_guarded_rollout(policy, instance, max_agvs=max_agvs)
     assert no_worse(ours, looked) and no_worse(ours, ranked)
     assert no_worse(ours, rollout(make_policy("fcfs"), instance))
@@ -149,8 +154,7 @@ def test_the_auto_guard_takes_the_ranked_guards_rollout_where_it_is_the_better_o
     policy guard, and its policy guard (the default here) must start from it."""
     instance = generate("line", 43, 13_000_016, window_slack=1.0)
     policy, max_agvs = resolve("ppo")
-    looked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS, look_ahead=True)
-    ranked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS)
+    looked, ranked = guards_rollouts(policy, instance, max_agvs)
     assert ranked.objective < looked.objective - 0.01
     unlooked = auto_guarded_rollout(
         policy, instance, max_agvs=max_agvs, look_ahead_agvs=42, rule_look_ahead_agvs=42
@@ -168,8 +172,7 @@ def test_above_40_agvs_the_auto_guard_looks_ahead_with_smiths_rule(factor):
 
     instance = shrunk(generate("factory", 46, 705), factor)
     policy, max_agvs = resolve("ppo")
-    looked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS, look_ahead=True)
-    ranked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS)
+    looked, ranked = guards_rollouts(policy, instance, max_agvs)
     ours = auto_guarded_rollout(policy, instance, max_agvs=max_agvs)
     by_rule = policy_guarded_rollout(
         policy,
@@ -190,8 +193,7 @@ def test_out_of_time_a_policy_guard_follows_its_standing_completion():
     started from (here the two rollouts it is given), and says where it was cut."""
     instance = generate("factory", 30, 703)
     policy, max_agvs = resolve("ppo")
-    looked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS, look_ahead=True)
-    ranked = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=RUNNER_UPS)
+    looked, ranked = guards_rollouts(policy, instance, max_agvs)
     cut = policy_guarded_rollout(
         policy, instance, base="best", max_agvs=max_agvs, also_from=(looked, ranked), stop_at=0.0
     )
