@@ -10,7 +10,8 @@ from agv_rl.evaluation import Method
 from agv_rl.generators import generate
 from agv_rl.policies import make_policy, rollout
 from agv_rl.policies.guard import RUNNER_UPS
-from agv_rl.policies.policy_guard import auto_guarded_rollout, policy_guarded_rollout
+from agv_rl.policies.policy_guard import RULE_LOOK_AHEAD_BUDGET, auto_guarded_rollout, policy_guarded_rollout
+from agv_rl.policies.rules import WEIGHTED_SHORTEST
 from agv_rl.proposers import ProposerSpec, resolve, rollout_result
 
 TOLERANCE = 1e-9
@@ -164,28 +165,45 @@ def test_the_auto_guard_takes_the_ranked_guards_rollout_where_it_is_the_better_o
 
 
 @pytest.mark.parametrize("factor", [1.0, 0.4])
-def test_above_40_agvs_the_auto_guard_looks_ahead_with_smiths_rule(factor):
-    """From 41 to 200 AGVs the policy drives and Smith's rule finishes the look-aheads: the rollout
-    is exactly that guard's, and never worse than either guard's rollout or FCFS."""
-    from agv_rl.policies.policy_guard import RULE_LOOK_AHEAD_BUDGET
-    from agv_rl.policies.rules import WEIGHTED_SHORTEST
+def test_above_40_agvs_the_auto_guard_looks_ahead_with_the_rules(factor):
+    """From 41 to 100 AGVs the policy drives and the five rules finish the look-aheads: the rollout
+    is exactly that guard's, and never worse than either guard's rollout, FCFS or any of the rules
+    under the first-come guard (each is one of the completions it starts from)."""
+    from agv_rl.policies.policy_guard import FINISHING_RULES, LookAhead, auto_look_aheads
 
     instance = shrunk(generate("factory", 46, 705), factor)
     policy, max_agvs = resolve("ppo")
+    looks = auto_look_aheads(policy, 46)
+    assert [look.policy for look in looks] == list(FINISHING_RULES)
+    assert all(look.budget == RULE_LOOK_AHEAD_BUDGET for look in looks)
     looked, ranked = guards_rollouts(policy, instance, max_agvs)
     ours = auto_guarded_rollout(policy, instance, max_agvs=max_agvs)
-    by_rule = policy_guarded_rollout(
+    by_rules = policy_guarded_rollout(
         policy,
         instance,
         base="best",
         max_agvs=max_agvs,
-        budget=RULE_LOOK_AHEAD_BUDGET,
         also_from=(looked, ranked),
-        finisher=WEIGHTED_SHORTEST,
+        look_aheads=[LookAhead(rule, RULE_LOOK_AHEAD_BUDGET) for rule in FINISHING_RULES],
     )
-    assert ours.actions == by_rule.actions
-    for other in (looked, ranked, rollout(make_policy("fcfs"), instance)):
+    assert ours.actions == by_rules.actions
+    rules = [rollout(rule, instance, guard=True) for rule in FINISHING_RULES]
+    for other in (looked, ranked, rollout(make_policy("fcfs"), instance), *rules):
         assert no_worse(ours, other)
+
+
+def test_the_auto_guards_look_aheads_by_size():
+    """The policy's own look-ahead first up to 40 AGVs, then every finishing rule up to 100,
+    Smith's rule alone up to 200; the control (Smith's rule driving) never twice."""
+    from agv_rl.policies.policy_guard import DEFAULT_BUDGET, FINISHING_RULES, auto_look_aheads
+
+    policy, _ = resolve("ppo")
+    small = auto_look_aheads(policy, 40)
+    assert small[0].policy is policy and small[0].budget == DEFAULT_BUDGET
+    assert [look.policy for look in small[1:]] == list(FINISHING_RULES)
+    assert [look.policy for look in auto_look_aheads(policy, 101)] == [WEIGHTED_SHORTEST]
+    control = auto_look_aheads(WEIGHTED_SHORTEST, 30)
+    assert [look.policy for look in control] == list(FINISHING_RULES)
 
 
 def test_out_of_time_a_policy_guard_follows_its_standing_completion():

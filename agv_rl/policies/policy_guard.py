@@ -18,8 +18,10 @@ the raw policy's choices instead, see "measured" below):
     look-ahead-guard rollout (``@lookguard``: the ranked guard, with the one-step look-ahead where
     FCFS's choice would pass) and the ranked-guard rollout (``@rankguard``), then, on instances of
     at most ``RULE_LOOK_AHEAD_AGVS`` AGVs, the ``best`` guard with both rollouts as standing
-    completions to start from, so never worse than either; its look-aheads finish with the
-    policy up to ``LOOK_AHEAD_AGVS`` AGVs, with Smith's rule above. (Until the nineteenth stop its first
+    completions to start from, so never worse than either; each look-ahead is finished by several
+    heuristics, the best completion counting (a rollout with several base heuristics): by the
+    policy up to ``LOOK_AHEAD_AGVS`` AGVs, by each of five rules up to ``ALL_RULES_AGVS``, by
+    Smith's rule alone above (:func:`auto_look_aheads`). (Until the nineteenth stop its first
     rollout was the ranked guard's alone, until the twentieth the look-ahead guard's alone; see
     "measured".)
 
@@ -108,7 +110,7 @@ from agv_rl.encoding import Encoder
 from agv_rl.instance import Instance, OrderPair
 from agv_rl.policies.base import Policy, Rollout, out_of_time, record_choice, rollout, rollout_encoder
 from agv_rl.policies.guard import FIRST_COME, RUNNER_UPS, TOLERANCE, FirstComeGuard, Outcome
-from agv_rl.policies.rules import WEIGHTED_SHORTEST
+from agv_rl.policies.rules import WEIGHTED_SHORTEST, make_policy
 
 BASES = ("self", "best")
 # proposer and solver suffix -> the guard it names (agv_rl.proposers, solve_with_rule)
@@ -121,6 +123,29 @@ LOOK_AHEAD_AGVS = 40
 # of them (module docstring, "the twenty-first stop")
 RULE_LOOK_AHEAD_AGVS = 200
 RULE_LOOK_AHEAD_BUDGET = 150
+# the rules that finish its look-aheads, each with that budget, on instances of at most
+# ALL_RULES_AGVS AGVs (above, Smith's rule alone), strongest first: a tie keeps the earlier
+# (module docstring, "the twenty-second stop"); FCFS is not among them, it finishes every one
+ALL_RULES_AGVS = 100
+FINISHING_RULES = tuple(
+    make_policy(name)
+    for name in (
+        "weighted_shortest",
+        "least_slack",
+        "shortest_remaining",
+        "highest_weight",
+        "earliest_release",
+    )
+)
+
+
+@dataclass(frozen=True)
+class LookAhead:
+    """What finishes a policy guard's look-aheads (its greedy choices, each first-come guarded),
+    and how many of them it may run in one rollout (the one from the root not counted)."""
+
+    policy: Policy
+    budget: int
 
 
 @dataclass
@@ -213,34 +238,38 @@ def _better(first: Completion | None, second: Completion | None) -> Completion |
 
 
 class PolicyGuard:
-    """Vets each choice of one rollout against a standing completion that ``policy`` can make
-    (the policy that finishes the look-aheads, usually the one driving the rollout)."""
+    """Vets each choice of one rollout against a standing completion that one of ``look_aheads``
+    can make (usually the policy driving the rollout alone; the auto guard's: several)."""
 
     def __init__(
         self,
         process: DispatchProcess,
         encoder: Encoder,
-        policy: Policy,
+        look_aheads: Sequence[LookAhead],
         *,
         base: str,
-        budget: int,
         starts: Sequence[Completion] = (),
         guarded_look_ahead: bool = True,
     ) -> None:
         if base not in BASES:
             raise ValueError(f"base must be one of {BASES}, not {base!r}")
-        self._encoder, self._policy, self.base, self.budget = encoder, policy, base, budget
+        if not look_aheads:
+            raise ValueError("a policy guard needs at least one look-ahead")
+        self._encoder, self.look_aheads, self.base = encoder, tuple(look_aheads), base
         self._guarded_look_ahead = guarded_look_ahead
-        standing = _better(
-            finish_first_come_from(process),
-            finish_with_policy(policy, encoder, process, guarded=guarded_look_ahead),
-        )
+        # the look-aheads keep finish bounds if any finisher reads them in its observation
+        self._bounds = any(_reads_bounds(look.policy) for look in self.look_aheads)
+        standing = finish_first_come_from(process)
+        for look in self.look_aheads:
+            standing = _better(
+                standing, finish_with_policy(look.policy, encoder, process, guarded=guarded_look_ahead)
+            )
         for start in starts:
             standing = _better(standing, start)
         assert standing is not None  # neither completion gives up without a limit
         self.standing = standing
         self.checks = 0  # look-aheads run
-        self.policy_checks = 0  # of them, policy completions (counted against the budget)
+        self.policy_checks = [0] * len(self.look_aheads)  # per look-ahead, against its budget
         self.overruled = 0  # driving choices not carried out
 
     def vet(self, process: DispatchProcess, action: int) -> int:
@@ -267,21 +296,21 @@ class PolicyGuard:
     def _try(self, process: DispatchProcess, action: int, *, strictly: bool = False) -> bool:
         """Whether ``action`` can be finished at least as well as the standing completion (better,
         with ``strictly``); if so, that completion (``action`` first) becomes the standing one."""
-        # the policy reads finish bounds in its observation, so its look-aheads keep them
-        twin = process.clone(bounds=_reads_bounds(self._policy))
+        twin = process.clone(bounds=self._bounds)
         self._encoder.apply(twin, action)
         limit = self.standing.outcome.window_excess
+        left = [k for k, look in enumerate(self.look_aheads) if self.policy_checks[k] < look.budget]
         found: Completion | None = None
-        if self.base == "best" or self.policy_checks >= self.budget:
+        if self.base == "best" or not left:
             found = finish_first_come_from(twin, self.standing.outcome)
             self.checks += 1
-        if self.policy_checks < self.budget:
+        for k in left:
             completion = finish_with_policy(
-                self._policy, self._encoder, twin, limit, guarded=self._guarded_look_ahead
+                self.look_aheads[k].policy, self._encoder, twin, limit, guarded=self._guarded_look_ahead
             )
             found = _better(found, completion)
             self.checks += 1
-            self.policy_checks += 1
+            self.policy_checks[k] += 1
         if found is None or not found.outcome.at_least_as_good_as(self.standing.outcome):
             return False
         if strictly and self.standing.outcome.at_least_as_good_as(found.outcome):
@@ -303,14 +332,14 @@ def policy_guarded_rollout(
     also_from: Sequence[Rollout] = (),
     started: float | None = None,
     stop_at: float | None = None,
-    finisher: Policy | None = None,
+    look_aheads: Sequence[LookAhead] | None = None,
 ) -> Rollout:
     """``policy`` rolled out under a :class:`PolicyGuard` (greedy, or sampled with ``rng``).
 
-    The look-aheads always finish greedily, with ``finisher``'s choices (default: the policy's
-    own; the auto guard's above ``LOOK_AHEAD_AGVS``: Smith's rule, far cheaper than a network);
-    ``rng`` only samples the driving choices, so that a best-of-K proposal explores around the
-    policy while every rollout keeps the guarantee.
+    The look-aheads always finish greedily, by each of ``look_aheads`` while its budget lasts,
+    the best completion counting (default: the policy's own, ``budget`` of them; the auto
+    guard's: :func:`auto_look_aheads`); ``rng`` only samples the driving choices, so that a
+    best-of-K proposal explores around the policy while every rollout keeps the guarantee.
     ``also_from``: finished rollouts of ``instance`` the guard starts from too, so that this one
     is never worse than any of them (:func:`auto_guarded_rollout`); ``started``: the
     ``perf_counter()`` its seconds count from (default: now). ``stop_at`` (a ``perf_counter()``
@@ -329,9 +358,8 @@ def policy_guarded_rollout(
     guard = PolicyGuard(
         process,
         encoder,
-        policy if finisher is None else finisher,
+        (LookAhead(policy, budget),) if look_aheads is None else look_aheads,
         base=base,
-        budget=budget,
         starts=starts,
         guarded_look_ahead=guarded_look_ahead,
     )
@@ -368,21 +396,21 @@ def auto_guarded_rollout(
     rng: np.random.Generator | None = None,
     look_ahead_agvs: int = LOOK_AHEAD_AGVS,
     rule_look_ahead_agvs: int = RULE_LOOK_AHEAD_AGVS,
+    all_rules_agvs: int = ALL_RULES_AGVS,
     stop_at: float | None = None,
 ) -> Rollout:
     """The better of the look-ahead-guard rollout (``@lookguard``) and the ranked-guard rollout
     (``@rankguard``), improved by the ``best`` policy guard, which starts from both too and so
     never ends worse than either (proposer suffix ``@autoguard``: ``ppo`` as a solver of its
-    own): on an instance of at most ``look_ahead_agvs`` AGVs with the policy's own look-aheads,
-    on one of at most ``rule_look_ahead_agvs`` with look-aheads that Smith's rule finishes
-    (``RULE_LOOK_AHEAD_BUDGET`` of them), on a larger one not at all.
+    own), on instances of at most ``rule_look_ahead_agvs`` AGVs, with the look-aheads of
+    :func:`auto_look_aheads`; on a larger one not at all.
 
     Why both guards: neither is the better one everywhere, and the second rollout costs one more
     greedy pass (module docstring, "the twentieth stop"). Why the look-ahead by size: a policy
     look-ahead is a guarded rollout of the rest of the instance, so it costs what some dozens of
-    rollouts cost; up to 40 AGVs that is under a second or two. Above, Smith's rule finishes the
-    look-aheads at a fraction of the cost, and gains as much (module docstring, "the twenty-first
-    stop"); above 200 AGVs even those would cost tens of seconds.
+    rollouts cost; up to 40 AGVs that is under a second or two. Above, rules finish the
+    look-aheads at a fraction of the cost, and gain as much (module docstring, "the twenty-first
+    stop" and "the twenty-second"); above 200 AGVs even those would cost tens of seconds.
 
     ``stop_at``: the rollouts' (:func:`agv_rl.policies.base.rollout`): no ranked-guard rollout or
     policy guard after a rollout it cut, or once it has passed; a policy guard running then
@@ -403,19 +431,32 @@ def auto_guarded_rollout(
     if agvs > rule_look_ahead_agvs or len(done) == 1 or out_of_time(stop_at):
         best = min(done, key=lambda finished: finished.score)  # the look-ahead guard's on a tie
         return replace(best, seconds=time.perf_counter() - start)
-    by_rule = agvs > look_ahead_agvs
     return policy_guarded_rollout(
         policy,
         instance,
         base="best",
         max_agvs=max_agvs,
         rng=rng,
-        budget=RULE_LOOK_AHEAD_BUDGET if by_rule else DEFAULT_BUDGET,
         also_from=tuple(done),
         started=start,
         stop_at=stop_at,
-        finisher=WEIGHTED_SHORTEST if by_rule else None,
+        look_aheads=auto_look_aheads(policy, agvs, look_ahead_agvs, all_rules_agvs),
     )
+
+
+def auto_look_aheads(
+    policy: Policy, agvs: int, look_ahead_agvs: int = LOOK_AHEAD_AGVS, all_rules_agvs: int = ALL_RULES_AGVS
+) -> tuple[LookAhead, ...]:
+    """The auto guard's look-aheads on an instance of ``agvs`` AGVs: every rule of
+    :data:`FINISHING_RULES` up to ``all_rules_agvs`` AGVs (Smith's rule alone above), each with
+    ``RULE_LOOK_AHEAD_BUDGET``; first the policy's own (``DEFAULT_BUDGET`` of them) up to
+    ``look_ahead_agvs`` AGVs, unless the policy is one of those rules (the control,
+    ``rule:weighted_shortest@autoguard``: its own look-ahead is there already)."""
+    rules = FINISHING_RULES if agvs <= all_rules_agvs else (WEIGHTED_SHORTEST,)
+    by_rules = tuple(LookAhead(rule, RULE_LOOK_AHEAD_BUDGET) for rule in rules)
+    if agvs > look_ahead_agvs or policy in rules:
+        return by_rules
+    return (LookAhead(policy, DEFAULT_BUDGET), *by_rules)
 
 
 def guarded_rollout(
