@@ -94,6 +94,25 @@ the 28 selection instances above 40 AGVs, better on 8 and worse on 14; 1.0065 on
 ones), shortest remaining too (1.0016 on 14), and a second pass of the policy guard, starting from
 the first one's rollout, changed none of 14. The same guard with Smith's rule driving as well
 (``rule:weighted_shortest@autoguard``) is the control of what the policy's choices add.
+
+Why five rules finish the look-aheads up to 100 AGVs (the twenty-second stop). Each look-ahead is
+now finished by every heuristic of :func:`auto_look_aheads` and the best completion counts, as in
+a rollout with several base heuristics: a choice stands if any of them finishes it at least as
+well as the standing completion. Up to 40 AGVs the policy's own look-ahead (16) comes first, then
+Smith's rule, least slack, shortest remaining, highest weight and earliest release (150 each); up
+to 100 the five rules. Against the auto guard before (the policy's look-ahead alone up to 40,
+Smith's rule alone above): on 48 selection instances of 20 to 40 AGVs (seeds 13,500,000 and
+13,700,000) 0.9965 and 0.9967 of its objective (better on 13 and 11 of 24, worse on 1 and 2), on
+22 of 41 to 100 (the 10 of the 30 selection instances, seeds 13,000,000, and 12 of 13,600,000)
+0.9974 (better on 7, worse on none) and 0.9992 (6 and 3), on the 16 validation instances 0.9994
+up to 40 (1 and 0) and 0.9988 above (4 and 0); paper-15agv 10.975 (the optimum) against 11.225,
+the others unchanged (17.575 on paper-21agv). It costs about 1.5 times the time up to 40 AGVs
+and twice from 41 to 100. Tried on the first 24 of 20 to 40 AGVs: Smith's rule as a second pass
+after the policy's look-aheads (0.9979), or before them (0.9975), more passes in turn (no more
+gain), the policy with Smith's rule (0.9979) and with least slack too (0.9972). Smith's rule and
+least slack without the policy's look-ahead gave 0.9971 in 0.29 s against 0.83 s: at this size
+the rules' completions, not the policy's, find most of the gain; the policy still drives. On the
+12 of 41 to 100, Smith's and least slack 0.9997, with shortest remaining 0.9995.
 """
 
 from __future__ import annotations
