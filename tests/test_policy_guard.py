@@ -192,16 +192,46 @@ def test_above_40_agvs_the_auto_guard_looks_ahead_with_the_rules(factor):
         assert no_worse(ours, other)
 
 
+def test_above_100_agvs_the_auto_guard_looks_ahead_with_two_rules():
+    """Above ``all_rules_agvs`` (100 by default; 45 here, to keep the test small) the look-aheads
+    are Smith's rule's and least slack's, each with the larger budget: exactly that guard's
+    rollout, never worse than either rollout it starts from."""
+    from agv_rl.policies.policy_guard import auto_look_aheads
+
+    instance = generate("factory", 46, 705)
+    policy, max_agvs = resolve("ppo")
+    looked, ranked = guards_rollouts(policy, instance, max_agvs)
+    ours = auto_guarded_rollout(policy, instance, max_agvs=max_agvs, all_rules_agvs=45)
+    by_two = policy_guarded_rollout(
+        policy,
+        instance,
+        base="best",
+        max_agvs=max_agvs,
+        also_from=(looked, ranked),
+        look_aheads=auto_look_aheads(policy, 101),
+    )
+    assert ours.actions == by_two.actions
+    assert no_worse(ours, looked) and no_worse(ours, ranked)
+
+
 def test_the_auto_guards_look_aheads_by_size():
     """The policy's own look-ahead first up to 40 AGVs, then every finishing rule up to 100,
-    Smith's rule alone up to 200; the control (Smith's rule driving) never twice."""
-    from agv_rl.policies.policy_guard import DEFAULT_BUDGET, FINISHING_RULES, auto_look_aheads
+    Smith's rule and least slack up to 200, with a larger budget; the control (Smith's rule
+    driving) never twice."""
+    from agv_rl.policies.policy_guard import (
+        DEFAULT_BUDGET,
+        FINISHING_RULES,
+        LARGE_RULE_LOOK_AHEAD_BUDGET,
+        auto_look_aheads,
+    )
 
     policy, _ = resolve("ppo")
     small = auto_look_aheads(policy, 40)
     assert small[0].policy is policy and small[0].budget == DEFAULT_BUDGET
     assert [look.policy for look in small[1:]] == list(FINISHING_RULES)
-    assert [look.policy for look in auto_look_aheads(policy, 101)] == [WEIGHTED_SHORTEST]
+    large = auto_look_aheads(policy, 101)
+    assert [look.policy for look in large] == [WEIGHTED_SHORTEST, make_policy("least_slack")]
+    assert all(look.budget == LARGE_RULE_LOOK_AHEAD_BUDGET for look in large)
     control = auto_look_aheads(WEIGHTED_SHORTEST, 30)
     assert [look.policy for look in control] == list(FINISHING_RULES)
 

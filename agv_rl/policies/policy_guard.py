@@ -21,7 +21,7 @@ the raw policy's choices instead, see "measured" below):
     completions to start from, so never worse than either; each look-ahead is finished by several
     heuristics, the best completion counting (a rollout with several base heuristics): by the
     policy up to ``LOOK_AHEAD_AGVS`` AGVs, by each of five rules up to ``ALL_RULES_AGVS``, by
-    Smith's rule alone above (:func:`auto_look_aheads`). (Until the nineteenth stop its first
+    two of them above (:func:`auto_look_aheads`). (Until the nineteenth stop its first
     rollout was the ranked guard's alone, until the twentieth the look-ahead guard's alone; see
     "measured".)
 
@@ -113,6 +113,12 @@ gain), the policy with Smith's rule (0.9979) and with least slack too (0.9972). 
 least slack without the policy's look-ahead gave 0.9971 in 0.29 s against 0.83 s: at this size
 the rules' completions, not the policy's, find most of the gain; the policy still drives. On the
 12 of 41 to 100, Smith's and least slack 0.9997, with shortest remaining 0.9995.
+From 101 to 200 AGVs, where a rule's look-ahead costs most, Smith's rule and least slack finish
+them, 300 each: on the 18 selection instances of that size (seeds 13,000,000) 0.9977 of Smith's
+rule alone with 150 (better on 14, worse on none), at 1.9 times its time (5.4 s a rollout against
+2.8 s, averaged over two runs at a time); Smith's alone with 300 gave 0.9996 (better on 6: the
+budget ran out on factory instances), the two with 150 each 0.9983 (8), all five with 150 0.9978
+(8) at 3.4 times the time.
 """
 
 from __future__ import annotations
@@ -129,7 +135,7 @@ from agv_rl.encoding import Encoder
 from agv_rl.instance import Instance, OrderPair
 from agv_rl.policies.base import Policy, Rollout, out_of_time, record_choice, rollout, rollout_encoder
 from agv_rl.policies.guard import FIRST_COME, RUNNER_UPS, TOLERANCE, FirstComeGuard, Outcome
-from agv_rl.policies.rules import WEIGHTED_SHORTEST, make_policy
+from agv_rl.policies.rules import make_policy
 
 BASES = ("self", "best")
 # proposer and solver suffix -> the guard it names (agv_rl.proposers, solve_with_rule)
@@ -138,14 +144,16 @@ DEFAULT_BUDGET = 16  # policy completions per rollout; see the module docstring
 # the largest instance on which the default guard (@autoguard) also runs the policy guard with the
 # policy's own look-ahead...
 LOOK_AHEAD_AGVS = 40
-# ...and on which, above that, it runs it with look-aheads that Smith's rule finishes, and how many
-# of them (module docstring, "the twenty-first stop")
+# ...and on which, above that, it runs it with look-aheads that rules finish (module docstring,
+# "the twenty-first stop" and "the twenty-second")
 RULE_LOOK_AHEAD_AGVS = 200
-RULE_LOOK_AHEAD_BUDGET = 150
-# the rules that finish its look-aheads, each with that budget, on instances of at most
-# ALL_RULES_AGVS AGVs (above, Smith's rule alone), strongest first: a tie keeps the earlier
-# (module docstring, "the twenty-second stop"); FCFS is not among them, it finishes every one
+RULE_LOOK_AHEAD_BUDGET = 150  # look-aheads per rule and rollout up to ALL_RULES_AGVS AGVs...
+LARGE_RULE_LOOK_AHEAD_BUDGET = 300  # ...and above
+# the rules that finish its look-aheads, strongest first (a tie keeps the earlier): all five on
+# instances of at most ALL_RULES_AGVS AGVs, the first LARGE_RULES above; FCFS is not among them,
+# it finishes every look-ahead
 ALL_RULES_AGVS = 100
+LARGE_RULES = 2
 FINISHING_RULES = tuple(
     make_policy(name)
     for name in (
@@ -467,12 +475,16 @@ def auto_look_aheads(
     policy: Policy, agvs: int, look_ahead_agvs: int = LOOK_AHEAD_AGVS, all_rules_agvs: int = ALL_RULES_AGVS
 ) -> tuple[LookAhead, ...]:
     """The auto guard's look-aheads on an instance of ``agvs`` AGVs: every rule of
-    :data:`FINISHING_RULES` up to ``all_rules_agvs`` AGVs (Smith's rule alone above), each with
-    ``RULE_LOOK_AHEAD_BUDGET``; first the policy's own (``DEFAULT_BUDGET`` of them) up to
-    ``look_ahead_agvs`` AGVs, unless the policy is one of those rules (the control,
-    ``rule:weighted_shortest@autoguard``: its own look-ahead is there already)."""
-    rules = FINISHING_RULES if agvs <= all_rules_agvs else (WEIGHTED_SHORTEST,)
-    by_rules = tuple(LookAhead(rule, RULE_LOOK_AHEAD_BUDGET) for rule in rules)
+    :data:`FINISHING_RULES` up to ``all_rules_agvs`` AGVs, each with ``RULE_LOOK_AHEAD_BUDGET``,
+    above that Smith's rule and least slack, with ``LARGE_RULE_LOOK_AHEAD_BUDGET``; first the
+    policy's own (``DEFAULT_BUDGET`` of them) up to ``look_ahead_agvs`` AGVs, unless the policy is
+    one of those rules (the control, ``rule:weighted_shortest@autoguard``: its own look-ahead is
+    there already)."""
+    if agvs <= all_rules_agvs:
+        rules, budget = FINISHING_RULES, RULE_LOOK_AHEAD_BUDGET
+    else:
+        rules, budget = FINISHING_RULES[:LARGE_RULES], LARGE_RULE_LOOK_AHEAD_BUDGET
+    by_rules = tuple(LookAhead(rule, budget) for rule in rules)
     if agvs > look_ahead_agvs or policy in rules:
         return by_rules
     return (LookAhead(policy, DEFAULT_BUDGET), *by_rules)
