@@ -115,8 +115,8 @@ the rules' completions, not the policy's, find most of the gain; the policy stil
 12 of 41 to 100, Smith's and least slack 0.9997, with shortest remaining 0.9995.
 From 101 to 200 AGVs, where a rule's look-ahead costs most, Smith's rule and least slack finish
 them, 300 each: on the 18 selection instances of that size (seeds 13,000,000) 0.9977 of Smith's
-rule alone with 150 (better on 14, worse on none), at 1.9 times its time (5.4 s a rollout against
-2.8 s, averaged over two runs at a time); Smith's alone with 300 gave 0.9996 (better on 6: the
+rule alone with 150 (better on 14, worse on none), at 1.9 times its time (8.5 s a rollout against
+4.4 s, two runs at a time on this machine); Smith's alone with 300 gave 0.9996 (better on 6: the
 budget ran out on factory instances), the two with 150 each 0.9983 (8), all five with 150 0.9978
 (8) at 3.4 times the time.
 """
