@@ -164,6 +164,20 @@ def test_the_auto_guard_takes_the_ranked_guards_rollout_where_it_is_the_better_o
     assert no_worse(auto_guarded_rollout(policy, instance, max_agvs=max_agvs), ranked)
 
 
+def auto_guard_is_its_policy_guard(instance, look_aheads, **auto_options):
+    """The auto guard's rollout of ``instance``, asserted to be the ``best`` policy guard's with
+    ``look_aheads``, started from the two guards' rollouts; returned with those two."""
+    policy, max_agvs = resolve("ppo")
+    looked, ranked = guards_rollouts(policy, instance, max_agvs)
+    ours = auto_guarded_rollout(policy, instance, max_agvs=max_agvs, **auto_options)
+    by_look_aheads = policy_guarded_rollout(
+        policy, instance, base="best", max_agvs=max_agvs, also_from=(looked, ranked), look_aheads=look_aheads
+    )
+    assert ours.actions == by_look_aheads.actions
+    assert no_worse(ours, looked) and no_worse(ours, ranked)
+    return ours
+
+
 @pytest.mark.parametrize("factor", [1.0, 0.4])
 def test_above_40_agvs_the_auto_guard_looks_ahead_with_the_rules(factor):
     """From 41 to 100 AGVs the policy drives and the five rules finish the look-aheads: the rollout
@@ -172,46 +186,25 @@ def test_above_40_agvs_the_auto_guard_looks_ahead_with_the_rules(factor):
     from agv_rl.policies.policy_guard import FINISHING_RULES, LookAhead, auto_look_aheads
 
     instance = shrunk(generate("factory", 46, 705), factor)
-    policy, max_agvs = resolve("ppo")
-    looks = auto_look_aheads(policy, 46)
+    looks = auto_look_aheads(resolve("ppo")[0], 46)
     assert [look.policy for look in looks] == list(FINISHING_RULES)
     assert all(look.budget == RULE_LOOK_AHEAD_BUDGET for look in looks)
-    looked, ranked = guards_rollouts(policy, instance, max_agvs)
-    ours = auto_guarded_rollout(policy, instance, max_agvs=max_agvs)
-    by_rules = policy_guarded_rollout(
-        policy,
-        instance,
-        base="best",
-        max_agvs=max_agvs,
-        also_from=(looked, ranked),
-        look_aheads=[LookAhead(rule, RULE_LOOK_AHEAD_BUDGET) for rule in FINISHING_RULES],
+    ours = auto_guard_is_its_policy_guard(
+        instance, [LookAhead(rule, RULE_LOOK_AHEAD_BUDGET) for rule in FINISHING_RULES]
     )
-    assert ours.actions == by_rules.actions
     rules = [rollout(rule, instance, guard=True) for rule in FINISHING_RULES]
-    for other in (looked, ranked, rollout(make_policy("fcfs"), instance), *rules):
+    for other in (rollout(make_policy("fcfs"), instance), *rules):
         assert no_worse(ours, other)
 
 
 def test_above_100_agvs_the_auto_guard_looks_ahead_with_two_rules():
     """Above ``all_rules_agvs`` (100 by default; 45 here, to keep the test small) the look-aheads
     are Smith's rule's and least slack's, each with the larger budget: exactly that guard's
-    rollout, never worse than either rollout it starts from."""
+    rollout."""
     from agv_rl.policies.policy_guard import auto_look_aheads
 
     instance = generate("factory", 46, 705)
-    policy, max_agvs = resolve("ppo")
-    looked, ranked = guards_rollouts(policy, instance, max_agvs)
-    ours = auto_guarded_rollout(policy, instance, max_agvs=max_agvs, all_rules_agvs=45)
-    by_two = policy_guarded_rollout(
-        policy,
-        instance,
-        base="best",
-        max_agvs=max_agvs,
-        also_from=(looked, ranked),
-        look_aheads=auto_look_aheads(policy, 101),
-    )
-    assert ours.actions == by_two.actions
-    assert no_worse(ours, looked) and no_worse(ours, ranked)
+    auto_guard_is_its_policy_guard(instance, auto_look_aheads(resolve("ppo")[0], 101), all_rules_agvs=45)
 
 
 def test_the_auto_guards_look_aheads_by_size():
