@@ -19,7 +19,8 @@ A proposal may instead say ``@selfguard`` or ``@bestguard``: guards whose look-a
 with the policy's (or rule's) own choices (:mod:`agv_rl.policies.policy_guard`); ``@autoguard``:
 the better of the look-ahead guard's (``@lookguard``) and the ranked guard's rollouts, then on
 instances of at most 200 AGVs the ``best`` policy guard starting from both (never worse than
-either; its look-aheads finished by the policy up to 40 AGVs, by Smith's rule above;
+either; each look-ahead finished by several heuristics, the best counting: the policy and five
+rules up to 40 AGVs, the rules up to 100, Smith's rule and least slack above;
 ``rule:NAME@autoguard`` is the rule's control of the same search); or a PPO proposal
 ``@learnedguard``: no
 look-ahead, the bundle's learned guard masking the choices it expects the first-come guard to

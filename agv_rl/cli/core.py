@@ -92,8 +92,9 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "least_slack, shortest_remaining, weighted_shortest; lookahead, each candidate finished first "
         "come, first served and the best taken; random), ppo / ppo:BUNDLE (the policy's own "
         "rollout; unsuffixed, under the auto guard: the better of the look-ahead and the ranked "
-        "guard's rollouts, then a look-ahead finished by the policy itself up to 40 AGVs, by Smith's "
-        "rule up to 200; @lookguard, "
+        "guard's rollouts, then look-aheads each finished by several heuristics, the best counting: "
+        "the policy itself and five rules up to 40 AGVs, the rules up to 100, two of them up to 200; "
+        "@lookguard, "
         "@rankguard, @guard or @raw for the look-ahead guard, the ranked guard, the first-come "
         "guard or none (@raw: the bundle's raw actor, if it carries one), @selfguard/@bestguard "
         "for a guard that finishes with the policy itself, "
@@ -142,8 +143,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "suffix @rankguard, @guard or @raw to run it under the ranked guard, the first-come guard "
         "or none (ppo@raw: the bundle's raw actor, if it carries one; default: ppo under the ranked "
         "guard, rules raw); ppo also takes @autoguard (the better of the look-ahead and the "
-        "ranked guard, then a look-ahead finished by the policy up to 40 AGVs, by Smith's rule up "
-        "to 200), @selfguard or "
+        "ranked guard, then look-aheads finished by the policy and five rules up to 40 AGVs, by "
+        "the rules up to 100, by two of them up to 200), @selfguard or "
         "@bestguard (look-ahead with the policy itself) or @learnedguard (the bundle's learned "
         "guard, no look-ahead)",
     )
