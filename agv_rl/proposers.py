@@ -49,7 +49,7 @@ import numpy as np
 
 from agv_rl.errors import InputError
 from agv_rl.instance import AgvId, Instance, OrderPair
-from agv_rl.policies.base import Policy, Rollout, out_of_time, rollout
+from agv_rl.policies.base import Policy, Progress, Rollout, out_of_time, rollout
 from agv_rl.policies.base import rollout_result as as_result
 from agv_rl.policies.guard import GUARD_SUFFIXES, LOOK_AHEAD_GUARD, split_guard_suffix
 from agv_rl.policies.policy_guard import SUFFIXES as POLICY_GUARD_SUFFIXES
@@ -124,6 +124,7 @@ class ProposerSpec:
         samples: int,
         seed: int,
         stop_at: float | None = None,
+        progress: Progress | None = None,
     ) -> Rollout:
         """:func:`best_rollout` of ``policy`` under the guard this name gives (for a policy that
         :func:`resolve` does not build, e.g. a bundle with another prior strength)."""
@@ -138,6 +139,7 @@ class ProposerSpec:
             runner_ups=self.runner_ups,
             stop_at=stop_at,
             look_ahead=self.look_ahead,
+            progress=progress,
         )
 
 
@@ -190,22 +192,30 @@ def best_rollout(
     runner_ups: int = 0,
     stop_at: float | None = None,
     look_ahead: bool = False,
+    progress: Progress | None = None,
 ) -> Rollout:
     """The greedy rollout, or the best of it and ``samples - 1`` seeded sampled ones (for
     ``rule:random``, which has no greedy rollout, the best of ``samples`` draws); with
     ``policy_guard``, under that guard of :mod:`agv_rl.policies.policy_guard`; ``runner_ups`` and
     ``look_ahead``: see :func:`agv_rl.policies.base.rollout`. ``stop_at`` (a ``time.perf_counter()`` value):
     the rollout running then is finished first come, first served (under a policy guard, by its
-    standing completion) and no more samples start."""
+    standing completion) and no more samples start. ``progress``: called with the share of the
+    ``samples`` rollouts done (within a policy guard's rollout after each decision, else after
+    each rollout)."""
     limit = max_agvs or None
+    sampler = hasattr(policy, "probabilities")
+    runs = samples if sampler or getattr(policy, "samples_itself", False) else 1
 
-    def one(rng: np.random.Generator | None) -> Rollout:
+    def one(rng: np.random.Generator | None, index: int) -> Rollout:
         if policy_guard == "learned":
             from agv_rl.policies.learned_guard import LearnedGuarded
 
             return rollout(LearnedGuarded(policy), instance, max_agvs=limit, rng=rng, stop_at=stop_at)
         if policy_guard is not None:
-            return guarded_rollout(policy, instance, policy_guard, max_agvs=limit, rng=rng, stop_at=stop_at)
+            within = None if progress is None else _share_of(progress, index, runs)
+            return guarded_rollout(
+                policy, instance, policy_guard, max_agvs=limit, rng=rng, stop_at=stop_at, progress=within
+            )
         return rollout(
             policy,
             instance,
@@ -217,15 +227,22 @@ def best_rollout(
             look_ahead=look_ahead,
         )
 
-    rollouts = [one(None)]
+    rollouts = [one(None, 0)]
     rng = np.random.default_rng(seed)
-    sampler = hasattr(policy, "probabilities")
-    if sampler or getattr(policy, "samples_itself", False):  # rule:random: its next draws
-        for _ in range(samples - 1):
-            if out_of_time(stop_at):
-                break
-            rollouts.append(one(rng if sampler else None))
+    for index in range(1, runs):  # rule:random's next draws need no rng of ours
+        if progress is not None:
+            progress(index / runs)
+        if out_of_time(stop_at):
+            break
+        rollouts.append(one(rng if sampler else None, index))
+    if progress is not None:
+        progress(1.0)
     return min(rollouts, key=lambda r: r.score)
+
+
+def _share_of(progress: Progress, index: int, runs: int) -> Progress:
+    """``progress`` for rollout ``index`` of ``runs``: its own share mapped onto the whole."""
+    return lambda share: progress((index + share) / runs)
 
 
 def _confidence(
@@ -330,12 +347,21 @@ def with_fallback(make: Callable[[], Proposal], instance: Instance) -> Proposal:
 
 
 def rollout_result(
-    instance: Instance, spec: str, *, seed: int = 0, samples: int = 1, time_budget: float | None = None
+    instance: Instance,
+    spec: str,
+    *,
+    seed: int = 0,
+    samples: int = 1,
+    time_budget: float | None = None,
+    progress: Progress | None = None,
 ) -> Result:
     """The proposer's own timetable as a Result: feasible, or infeasible with no timetable.
-    ``time_budget``: as :func:`propose`'s (``info["cut_after"]`` when it ran out)."""
+    ``time_budget``: as :func:`propose`'s (``info["cut_after"]`` when it ran out); ``progress``:
+    :func:`best_rollout`'s (``agv-rl solve --solver ppo`` draws a bar with it)."""
     _check_budget(time_budget)
-    best, seconds = _timed_best_rollout(spec, instance, seed=seed, samples=samples, time_budget=time_budget)
+    best, seconds = _timed_best_rollout(
+        spec, instance, seed=seed, samples=samples, time_budget=time_budget, progress=progress
+    )
     return as_result(best, spec, seconds)
 
 
@@ -352,6 +378,7 @@ def _timed_best_rollout(
     samples: int,
     unsuffixed: str = DEFAULT_POLICY_GUARD,
     time_budget: float | None = None,
+    progress: Progress | None = None,
 ) -> tuple[Rollout, float]:
     """The named proposer's best rollout, and the seconds it took (not counting loading a bundle,
     a one-off cost, not the proposal's); ``unsuffixed``: see :meth:`ProposerSpec.parse`;
@@ -361,6 +388,6 @@ def _timed_best_rollout(
     start = time.perf_counter()
     stop_at = None if time_budget is None else start + time_budget
     best = parsed.best_rollout_of(
-        policy, instance, max_agvs=max_agvs, samples=samples, seed=seed, stop_at=stop_at
+        policy, instance, max_agvs=max_agvs, samples=samples, seed=seed, stop_at=stop_at, progress=progress
     )
     return best, time.perf_counter() - start

@@ -278,3 +278,28 @@ def test_ppo_is_the_auto_guard_as_a_solver_and_the_ranked_guard_as_a_warm_start(
     ranked = propose("ppo@rankguard", instance).zone_orders
     assert propose("ppo", instance).zone_orders == ranked
     assert propose("ppo@autoguard", instance).zone_orders != ranked  # an explicit suffix is kept
+
+
+def test_a_rollouts_progress_rises_to_one_and_changes_nothing():
+    """``progress`` hears the share of the work done: never falling, the first of two samples
+    within the first half, 1.0 at the end; and the rollout is the same as without it."""
+    instance = generate("line", 24, 706)
+    shares = []
+    heard = rollout_result(instance, "ppo", samples=2, progress=shares.append)
+    assert len(shares) > 10
+    assert shares == sorted(shares) and shares[-1] == 1.0
+    assert 0.0 < shares[0] <= 0.5
+    assert heard.objective == rollout_result(instance, "ppo", samples=2).objective
+
+
+def test_the_share_bar_draws_on_stderr_only_when_enabled(capsys):
+    from agv_rl.cli.progress import share_bar
+
+    with share_bar("ppo rollout", enabled=False) as progress:
+        assert progress is None
+    with share_bar("ppo rollout", enabled=True) as progress:
+        for share in (0.0, 0.25, 0.25, 1.0):
+            progress(share)
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert "ppo rollout" in captured.err  # (tqdm throttles its redraws, so not every percent shows)

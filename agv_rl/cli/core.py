@@ -235,12 +235,21 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
     warm_flags = {"--mode": args.mode, "--fix-fraction": args.fix_fraction, "--samples": args.samples}
     sampled_rule = args.samples is not None and _is_random_rule(args.solver)
     if args.warm_start is None and (_is_policy_solver(args.solver) or sampled_rule):
+        from agv_rl.cli.progress import share_bar
         from agv_rl.proposers import rollout_result
 
         seed, budget = options.get("seed", 0), options.get("time_limit")  # no limit unless given
-        return rollout_result(
-            instance, args.solver, seed=seed, samples=args.samples or 1, time_budget=budget
-        ).checked()
+        # a policy's rollout can take half a minute at 200 AGVs: a bar where someone is watching
+        with share_bar(f"{args.solver} rollout", enabled=sys.stderr.isatty()) as progress:
+            found = rollout_result(
+                instance,
+                args.solver,
+                seed=seed,
+                samples=args.samples or 1,
+                time_budget=budget,
+                progress=progress,
+            )
+        return found.checked()
     if args.warm_start is None:
         given = [flag for flag, value in warm_flags.items() if value is not None]
         if given:

@@ -10,7 +10,7 @@ Gymnasium environment, through the same dispatch process and encoding the enviro
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -241,6 +241,10 @@ def rollout_encoder(policy: Policy, instance: Instance, max_agvs: int | None) ->
     if max_agvs:
         return Encoder.for_instance(instance, max_agvs, counts=getattr(policy, "counts", "rows"))
     return Encoder(max(DEFAULT_MAX_AGVS, len(instance.agvs)))
+
+
+# a rollout's progress callback: called with the share of its work done so far, from 0 to 1
+Progress = Callable[[float], None]
 
 
 def out_of_time(stop_at: float | None) -> bool:

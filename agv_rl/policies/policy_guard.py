@@ -133,7 +133,15 @@ import numpy as np
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
 from agv_rl.instance import Instance, OrderPair
-from agv_rl.policies.base import Policy, Rollout, out_of_time, record_choice, rollout, rollout_encoder
+from agv_rl.policies.base import (
+    Policy,
+    Progress,
+    Rollout,
+    out_of_time,
+    record_choice,
+    rollout,
+    rollout_encoder,
+)
 from agv_rl.policies.guard import FIRST_COME, RUNNER_UPS, TOLERANCE, FirstComeGuard, Outcome
 from agv_rl.policies.rules import make_policy
 
@@ -360,6 +368,7 @@ def policy_guarded_rollout(
     started: float | None = None,
     stop_at: float | None = None,
     look_aheads: Sequence[LookAhead] | None = None,
+    progress: Progress | None = None,
 ) -> Rollout:
     """``policy`` rolled out under a :class:`PolicyGuard` (greedy, or sampled with ``rng``).
 
@@ -372,6 +381,7 @@ def policy_guarded_rollout(
     ``perf_counter()`` its seconds count from (default: now). ``stop_at`` (a ``perf_counter()``
     value): once it has passed, the rest follows the standing completion, no look-ahead run
     (``Rollout.cut_after`` says where), so the guarantee holds and the rest costs next to nothing.
+    ``progress``: called after each decision with the share of passages made.
     """
     encoder = rollout_encoder(policy, instance, max_agvs)
     start = time.perf_counter() if started is None else started
@@ -407,6 +417,8 @@ def policy_guarded_rollout(
         record_choice(chosen, decision, action, probabilities)
         encoder.apply(process, action)
         actions.append(action)
+        if progress is not None:
+            progress(process.passed / process.plan.total_passages)
     return Rollout.finished(process, actions, chosen, start, guard.overruled, cut_after)
 
 
@@ -425,6 +437,7 @@ def auto_guarded_rollout(
     rule_look_ahead_agvs: int = RULE_LOOK_AHEAD_AGVS,
     all_rules_agvs: int = ALL_RULES_AGVS,
     stop_at: float | None = None,
+    progress: Progress | None = None,
 ) -> Rollout:
     """The better of the look-ahead-guard rollout (``@lookguard``) and the ranked-guard rollout
     (``@rankguard``), improved by the ``best`` policy guard, which starts from both too and so
@@ -441,7 +454,8 @@ def auto_guarded_rollout(
 
     ``stop_at``: the rollouts' (:func:`agv_rl.policies.base.rollout`): no ranked-guard rollout or
     policy guard after a rollout it cut, or once it has passed; a policy guard running then
-    follows its standing completion to the end (:func:`policy_guarded_rollout`).
+    follows its standing completion to the end (:func:`policy_guarded_rollout`). ``progress``:
+    the policy guard's (the two rollouts before it take a small share of the time).
     """
     start = time.perf_counter()
     ranked_guard = {
@@ -468,6 +482,7 @@ def auto_guarded_rollout(
         started=start,
         stop_at=stop_at,
         look_aheads=auto_look_aheads(policy, agvs, look_ahead_agvs, all_rules_agvs),
+        progress=progress,
     )
 
 
@@ -498,9 +513,14 @@ def guarded_rollout(
     max_agvs: int | None = None,
     rng: np.random.Generator | None = None,
     stop_at: float | None = None,
+    progress: Progress | None = None,
 ) -> Rollout:
     """``policy`` rolled out under the guard of this module that ``guard`` names (``"self"``,
     ``"best"`` or ``"auto"``, as :data:`SUFFIXES` maps them), with the default budgets."""
     if guard == "auto":
-        return auto_guarded_rollout(policy, instance, max_agvs=max_agvs, rng=rng, stop_at=stop_at)
-    return policy_guarded_rollout(policy, instance, base=guard, max_agvs=max_agvs, rng=rng, stop_at=stop_at)
+        return auto_guarded_rollout(
+            policy, instance, max_agvs=max_agvs, rng=rng, stop_at=stop_at, progress=progress
+        )
+    return policy_guarded_rollout(
+        policy, instance, base=guard, max_agvs=max_agvs, rng=rng, stop_at=stop_at, progress=progress
+    )
