@@ -118,7 +118,8 @@ them, 300 each: on the 18 selection instances of that size (seeds 13,000,000) 0.
 rule alone with 150 (better on 14, worse on none), at 1.9 times its time (8.5 s a rollout against
 4.4 s, two runs at a time on this machine); Smith's alone with 300 gave 0.9996 (better on 6: the
 budget ran out on factory instances), the two with 150 each 0.9983 (8), all five with 150 0.9978
-(8) at 3.4 times the time.
+(8) at 3.4 times the time. ``benchmarks/look_aheads.py`` runs these comparisons again (its
+defaults: the 30 selection instances, the look-aheads before against these).
 """
 
 from __future__ import annotations
