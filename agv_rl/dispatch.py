@@ -55,7 +55,7 @@ from agv_rl.schedule import Schedule
 from agv_rl.timetable import earliest_timetable
 
 if TYPE_CHECKING:
-    from agv_rl.first_come import Tables
+    from agv_rl.first_come import Snapshot, Tables
 
 Track = tuple[str, str]  # a single track, its zones sorted
 Claim = tuple[Track, int]  # a track and the direction it is used in (+1: sorted order)
@@ -669,7 +669,7 @@ class DispatchProcess:
         (see :mod:`agv_rl.first_come`). Much faster than a copy and :meth:`finish_first_come`:
         for the first-come guard's look-aheads.
         """
-        from agv_rl.first_come import Snapshot, finish, snapshot_lists
+        from agv_rl.first_come import finish
 
         decision = self.decision
         if decision is None:
@@ -690,10 +690,28 @@ class DispatchProcess:
                 self.dispatch(rank)  # raises the IllegalAction that dispatching it would, changing nothing
             first = decision.candidates[rank]
         tables = self.plan.first_come_tables
+        state = self.first_come_snapshot(deferred, first)
+        return finish(
+            tables,
+            state,
+            excess_above=excess_above,
+            excess_floor=excess_floor,
+            objective_above=objective_above,
+        )
+
+    def first_come_snapshot(
+        self, deferred: Mapping[str, frozenset[int]] | None = None, first: Candidate | None = None
+    ) -> Snapshot:
+        """The state the compiled completions read (:mod:`agv_rl.first_come`), copied: the zones
+        kept waiting (default: the process's own) and a passage to make first (default: none)."""
+        from agv_rl.first_come import Snapshot, snapshot_lists
+
+        tables = self.plan.first_come_tables
         zone_free, lane_free, queues, directions, holders = snapshot_lists(
             tables, self._zone_free, self._lane_free, self._lane_queue, self._track_use
         )
-        state = Snapshot(
+        waiting = self._deferred if deferred is None else deferred
+        return Snapshot(
             position=list(self.position),
             arrival=list(self.arrival),
             last_leave=[times[-1] if times else 0 for times in self.leave],
@@ -703,15 +721,8 @@ class DispatchProcess:
             track_direction=directions,
             track_holders=holders,
             overrun=list(self._overrun),
-            deferred={tables.zone_ids[zone]: passed_up for zone, passed_up in deferred.items()},
+            deferred={tables.zone_ids[zone]: passed_up for zone, passed_up in waiting.items()},
             first=None if first is None else (first.index, first.position, first.enter, first.leave),
-        )
-        return finish(
-            tables,
-            state,
-            excess_above=excess_above,
-            excess_floor=excess_floor,
-            objective_above=objective_above,
         )
 
     def _ready_by_zone(self) -> dict[str, list[Candidate]]:

@@ -78,6 +78,39 @@ class ArrayTables:
     deadline_at: np.ndarray
     queue_ptr: np.ndarray  # lane l's ring buffer: queue_ptr[l]..queue_ptr[l + 1]
 
+    def static(self) -> tuple[Any, ...]:
+        """The tables as the kernels take them, in their order."""
+        return (
+            self.zone_time,
+            self.total_passages,
+            self.route,
+            self.route_len,
+            self.lane_into,
+            self.lane_out,
+            self.lane_in,
+            self.headway_out,
+            self.claim_ptr,
+            self.claim_track,
+            self.claim_dir,
+            self.releases,
+            self.latest_enter,
+            self.remaining,
+            self.window,
+            self.cost,
+            self.zone_lane_ptr,
+            self.zone_lane,
+            self.start_ptr,
+            self.start_agv,
+            self.rival_ptr,
+            self.rival_agv,
+            self.rival_at,
+            self.deadline_ptr,
+            self.deadline,
+            self.deadline_agv,
+            self.deadline_at,
+            self.queue_ptr,
+        )
+
     @classmethod
     def of(cls, tables: Any) -> ArrayTables:  # tables: agv_rl.first_come.Tables
         agvs = len(tables.route)
@@ -146,6 +179,41 @@ class ArrayTables:
         )
 
 
+def state_arrays(arrays: ArrayTables, state: Any) -> tuple[np.ndarray, ...]:
+    """A :class:`agv_rl.first_come.Snapshot` as the kernels' state arrays, in their order (fresh
+    copies: the kernels write to them)."""
+    zones = len(arrays.zone_lane_ptr) - 1
+    agvs = len(arrays.route_len)
+    queue_buf = np.zeros(int(arrays.queue_ptr[-1]), dtype=np.int64)
+    queue_head = np.zeros(len(arrays.queue_ptr) - 1, dtype=np.int64)
+    queue_len = np.zeros(len(arrays.queue_ptr) - 1, dtype=np.int64)
+    for lane, queue in enumerate(state.lane_queue):
+        base = arrays.queue_ptr[lane]
+        for k, agv in enumerate(queue):
+            queue_buf[base + k] = agv
+        queue_len[lane] = len(queue)
+    deferred = np.zeros(zones, dtype=np.bool_)
+    passed_up = np.zeros((zones, agvs), dtype=np.bool_)
+    for zone, agv_set in state.deferred.items():
+        deferred[zone] = True
+        passed_up[zone, list(agv_set)] = True
+    return (
+        np.array(state.position, dtype=np.int64),
+        np.array(state.arrival, dtype=np.int64),
+        np.array(state.last_leave, dtype=np.int64),
+        np.array([NONE_TIME if f is None else f for f in state.zone_free], dtype=np.int64),
+        np.array([NONE_TIME if f is None else f for f in state.lane_free], dtype=np.int64),
+        queue_buf,
+        queue_head,
+        queue_len,
+        np.array(state.track_direction, dtype=np.int64),
+        np.array(state.track_holders, dtype=np.int64),
+        np.array(state.overrun, dtype=np.float64),
+        deferred,
+        passed_up,
+    )
+
+
 def _csr(lists: Any) -> tuple[np.ndarray, Any]:
     """Offsets and the flattened items (an int64 array when the items are numbers)."""
     ptr = np.zeros(len(lists) + 1, dtype=np.int64)
@@ -169,65 +237,11 @@ def finish_compiled(
     """:func:`agv_rl.first_come.finish` through the compiled kernel; the same result."""
     from agv_rl.first_come import BOUND_MARGIN
 
-    zones = len(arrays.zone_lane_ptr) - 1
-    agvs = len(arrays.route_len)
-    queue_buf = np.zeros(int(arrays.queue_ptr[-1]), dtype=np.int64)
-    queue_head = np.zeros(len(arrays.queue_ptr) - 1, dtype=np.int64)
-    queue_len = np.zeros(len(arrays.queue_ptr) - 1, dtype=np.int64)
-    for lane, queue in enumerate(state.lane_queue):
-        base = arrays.queue_ptr[lane]
-        for k, agv in enumerate(queue):
-            queue_buf[base + k] = agv
-        queue_len[lane] = len(queue)
-    deferred = np.zeros(zones, dtype=np.bool_)
-    passed_up = np.zeros((zones, agvs), dtype=np.bool_)
-    for zone, agv_set in state.deferred.items():
-        deferred[zone] = True
-        passed_up[zone, list(agv_set)] = True
     first = state.first if state.first is not None else (-1, 0, 0, 0)
     objective_limit = objective_above + BOUND_MARGIN * max(1.0, abs(objective_above))
     status, excess, objective = compiled(
-        arrays.zone_time,
-        arrays.total_passages,
-        arrays.route,
-        arrays.route_len,
-        arrays.lane_into,
-        arrays.lane_out,
-        arrays.lane_in,
-        arrays.headway_out,
-        arrays.claim_ptr,
-        arrays.claim_track,
-        arrays.claim_dir,
-        arrays.releases,
-        arrays.latest_enter,
-        arrays.remaining,
-        arrays.window,
-        arrays.cost,
-        arrays.zone_lane_ptr,
-        arrays.zone_lane,
-        arrays.start_ptr,
-        arrays.start_agv,
-        arrays.rival_ptr,
-        arrays.rival_agv,
-        arrays.rival_at,
-        arrays.deadline_ptr,
-        arrays.deadline,
-        arrays.deadline_agv,
-        arrays.deadline_at,
-        arrays.queue_ptr,
-        np.array(state.position, dtype=np.int64),
-        np.array(state.arrival, dtype=np.int64),
-        np.array(state.last_leave, dtype=np.int64),
-        np.array([NONE_TIME if f is None else f for f in state.zone_free], dtype=np.int64),
-        np.array([NONE_TIME if f is None else f for f in state.lane_free], dtype=np.int64),
-        queue_buf,
-        queue_head,
-        queue_len,
-        np.array(state.track_direction, dtype=np.int64),
-        np.array(state.track_holders, dtype=np.int64),
-        np.array(state.overrun, dtype=np.float64),
-        deferred,
-        passed_up,
+        *arrays.static(),
+        *state_arrays(arrays, state),
         np.array(first, dtype=np.int64),
         float(excess_above),
         float(excess_floor),

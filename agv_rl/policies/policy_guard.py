@@ -120,6 +120,14 @@ rule alone with 150 (better on 14, worse on none), at 1.9 times its time (8.5 s 
 budget ran out on factory instances), the two with 150 each 0.9983 (8), all five with 150 0.9978
 (8) at 3.4 times the time. ``benchmarks/look_aheads.py`` runs these comparisons again (its
 defaults: the 30 selection instances, the look-aheads before against these).
+
+Why the rules' look-aheads run compiled (the twenty-third stop). A rule's guarded completion
+(:func:`finish_with_policy` with a rule) runs in :mod:`agv_rl.rule_completion_jit` where numba is
+installed: the same completion to the last bit, the same actions (``tests/test_rule_completion.py``),
+so every rollout is unchanged, action for action. It is 5 to 12 times faster a completion at 150
+to 300 AGVs, and the auto guard's rollout 3.1 times faster on the 30 selection instances: 1.02 s
+against 4.09 s at 41 to 100 AGVs, 3.74 s against 12.58 s at 101 to 200
+(``benchmarks/rule_completion_speed.py``, which asserts that both give the same rollout).
 """
 
 from __future__ import annotations
@@ -143,6 +151,7 @@ from agv_rl.policies.base import (
     rollout,
     rollout_encoder,
 )
+from agv_rl.policies.completion import Completion, compiled_rule_completion, compiles
 from agv_rl.policies.guard import FIRST_COME, RUNNER_UPS, TOLERANCE, FirstComeGuard, Outcome
 from agv_rl.policies.rules import make_policy
 
@@ -182,22 +191,6 @@ class LookAhead:
 
     policy: Policy
     budget: int
-
-
-@dataclass
-class Completion:
-    """How a state can be finished: its outcome and the actions that reach it, in order; once
-    they run out, first come, first served (so an FCFS completion lists no actions at all)."""
-
-    outcome: Outcome
-    actions: deque[int]
-
-    def next_action(self) -> int:
-        return self.actions[0] if self.actions else FIRST_COME
-
-    def advance(self) -> None:
-        if self.actions:
-            self.actions.popleft()
 
 
 def _greedy(policy: Policy, encoder: Encoder, process: DispatchProcess) -> tuple[int, np.ndarray | None]:
@@ -248,7 +241,10 @@ def finish_with_policy(
     """The policy's greedy completion of a copy of ``process``, with its actions; None once its
     window excess passes ``give_up_above``. ``guarded``: each of those greedy choices passes the
     first-come guard (the policy as it is meant to run), so the completion is never worse than
-    the FCFS completion of the same state; unguarded, the raw policy's choices."""
+    the FCFS completion of the same state; unguarded, the raw policy's choices. A rule's guarded
+    completion runs compiled where it can (:mod:`agv_rl.rule_completion_jit`): the same one."""
+    if guarded and compiles(policy, process):
+        return compiled_rule_completion(policy, process, give_up_above)
     twin = process.clone(bounds=_reads_bounds(policy))
     vetting = FirstComeGuard(twin, encoder) if guarded else None
     if vetting is not None and vetting.standing.window_excess > give_up_above + TOLERANCE:
@@ -310,7 +306,7 @@ class PolicyGuard:
 
     def vet(self, process: DispatchProcess, action: int) -> int:
         """The action to carry out (the standing completion then follows from it)."""
-        standing_next = self.standing.next_action()
+        standing_next = self.standing.next_action(process)
         if action == standing_next or self._try(process, action):
             chosen = action
         else:
@@ -323,9 +319,9 @@ class PolicyGuard:
         self.standing.advance()
         return chosen
 
-    def follow(self) -> int:
+    def follow(self, process: DispatchProcess) -> int:
         """The standing completion's next action, carried out without a look-ahead (out of time)."""
-        action = self.standing.next_action()
+        action = self.standing.next_action(process)
         self.standing.advance()
         return action
 
@@ -409,7 +405,7 @@ def policy_guarded_rollout(
         if cut_after is None and out_of_time(stop_at):
             cut_after = len(actions)
         if cut_after is not None:
-            action, probabilities = guard.follow(), None
+            action, probabilities = guard.follow(process), None
         else:
             action, probabilities = _greedy(policy, encoder, process)
             if rng is not None and probabilities is not None:

@@ -1,0 +1,130 @@
+"""The compiled guarded rule completion (agv_rl/rule_completion_jit.py) is the Python one, exactly."""
+
+import numpy as np
+import pytest
+
+from agv_rl import first_come
+from agv_rl.dispatch import DispatchProcess
+from agv_rl.generators import generate
+from agv_rl.policies import completion, make_policy
+from agv_rl.policies.base import rollout_encoder
+from agv_rl.policies.completion import ZonePassages, compiles
+from agv_rl.policies.policy_guard import (
+    FINISHING_RULES,
+    LookAhead,
+    finish_with_policy,
+    policy_guarded_rollout,
+)
+from agv_rl.rule_completion_jit import available
+
+RULES = (*FINISHING_RULES, make_policy("fcfs"))
+needs_numba = pytest.mark.skipif(
+    not available(), reason="numba is not installed (pip install 'agv-rl[fast]')"
+)
+
+
+@pytest.fixture
+def compiled_from_any_size(monkeypatch):
+    """The compiled path on every instance, however small (it waits for 200 passages otherwise)."""
+    monkeypatch.setattr(first_come, "COMPILED_FROM_PASSAGES", 0)
+
+
+def both_ways(monkeypatch, rule, encoder, process, limit):
+    """The rule's guarded completion of ``process`` by the Python loop, then by the kernel."""
+    monkeypatch.setattr(completion, "USE_COMPILED", False)
+    reference = finish_with_policy(rule, encoder, process, limit)
+    monkeypatch.setattr(completion, "USE_COMPILED", True)
+    assert compiles(rule, process)
+    return reference, finish_with_policy(rule, encoder, process, limit)
+
+
+def followed(found, encoder, process):
+    """The actions that following ``found`` takes from ``process`` (a copy), and how it ends."""
+    twin = process.clone(bounds=False)
+    actions = []
+    while not twin.done:
+        action = found.next_action(twin)
+        found.advance()
+        actions.append(action)
+        encoder.apply(twin, action)
+    return actions, (twin.window_excess, twin.objective())
+
+
+def random_states(instance, seed):
+    """States along one random rollout (waits included), every few decisions."""
+    rng = np.random.default_rng(seed)
+    driver = make_policy("random", seed=seed)
+    encoder = rollout_encoder(driver, instance, None)
+    process = DispatchProcess(instance, bounds=False)
+    while not process.done:
+        yield encoder, process
+        for _ in range(1 + int(rng.integers(0, 8))):
+            if process.done:
+                break
+            observation = encoder.encode(process)
+            action, _ = driver.predict(observation, action_masks=observation["action_mask"])
+            encoder.apply(process, action)
+
+
+@needs_numba
+@pytest.mark.parametrize(("family", "agvs", "seed"), [("line", 24, 1), ("factory", 36, 2), ("loop", 30, 3)])
+def test_the_compiled_rule_completion_is_the_python_one(
+    family, agvs, seed, monkeypatch, compiled_from_any_size
+):
+    """From states that waits and random choices reached, for every rule that finishes the auto
+    guard's look-aheads (and FCFS), with and without a window-excess limit: the same outcome to
+    the last bit, given up on alike, and followed decision by decision the same actions."""
+    instance = generate(family, agvs, seed)
+    compared = gave_up = 0
+    for encoder, process in random_states(instance, seed):
+        for rule in RULES:
+            for limit in (float("inf"), process.window_excess, 0.25):
+                reference, compiled = both_ways(monkeypatch, rule, encoder, process, limit)
+                assert (reference is None) == (compiled is None), (rule.name, limit)
+                if reference is None:
+                    gave_up += 1
+                    continue
+                assert compiled.outcome == reference.outcome
+                actions, outcome = followed(compiled, encoder, process)
+                assert actions == list(reference.actions)
+                assert outcome == (reference.outcome.window_excess, reference.outcome.objective)
+                compared += 1
+    assert compared > 50 and gave_up > 0  # both kinds of answer were compared
+
+
+@needs_numba
+def test_a_policy_guard_gives_the_same_rollout_either_way(monkeypatch, compiled_from_any_size):
+    """A policy guard whose look-aheads two rules finish: the same rollout, action for action,
+    whether their completions run compiled or in Python."""
+    instance = generate("factory", 48, 11)
+    driver = make_policy("highest_weight")
+    look_aheads = (LookAhead(FINISHING_RULES[0], 40), LookAhead(FINISHING_RULES[1], 40))
+    runs = []
+    for compiled in (False, True):
+        monkeypatch.setattr(completion, "USE_COMPILED", compiled)
+        runs.append(policy_guarded_rollout(driver, instance, base="best", look_aheads=look_aheads))
+    python, kernel = runs
+    assert kernel.actions == python.actions
+    assert (kernel.window_excess, kernel.objective) == (python.window_excess, python.objective)
+    assert kernel.overruled == python.overruled
+
+
+@needs_numba
+def test_following_a_finished_process_is_refused_clearly(compiled_from_any_size):
+    instance = generate("line", 12, 5)
+    process = DispatchProcess(instance, bounds=False)
+    found = completion.compiled_rule_completion(FINISHING_RULES[0], process)
+    passages = found.passages
+    assert isinstance(passages, ZonePassages)
+    assert len(passages.agvs) == process.plan.total_passages - process.passed
+    process.finish_first_come()
+    with pytest.raises(ValueError, match="nothing to choose"):
+        passages.action(process)
+
+
+def test_without_the_kernel_the_python_completion_runs(monkeypatch):
+    """Switched off (as without numba), no rule completion claims to compile."""
+    monkeypatch.setattr(completion, "USE_COMPILED", False)
+    process = DispatchProcess(generate("line", 12, 5), bounds=False)
+    assert not compiles(FINISHING_RULES[0], process)
+    assert not compiles(make_policy("random"), process)
