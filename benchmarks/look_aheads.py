@@ -57,7 +57,18 @@ VARIANTS: dict[str, Callable[[Policy, int], Sequence[LookAhead]]] = {
     "smith-300": lambda policy, agvs: (LookAhead(SMITH, 300),),
     "smith-and-slack": lambda policy, agvs: (LookAhead(SMITH, 150), LookAhead(SLACK, 150)),
     "five-rules": lambda policy, agvs: tuple(LookAhead(rule, 150) for rule in FINISHING_RULES),
+    "five-rules-300": lambda policy, agvs: tuple(LookAhead(rule, 300) for rule in FINISHING_RULES),
+    "smith-and-slack-600": lambda policy, agvs: (LookAhead(SMITH, 600), LookAhead(SLACK, 600)),
+    "smith-and-slack-100": lambda policy, agvs: (LookAhead(SMITH, 100), LookAhead(SLACK, 100)),
+    "none": lambda policy, agvs: (),  # no policy guard: the better of the two rollouts it starts from
 }
+
+
+def _variant(name: str) -> str:
+    variant, plus, runner_ups = name.partition("+r")
+    if variant not in VARIANTS or (plus and not runner_ups.isdigit()):
+        raise argparse.ArgumentTypeError(f"{name!r}: choose from {', '.join(VARIANTS)}, each with +rK or not")
+    return name
 
 
 def _instances(args: argparse.Namespace) -> list[Instance]:
@@ -80,14 +91,24 @@ def main() -> None:
         "--variants",
         nargs="+",
         default=["before", "auto"],
-        choices=list(VARIANTS),
-        help="look-ahead sets to compare, the first the reference (default: before auto)",
+        type=_variant,
+        help="look-ahead sets to compare, the first the reference (default: before auto); a suffix "
+        "+rK also looks ahead from the policy's K likeliest runner-ups at each decision (auto+r1)",
     )
     parser.add_argument("--policy", default="ppo")
+    parser.add_argument(
+        "--only-agvs",
+        type=int,
+        nargs=2,
+        metavar=("LOW", "HIGH"),
+        help="of the chosen instances, only those of LOW to HIGH AGVs (the set itself stays the same)",
+    )
     args = parser.parse_args()
     policy, max_agvs = resolve(args.policy)
     rows: list[tuple[int, dict[str, tuple[float, float]]]] = []
     for instance in _instances(args):
+        if args.only_agvs and not args.only_agvs[0] <= len(instance.agvs) <= args.only_agvs[1]:
+            continue
         started = time.perf_counter()
         options = {"max_agvs": max_agvs, "guard": True, "runner_ups": RUNNER_UPS}
         starts = (rollout(policy, instance, look_ahead=True, **options), rollout(policy, instance, **options))
@@ -95,13 +116,20 @@ def main() -> None:
         agvs, row = len(instance.agvs), {}
         for name in args.variants:
             started = time.perf_counter()
-            found = policy_guarded_rollout(
-                policy,
-                instance,
-                base="best",
-                max_agvs=max_agvs,
-                also_from=starts,
-                look_aheads=VARIANTS[name](policy, agvs),
+            variant, _, runner_ups = name.partition("+r")
+            look_aheads = VARIANTS[variant](policy, agvs)
+            found = (
+                policy_guarded_rollout(
+                    policy,
+                    instance,
+                    base="best",
+                    max_agvs=max_agvs,
+                    also_from=starts,
+                    look_aheads=look_aheads,
+                    runner_ups=int(runner_ups or 0),
+                )
+                if look_aheads
+                else min(starts, key=lambda done: done.score)
             )
             # our validator: the guard keeps every window where FCFS does, as on these instances
             assert found.schedule.violations() == [], f"{instance.name}: {name} broke a window"

@@ -303,3 +303,17 @@ def test_the_share_bar_draws_on_stderr_only_when_enabled(capsys):
     captured = capsys.readouterr()
     assert captured.out == ""
     assert "ppo rollout" in captured.err  # (tqdm throttles its redraws, so not every percent shows)
+
+
+def test_a_rule_under_a_policy_guard_reports_its_progress_too():
+    """``rule:NAME@autoguard`` (ppo's control) takes as long as ppo: ``solve`` passes ``progress``
+    on, which hears the shares rise to 1, and the timetable is the same as without it."""
+    from agv_rl.solvers import solve
+
+    instance = generate("line", 24, 707)
+    shares = []
+    heard = solve(instance, solver="rule:weighted_shortest@autoguard", progress=shares.append)
+    assert len(shares) > 10 and shares == sorted(shares) and shares[-1] == 1.0
+    assert heard.objective == solve(instance, solver="rule:weighted_shortest@autoguard").objective
+    with pytest.raises(InputError, match="progress"):
+        solve(instance, solver="cpsat", progress=shares.append)  # not an option of CP-SAT

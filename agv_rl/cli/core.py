@@ -255,6 +255,12 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
         if given:
             where = "with --warm-start" if given[0] != "--samples" else SAMPLED_SOLVERS
             raise InputError(given[0], warm_flags[given[0]], f"only applies {where}")
+        if _is_policy_guarded_rule(args.solver):
+            from agv_rl.cli.progress import share_bar
+
+            # rule:NAME@autoguard (ppo's control) looks ahead as long as ppo does
+            with share_bar(f"{args.solver} rollout", enabled=sys.stderr.isatty()) as progress:
+                return solve(instance, solver=args.solver, progress=progress, **options)
         return solve(instance, solver=args.solver, **options)
     if args.solver != "cpsat":
         if args.mode is not None or args.fix_fraction is not None:
@@ -295,6 +301,13 @@ def _is_random_rule(solver: str) -> bool:
     from agv_rl.policies.guard import split_guard_suffix
 
     return split_guard_suffix(solver)[0] == "rule:random"
+
+
+def _is_policy_guarded_rule(solver: str) -> bool:
+    """``rule:NAME@selfguard``, ``@bestguard`` or ``@autoguard``: a rule under a policy guard."""
+    from agv_rl.policies.policy_guard import SUFFIXES
+
+    return solver.startswith("rule:") and any(solver.endswith(suffix) for suffix in SUFFIXES)
 
 
 def _is_policy_solver(solver: str) -> bool:

@@ -128,6 +128,16 @@ so every rollout is unchanged, action for action. It is 5 to 12 times faster a c
 to 300 AGVs, and the auto guard's rollout 3.1 times faster on the 30 selection instances: 1.02 s
 against 4.09 s at 41 to 100 AGVs, 3.74 s against 12.58 s at 101 to 200
 (``benchmarks/rule_completion_speed.py``, which asserts that both give the same rollout).
+What the freed time was tried on (``benchmarks/look_aheads.py``, selection instances only), none
+of it kept: from 101 to 200 AGVs the budgets do not bind (Smith's rule and least slack with 600
+each gave every one of the 18 instances' rollouts unchanged; all five rules with 300 each 0.9995,
+better on 2, worse on 1, at 1.5 times the time); above 200 AGVs the policy guard with the two
+rules (300 each) gave 0.9988 of the two rollouts' better on 8 instances of 221 to 483 AGVs (seeds
+13,800,000, sizes by seed 13: better on 2, both line layouts), at 4.3 times the time (51 s against
+12 s a rollout), and with 100 each nothing at all; looking ahead from the policy's runner-up at
+every decision as well (``runner_ups=1``, taken only where it finishes strictly better) was worse
+on the first 8 instances of 41 to 200 AGVs (up to 1.0046 of the auto guard), as its look-aheads
+spend the budgets early.
 """
 
 from __future__ import annotations
@@ -304,14 +314,19 @@ class PolicyGuard:
         self.policy_checks = [0] * len(self.look_aheads)  # per look-ahead, against its budget
         self.overruled = 0  # driving choices not carried out
 
-    def vet(self, process: DispatchProcess, action: int) -> int:
-        """The action to carry out (the standing completion then follows from it)."""
+    def vet(self, process: DispatchProcess, action: int, alternatives: Sequence[int] = ()) -> int:
+        """The action to carry out (the standing completion then follows from it). Each of
+        ``alternatives`` (the driving policy's runner-ups) replaces the choice only if its
+        look-ahead finishes strictly better than the standing completion."""
         standing_next = self.standing.next_action(process)
         if action == standing_next or self._try(process, action):
             chosen = action
         else:
             self.overruled += 1
             chosen = standing_next
+        for alternative in alternatives:
+            if alternative != chosen and self._try(process, alternative, strictly=True):
+                chosen = alternative
         # the rollout algorithm weighs FCFS's choice too; it replaces the chosen one only if the
         # policy finishes it strictly better (a tie keeps the driving policy's choice)
         if self.base == "self" and chosen != FIRST_COME and self._try(process, FIRST_COME, strictly=True):
@@ -366,6 +381,7 @@ def policy_guarded_rollout(
     stop_at: float | None = None,
     look_aheads: Sequence[LookAhead] | None = None,
     progress: Progress | None = None,
+    runner_ups: int = 0,
 ) -> Rollout:
     """``policy`` rolled out under a :class:`PolicyGuard` (greedy, or sampled with ``rng``).
 
@@ -378,7 +394,9 @@ def policy_guarded_rollout(
     ``perf_counter()`` its seconds count from (default: now). ``stop_at`` (a ``perf_counter()``
     value): once it has passed, the rest follows the standing completion, no look-ahead run
     (``Rollout.cut_after`` says where), so the guarantee holds and the rest costs next to nothing.
-    ``progress``: called after each decision with the share of passages made.
+    ``progress``: called after each decision with the share of passages made. ``runner_ups``:
+    at each decision the policy's next so many preferences (by probability) are looked ahead
+    from too, each taken only if it finishes strictly better (:meth:`PolicyGuard.vet`).
     """
     encoder = rollout_encoder(policy, instance, max_agvs)
     start = time.perf_counter() if started is None else started
@@ -410,13 +428,21 @@ def policy_guarded_rollout(
             action, probabilities = _greedy(policy, encoder, process)
             if rng is not None and probabilities is not None:
                 action = int(rng.choice(len(probabilities), p=probabilities))
-            action = guard.vet(process, action)
+            action = guard.vet(process, action, _runner_ups(probabilities, action, runner_ups))
         record_choice(chosen, decision, action, probabilities)
         encoder.apply(process, action)
         actions.append(action)
         if progress is not None:
             progress(process.passed / process.plan.total_passages)
     return Rollout.finished(process, actions, chosen, start, guard.overruled, cut_after)
+
+
+def _runner_ups(probabilities: np.ndarray | None, action: int, count: int) -> list[int]:
+    """The ``count`` likeliest actions after ``action`` (none without probabilities)."""
+    if not count or probabilities is None:
+        return []
+    ranked = np.argsort(-probabilities, kind="stable")
+    return [int(a) for a in ranked if a != action and probabilities[a] > 0][:count]
 
 
 def _as_completion(done: Rollout) -> Completion:

@@ -36,7 +36,7 @@ from agv_rl.dispatch import Candidate, DispatchProcess
 from agv_rl.encoding import CANDIDATE_FEATURES, FEATURE_LIMIT
 from agv_rl.errors import InputError
 from agv_rl.instance import Instance
-from agv_rl.policies.base import Policy, rollout, rollout_result
+from agv_rl.policies.base import Policy, Progress, rollout, rollout_result
 from agv_rl.policies.guard import GUARD_SUFFIXES, LOOK_AHEAD_GUARD, split_guard_suffix
 from agv_rl.result import Result
 
@@ -233,6 +233,7 @@ def solve_with_rule(
     seed: int = 0,
     time_limit: float | None = None,
     workers: int | None = None,
+    progress: Progress | None = None,
 ) -> Result:
     """Dispatch ``instance`` with a rule; a timetable is returned only if it is feasible.
 
@@ -246,6 +247,7 @@ def solve_with_rule(
     that one set of options fits every solver, and changes nothing (a rule runs on one thread).
     Nor does ``time_limit``, except under those last three guards, whose look-aheads take seconds
     on large fleets: once it has passed, the rollout follows its best completion so far.
+    ``progress``: under those three, called with the share of passages made (a progress bar).
     """
     if time_limit is not None and not time_limit > 0:
         raise InputError("time_limit", time_limit, "must be a positive number of seconds")
@@ -253,7 +255,7 @@ def solve_with_rule(
         raise InputError("workers", workers, "must be at least 1")
     rule, guard, runner_ups = split_guard_suffix(name)
     if "@" in rule:
-        return _policy_guarded(instance, name, seed, time_limit)
+        return _policy_guarded(instance, name, seed, time_limit, progress)
     policy = make_policy(rule, seed=seed)
     start = time.perf_counter()
     look_ahead = name.endswith(LOOK_AHEAD_GUARD)
@@ -261,7 +263,9 @@ def solve_with_rule(
     return rollout_result(outcome, f"rule:{name}", time.perf_counter() - start)
 
 
-def _policy_guarded(instance: Instance, name: str, seed: int, time_limit: float | None) -> Result:
+def _policy_guarded(
+    instance: Instance, name: str, seed: int, time_limit: float | None, progress: Progress | None
+) -> Result:
     """``NAME@selfguard``, ``@bestguard`` or ``@autoguard``; any other suffix is refused by name,
     with the ones a rule takes (not as an unknown rule)."""
     from agv_rl.policies.policy_guard import SUFFIXES, guarded_rollout  # it builds on this module
@@ -275,5 +279,5 @@ def _policy_guarded(instance: Instance, name: str, seed: int, time_limit: float 
     policy = make_policy(rule, seed=seed)
     start = time.perf_counter()
     stop_at = None if time_limit is None else start + time_limit
-    outcome = guarded_rollout(policy, instance, base, stop_at=stop_at)
+    outcome = guarded_rollout(policy, instance, base, stop_at=stop_at, progress=progress)
     return rollout_result(outcome, f"rule:{name}", time.perf_counter() - start)
