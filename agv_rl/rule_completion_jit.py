@@ -17,7 +17,9 @@ free), sorted by arrival, ties by instance order. The rule ranks them by its col
 encoder computes it (clipped, rounded to float32, as :meth:`agv_rl.policies.rules.RulePolicy.choose`
 reads it), and its choice stands if the FCFS completion after it (the compiled one of
 :mod:`agv_rl.first_come_jit`) is at least as good as the standing one, else the first comer
-passes. Without numba, or with ``AGV_RL_NO_JIT=1``, the Python completion runs instead.
+passes. Without numba, or with ``AGV_RL_NO_JIT=1``, the Python completion runs instead. The first
+call after an install compiles the kernel (about 20 s on a 2-core machine), cached on disk after
+that (about 0.7 s to load in each process).
 
 The helpers below are the sections of :func:`agv_rl.first_come_jit._finish` that this loop
 shares; that kernel keeps its own copies inlined by hand, because there a call per passage
