@@ -128,3 +128,43 @@ def test_without_the_kernel_the_python_completion_runs(monkeypatch):
     process = DispatchProcess(generate("line", 12, 5), bounds=False)
     assert not compiles(FINISHING_RULES[0], process)
     assert not compiles(make_policy("random"), process)
+
+
+def _out_of_time_after(decisions):
+    """An ``out_of_time`` that says so from its ``decisions``-th call on."""
+    calls = iter(range(10**6))
+    return lambda stop_at: next(calls) >= decisions
+
+
+def _cut_rollout(monkeypatch, compiled, instance, look_aheads):
+    """A policy guard driven by highest weight, its look-aheads by rules, out of time after 30
+    decisions (compiled or not)."""
+    from agv_rl.policies import policy_guard
+
+    monkeypatch.setattr(completion, "USE_COMPILED", compiled)
+    monkeypatch.setattr(policy_guard, "out_of_time", _out_of_time_after(30))
+    driver = make_policy("highest_weight")
+    return policy_guarded_rollout(driver, instance, base="best", look_aheads=look_aheads, stop_at=1.0)
+
+
+@needs_numba
+def test_a_rollout_cut_short_follows_a_compiled_completion_to_its_end(monkeypatch, compiled_from_any_size):
+    """Out of time after 30 decisions, a policy guard follows its standing completion, which the
+    kernel made: it gets there, action for action as the Python completion's would."""
+    from agv_rl.policies import policy_guard
+
+    instance = generate("factory", 48, 12)
+    look_aheads = (LookAhead(FINISHING_RULES[0], 40), LookAhead(FINISHING_RULES[1], 40))
+    python = _cut_rollout(monkeypatch, False, instance, look_aheads)
+    follow, followed_passages = policy_guard.PolicyGuard.follow, []
+
+    def recording(guard, process):
+        followed_passages.append(guard.standing.passages is not None)
+        return follow(guard, process)
+
+    monkeypatch.setattr(policy_guard.PolicyGuard, "follow", recording)
+    kernel = _cut_rollout(monkeypatch, True, instance, look_aheads)
+    assert followed_passages and all(followed_passages)  # the cut followed what the kernel made
+    assert kernel.cut_after == python.cut_after == 30
+    assert kernel.actions == python.actions
+    assert (kernel.window_excess, kernel.objective) == (python.window_excess, python.objective)
