@@ -136,8 +136,8 @@ rules (300 each) gave 0.9988 of the two rollouts' better on 8 instances of 221 t
 13,800,000, sizes by seed 13: better on 2, both line layouts), at 4.3 times the time (51 s against
 12 s a rollout), and with 100 each nothing at all; looking ahead from the policy's runner-up at
 every decision as well (``runner_ups=1``, taken only where it finishes strictly better) was worse
-on the first 8 instances of 41 to 200 AGVs (up to 1.0046 of the auto guard), as its look-aheads
-spend the budgets early.
+on the first 8 instances of 41 to 200 AGVs (1.0008 of the auto guard, worse on 5, better on 2, up
+to 1.0046), as its look-aheads spend the budgets early.
 """
 
 from __future__ import annotations
