@@ -162,10 +162,15 @@ def _refresh_best(  # type: ignore[no-untyped-def]
     if found_agv < 0:
         has_best[zone] = False
     else:
-        free = zone_free[zone]
         has_best[zone] = True
-        best_enter[zone] = found_arrival if free == NONE_TIME or free < found_arrival else free
+        best_enter[zone] = _enter(found_arrival, zone_free[zone])
         best_agv[zone] = found_agv
+
+
+@_compiled
+def _enter(arrives, free):  # type: ignore[no-untyped-def]
+    """When an AGV arriving at ``arrives`` can enter a zone free from ``free`` (NONE_TIME: never used)."""
+    return arrives if free == NONE_TIME or free < arrives else free
 
 
 @_compiled
@@ -678,7 +683,7 @@ def _rule_finish(  # type: ignore[no-untyped-def]
         best_key = 0.0
         for c in range(n):
             agv = candidates[c]
-            enter = arrival[agv] if free == NONE_TIME or free < arrival[agv] else free
+            enter = _enter(arrival[agv], free)
             key = _rule_key(
                 feature,
                 per_cost,
@@ -704,7 +709,7 @@ def _rule_finish(  # type: ignore[no-untyped-def]
         if pick != 0:
             agv = candidates[pick]
             at = position[agv]
-            enter = arrival[agv] if free == NONE_TIME or free < arrival[agv] else free
+            enter = _enter(arrival[agv], free)
             first[0], first[1], first[2] = agv, at, enter
             first[3] = _leave_of(agv, at, enter, zone_time, lane_out, lane_free, headway_out)
             objective_above = standing_objective + TOLERANCE
@@ -716,7 +721,7 @@ def _rule_finish(  # type: ignore[no-untyped-def]
                 standing_excess, standing_objective = excess, objective
                 index = agv
         at = position[index]
-        enter = arrival[index] if free == NONE_TIME or free < arrival[index] else free
+        enter = _enter(arrival[index], free)
         leave = _leave_of(index, at, enter, zone_time, lane_out, lane_free, headway_out)
         touched_count, next_zone = _move(
             index,

@@ -157,6 +157,7 @@ from agv_rl.policies.base import (
     Progress,
     Rollout,
     out_of_time,
+    ranked_by_probability,
     record_choice,
     rollout,
     rollout_encoder,
@@ -441,8 +442,7 @@ def _runner_ups(probabilities: np.ndarray | None, action: int, count: int) -> li
     """The ``count`` likeliest actions after ``action`` (none without probabilities)."""
     if not count or probabilities is None:
         return []
-    ranked = np.argsort(-probabilities, kind="stable")
-    return [int(a) for a in ranked if a != action and probabilities[a] > 0][:count]
+    return ranked_by_probability(action, probabilities)[1 : 1 + count]
 
 
 def _as_completion(done: Rollout) -> Completion:
