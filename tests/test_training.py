@@ -43,6 +43,21 @@ def test_a_tiny_training_run_gives_a_loadable_bundle(tiny_bundle):
     assert checkpoints, "checkpoints are written for --resume"
 
 
+def test_loading_the_shipped_bundle_builds_no_optimizer():
+    """Torch's Adam imports torch._dynamo (about 1 s a process); a loaded bundle only runs."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys; from agv_rl.policies.ppo import load_bundle; policy = load_bundle(); "
+        "print('torch._dynamo' in sys.modules, type(policy.network.optimizer).__name__)"
+    )
+    found = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    assert found.stdout.split() == ["False", "InferenceOnly"]
+    with pytest.raises(RuntimeError, match="for inference"):
+        load_bundle().network.optimizer.step()
+
+
 def test_bundles_with_another_observation_spec_are_refused(tiny_bundle, tmp_path):
     tensors = load_file(str(tiny_bundle))
     with safe_open(str(tiny_bundle), framework="pt") as handle:

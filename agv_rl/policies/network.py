@@ -129,6 +129,20 @@ class _SplitHeads(nn.Module):
         return self.value_net(context if self.critic_globals else context[..., : self.hidden])
 
 
+class InferenceOnly:
+    """The optimizer of a network that is only evaluated (a loaded bundle). Why: building torch's
+    Adam imports ``torch._dynamo``, about 1 s of every process that loads a policy to run it."""
+
+    def __init__(self, params: Any, lr: float = 0.0, **kwargs: Any) -> None:
+        del params, lr, kwargs
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        raise RuntimeError("a loaded bundle's network is for inference: train it through training/")
+
+    def step(self, closure: Any = None) -> None:
+        self.zero_grad()
+
+
 class CandidateScoringPolicy(MaskableMultiInputActorCriticPolicy):
     """MaskablePPO's multi-input policy with the equivariant scorer above."""
 

@@ -251,7 +251,7 @@ def _network(settings: Mapping[str, Any], max_agvs: int) -> Any:
     """An untrained CandidateScoringPolicy of a bundle's network settings."""
     from gymnasium import spaces
 
-    from agv_rl.policies.network import CandidateScoringPolicy
+    from agv_rl.policies.network import CandidateScoringPolicy, InferenceOnly
 
     return CandidateScoringPolicy(
         Encoder(max_agvs).observation_space(),
@@ -261,6 +261,7 @@ def _network(settings: Mapping[str, Any], max_agvs: int) -> Any:
         value_hidden=int(settings.get("value_hidden", 64)),
         critic_globals=bool(settings.get("critic_globals", False)),
         pooling=str(settings.get("pooling", "mean")),
+        optimizer_class=InferenceOnly,
     )
 
 
