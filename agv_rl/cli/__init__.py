@@ -6,10 +6,12 @@ Bad input of any kind prints one line on stderr and exits 2; no traceback reache
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import logging
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 from agv_rl.cli.parsing import EXIT_BAD_INPUT, CliParser
 from agv_rl.errors import AgvRlError
@@ -50,11 +52,33 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _StderrNotice(logging.Handler):
+    """The package's notices as ``agv-rl: ...`` lines on whatever ``sys.stderr`` is when they come."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        print(f"agv-rl: {record.getMessage()}", file=sys.stderr, flush=True)
+
+
+@contextlib.contextmanager
+def _notices_on_stderr() -> Iterator[None]:
+    """For one command: the ``agv_rl`` logger's INFO notices (a kernel compiling) on stderr."""
+    logger = logging.getLogger("agv_rl")
+    handler, level = _StderrNotice(), logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.handler(args) or 0)
+        with _notices_on_stderr():
+            return int(args.handler(args) or 0)
     except AgvRlError as error:
         print(f"agv-rl: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
