@@ -30,6 +30,8 @@ completions it starts.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from concurrent.futures import Executor
 from typing import Any
 
 import numpy as np
@@ -73,13 +75,47 @@ def finish_with_rule_compiled(
     the AGV and zone of every passage it makes, in order; None once its window excess passes
     ``give_up_above`` (or its FCFS completion's does, where it starts). ``agv_columns``: the
     AGVs' releases and weights, the time scale, the largest weight and cost, the feature limit."""
+    return finish_with_rules_compiled(arrays, state, (rule,), agv_columns, give_up_above)[0]
+
+
+def finish_with_rules_compiled(
+    arrays: ArrayTables,
+    state: Any,
+    rules: Sequence[tuple[int, bool, bool]],
+    agv_columns: tuple[np.ndarray, np.ndarray, float, float, float, float],
+    give_up_above: float,
+    pool: Executor | None = None,
+) -> list[tuple[float, float, np.ndarray, np.ndarray] | None]:
+    """:func:`finish_with_rule_compiled` of each of ``rules`` from the same ``state``, in order:
+    the state's arrays are built once, and with ``pool`` the completions run side by side (the
+    kernel holds no GIL; each works on its own copy of the state, so the results are the same)."""
+    state_of = state_arrays(arrays, state)
+    static = arrays.static()
+
+    def one(rule: tuple[int, bool, bool]) -> tuple[float, float, np.ndarray, np.ndarray] | None:
+        copies = [part.copy() for part in state_of] if len(rules) > 1 else state_of
+        return _run(static, copies, arrays.total_passages, rule, agv_columns, give_up_above)
+
+    if pool is None or len(rules) < 2:
+        return [one(rule) for rule in rules]
+    return list(pool.map(one, rules))
+
+
+def _run(
+    static: tuple[Any, ...],
+    state_of: Sequence[np.ndarray],
+    total_passages: int,
+    rule: tuple[int, bool, bool],
+    agv_columns: tuple[np.ndarray, np.ndarray, float, float, float, float],
+    give_up_above: float,
+) -> tuple[float, float, np.ndarray, np.ndarray] | None:
     feature, per_cost, highest_first = rule
     release, weight, time_scale, max_weight, max_cost, limit = agv_columns
-    passage_agv = np.empty(arrays.total_passages, dtype=np.int64)
-    passage_zone = np.empty(arrays.total_passages, dtype=np.int64)
+    passage_agv = np.empty(total_passages, dtype=np.int64)
+    passage_zone = np.empty(total_passages, dtype=np.int64)
     status, excess, objective, count = _rule_finish(
-        *arrays.static(),
-        *state_arrays(arrays, state),
+        *static,
+        *state_of,
         feature,
         per_cost,
         highest_first,

@@ -5,6 +5,7 @@ import pytest
 
 from agv_rl import first_come
 from agv_rl.dispatch import DispatchProcess
+from agv_rl.errors import InputError
 from agv_rl.generators import generate
 from agv_rl.policies import completion, make_policy
 from agv_rl.policies.base import rollout_encoder
@@ -93,12 +94,14 @@ def test_the_compiled_rule_completion_is_the_python_one(
 
 
 @needs_numba
-def test_a_policy_guard_gives_the_same_rollout_either_way(monkeypatch, compiled_from_any_size):
-    """A policy guard whose look-aheads two rules finish: the same rollout, action for action,
-    whether their completions run compiled or in Python."""
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_policy_guard_gives_the_same_rollout_either_way(monkeypatch, compiled_from_any_size, threads):
+    """A policy guard whose look-aheads three rules finish: the same rollout, action for action,
+    whether their completions run in Python or compiled, one after the other or side by side."""
     instance = generate("factory", 48, 11)
     driver = make_policy("highest_weight")
-    look_aheads = (LookAhead(FINISHING_RULES[0], 40), LookAhead(FINISHING_RULES[1], 40))
+    look_aheads = tuple(LookAhead(rule, 40) for rule in FINISHING_RULES[:3])
+    monkeypatch.setattr(completion, "LOOK_AHEAD_THREADS", threads)
     runs = []
     for compiled in (False, True):
         monkeypatch.setattr(completion, "USE_COMPILED", compiled)
@@ -120,6 +123,35 @@ def test_following_a_finished_process_is_refused_clearly(compiled_from_any_size)
     process.finish_first_come()
     with pytest.raises(ValueError, match="nothing to choose"):
         passages.action(process)
+
+
+@needs_numba
+def test_several_rules_finish_one_state_as_each_alone(monkeypatch, compiled_from_any_size):
+    """The batched completions (one snapshot, on threads) are each rule's own completion."""
+    monkeypatch.setattr(completion, "LOOK_AHEAD_THREADS", 3)
+    instance = generate("loop", 30, 4)
+    for _, process in list(random_states(instance, 4))[::3]:
+        together = completion.compiled_rule_completions(FINISHING_RULES, process, process.window_excess)
+        for rule, found in zip(FINISHING_RULES, together, strict=True):
+            alone = completion.compiled_rule_completion(rule, process, process.window_excess)
+            assert (found is None) == (alone is None)
+            if found is not None:
+                assert found.outcome == alone.outcome
+                assert np.array_equal(found.passages.agvs, alone.passages.agvs)
+
+
+def test_the_look_ahead_threads_come_from_the_environment(monkeypatch):
+    monkeypatch.setattr(completion, "LOOK_AHEAD_THREADS", None)
+    monkeypatch.setenv("AGV_RL_THREADS", "1")
+    assert completion._pool(5) is None  # one thread: one after the other
+    monkeypatch.setenv("AGV_RL_THREADS", "two")
+    with pytest.raises(InputError, match="AGV_RL_THREADS: must be a whole number >= 1"):
+        completion._pool(5)
+    monkeypatch.setenv("AGV_RL_THREADS", "2")
+    pool = completion._pool(5)
+    assert pool is completion._pool(2) and completion._pool(1) is None
+    monkeypatch.setattr(completion.os, "getpid", lambda: -1)  # as in a forked child
+    assert completion._pool(2) is not pool  # the inherited pool has no threads there
 
 
 def test_without_the_kernel_the_python_completion_runs(monkeypatch):

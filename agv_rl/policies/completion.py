@@ -9,8 +9,10 @@ there: following a completion costs nothing, however it was found.
 
 from __future__ import annotations
 
+import os
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -18,6 +20,7 @@ import numpy as np
 
 from agv_rl.dispatch import DispatchPlan, DispatchProcess
 from agv_rl.encoding import FEATURE_LIMIT
+from agv_rl.errors import InputError
 from agv_rl.policies.base import Policy
 from agv_rl.policies.guard import FIRST_COME, Outcome
 
@@ -107,19 +110,64 @@ def compiled_rule_completion(
     """The rule's first-come-guarded completion of ``process`` (left untouched), as
     :func:`agv_rl.policies.policy_guard.finish_with_policy` finds it, through the compiled
     kernel; None once its window excess passes ``give_up_above``. Only where :func:`compiles`."""
-    from agv_rl.rule_completion_jit import FEATURES, finish_with_rule_compiled
+    return compiled_rule_completions((rule,), process, give_up_above)[0]
 
-    found = finish_with_rule_compiled(
+
+def compiled_rule_completions(
+    rules: Sequence[Any], process: DispatchProcess, give_up_above: float = float("inf")
+) -> list[Completion | None]:
+    """:func:`compiled_rule_completion` of each of ``rules`` (each one where :func:`compiles`),
+    in order: one snapshot of the state for all, the kernels side by side on up to
+    :data:`LOOK_AHEAD_THREADS` threads (the same completions as one after the other)."""
+    from agv_rl.rule_completion_jit import FEATURES, finish_with_rules_compiled
+
+    found = finish_with_rules_compiled(
         process.plan.first_come_tables.arrays,
         process.first_come_snapshot(),
-        (FEATURES.index(rule.feature), rule.per_cost, rule.highest_first),
+        [(FEATURES.index(rule.feature), rule.per_cost, rule.highest_first) for rule in rules],
         _agv_columns(process.plan),
         give_up_above,
+        _pool(len(rules)),
     )
-    if found is None:
+    return [
+        None
+        if each is None
+        else Completion(Outcome(each[0], each[1]), deque(), ZonePassages.of(process, each[2], each[3]))
+        for each in found
+    ]
+
+
+def _threads() -> int:
+    """``AGV_RL_THREADS`` if set, else the CPUs this process may run on."""
+    given = os.environ.get("AGV_RL_THREADS", "").strip()
+    if given:
+        try:
+            return max(1, int(given))
+        except ValueError:
+            raise InputError("AGV_RL_THREADS", given, "must be a whole number >= 1") from None
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+# Threads for the compiled look-aheads of one state (several rules finishing it at once); 1 runs
+# them one after the other; None: AGV_RL_THREADS if set, else the CPUs this process may run on.
+LOOK_AHEAD_THREADS: int | None = None
+_POOL: tuple[tuple[int, int], ThreadPoolExecutor] | None = None  # with its process and size
+
+
+def _pool(jobs: int) -> ThreadPoolExecutor | None:
+    """The look-ahead threads, or None where one thread would do. A forked child makes its own:
+    it inherits the pool but not its threads."""
+    global _POOL
+    threads = LOOK_AHEAD_THREADS if LOOK_AHEAD_THREADS is not None else _threads()
+    if jobs < 2 or threads < 2:
         return None
-    excess, objective, agvs, zones = found
-    return Completion(Outcome(excess, objective), deque(), ZonePassages.of(process, agvs, zones))
+    key = (os.getpid(), threads)
+    if _POOL is None or _POOL[0] != key:
+        _POOL = (key, ThreadPoolExecutor(threads, thread_name_prefix="agv-rl-look-ahead"))
+    return _POOL[1]
 
 
 _COLUMNS: dict[int, tuple[DispatchPlan, tuple[Any, ...]]] = {}

@@ -162,7 +162,12 @@ from agv_rl.policies.base import (
     rollout,
     rollout_encoder,
 )
-from agv_rl.policies.completion import Completion, compiled_rule_completion, compiles
+from agv_rl.policies.completion import (
+    Completion,
+    compiled_rule_completion,
+    compiled_rule_completions,
+    compiles,
+)
 from agv_rl.policies.guard import FIRST_COME, RUNNER_UPS, TOLERANCE, FirstComeGuard, Outcome
 from agv_rl.policies.rules import make_policy
 
@@ -272,6 +277,28 @@ def finish_with_policy(
     return Completion(Outcome(twin.window_excess, twin.objective()), actions)
 
 
+def finish_with_each(
+    policies: Sequence[Policy],
+    encoder: Encoder,
+    process: DispatchProcess,
+    give_up_above: float = float("inf"),
+    *,
+    guarded: bool = True,
+) -> list[Completion | None]:
+    """:func:`finish_with_policy` of each of ``policies`` from ``process``, in order; the rules'
+    compiled completions together (one snapshot, side by side on threads: the same completions)."""
+
+    def alone(policy: Policy) -> Completion | None:
+        return finish_with_policy(policy, encoder, process, give_up_above, guarded=guarded)
+
+    batched = [k for k, policy in enumerate(policies) if guarded and compiles(policy, process)]
+    if len(batched) < 2:
+        return [alone(policy) for policy in policies]
+    together = compiled_rule_completions([policies[k] for k in batched], process, give_up_above)
+    found = dict(zip(batched, together, strict=True))
+    return [found[k] if k in found else alone(policy) for k, policy in enumerate(policies)]
+
+
 def _better(first: Completion | None, second: Completion | None) -> Completion | None:
     if first is None:
         return second
@@ -303,10 +330,9 @@ class PolicyGuard:
         # the look-aheads keep finish bounds if any finisher reads them in its observation
         self._bounds = any(_reads_bounds(look.policy) for look in self.look_aheads)
         standing = finish_first_come_from(process)
-        for look in self.look_aheads:
-            standing = _better(
-                standing, finish_with_policy(look.policy, encoder, process, guarded=guarded_look_ahead)
-            )
+        policies = [look.policy for look in self.look_aheads]
+        for completion in finish_with_each(policies, encoder, process, guarded=guarded_look_ahead):
+            standing = _better(standing, completion)
         for start in starts:
             standing = _better(standing, start)
         assert standing is not None  # neither completion gives up without a limit
@@ -352,10 +378,9 @@ class PolicyGuard:
         if self.base == "best" or not left:
             found = finish_first_come_from(twin, self.standing.outcome)
             self.checks += 1
-        for k in left:
-            completion = finish_with_policy(
-                self.look_aheads[k].policy, self._encoder, twin, limit, guarded=self._guarded_look_ahead
-            )
+        policies = [self.look_aheads[k].policy for k in left]
+        completions = finish_with_each(policies, self._encoder, twin, limit, guarded=self._guarded_look_ahead)
+        for k, completion in zip(left, completions, strict=True):
             found = _better(found, completion)
             self.checks += 1
             self.policy_checks[k] += 1
