@@ -21,7 +21,9 @@ the better of the look-ahead guard's (``@lookguard``) and the ranked guard's rol
 instances of at most 200 AGVs the ``best`` policy guard starting from both (never worse than
 either; each look-ahead finished by several heuristics, the best counting: the policy and five
 rules up to 40 AGVs, the rules up to 100, Smith's rule and least slack above;
-``rule:NAME@autoguard`` is the rule's control of the same search); or a PPO proposal
+``rule:NAME@autoguard`` is the rule's control of the same search); ``@fullguard``: the auto
+guard looking ahead from every legal action at every decision up to 100 AGVs, the auto guard
+above (:mod:`agv_rl.policies.full_guard`); or a PPO proposal
 ``@learnedguard``: no
 look-ahead, the bundle's learned guard masking the choices it expects the first-come guard to
 refuse (:mod:`agv_rl.policies.learned_guard`; the bundle must carry one).
@@ -147,7 +149,8 @@ def _unknown(source: str) -> str:
     """Why ``source`` names no policy: an unknown suffix by name, else the forms that do."""
     forms = (
         "must be rule:NAME, ppo, ppo:PATH, ppo-alone or ppo-alone:PATH, optionally with @guard, "
-        "@rankguard, @lookguard or @raw (ppo also @selfguard, @bestguard, @autoguard or @learnedguard)"
+        "@rankguard, @lookguard or @raw (ppo also @selfguard, @bestguard, @autoguard, @fullguard or "
+        "@learnedguard)"
     )
     head, at, suffix = source.rpartition("@")
     if at and f"@{suffix}" in SUFFIXES:

@@ -128,7 +128,7 @@ def _proposer(text: str, policy: ServedPolicy | None, field: str = "warm_start")
 
     choices = (
         "ppo, ppo-alone, rule:NAME or none (all take @guard, @rankguard, @lookguard, @raw, "
-        "@autoguard, @selfguard or @bestguard; ppo also @learnedguard)"
+        "@autoguard, @fullguard, @selfguard or @bestguard; ppo also @learnedguard)"
     )
     try:
         ProposerSpec.parse(text)

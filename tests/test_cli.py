@@ -218,7 +218,7 @@ def test_a_rule_solver_with_a_suffix_rules_do_not_take_says_which_they_do(capsys
     err = capsys.readouterr().err
     assert err.startswith(
         "agv-rl: error: solver: a rule takes @guard, @rankguard, @lookguard, @raw, @selfguard, "
-        "@bestguard or @autoguard"
+        "@bestguard, @autoguard or @fullguard"
     )
     assert suffix in err
     assert err.count("\n") == 1  # one line

@@ -96,8 +96,9 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "the policy itself and five rules up to 40 AGVs, the rules up to 100, two of them up to 200; "
         "@lookguard, "
         "@rankguard, @guard or @raw for the look-ahead guard, the ranked guard, the first-come "
-        "guard or none (@raw: the bundle's raw actor, if it carries one), @selfguard/@bestguard "
-        "for a guard that finishes with the policy itself, "
+        "guard or none (@raw: the bundle's raw actor, if it carries one), @fullguard for the auto "
+        "guard looking ahead from every legal action up to 100 AGVs (several times slower, "
+        "better), @selfguard/@bestguard for a guard that finishes with the policy itself, "
         "@learnedguard for the bundle's learned guard; --samples K for the best of K; guarded, it "
         "reads Smith's rule as a prior, ppo-alone / ppo-alone:BUNDLE the network alone), or another "
         "registered solver",
@@ -144,7 +145,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "or none (ppo@raw: the bundle's raw actor, if it carries one; default: ppo under the ranked "
         "guard, rules raw); ppo also takes @autoguard (the better of the look-ahead and the "
         "ranked guard, then look-aheads finished by the policy and five rules up to 40 AGVs, by "
-        "the rules up to 100, by two of them up to 200), @selfguard or "
+        "the rules up to 100, by two of them up to 200), @fullguard (the auto guard looking ahead "
+        "from every legal action up to 100 AGVs), @selfguard or "
         "@bestguard (look-ahead with the policy itself) or @learnedguard (the bundle's learned "
         "guard, no look-ahead)",
     )
@@ -258,7 +260,7 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
         if _is_policy_guarded_rule(args.solver):
             from agv_rl.cli.progress import share_bar
 
-            # rule:NAME@autoguard (ppo's control) looks ahead as long as ppo does
+            # rule:NAME@autoguard (ppo's control) looks ahead as long as ppo does, @fullguard longer
             with share_bar(f"{args.solver} rollout", enabled=sys.stderr.isatty()) as progress:
                 return solve(instance, solver=args.solver, progress=progress, **options)
         return solve(instance, solver=args.solver, **options)
@@ -304,7 +306,8 @@ def _is_random_rule(solver: str) -> bool:
 
 
 def _is_policy_guarded_rule(solver: str) -> bool:
-    """``rule:NAME@selfguard``, ``@bestguard`` or ``@autoguard``: a rule under a policy guard."""
+    """``rule:NAME@selfguard``, ``@bestguard``, ``@autoguard`` or ``@fullguard``: a rule under a
+    policy guard."""
     from agv_rl.policies.policy_guard import SUFFIXES
 
     return solver.startswith("rule:") and any(solver.endswith(suffix) for suffix in SUFFIXES)

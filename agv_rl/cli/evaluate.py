@@ -33,7 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "SOLVER or SOLVER+PROPOSER; a PROPOSER is ppo, ppo:BUNDLE, ppo-alone (the network without the "
         "rule prior) or rule:NAME, suffixed @guard or @raw "
         "to choose the first-come guard (ppo runs guarded and rules raw unless told; ppo also "
-        "takes @rankguard, @autoguard, @selfguard, @bestguard or @learnedguard; unsuffixed, the "
+        "takes @rankguard, @autoguard, @fullguard, @selfguard, @bestguard or @learnedguard; unsuffixed, the "
         "method ppo is ppo@autoguard and ppo+hint hints from ppo@rankguard) "
         f"(default: {DEFAULT_METHODS})",
     )

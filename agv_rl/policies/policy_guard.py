@@ -173,8 +173,10 @@ from agv_rl.policies.rules import make_policy
 
 BASES = ("self", "best")
 # proposer and solver suffix -> the guard it names (agv_rl.proposers, solve_with_rule)
-SUFFIXES = {"@selfguard": "self", "@bestguard": "best", "@autoguard": "auto"}
+SUFFIXES = {"@selfguard": "self", "@bestguard": "best", "@autoguard": "auto", "@fullguard": "full"}
 DEFAULT_BUDGET = 16  # policy completions per rollout; see the module docstring
+# runner_ups of policy_guarded_rollout: every other legal action (agv_rl.policies.full_guard)
+EVERY_ACTION = -1
 # the largest instance on which the default guard (@autoguard) also runs the policy guard with the
 # policy's own look-ahead...
 LOOK_AHEAD_AGVS = 40
@@ -422,7 +424,8 @@ def policy_guarded_rollout(
     (``Rollout.cut_after`` says where), so the guarantee holds and the rest costs next to nothing.
     ``progress``: called after each decision with the share of passages made. ``runner_ups``:
     at each decision the policy's next so many preferences (by probability) are looked ahead
-    from too, each taken only if it finishes strictly better (:meth:`PolicyGuard.vet`).
+    from too, each taken only if it finishes strictly better (:meth:`PolicyGuard.vet`);
+    :data:`EVERY_ACTION`: every other legal action (a rule's too, in action order).
     """
     encoder = rollout_encoder(policy, instance, max_agvs)
     start = time.perf_counter() if started is None else started
@@ -454,7 +457,8 @@ def policy_guarded_rollout(
             action, probabilities = _greedy(policy, encoder, process)
             if rng is not None and probabilities is not None:
                 action = int(rng.choice(len(probabilities), p=probabilities))
-            action = guard.vet(process, action, _runner_ups(probabilities, action, runner_ups))
+            alternatives = _runner_ups(probabilities, action, runner_ups, encoder.mask(process))
+            action = guard.vet(process, action, alternatives)
         record_choice(chosen, decision, action, probabilities)
         encoder.apply(process, action)
         actions.append(action)
@@ -463,8 +467,14 @@ def policy_guarded_rollout(
     return Rollout.finished(process, actions, chosen, start, guard.overruled, cut_after)
 
 
-def _runner_ups(probabilities: np.ndarray | None, action: int, count: int) -> list[int]:
-    """The ``count`` likeliest actions after ``action`` (none without probabilities)."""
+def _runner_ups(probabilities: np.ndarray | None, action: int, count: int, mask: np.ndarray) -> list[int]:
+    """The ``count`` likeliest actions after ``action`` (none without probabilities); with
+    ``EVERY_ACTION``, every other legal one (of ``mask``): likeliest first, or without
+    probabilities (a rule) in action order, the candidates by arrival and then the wait."""
+    if count == EVERY_ACTION:
+        if probabilities is None:
+            return [int(a) for a in np.flatnonzero(mask) if a != action]
+        return ranked_by_probability(action, probabilities)[1:]
     if not count or probabilities is None:
         return []
     return ranked_by_probability(action, probabilities)[1 : 1 + count]
@@ -506,16 +516,7 @@ def auto_guarded_rollout(
     the policy guard's (the two rollouts before it take a small share of the time).
     """
     start = time.perf_counter()
-    ranked_guard = {
-        "max_agvs": max_agvs,
-        "rng": rng,
-        "guard": True,
-        "runner_ups": RUNNER_UPS,
-        "stop_at": stop_at,
-    }
-    done = [rollout(policy, instance, look_ahead=True, **ranked_guard)]  # the look-ahead guard's
-    if not out_of_time(stop_at):  # a cut rollout is out of time
-        done.append(rollout(policy, instance, **ranked_guard))
+    done = starting_rollouts(policy, instance, max_agvs=max_agvs, rng=rng, stop_at=stop_at)
     agvs = len(instance.agvs)
     if agvs > rule_look_ahead_agvs or len(done) == 1 or out_of_time(stop_at):
         best = min(done, key=lambda finished: finished.score)  # the look-ahead guard's on a tie
@@ -532,6 +533,29 @@ def auto_guarded_rollout(
         look_aheads=auto_look_aheads(policy, agvs, look_ahead_agvs, all_rules_agvs),
         progress=progress,
     )
+
+
+def starting_rollouts(
+    policy: Policy,
+    instance: Instance,
+    *,
+    max_agvs: int | None = None,
+    rng: np.random.Generator | None = None,
+    stop_at: float | None = None,
+) -> list[Rollout]:
+    """The look-ahead guard's rollout, then the ranked guard's unless the first ran out of time
+    (a cut rollout is out of time): where the auto guard starts from."""
+    ranked_guard = {
+        "max_agvs": max_agvs,
+        "rng": rng,
+        "guard": True,
+        "runner_ups": RUNNER_UPS,
+        "stop_at": stop_at,
+    }
+    done = [rollout(policy, instance, look_ahead=True, **ranked_guard)]
+    if not out_of_time(stop_at):
+        done.append(rollout(policy, instance, **ranked_guard))
+    return done
 
 
 def auto_look_aheads(
@@ -564,7 +588,14 @@ def guarded_rollout(
     progress: Progress | None = None,
 ) -> Rollout:
     """``policy`` rolled out under the guard of this module that ``guard`` names (``"self"``,
-    ``"best"`` or ``"auto"``, as :data:`SUFFIXES` maps them), with the default budgets."""
+    ``"best"``, ``"auto"`` or ``"full"``, as :data:`SUFFIXES` maps them), with the default
+    budgets (``"full"``: :mod:`agv_rl.policies.full_guard`)."""
+    if guard == "full":
+        from agv_rl.policies.full_guard import full_guarded_rollout  # it builds on this module
+
+        return full_guarded_rollout(
+            policy, instance, max_agvs=max_agvs, rng=rng, stop_at=stop_at, progress=progress
+        )
     if guard == "auto":
         return auto_guarded_rollout(
             policy, instance, max_agvs=max_agvs, rng=rng, stop_at=stop_at, progress=progress

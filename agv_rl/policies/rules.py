@@ -241,13 +241,14 @@ def solve_with_rule(
     result is ``infeasible`` with no timetable and ``info["reason"]`` says which window.
     ``NAME@guard`` runs the rule under the first-come guard (:mod:`agv_rl.policies.guard`),
     ``@rankguard`` and ``@lookguard`` under the ranked and the look-ahead guard, and
-    ``@selfguard``, ``@bestguard`` and ``@autoguard`` under the guards that look ahead with the
-    rule itself (:mod:`agv_rl.policies.policy_guard`; ``@autoguard`` is ``ppo``'s default guard,
-    so ``rule:weighted_shortest@autoguard`` is the policy's control). ``workers`` is accepted so
+    ``@selfguard``, ``@bestguard``, ``@autoguard`` and ``@fullguard`` under the guards that look
+    ahead with the rule itself (:mod:`agv_rl.policies.policy_guard`; ``@autoguard`` is ``ppo``'s
+    default guard, so ``rule:weighted_shortest@autoguard`` is the policy's control, and
+    ``rule:weighted_shortest@fullguard`` that of ``ppo@fullguard``). ``workers`` is accepted so
     that one set of options fits every solver, and changes nothing (a rule runs on one thread).
-    Nor does ``time_limit``, except under those last three guards, whose look-aheads take seconds
+    Nor does ``time_limit``, except under those last four guards, whose look-aheads take seconds
     on large fleets: once it has passed, the rollout follows its best completion so far.
-    ``progress``: under those three, called with the share of passages made (a progress bar).
+    ``progress``: under those four, called with the share of passages made (a progress bar).
     """
     if time_limit is not None and not time_limit > 0:
         raise InputError("time_limit", time_limit, "must be a positive number of seconds")
@@ -266,8 +267,8 @@ def solve_with_rule(
 def _policy_guarded(
     instance: Instance, name: str, seed: int, time_limit: float | None, progress: Progress | None
 ) -> Result:
-    """``NAME@selfguard``, ``@bestguard`` or ``@autoguard``; any other suffix is refused by name,
-    with the ones a rule takes (not as an unknown rule)."""
+    """``NAME@selfguard``, ``@bestguard``, ``@autoguard`` or ``@fullguard``; any other suffix is
+    refused by name, with the ones a rule takes (not as an unknown rule)."""
     from agv_rl.policies.policy_guard import SUFFIXES, guarded_rollout  # it builds on this module
 
     rule, at, suffix = name.partition("@")
