@@ -42,10 +42,13 @@ def _compile_notices() -> Any:
             self.name = ""
 
         def on_start(self, happened: Any) -> None:
+            # it hears every compile in the process, anyone's: it must never raise (a function
+            # made by exec has no module)
             self.depth += 1
-            function = happened.data["dispatcher"].py_func
-            if self.depth == 1 and function.__module__.startswith("agv_rl."):
-                self.began, self.name = time.perf_counter(), f"{function.__module__}.{function.__name__}"
+            function = getattr(happened.data.get("dispatcher"), "py_func", None)
+            module = getattr(function, "__module__", None) or ""
+            if self.depth == 1 and module.startswith("agv_rl."):
+                self.began, self.name = time.perf_counter(), f"{module}.{getattr(function, '__name__', '?')}"
                 _LOG.info(
                     "compiling %s with numba (once per install, cached after that; AGV_RL_NO_JIT=1 "
                     "runs the Python reference instead)",

@@ -30,12 +30,16 @@ def no_worse(candidate, other) -> bool:
 
 
 def test_every_other_legal_action_is_an_alternative():
-    mask = np.array([1, 1, 0, 1, 0, 1])  # three candidates of four rows legal, and the wait
-    assert _runner_ups(None, 1, EVERY_ACTION, mask) == [0, 3, 5]  # a rule: in action order
+    class Masked:  # an encoder whose mask is given: three candidates of four rows, and the wait
+        def mask(self, process):
+            return np.array([1, 1, 0, 1, 0, 1])
+
+    encoder = Masked()
+    assert _runner_ups(None, 1, EVERY_ACTION, encoder, None) == [0, 3, 5]  # a rule: in action order
     probabilities = np.array([0.1, 0.2, 0.0, 0.3, 0.0, 0.4])
-    assert _runner_ups(probabilities, 3, EVERY_ACTION, mask) == [5, 1, 0]  # likeliest first
-    assert _runner_ups(probabilities, 3, 1, mask) == [5]  # a count: as before
-    assert _runner_ups(None, 3, 1, mask) == []
+    assert _runner_ups(probabilities, 3, EVERY_ACTION, encoder, None) == [5, 1, 0]  # likeliest first
+    assert _runner_ups(probabilities, 3, 1, encoder, None) == [5]  # a count: as before
+    assert _runner_ups(None, 3, 1, encoder, None) == []
 
 
 @pytest.mark.parametrize(("family", "agvs", "seed"), [("line", 18, 3), ("factory", 24, 4), ("loop", 20, 5)])

@@ -44,3 +44,14 @@ def test_the_cli_shows_the_notices_on_stderr_for_one_command(capsys):
     assert len(err) == 2 and err[0].startswith("agv-rl: compiling agv_rl.probe.doubled")
     _fresh_kernel("agv_rl.probe")(1)  # after the command: the logger is quiet again
     assert capsys.readouterr().err == ""
+
+
+def test_a_function_of_no_module_compiles_and_is_not_told(caplog):
+    """The listener hears every compile in the process; one made by exec has no module."""
+    namespace: dict = {}
+    exec("def tripled(x):\n    return 3 * x\n", namespace)
+    function = namespace["tripled"]
+    function.__module__ = None
+    with caplog.at_level(logging.INFO, logger="agv_rl.jit"):
+        assert jit.NUMBA.njit(function)(2) == 6
+    assert caplog.records == []

@@ -50,6 +50,7 @@ from agv_rl.policies.policy_guard import (
 
 FULL_GUARD_AGVS = 100  # the largest instance it looks ahead from every action on (docstring)
 UNLIMITED = 10**9  # look-aheads per finishing rule and rollout: no budget
+AUTO_SHARE = 0.2  # of the progress bar: the auto guard's rollout, before the full look-ahead's
 
 
 def full_guarded_rollout(
@@ -92,9 +93,6 @@ def full_guarded_rollout(
         progress=_share(progress, AUTO_SHARE, 1.0),
         runner_ups=EVERY_ACTION,
     )
-
-
-AUTO_SHARE = 0.2  # of the progress bar: the auto guard's rollout, before the full look-ahead's
 
 
 def _share(progress: Progress | None, low: float, high: float) -> Progress | None:

@@ -457,7 +457,7 @@ def policy_guarded_rollout(
             action, probabilities = _greedy(policy, encoder, process)
             if rng is not None and probabilities is not None:
                 action = int(rng.choice(len(probabilities), p=probabilities))
-            alternatives = _runner_ups(probabilities, action, runner_ups, encoder.mask(process))
+            alternatives = _runner_ups(probabilities, action, runner_ups, encoder, process)
             action = guard.vet(process, action, alternatives)
         record_choice(chosen, decision, action, probabilities)
         encoder.apply(process, action)
@@ -467,13 +467,15 @@ def policy_guarded_rollout(
     return Rollout.finished(process, actions, chosen, start, guard.overruled, cut_after)
 
 
-def _runner_ups(probabilities: np.ndarray | None, action: int, count: int, mask: np.ndarray) -> list[int]:
+def _runner_ups(
+    probabilities: np.ndarray | None, action: int, count: int, encoder: Encoder, process: DispatchProcess
+) -> list[int]:
     """The ``count`` likeliest actions after ``action`` (none without probabilities); with
-    ``EVERY_ACTION``, every other legal one (of ``mask``): likeliest first, or without
-    probabilities (a rule) in action order, the candidates by arrival and then the wait."""
+    ``EVERY_ACTION``, every other legal one: likeliest first, or without probabilities (a rule)
+    in action order, the candidates by arrival and then the wait."""
     if count == EVERY_ACTION:
         if probabilities is None:
-            return [int(a) for a in np.flatnonzero(mask) if a != action]
+            return [int(a) for a in np.flatnonzero(encoder.mask(process)) if a != action]
         return ranked_by_probability(action, probabilities)[1:]
     if not count or probabilities is None:
         return []
