@@ -58,7 +58,7 @@ EXPERTS = ("cpsat", "rollout", "guard_dagger")  # who labels the imitation data 
 # what a DAgger state is cloned towards (training/dagger.py): "guard", the guarded policy's one
 # action; "standing", every legal action the guard would let stand, weighted by the network
 DAGGER_TARGETS = ("guard", "standing")
-EXPERT_GUARDS = ("guard", "lookguard")  # what expert "rollout"'s rollouts run under
+EXPERT_GUARDS = ("guard", "lookguard", "fullguard")  # what expert "rollout"'s rollouts run under
 
 
 @dataclass(frozen=True)
@@ -81,7 +81,8 @@ class ImitationSettings:
     expert: str = "cpsat"
     expert_samples: int = 8
     # expert "rollout": the guard its rollouts run under ("guard": the first-come guard;
-    # "lookguard": the look-ahead guard, as ppo@lookguard runs) and the strength of Smith's rule
+    # "lookguard": the look-ahead guard, as ppo@lookguard runs; "fullguard": the full guard,
+    # agv_rl/policies/full_guard.py) and the strength of Smith's rule
     # as a prior on the init_bundle's choices (0: the network alone; 4: as a guarded ``ppo``
     # reads it, agv_rl/policies/rule_prior.py). With a prior, cloning adds it to the network's
     # logits too: the network learns what the policy *with* the prior should choose
