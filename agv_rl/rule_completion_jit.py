@@ -64,20 +64,6 @@ def available() -> bool:
     return _NUMBA is not None
 
 
-def finish_with_rule_compiled(
-    arrays: ArrayTables,
-    state: Any,  # agv_rl.first_come.Snapshot, with no passage first
-    rule: tuple[int, bool, bool],  # feature code, per cost, highest first
-    agv_columns: tuple[np.ndarray, np.ndarray, float, float, float, float],
-    give_up_above: float,
-) -> tuple[float, float, np.ndarray, np.ndarray] | None:
-    """``(window excess, objective, AGVs, zones)`` of the rule's guarded completion of ``state``:
-    the AGV and zone of every passage it makes, in order; None once its window excess passes
-    ``give_up_above`` (or its FCFS completion's does, where it starts). ``agv_columns``: the
-    AGVs' releases and weights, the time scale, the largest weight and cost, the feature limit."""
-    return finish_with_rules_compiled(arrays, state, (rule,), agv_columns, give_up_above)[0]
-
-
 def finish_with_rules_compiled(
     arrays: ArrayTables,
     state: Any,
@@ -86,9 +72,14 @@ def finish_with_rules_compiled(
     give_up_above: float,
     pool: Executor | None = None,
 ) -> list[tuple[float, float, np.ndarray, np.ndarray] | None]:
-    """:func:`finish_with_rule_compiled` of each of ``rules`` from the same ``state``, in order:
-    the state's arrays are built once, and with ``pool`` the completions run side by side (the
-    kernel holds no GIL; each works on its own copy of the state, so the results are the same)."""
+    """For each of ``rules`` (feature code, per cost, highest first), in order: ``(window
+    excess, objective, AGVs, zones)`` of the rule's guarded completion of ``state`` (a
+    :class:`agv_rl.first_come.Snapshot` with no passage first), the AGV and zone of every passage
+    it makes, in order; None once its window excess passes ``give_up_above`` (or its FCFS
+    completion's does, where it starts). ``agv_columns``: the AGVs' releases and weights, the time
+    scale, the largest weight and cost, the feature limit. The state's arrays are built once, and
+    with ``pool`` the completions run side by side (the kernel holds no GIL; each works on its own
+    copy of the state, so the results are the same)."""
     state_of = state_arrays(arrays, state)
     static = arrays.static()
 
@@ -548,7 +539,7 @@ def _rule_finish(  # type: ignore[no-untyped-def]
     passage_agv,
     passage_zone,
 ):
-    """The loop of :func:`finish_with_rule_compiled`; (status, excess, objective, passages)."""
+    """The loop of :func:`finish_with_rules_compiled`; (status, excess, objective, passages)."""
     zones = len(zone_lane_ptr) - 1
     agvs = len(route_len)
     unlimited = np.inf

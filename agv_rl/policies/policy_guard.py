@@ -518,7 +518,16 @@ def auto_guarded_rollout(
     the policy guard's (the two rollouts before it take a small share of the time).
     """
     start = time.perf_counter()
-    done = starting_rollouts(policy, instance, max_agvs=max_agvs, rng=rng, stop_at=stop_at)
+    ranked_guard = {
+        "max_agvs": max_agvs,
+        "rng": rng,
+        "guard": True,
+        "runner_ups": RUNNER_UPS,
+        "stop_at": stop_at,
+    }
+    done = [rollout(policy, instance, look_ahead=True, **ranked_guard)]  # the look-ahead guard's
+    if not out_of_time(stop_at):  # a cut rollout is out of time
+        done.append(rollout(policy, instance, **ranked_guard))
     agvs = len(instance.agvs)
     if agvs > rule_look_ahead_agvs or len(done) == 1 or out_of_time(stop_at):
         best = min(done, key=lambda finished: finished.score)  # the look-ahead guard's on a tie
@@ -535,29 +544,6 @@ def auto_guarded_rollout(
         look_aheads=auto_look_aheads(policy, agvs, look_ahead_agvs, all_rules_agvs),
         progress=progress,
     )
-
-
-def starting_rollouts(
-    policy: Policy,
-    instance: Instance,
-    *,
-    max_agvs: int | None = None,
-    rng: np.random.Generator | None = None,
-    stop_at: float | None = None,
-) -> list[Rollout]:
-    """The look-ahead guard's rollout, then the ranked guard's unless the first ran out of time
-    (a cut rollout is out of time): where the auto guard starts from."""
-    ranked_guard = {
-        "max_agvs": max_agvs,
-        "rng": rng,
-        "guard": True,
-        "runner_ups": RUNNER_UPS,
-        "stop_at": stop_at,
-    }
-    done = [rollout(policy, instance, look_ahead=True, **ranked_guard)]
-    if not out_of_time(stop_at):
-        done.append(rollout(policy, instance, **ranked_guard))
-    return done
 
 
 def auto_look_aheads(
