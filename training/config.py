@@ -54,11 +54,13 @@ class EvaluationSettings:
     generated_agvs: tuple[int, ...] = (20, 40)  # inclusive size range
 
 
-EXPERTS = ("cpsat", "rollout", "guard_dagger")  # who labels the imitation data (training/imitation.py)
+# who labels the imitation data (training/imitation.py, training/look_ahead_values.py)
+EXPERTS = ("cpsat", "rollout", "guard_dagger", "look_ahead_values")
 # what a DAgger state is cloned towards (training/dagger.py): "guard", the guarded policy's one
 # action; "standing", every legal action the guard would let stand, weighted by the network
 DAGGER_TARGETS = ("guard", "standing")
-EXPERT_GUARDS = ("guard", "lookguard", "fullguard")  # what expert "rollout"'s rollouts run under
+# what expert "rollout"'s (and "look_ahead_values"') rollouts run under
+EXPERT_GUARDS = ("guard", "lookguard", "autoguard", "fullguard")
 
 
 @dataclass(frozen=True)
@@ -81,13 +83,18 @@ class ImitationSettings:
     expert: str = "cpsat"
     expert_samples: int = 8
     # expert "rollout": the guard its rollouts run under ("guard": the first-come guard;
-    # "lookguard": the look-ahead guard, as ppo@lookguard runs; "fullguard": the full guard,
+    # "lookguard": the look-ahead guard, as ppo@lookguard runs; "autoguard": the auto guard, as
+    # ppo runs; "fullguard": the full guard,
     # agv_rl/policies/full_guard.py) and the strength of Smith's rule
     # as a prior on the init_bundle's choices (0: the network alone; 4: as a guarded ``ppo``
     # reads it, agv_rl/policies/rule_prior.py). With a prior, cloning adds it to the network's
     # logits too: the network learns what the policy *with* the prior should choose
     expert_guard: str = "guard"
     expert_prior: float = 0.0
+    # expert "look_ahead_values" (training/look_ahead_values.py): every legal action of the states
+    # of the init_bundle's greedy rollout under ``expert_guard`` is valued by the best completion
+    # after it, FCFS's or one of the first this many finishing rules' (0 to 5)
+    value_finishers: int = 2
     dagger_iterations: int = 3
     dagger_beta: float = 0.0  # probability that a DAgger step carries out the label, not the raw choice
     # > 0: an overruled choice's label is the first of the network's next this many choices that
@@ -244,8 +251,12 @@ def _check(config: TrainingConfig) -> None:
         raise InputError("imitation.dagger_window_margin", margin, "must lie in [0, 1)")
     if not 0 <= config.imitation.dagger_beta <= 1:
         raise InputError("imitation.dagger_beta", config.imitation.dagger_beta, "must lie between 0 and 1")
-    if config.imitation.expert == "rollout" and not config.init_bundle:
-        raise InputError("imitation.expert", "rollout", "needs init_bundle: the policy whose rollouts label")
+    if config.imitation.expert in ("rollout", "look_ahead_values") and not config.init_bundle:
+        expert = config.imitation.expert
+        raise InputError("imitation.expert", expert, "needs init_bundle: the policy whose rollouts label")
+    if not 0 <= config.imitation.value_finishers <= 5:
+        finishers = config.imitation.value_finishers
+        raise InputError("imitation.value_finishers", finishers, "must lie between 0 and 5")
     if config.imitation.expert_guard not in EXPERT_GUARDS:
         guard = config.imitation.expert_guard
         raise InputError("imitation.expert_guard", guard, f"must be one of {', '.join(EXPERT_GUARDS)}")

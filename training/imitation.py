@@ -56,6 +56,9 @@ class Demonstrations:
     # a fixed prior added to the network's logits of every decision before the softmax (Smith's
     # rule, times its strength: what the policy reads with the network at inference)
     priors: np.ndarray | None = None
+    # per decision, the actions valued best (training/look_ahead_values.py): cloned by minus the
+    # log of the probability of that set, instead of by cross-entropy to ``actions``
+    best_sets: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -69,10 +72,10 @@ def _expert_orders(job: tuple[Instance, float, float | None]) -> dict[str, list[
 
 def demonstration_instances(config: TrainingConfig) -> list[Instance]:
     """The imitation data's instances: the curriculum's stages in turn (expert "rollout": those
-    of ``imitation.dagger_stages`` when it has any), seeds of their own."""
+    of ``imitation.dagger_stages`` when it has any; "look_ahead_values" too), seeds of their own."""
     settings = config.imitation
     stages = config.curriculum
-    if settings.expert == "rollout" and settings.dagger_stages:
+    if settings.expert in ("rollout", "look_ahead_values") and settings.dagger_stages:
         stages = settings.dagger_stages
     instances = []
     for index in range(settings.instances):
@@ -94,21 +97,32 @@ def expert_policy(bundle: str, prior: float) -> Any:
     return WithRulePrior(policy, prior)
 
 
+def rollout_actions(
+    policy: Any, instance: Instance, max_agvs: int, samples: int, seed: int, guard: str
+) -> list[int]:
+    """The actions of ``policy``'s best rollout of ``samples`` (one greedy, the rest sampled)
+    under ``guard``, as the proposer suffix ``@guard`` names it, in the rollout encoder's
+    numbering (:func:`agv_rl.policies.base.rollout_encoder`)."""
+    from agv_rl.proposers import ProposerSpec
+
+    parsed = ProposerSpec.parse(f"ppo@{guard}")  # the guard as the proposer suffix names it
+    best = parsed.best_rollout_of(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed)
+    return list(best.actions)
+
+
 def _rollout_actions(job: tuple[str, Instance, int, int, int, str, float]) -> list[int]:
     """The actions of the bundle's best guarded rollout of ``samples`` (expert iteration), the
     wait action as :func:`training.dagger.labelling_encoder` numbers it."""
     from agv_rl.policies.base import rollout_encoder
-    from agv_rl.proposers import ProposerSpec
     from training.dagger import labelling_encoder
 
     torch.set_num_threads(1)
     bundle, instance, max_agvs, samples, seed, guard, prior = job
     policy = expert_policy(bundle, prior)
-    parsed = ProposerSpec.parse(f"ppo@{guard}")  # the guard as the proposer suffix names it
-    best = parsed.best_rollout_of(policy, instance, max_agvs=max_agvs, samples=samples, seed=seed)
+    actions = rollout_actions(policy, instance, max_agvs, samples, seed, guard)
     waits = rollout_encoder(policy, instance, max_agvs).wait_action
     labelled = labelling_encoder(instance, max_agvs).wait_action
-    return [labelled if action == waits else action for action in best.actions]
+    return [labelled if action == waits else action for action in actions]
 
 
 def collect_from_rollouts(
@@ -170,7 +184,7 @@ def _stacked(rows: list[tuple[dict[str, np.ndarray], int]], prior: float) -> Dem
 def pooled_by_rows(parts: Sequence[Demonstrations]) -> list[Demonstrations]:
     """``parts`` concatenated into one Demonstrations per row count of their observations (sorted
     by it, each part's rows in order), so that labels of several fleet sizes stack in few arrays;
-    targets and priors are kept where every part of a row count has them."""
+    targets, priors and best sets are kept where every part of a row count has them."""
     by_rows: dict[int, list[Demonstrations]] = {}
     for part in parts:
         by_rows.setdefault(part.observations["agvs"].shape[1], []).append(part)
@@ -180,7 +194,7 @@ def pooled_by_rows(parts: Sequence[Demonstrations]) -> list[Demonstrations]:
         observations = {key: np.concatenate([p.observations[key] for p in group]) for key in keys}
         actions = np.concatenate([p.actions for p in group])
         extras = {}
-        for name in ("targets", "priors"):
+        for name in ("targets", "priors", "best_sets"):
             values = [getattr(p, name) for p in group]
             extras[name] = None if any(v is None for v in values) else np.concatenate(values)
         groups.append(Demonstrations(observations, actions, sum(p.instances for p in group), **extras))
@@ -193,6 +207,10 @@ def collect(config: TrainingConfig, log: object = print) -> Demonstrations | lis
     :func:`collect_from_rollouts`)."""
     if config.imitation.expert == "rollout":
         return collect_from_rollouts(config, log)
+    if config.imitation.expert == "look_ahead_values":
+        from training import look_ahead_values  # it builds on this module
+
+        return look_ahead_values.collect(config, log)
     instances = demonstration_instances(config)
     settings = config.imitation
     budget = settings.deterministic_time or None  # 0: the wall-clock limit alone
@@ -241,7 +259,8 @@ def clone(
     seed: int,
     log: object = print,
 ) -> list[float]:
-    """Masked cross-entropy on the expert's actions; returns the mean loss of each epoch.
+    """Masked cross-entropy on the expert's actions (or to its targets, or minus the log of the
+    probability of its best sets, where ``data`` has them); returns the mean loss of each epoch.
 
     ``data`` may be several Demonstrations of different row counts (DAgger on fleets larger
     than the env's rows): every batch is drawn from one of them, in a shuffled order."""
@@ -255,7 +274,11 @@ def clone(
             observations = {k: torch.as_tensor(v[batch]) for k, v in group.observations.items()}
             masks = group.observations["action_mask"][batch].astype(bool)
             priors = None if group.priors is None else torch.as_tensor(group.priors[batch])
-            if group.targets is None:
+            if group.best_sets is not None:
+                best = torch.as_tensor(group.best_sets[batch])
+                logs = log_distribution(policy, observations, masks, priors).masked_fill(~best, -1e8)
+                loss = -torch.logsumexp(logs, dim=1).mean()
+            elif group.targets is None:
                 actions = torch.as_tensor(group.actions[batch])
                 loss = -log_probabilities(policy, observations, actions, masks, priors).mean()
             else:
