@@ -184,6 +184,32 @@ def test_imitation_labels_on_ray_equal_the_local_ones(local_ray, alarm):
 
 
 @pytest.mark.slow
+def test_look_ahead_value_labels_on_ray_equal_the_local_ones(local_ray, alarm):
+    alarm(240)
+    np = pytest.importorskip("numpy")
+    from training.config import config_from_dict
+    from training.imitation import collect
+
+    table = {
+        "init_bundle": "agv_rl/data/policies/zone-order-ppo.safetensors",
+        "curriculum": [{"family": "factory", "min_agvs": 8, "max_agvs": 10, "window_slack": 1.0}],
+        "imitation": {
+            "instances": 2,
+            "expert": "look_ahead_values",
+            "expert_prior": 4.0,
+            "value_finishers": 1,
+        },
+    }
+    here = collect(config_from_dict(table), log=None)
+    table["imitation"]["ray"] = "local"
+    there = collect(config_from_dict(table), log=None)
+    assert here.instances == there.instances == 2 and len(here) > 0
+    assert np.array_equal(here.best_sets, there.best_sets) and np.array_equal(here.priors, there.priors)
+    for key in here.observations:
+        assert np.array_equal(here.observations[key], there.observations[key])
+
+
+@pytest.mark.slow
 def test_a_two_trial_sweep_writes_a_loadable_bundle(local_ray, alarm, tmp_path, capsys):
     alarm(400)
     from agv_rl.policies.ppo import load_bundle

@@ -74,7 +74,9 @@ class ImitationSettings:
     # CP-SAT work units per solve as well (0 = none): with it the labels are the same under any
     # load, locally and on Ray
     deterministic_time: float = 0.0
-    ray: str = ""  # "" = local processes; "local", "auto" or "ray://HOST:PORT": one Ray task a solve
+    # "" = local processes; "local", "auto" or "ray://HOST:PORT": one Ray task a solve (expert
+    # "cpsat") or a labelled instance (expert "look_ahead_values")
+    ray: str = ""
     # "cpsat": CP-SAT's orders; "rollout": expert iteration, the labels are the choices of the
     # init_bundle policy's guarded best-of-``expert_samples`` rollout on the states it visits;
     # "guard_dagger": DAgger (training/dagger.py), the raw network's own rollouts (one greedy,

@@ -115,8 +115,9 @@ def label_instance(job: tuple[str, Instance, int, str, float, int]) -> Demonstra
 
 
 def collect(config: TrainingConfig, log: Any = print) -> Demonstrations | list[Demonstrations]:
-    """Label the demonstration instances (one process per env slot): one Demonstrations per row
-    count (several only when instances exceed ``max_agvs``)."""
+    """Label the demonstration instances (one process per env slot, or one Ray task each when
+    ``imitation.ray`` names a cluster: the same labels, every step being deterministic): one
+    Demonstrations per row count (several only when instances exceed ``max_agvs``)."""
     settings = config.imitation
     instances = demonstration_instances(config)
     jobs = [
@@ -130,8 +131,14 @@ def collect(config: TrainingConfig, log: Any = print) -> Demonstrations | list[D
         )
         for instance in instances
     ]
-    with ProcessPoolExecutor(max_workers=config.n_envs) as pool:
-        parts = [part for part in pool.map(label_instance, jobs) if part is not None]
+    if settings.ray:
+        from agv_rl.cluster import map_in_order
+
+        labelled = map_in_order(label_instance, jobs, settings.ray)
+    else:
+        with ProcessPoolExecutor(max_workers=config.n_envs) as pool:
+            labelled = list(pool.map(label_instance, jobs))
+    parts = [part for part in labelled if part is not None]
     if not parts:
         raise ValueError("no demonstration instance has a contested decision")
     groups = pooled_by_rows(parts)
