@@ -35,8 +35,9 @@ import numpy as np
 from learning import add_generated_arguments, chosen_generated, loop_instances
 
 from agv_rl.dispatch import DispatchProcess
+from agv_rl.encoding import Encoder
 from agv_rl.instance import Instance
-from agv_rl.policies.base import rollout_encoder
+from agv_rl.policies.base import Policy, rollout_encoder
 from agv_rl.policies.guard import TOLERANCE, Outcome
 from agv_rl.policies.policy_guard import _greedy
 from agv_rl.proposers import ProposerSpec, resolve
@@ -107,7 +108,16 @@ def judge(
     return scores, counts
 
 
-def _judge_state(process, moving, finishers, resolved, readers, scores, counts) -> None:
+def _judge_state(
+    process: DispatchProcess,
+    moving: Encoder,
+    finishers: int,
+    resolved: dict[str, tuple[Policy, int]],
+    readers: dict[str, Encoder],
+    scores: dict[str, Score],
+    counts: dict[str, int],
+) -> None:
+    """One state judged: its actions valued, each method's greedy choice scored against them."""
     values = action_values(process, moving, finishers)
     counts["decisions"] += 1
     outcomes = list(values.values())

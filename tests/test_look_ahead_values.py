@@ -118,3 +118,18 @@ def test_the_look_ahead_value_expert_needs_a_start_and_a_sensible_finisher_count
         config_from_dict({"imitation": {"expert": "look_ahead_values"}})
     with pytest.raises(InputError, match=r"imitation\.value_finishers"):
         config_from_dict({"imitation": {"value_finishers": 6}})
+
+
+@pytest.mark.slow  # the labelling runs in a worker process (torch loads there)
+def test_instances_without_a_contested_decision_are_refused_by_name():
+    from training.imitation import collect
+
+    config = config_from_dict(
+        {
+            "init_bundle": BUNDLE,
+            "curriculum": [{"family": "line", "min_agvs": 1, "max_agvs": 1}],  # one AGV: never a choice
+            "imitation": {"instances": 1, "expert": "look_ahead_values", "value_finishers": 0},
+        }
+    )
+    with pytest.raises(InputError, match=r"imitation\.instances: no instance drawn has a contested decision"):
+        collect(config, log=None)

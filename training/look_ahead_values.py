@@ -30,6 +30,7 @@ import numpy as np
 
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
+from agv_rl.errors import InputError
 from agv_rl.instance import Instance
 from agv_rl.policies.guard import Outcome
 from agv_rl.policies.policy_guard import (
@@ -104,7 +105,7 @@ def label_instance(job: tuple[str, Instance, int, str, float, int]) -> Demonstra
         return None
     observations = {key: np.stack([row[key] for row in rows]) for key in rows[0]}
     best_sets = np.stack(sets)
-    chosen = np.argmax(best_sets, axis=1)  # the first best action: what ``actions`` reports
+    chosen = np.argmax(best_sets, axis=1)  # the first best action, for whatever reads ``actions``
     return Demonstrations(
         observations,
         chosen.astype(np.int64),
@@ -140,7 +141,9 @@ def collect(config: TrainingConfig, log: Any = print) -> Demonstrations | list[D
             labelled = list(pool.map(label_instance, jobs))
     parts = [part for part in labelled if part is not None]
     if not parts:
-        raise ValueError("no demonstration instance has a contested decision")
+        raise InputError(
+            "imitation.instances", settings.instances, "no instance drawn has a contested decision"
+        )
     groups = pooled_by_rows(parts)
     if callable(log):
         decisions = sum(len(group) for group in groups)
