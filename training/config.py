@@ -81,7 +81,10 @@ class ImitationSettings:
     # init_bundle policy's guarded best-of-``expert_samples`` rollout on the states it visits;
     # "guard_dagger": DAgger (training/dagger.py), the raw network's own rollouts (one greedy,
     # ``expert_samples - 1`` sampled, on ``instances`` new instances a round) labelled with the
-    # first-come guard's verdict, pooled over ``dagger_iterations`` rounds of ``epochs`` each
+    # first-come guard's verdict, pooled over ``dagger_iterations`` rounds of ``epochs`` each;
+    # "look_ahead_values": on the states of the init_bundle policy's greedy rollout under
+    # ``expert_guard``, every legal action valued by a look-ahead, cloned towards the best-valued
+    # (training/look_ahead_values.py)
     expert: str = "cpsat"
     expert_samples: int = 8
     # expert "rollout": the guard its rollouts run under ("guard": the first-come guard;
