@@ -44,7 +44,7 @@ import copy
 import math
 import operator
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING
@@ -698,6 +698,35 @@ class DispatchProcess:
             excess_floor=excess_floor,
             objective_above=objective_above,
         )
+
+    def first_come_outcomes(self) -> Callable[..., tuple[float, float] | None]:
+        """``outcome(rank, *, excess_above, excess_floor, objective_above)``: what
+        :meth:`first_come_outcome` gives for candidate ``rank`` of the current decision, bit for
+        bit, the process read once for every rank (:func:`agv_rl.first_come.finisher`): for
+        look-aheads that try many candidates of one decision. Use it before the process moves."""
+        from agv_rl.first_come import finisher
+
+        decision = self._require_decision()
+        run = finisher(self.plan.first_come_tables, self.first_come_snapshot(dict(self._deferred)))
+
+        def outcome(
+            rank: int,
+            *,
+            excess_above: float = math.inf,
+            excess_floor: float = math.inf,
+            objective_above: float = math.inf,
+        ) -> tuple[float, float] | None:
+            if not 0 <= rank < len(decision.candidates):
+                self.dispatch(rank)  # raises the IllegalAction that dispatching it would, changing nothing
+            first = decision.candidates[rank]
+            return run(
+                (first.index, first.position, first.enter, first.leave),
+                excess_above,
+                excess_floor,
+                objective_above,
+            )
+
+        return outcome
 
     def first_come_snapshot(
         self, deferred: Mapping[str, frozenset[int]] | None = None, first: Candidate | None = None

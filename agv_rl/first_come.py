@@ -40,7 +40,7 @@ from __future__ import annotations
 import math
 from bisect import bisect_left
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -177,6 +177,22 @@ class Snapshot:
     deferred: dict[int, frozenset[int]]  # waiting zone -> AGVs it passed up
     first: tuple[int, int, int, int] | None = None  # a passage to make first: AGV, position, enter, leave
 
+    def copied(self, first: tuple[int, int, int, int] | None) -> Snapshot:
+        """A copy for another completion (:func:`finish` uses its state up), with ``first``."""
+        return Snapshot(
+            position=list(self.position),
+            arrival=list(self.arrival),
+            last_leave=list(self.last_leave),
+            zone_free=list(self.zone_free),
+            lane_free=list(self.lane_free),
+            lane_queue=[deque(queue) for queue in self.lane_queue],
+            track_direction=list(self.track_direction),
+            track_holders=list(self.track_holders),
+            overrun=list(self.overrun),
+            deferred=dict(self.deferred),
+            first=first,
+        )
+
 
 def finish(
     tables: Tables,
@@ -206,6 +222,58 @@ def finish(
     found = finish_compiled(compiled, tables.arrays, state, excess_above, excess_floor, objective_above)
     COMPILED_FROM_PASSAGES = 0  # loaded: from now on it serves every size
     return found
+
+
+# run(first, excess_above, excess_floor, objective_above) -> finish's result (see finisher)
+Finisher = Callable[[tuple[int, int, int, int] | None, float, float, float], tuple[float, float] | None]
+
+
+def finisher(tables: Tables, state: Snapshot) -> Finisher:
+    """:func:`finish` of ``state`` again and again, each time with another passage first:
+    ``run(first, excess_above, excess_floor, objective_above)``, the same result as ``finish`` of
+    ``state`` with that ``first``. ``state`` is not used up.
+
+    Why. A look-ahead that lets every candidate of one decision pass in turn finishes the same
+    state each time but for the passage made first, and turning the process into the kernel's
+    arrays cost as much as a completion itself at 300 to 500 AGVs; here they are built once and
+    copied for each run (the kernel writes to them). The process ``state`` came from must not move
+    while ``run`` is used."""
+    global COMPILED_FROM_PASSAGES
+    compiled = compiled_kernel() if tables.total_passages >= COMPILED_FROM_PASSAGES else None
+    if compiled is None:
+
+        def run_python(
+            first: tuple[int, int, int, int] | None,
+            excess_above: float,
+            excess_floor: float,
+            objective_above: float,
+        ) -> tuple[float, float] | None:
+            return finish_python(
+                tables,
+                state.copied(first),
+                excess_above=excess_above,
+                excess_floor=excess_floor,
+                objective_above=objective_above,
+            )
+
+        return run_python
+    from agv_rl.first_come_jit import finish_arrays, state_arrays
+
+    base = state_arrays(tables.arrays, state)
+    COMPILED_FROM_PASSAGES = 0  # loaded: from now on it serves every size
+
+    def run_compiled(
+        first: tuple[int, int, int, int] | None,
+        excess_above: float,
+        excess_floor: float,
+        objective_above: float,
+    ) -> tuple[float, float] | None:
+        copies = tuple(array.copy() for array in base)
+        return finish_arrays(
+            compiled, tables.arrays, copies, first, excess_above, excess_floor, objective_above
+        )
+
+    return run_compiled
 
 
 def compiled_kernel() -> Any:

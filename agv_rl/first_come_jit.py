@@ -235,13 +235,35 @@ def finish_compiled(
     objective_above: float,
 ) -> tuple[float, float] | None:
     """:func:`agv_rl.first_come.finish` through the compiled kernel; the same result."""
+    return finish_arrays(
+        compiled,
+        arrays,
+        state_arrays(arrays, state),
+        state.first,
+        excess_above,
+        excess_floor,
+        objective_above,
+    )
+
+
+def finish_arrays(
+    compiled: Any,
+    arrays: ArrayTables,
+    state: tuple[np.ndarray, ...],  # state_arrays' (used up: the kernel writes to them)
+    first: tuple[int, int, int, int] | None,
+    excess_above: float,
+    excess_floor: float,
+    objective_above: float,
+) -> tuple[float, float] | None:
+    """:func:`finish_compiled` from the state arrays themselves, with ``first`` as the passage to
+    make first (:attr:`agv_rl.first_come.Snapshot.first`)."""
     from agv_rl.first_come import BOUND_MARGIN
 
-    first = state.first if state.first is not None else (-1, 0, 0, 0)
+    first = first if first is not None else (-1, 0, 0, 0)
     objective_limit = objective_above + BOUND_MARGIN * max(1.0, abs(objective_above))
     status, excess, objective = compiled(
         *arrays.static(),
-        *state_arrays(arrays, state),
+        *state,
         np.array(first, dtype=np.int64),
         float(excess_above),
         float(excess_floor),

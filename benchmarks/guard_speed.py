@@ -6,14 +6,20 @@ numba is installed) and given up early on bounds, and with a reference, ``--refe
 
 * ``python``: the same flat completion in plain Python (:func:`agv_rl.first_come.finish_python`);
 * ``process``: the guard before the flat completion, kept below, which copies the process and
-  finishes the copy with :meth:`DispatchProcess.finish_first_come`.
+  finishes the copy with :meth:`DispatchProcess.finish_first_come`;
+* ``each``: the one-step look-ahead (``@lookguard``'s fallback, ``rule:lookahead``, the auto
+  guard's look-ahead guard) reading the process afresh for every candidate it lets pass, as it did
+  before :meth:`DispatchProcess.first_come_outcomes` read it once for all of them.
 
 Both must make the same choices and end on the same timetable; the table says so, with the
-median seconds of each and their ratio. Proposers run as their names say (``ppo`` under the
-ranked guard, ``ppo@guard`` under the first-come guard alone).
+median seconds of each and their ratio. Proposers run as they do as solvers (``ppo`` under the
+auto guard, ``ppo@rankguard`` under the ranked guard, ``ppo@guard`` under the first-come guard
+alone), greedy.
 
     python benchmarks/guard_speed.py                       # factory, 200 and 500 AGVs, seed 7
     python benchmarks/guard_speed.py --reference python --window-slack 1 --families factory line
+    python benchmarks/guard_speed.py --reference each --window-slack 1 --families factory line \
+        --agvs 450 200 60 --proposers ppo rule:fcfs@lookguard rule:weighted_shortest@autoguard
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -29,9 +36,9 @@ from agv_rl import first_come
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
 from agv_rl.generators import generate
-from agv_rl.policies.base import Rollout, rollout
+from agv_rl.policies.base import Rollout
 from agv_rl.policies.guard import FIRST_COME, FirstComeGuard, Outcome
-from agv_rl.proposers import ProposerSpec, resolve
+from agv_rl.proposers import ProposerSpec, best_rollout, resolve
 
 
 class ReferenceGuard(FirstComeGuard):
@@ -59,18 +66,28 @@ class ReferenceGuard(FirstComeGuard):
         return False
 
 
+def outcomes_read_each_time(process: DispatchProcess) -> Callable[..., tuple[float, float] | None]:
+    """:meth:`DispatchProcess.first_come_outcomes` as it was: every rank's completion reads the
+    process again (:meth:`DispatchProcess.first_come_outcome`)."""
+    return lambda rank, **limits: process.first_come_outcome(rank, **limits)
+
+
 @contextmanager
 def reference(kind: str):
     """Rollouts run in this block use the reference look-ahead ``kind``."""
     compiled = first_come.USE_COMPILED
+    outcomes = DispatchProcess.first_come_outcomes
     if kind == "process":
         rollouts.FirstComeGuard = ReferenceGuard
+    elif kind == "each":
+        DispatchProcess.first_come_outcomes = outcomes_read_each_time  # type: ignore[method-assign]
     else:
         first_come.USE_COMPILED = False
     try:
         yield
     finally:
         rollouts.FirstComeGuard = FirstComeGuard
+        DispatchProcess.first_come_outcomes = outcomes  # type: ignore[method-assign]
         first_come.USE_COMPILED = compiled
 
 
@@ -87,9 +104,20 @@ class Row:
 
 
 def guarded(spec: str, instance) -> Rollout:
+    """The proposer's greedy rollout, as ``agv-rl solve --solver SPEC`` runs it."""
     policy, max_agvs = resolve(spec)
-    runner_ups = ProposerSpec.parse(spec).runner_ups
-    return rollout(policy, instance, max_agvs=max_agvs or None, guard=True, runner_ups=runner_ups)
+    parsed = ProposerSpec.parse(spec)
+    return best_rollout(
+        policy,
+        instance,
+        max_agvs=max_agvs or 0,
+        samples=1,
+        seed=0,
+        guard=parsed.guard,
+        policy_guard=parsed.policy_guard,
+        runner_ups=parsed.runner_ups,
+        look_ahead=parsed.look_ahead,
+    )
 
 
 def measure(spec: str, instance, repeats: int, kind: str) -> Row:
@@ -146,10 +174,10 @@ def main() -> None:
     parser.add_argument("--families", nargs="+", default=["factory"])
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--window-slack", type=float, default=None, help="per-AGV windows (generators)")
-    parser.add_argument("--reference", choices=("process", "python"), default="process")
+    parser.add_argument("--reference", choices=("process", "python", "each"), default="process")
     parser.add_argument("--repeats", type=int, default=3, help="runs of each guard (median)")
     parser.add_argument(
-        "--proposers", nargs="+", default=["ppo", "rule:fcfs@guard", "rule:least_slack@guard"]
+        "--proposers", nargs="+", default=["ppo@rankguard", "rule:fcfs@guard", "rule:least_slack@guard"]
     )
     args = parser.parse_args()
     rows = []

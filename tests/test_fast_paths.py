@@ -297,6 +297,50 @@ def test_the_flat_completion_equals_the_plain_one_and_gives_up_only_on_a_loser(
     assert tried > 0 and gave_up_on_objective > 0  # the objective bound did give up somewhere
 
 
+@pytest.mark.parametrize(("family", "agvs", "seed", "windows"), FLAT_CASES)
+def test_the_completions_of_every_candidate_read_once_equal_those_read_each_time(
+    family, agvs, seed, windows, completion
+):
+    """first_come_outcomes() gives what first_come_outcome gives for every rank, limits included,
+    bit for bit, in any order and again (a run must not change what the next one reads)."""
+    instance = _tightened(family, agvs, seed, windows)
+    compared = 0
+    for step, (process, _) in enumerate(_random_actions(instance, seed)):
+        candidates = len(process.decision.candidates)
+        if step % 2 or candidates < 2:
+            continue
+        outcome = process.first_come_outcomes()
+        log = list(process.log)
+        for rank in [*reversed(range(candidates)), 0]:
+            expected = process.first_come_outcome(rank)
+            assert outcome(rank) == expected
+            e, o = expected
+            for limits in (
+                dict(excess_above=e, excess_floor=e, objective_above=o),
+                dict(excess_above=e, excess_floor=e, objective_above=o - 1e-3),
+                dict(excess_above=e - 1e-3),
+            ):
+                assert outcome(rank, **limits) == process.first_come_outcome(rank, **limits)
+            compared += 1
+        assert process.log == log  # the process itself never moved
+    assert compared > 20
+
+
+def test_the_completions_read_once_refuse_a_rank_the_process_refuses(completion):
+    from agv_rl.dispatch import IllegalAction
+
+    process = DispatchProcess(generate("factory", 30, 3), bounds=False)
+    outcome = process.first_come_outcomes()
+    log = list(process.log)
+    with pytest.raises(IllegalAction, match="does not exist"):
+        outcome(len(process.decision.candidates))
+    assert process.log == log
+    while not process.done:
+        process.dispatch(0)
+    with pytest.raises(IllegalAction, match="finished"):
+        process.first_come_outcomes()
+
+
 def _reference_guard_rollout(instance, seed, encoder):
     """A guarded random rollout with the plainest guard: every choice other than FCFS's finished
     by dispatching the first candidate, waits included, compared as the guard compares."""

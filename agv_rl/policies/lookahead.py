@@ -78,8 +78,11 @@ def best_completion(process: DispatchProcess, first_come: Outcome) -> tuple[int,
     """The first candidate whose FCFS completion is best, and that completion; ``first_come`` is
     the completion after FCFS's own choice (the standing one, for a guard)."""
     best_index, best = FIRST_COME, first_come
+    if len(process.decision.candidates) < 2:
+        return best_index, best
+    outcome = process.first_come_outcomes()  # the state read once for all the candidates
     for index in range(1, len(process.decision.candidates)):
-        found = process.first_come_outcome(
+        found = outcome(
             index,
             excess_above=best.window_excess,
             excess_floor=best.window_excess,
