@@ -235,45 +235,35 @@ def finisher(tables: Tables, state: Snapshot) -> Finisher:
 
     Why. A look-ahead that lets every candidate of one decision pass in turn finishes the same
     state each time but for the passage made first, and turning the process into the kernel's
-    arrays cost as much as a completion itself at 300 to 500 AGVs; here they are built once and
+    arrays cost nearly as much as the completion itself at 480 AGVs; here they are built once and
     copied for each run (the kernel writes to them). The process ``state`` came from must not move
     while ``run`` is used."""
     global COMPILED_FROM_PASSAGES
     compiled = compiled_kernel() if tables.total_passages >= COMPILED_FROM_PASSAGES else None
-    if compiled is None:
+    base = None
+    if compiled is not None:
+        from agv_rl.first_come_jit import finish_arrays, state_arrays
 
-        def run_python(
-            first: tuple[int, int, int, int] | None,
-            excess_above: float,
-            excess_floor: float,
-            objective_above: float,
-        ) -> tuple[float, float] | None:
-            return finish_python(
-                tables,
-                state.copied(first),
-                excess_above=excess_above,
-                excess_floor=excess_floor,
-                objective_above=objective_above,
-            )
+        base = state_arrays(tables.arrays, state)
+        COMPILED_FROM_PASSAGES = 0  # loaded: from now on it serves every size
 
-        return run_python
-    from agv_rl.first_come_jit import finish_arrays, state_arrays
-
-    base = state_arrays(tables.arrays, state)
-    COMPILED_FROM_PASSAGES = 0  # loaded: from now on it serves every size
-
-    def run_compiled(
+    def run(
         first: tuple[int, int, int, int] | None,
         excess_above: float,
         excess_floor: float,
         objective_above: float,
     ) -> tuple[float, float] | None:
+        if base is None:  # the plain loop uses its snapshot up, so it gets a copy
+            limits = dict(
+                excess_above=excess_above, excess_floor=excess_floor, objective_above=objective_above
+            )
+            return finish_python(tables, state.copied(first), **limits)
         copies = tuple(array.copy() for array in base)
         return finish_arrays(
             compiled, tables.arrays, copies, first, excess_above, excess_floor, objective_above
         )
 
-    return run_compiled
+    return run
 
 
 def compiled_kernel() -> Any:
