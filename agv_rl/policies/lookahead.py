@@ -70,7 +70,8 @@ class LookaheadPolicy:
         decision = process.decision
         if decision is None:
             raise ValueError("the process is finished: there is nothing to rank")
-        outcomes = [_outcome(process, index) for index in range(len(decision.candidates))]
+        outcome = process.first_come_outcomes()  # the state read once for all the candidates
+        outcomes = [outcome(index) for index in range(len(decision.candidates))]  # no limits: no give-up
         return sorted(range(len(outcomes)), key=lambda index: outcomes[index])  # a stable sort
 
 
