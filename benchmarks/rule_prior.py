@@ -9,6 +9,10 @@ and 11,000,000 on) and from training's. ``--sizes`` instead takes fixed sizes, f
 
     python benchmarks/rule_prior.py --instances 30 --strengths 0 1 2 4 8     # how 4 was chosen
     python benchmarks/rule_prior.py --sizes 200 500 --strengths 0 4           # large fleets
+    python benchmarks/rule_prior.py --guard auto --agvs 41 200 --strengths 0 2 4 8
+
+``--guard auto`` reads the strengths as ``ppo`` runs as a solver, under the auto guard
+(``@autoguard``, its look-aheads and all), against Smith's rule under the same guard.
 
 Reported per strength: the mean ratio of the guarded greedy rollout's objective to the rule's,
 the instances where it is better and worse, and the mean seconds of a rollout.
@@ -25,11 +29,13 @@ from learning import generated_instances
 from agv_rl.generators import generate
 from agv_rl.instance import Instance
 from agv_rl.policies import rollout
+from agv_rl.policies.policy_guard import guarded_rollout
 from agv_rl.policies.rule_prior import WithRulePrior
 from agv_rl.proposers import resolve, rollout_result
 
 TUNING_SEED = 30_000_000
 REFERENCE = "rule:weighted_shortest@rankguard"
+REFERENCES = {"rank": REFERENCE, "auto": "rule:weighted_shortest@autoguard"}
 
 
 def tuning_instances(count: int, agvs: tuple[int, int], slack: float, seed: int) -> list[Instance]:
@@ -54,7 +60,14 @@ def main() -> None:
     parser.add_argument("--strengths", type=float, nargs="*", default=[0, 1, 2, 4, 8])
     parser.add_argument("--window-slack", type=float, default=1.0)
     parser.add_argument("--seed", type=int, default=0, help="draws the sizes of the tuning instances")
+    parser.add_argument(
+        "--guard",
+        choices=sorted(REFERENCES),
+        default="rank",
+        help="the guard of every rollout: the ranked guard (default) or the auto guard, ppo's own",
+    )
     args = parser.parse_args()
+    reference_name = REFERENCES[args.guard]
     network, max_agvs = resolve("ppo-alone")
     if args.sizes:
         instances = sized_instances(args.sizes, args.seeds, args.window_slack)
@@ -64,18 +77,22 @@ def main() -> None:
     seconds: dict[float, list[float]] = {s: [] for s in args.strengths}
     reference_s = []
     for instance in instances:
-        reference = rollout_result(instance, REFERENCE)
+        reference = rollout_result(instance, reference_name)
         reference_s.append(reference.runtime)
-        row = [f"{instance.name}: {REFERENCE} {reference.objective:.4f}"]
+        row = [f"{instance.name}: {reference_name} {reference.objective:.4f}"]
         for strength in args.strengths:
             policy = WithRulePrior(network, strength)
             started = time.perf_counter()
-            outcome = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=2)
+            if args.guard == "auto":
+                outcome = guarded_rollout(policy, instance, "auto", max_agvs=max_agvs)
+            else:
+                outcome = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=2)
             seconds[strength].append(time.perf_counter() - started)
             ratios[strength].append(outcome.objective / reference.objective)
             row.append(f"{strength:g}: {outcome.objective:.4f}")
         print("  ".join(row), flush=True)
-    print(f"\n{len(instances)} instances; {REFERENCE}: mean {statistics.mean(reference_s):.2f} s a rollout")
+    mean_s = statistics.mean(reference_s)
+    print(f"\n{len(instances)} instances; {reference_name}: mean {mean_s:.2f} s a rollout")
     print("| strength | mean ratio to the rule | better | worse | mean s |")
     print("|---|---|---|---|---|")
     for strength in args.strengths:
