@@ -9,7 +9,7 @@ and 11,000,000 on) and from training's. ``--sizes`` instead takes fixed sizes, f
 
     python benchmarks/rule_prior.py --instances 30 --strengths 0 1 2 4 8     # how 4 was chosen
     python benchmarks/rule_prior.py --sizes 200 500 --strengths 0 4           # large fleets
-    python benchmarks/rule_prior.py --guard auto --agvs 41 200 --strengths 0 2 4 8
+    python benchmarks/rule_prior.py --guard auto --instances 30 --strengths 0 2 4 8   # ppo as it runs
 
 ``--guard auto`` reads the strengths as ``ppo`` runs as a solver, under the auto guard
 (``@autoguard``, its look-aheads and all), against Smith's rule under the same guard.
