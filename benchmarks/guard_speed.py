@@ -183,6 +183,9 @@ def main() -> None:
     rows = []
     if args.reference == "python" and first_come.compiled_kernel() is None:
         raise SystemExit("--reference python needs the compiled kernel: pip install 'agv-rl[fast]'")
+    # today's side runs the kernel at every size, as a process does once it has met a large
+    # instance (first_come.COMPILED_FROM_PASSAGES): else a small instance is the plain loop on both
+    first_come.COMPILED_FROM_PASSAGES = 0
     for family in args.families:
         for agvs in args.agvs:
             instance = generate(family, agvs, args.seed, window_slack=args.window_slack)
