@@ -11,6 +11,9 @@ the instance options are :mod:`learning`'s held-out set, so for large fleets say
         --methods ppo ppo-alone@autoguard rule:fcfs
     python benchmarks/against_control.py --instances 30 --first-seed 13000000 --seed 7 \\
         --methods ppo:runs/x/policy.safetensors --control ppo
+    python benchmarks/against_control.py --instances 0 --loop-instances 10 --loop-agvs 300 500
+
+``--loop-instances`` adds :mod:`learning`'s held-out loop family (a layout no training saw).
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import math
 import statistics
 import time
 
-from learning import add_generated_arguments, chosen_generated
+from learning import add_generated_arguments, chosen_generated, loop_instances
 
 from agv_rl.instance import Instance
 from agv_rl.proposers import resolve, rollout_result
@@ -49,6 +52,8 @@ def main() -> None:
     add_generated_arguments(parser)
     parser.add_argument("--methods", nargs="+", default=["ppo"], help="proposer names (default: %(default)s)")
     parser.add_argument("--control", default=CONTROL, help="what each method is read against (%(default)s)")
+    parser.add_argument("--loop-instances", type=int, default=0, help="instances of the held-out loop family")
+    parser.add_argument("--loop-agvs", type=int, nargs=2, default=(20, 100), metavar=("LOW", "HIGH"))
     args = parser.parse_args()
     for name in [*args.methods, args.control]:
         try:
@@ -57,7 +62,12 @@ def main() -> None:
             parser.error(f"{name!r}: {error}")
     ratios: dict[str, list[tuple[str, float]]] = {name: [] for name in args.methods}
     seconds: dict[str, list[float]] = {name: [] for name in [args.control, *args.methods]}
-    for instance in chosen_generated(args):
+    instances = chosen_generated(args) if args.instances else []
+    if args.loop_instances:
+        instances += loop_instances(args.loop_instances, tuple(args.loop_agvs), args.window_slack, args.seed)
+    if not instances:
+        parser.error("--instances and --loop-instances are both 0: nothing to compare")
+    for instance in instances:
         control, took = objective_and_seconds(instance, args.control)
         seconds[args.control].append(took)
         line = [f"{instance.name}: control {control:.2f} ({took:.1f} s)"]
