@@ -38,7 +38,7 @@ from agv_rl.encoding import Encoder
 from agv_rl.generators import generate
 from agv_rl.policies.base import Rollout
 from agv_rl.policies.guard import FIRST_COME, FirstComeGuard, Outcome
-from agv_rl.proposers import ProposerSpec, best_rollout, resolve
+from agv_rl.proposers import ProposerSpec, resolve
 
 
 class ReferenceGuard(FirstComeGuard):
@@ -106,17 +106,8 @@ class Row:
 def guarded(spec: str, instance) -> Rollout:
     """The proposer's greedy rollout, as ``agv-rl solve --solver SPEC`` runs it."""
     policy, max_agvs = resolve(spec)
-    parsed = ProposerSpec.parse(spec)
-    return best_rollout(
-        policy,
-        instance,
-        max_agvs=max_agvs or 0,
-        samples=1,
-        seed=0,
-        guard=parsed.guard,
-        policy_guard=parsed.policy_guard,
-        runner_ups=parsed.runner_ups,
-        look_ahead=parsed.look_ahead,
+    return ProposerSpec.parse(spec).best_rollout_of(
+        policy, instance, max_agvs=max_agvs or 0, samples=1, seed=0
     )
 
 
