@@ -685,10 +685,7 @@ class DispatchProcess:
             deferred[decision.zone] = frozenset(c.index for c in decision.candidates)
             first = None
         else:
-            rank = 0 if rank is None else rank
-            if not 0 <= rank < len(decision.candidates):
-                self.dispatch(rank)  # raises the IllegalAction that dispatching it would, changing nothing
-            first = decision.candidates[rank]
+            first = self._candidate_at(decision, 0 if rank is None else rank)
         tables = self.plan.first_come_tables
         state = self.first_come_snapshot(deferred, first)
         return finish(
@@ -716,9 +713,7 @@ class DispatchProcess:
             excess_floor: float = math.inf,
             objective_above: float = math.inf,
         ) -> tuple[float, float] | None:
-            if not 0 <= rank < len(decision.candidates):
-                self.dispatch(rank)  # raises the IllegalAction that dispatching it would, changing nothing
-            first = decision.candidates[rank]
+            first = self._candidate_at(decision, rank)
             return run(
                 (first.index, first.position, first.enter, first.leave),
                 excess_above,
@@ -727,6 +722,13 @@ class DispatchProcess:
             )
 
         return outcome
+
+    def _candidate_at(self, decision: Decision, rank: int) -> Candidate:
+        """Candidate ``rank`` of ``decision``; a rank out of range raises the IllegalAction that
+        dispatching it would, changing nothing."""
+        if not 0 <= rank < len(decision.candidates):
+            self.dispatch(rank)
+        return decision.candidates[rank]
 
     def first_come_snapshot(
         self, deferred: Mapping[str, frozenset[int]] | None = None, first: Candidate | None = None
