@@ -41,7 +41,7 @@ from agv_rl.policies.base import Policy, rollout_encoder
 from agv_rl.policies.guard import TOLERANCE, Outcome
 from agv_rl.policies.policy_guard import _greedy
 from agv_rl.proposers import ProposerSpec, resolve
-from training.look_ahead_values import action_values
+from training.look_ahead_values import action_values, best_valued
 
 METHODS = (
     "ppo",
@@ -64,10 +64,11 @@ class Score:
     regret: list[float] = field(default_factory=list)  # where the choice keeps the best excess
     excess: list[bool] = field(default_factory=list)
 
-    def add(self, values: dict[int, Outcome], choice: int) -> None:
+    def add(self, values: dict[int, Outcome], choice: int, best: set[int]) -> None:
+        """``best``: :func:`best_valued` of ``values``."""
         top = min(values.values(), key=lambda o: (o.window_excess, o.objective))
         got = values[choice]
-        self.best.append(all(got.at_least_as_good_as(other) for other in values.values()))
+        self.best.append(choice in best)
         more_excess = got.window_excess > top.window_excess + TOLERANCE
         self.excess.append(more_excess)
         if not more_excess:
@@ -122,13 +123,13 @@ def _judge_state(
     counts["decisions"] += 1
     outcomes = list(values.values())
     counts["all tied"] += all(a.at_least_as_good_as(b) for a in outcomes for b in outcomes)
-    wait = values.get(moving.wait_action)
-    counts["wait best"] += wait is not None and all(wait.at_least_as_good_as(o) for o in outcomes)
+    best = best_valued(values)
+    counts["wait best"] += moving.wait_action in best
     for name, (policy, _) in resolved.items():
         choice, _ = _greedy(policy, readers[name], process)
         if choice == readers[name].wait_action:  # each encoder numbers the wait after its own rows
             choice = moving.wait_action
-        scores[name].add(values, choice)
+        scores[name].add(values, choice, best)
 
 
 def report(title: str, scores: dict[str, Score], counts: dict[str, int]) -> None:

@@ -61,14 +61,21 @@ def action_values(
     return values
 
 
+def best_valued(values: dict[int, Outcome]) -> set[int]:
+    """The actions whose value no other beats (``Outcome.at_least_as_good_as`` every other)."""
+    return {
+        action
+        for action, value in values.items()
+        if all(value.at_least_as_good_as(other) for other in values.values())
+    }
+
+
 def best_set(values: dict[int, Outcome], actions: int, wait_from: int, wait_to: int) -> np.ndarray:
-    """A boolean row of ``actions`` entries: True for each action whose value no other beats
-    (``Outcome.at_least_as_good_as`` every other), the wait moved from ``wait_from`` to
-    ``wait_to`` (the labelling encoder's numbering)."""
+    """A boolean row of ``actions`` entries: True for each of :func:`best_valued`, the wait moved
+    from ``wait_from`` to ``wait_to`` (the labelling encoder's numbering)."""
     row = np.zeros(actions, dtype=bool)
-    for action, value in values.items():
-        if all(value.at_least_as_good_as(other) for other in values.values()):
-            row[wait_to if action == wait_from else action] = True
+    for action in best_valued(values):
+        row[wait_to if action == wait_from else action] = True
     return row
 
 
