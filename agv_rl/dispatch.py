@@ -55,6 +55,7 @@ from agv_rl.schedule import Schedule
 from agv_rl.timetable import earliest_timetable
 
 if TYPE_CHECKING:
+    from agv_rl.finish_bounds_jit import BoundArrays
     from agv_rl.first_come import Snapshot, Tables
 
 Track = tuple[str, str]  # a single track, its zones sorted
@@ -63,6 +64,10 @@ Leg = tuple[str, str]  # (from zone, to zone) in travel direction
 
 
 _TOLERANCE = 1e-9  # as the first-come guard compares window excess
+# the fewest AGVs for which the process refreshes its finish bounds compiled where numba is
+# installed (agv_rl.finish_bounds_jit; below, the Python refresh touches a handful of AGVs a
+# passage and costs less than the kernel's call, and small instances never load numba)
+COMPILED_BOUNDS_FROM_AGVS = 100
 
 
 def _arrival_order(candidate: Candidate) -> tuple[int, int]:
@@ -318,6 +323,13 @@ class DispatchProcess:
         self._bound_arrivals: list[list[int] | None] = [None] * len(agvs)
         self._bound_cache: float | None = None  # lower_bound(), until the next passage
         self._tracks_bounds = bounds  # False in look-ahead copies (see clone), which need no bounds
+        # the same bounds kept over arrays and refreshed compiled, on large instances where numba
+        # is installed (agv_rl.finish_bounds_jit); None: the lists above are the bounds
+        self._bounds: BoundArrays | None = None
+        if bounds and len(agvs) >= COMPILED_BOUNDS_FROM_AGVS:
+            from agv_rl.finish_bounds_jit import start_arrays
+
+            self._bounds = start_arrays(self.plan)
         # the ready passages by zone (AGV index -> candidate), recomputed only for the AGVs in
         # _stale: a passage changes the candidates of few AGVs (see _mark_stale). Kept by zone,
         # so that taking the next decision never scans every AGV.
@@ -359,8 +371,10 @@ class DispatchProcess:
         twin._remaining_at = {zone: set(agvs) for zone, agvs in self._remaining_at.items()}
         twin._starting = {zone: set(agvs) for zone, agvs in self._starting.items()}
         twin._deferred = dict(self._deferred)
-        twin._finish_bound = list(self._finish_bound)
-        if twin._tracks_bounds:  # a twin without bounds never reads them: share, do not copy
+        twin._finish_bound = list(self.finish_bounds)
+        if self._bounds is not None:  # a twin without bounds keeps them as they are now, in the list
+            twin._bounds = self._bounds.copy() if twin._tracks_bounds else None
+        elif twin._tracks_bounds:  # a twin without bounds never reads them: share, do not copy
             twin._bound_arrivals = [None if a is None else list(a) for a in self._bound_arrivals]
         twin._overrun = list(self._overrun)
         twin._ready_at = {zone: dict(ready) for zone, ready in self._ready_at.items()}
@@ -398,13 +412,14 @@ class DispatchProcess:
         """A lower bound on the objective of any completion; the objective once done."""
         if self._bound_cache is None:
             # the same products in the same order as a loop over the AGVs, without its overhead
-            self._bound_cache = sum(map(operator.mul, self.plan.costs, self._finish_bound))
+            self._bound_cache = sum(map(operator.mul, self.plan.costs, self.finish_bounds))
         return self._bound_cache
 
     @property
     def finish_bounds(self) -> list[float]:
-        """Every AGV's :meth:`finish_bound`, in instance order (the process's own list: read only)."""
-        return self._finish_bound
+        """Every AGV's :meth:`finish_bound`, in instance order (read only: it may be the
+        process's own list)."""
+        return self._finish_bound if self._bounds is None else self._bounds.finish.tolist()
 
     @property
     def overruns(self) -> list[float]:
@@ -413,6 +428,8 @@ class DispatchProcess:
 
     def finish_bound(self, index: int) -> float:
         """Lower bound on when AGV ``index`` leaves its last zone (exact once it has)."""
+        if self._bounds is not None:
+            return float(self._bounds.finish[index])
         return self._finish_bound[index]
 
     def overrun(self, index: int) -> float:
@@ -854,7 +871,10 @@ class DispatchProcess:
         self.position[index] = position + 1
         self._mark_stale(plan, zone, position)
         self._note_overrun(plan, candidate, position)
-        if self._tracks_bounds:
+        if self._bounds is not None:
+            self._bound_cache = None
+            self._bounds.passed(index, candidate.leave, self._remaining_at[zone])
+        elif self._tracks_bounds:
             self._refresh_bounds(zone, index)
         if logged:
             self.log.append(Step(zone, plan.id, decided))

@@ -270,7 +270,7 @@ class Encoder:
         self, process: DispatchProcess, decision: Decision | None, now: int, initial: float
     ) -> np.ndarray:
         plan = process.plan
-        first_release = min(agv.release for agv in plan.agvs)
+        first_release = _static(plan).first_release
         values = np.array(
             (
                 len(plan.agvs) / self.count_scale,
@@ -311,6 +311,7 @@ class _Static:
     finish_low: np.ndarray
     finish_end: np.ndarray  # finish_low + window
     release: np.ndarray
+    first_release: int
     weight: np.ndarray  # weight / largest weight
     cost: np.ndarray  # cost / largest cost
     raw_cost: np.ndarray
@@ -349,6 +350,7 @@ def _static(plan: DispatchPlan) -> _Static:
         finish_low=np.array([agv.finish_low for agv in agvs], dtype=np.int64),
         finish_end=np.array([agv.finish_low + agv.window for agv in agvs], dtype=np.int64),
         release=np.array([agv.release for agv in agvs], dtype=np.int64),
+        first_release=min(agv.release for agv in agvs),
         weight=np.array([agv.weight / plan.max_weight for agv in agvs], dtype=np.float64),
         cost=np.array([agv.cost / plan.max_cost for agv in agvs], dtype=np.float64),
         raw_cost=np.array([agv.cost for agv in agvs], dtype=np.float64),

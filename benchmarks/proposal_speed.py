@@ -3,8 +3,13 @@
 Each proposer makes its proposal ``--repeats`` times on each instance, warm (the bundle loaded
 and the compiled look-ahead ready, one proposal made first), alternating with a reference run
 in the same process, and the table gives the median seconds of each, their ratio and whether
-both proposed the same zone orders (they must). The reference (``--reference``):
+both proposed the same zone orders (they must). A proposal is the warm start's
+(:func:`agv_rl.proposers.propose`: ``ppo`` under the ranked guard), or with ``--as-solver`` the
+greedy rollout ``agv-rl solve --solver SPEC`` makes (``ppo`` under the auto guard). The
+reference (``--reference``):
 
+* ``python-bounds``: the finish bounds refreshed by the Python recurrence at every size, as
+  before large instances refreshed them compiled (:mod:`agv_rl.finish_bounds_jit`);
 * ``full-bounds``: the dispatch process refreshes its finish bounds by the full recurrence over
   each AGV's remaining route, as before the refresh resumed at the zone that changed
   (:meth:`agv_rl.dispatch.DispatchProcess._bound_finish`);
@@ -16,6 +21,8 @@ both proposed the same zone orders (they must). The reference (``--reference``):
     python benchmarks/proposal_speed.py                         # factory and line-200, seed 7
     python benchmarks/proposal_speed.py --agvs 500 --repeats 3 --proposers ppo
     python benchmarks/proposal_speed.py --reference all-candidate-rows --proposers ppo ppo@guard
+    python benchmarks/proposal_speed.py --reference python-bounds --as-solver --agvs 450 \
+        --proposers ppo ppo@lookguard --repeats 3
 """
 
 from __future__ import annotations
@@ -28,7 +35,9 @@ from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
+from guard_speed import guarded
 
+from agv_rl import finish_bounds_jit
 from agv_rl.dispatch import DispatchProcess, reference_finish_bound
 from agv_rl.generators import generate
 from agv_rl.policies.ppo import PpoPolicy, masked_softmax
@@ -55,8 +64,19 @@ def _patched(owner: type, name: str, replacement: Callable[..., Any]) -> Iterato
         setattr(owner, name, today)
 
 
-def full_bounds() -> Any:
-    return _patched(DispatchProcess, "_refresh_bounds", _full_refresh)
+@contextmanager
+def python_bounds() -> Iterator[None]:
+    finish_bounds_jit.USE_COMPILED = False
+    try:
+        yield
+    finally:
+        finish_bounds_jit.USE_COMPILED = True
+
+
+@contextmanager
+def full_bounds() -> Iterator[None]:
+    with python_bounds(), _patched(DispatchProcess, "_refresh_bounds", _full_refresh):
+        yield
 
 
 def _all_rows_probabilities(self: PpoPolicy, observation: Any, mask: np.ndarray) -> np.ndarray:
@@ -74,15 +94,19 @@ def all_candidate_rows() -> Any:
 
 
 REFERENCES: dict[str, Callable[[], Any]] = {
+    "python-bounds": python_bounds,
     "full-bounds": full_bounds,
     "all-candidate-rows": all_candidate_rows,
 }
 
 
-def _timed(spec: str, instance: Any) -> tuple[float, str]:
+def _timed(spec: str, instance: Any, as_solver: bool) -> tuple[float, str]:
     began = time.perf_counter()
-    proposal = propose(spec, instance)
-    return time.perf_counter() - began, repr(sorted(proposal.zone_orders.items()))
+    if as_solver:
+        orders = guarded(spec, instance).schedule.zone_orders
+    else:
+        orders = propose(spec, instance).zone_orders
+    return time.perf_counter() - began, repr(sorted(orders.items()))
 
 
 def main() -> None:
@@ -96,20 +120,25 @@ def main() -> None:
     parser.add_argument("--proposers", nargs="*", default=PROPOSERS)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--reference", choices=[*REFERENCES, "none"], default="full-bounds")
+    parser.add_argument(
+        "--as-solver",
+        action="store_true",
+        help="time the rollout agv-rl solve --solver SPEC makes, not the warm start's proposal",
+    )
     args = parser.parse_args()
     reference = REFERENCES.get(args.reference)
     rows = []
     for family in args.families:
         instance = generate(family, args.agvs, args.seed, window_slack=args.window_slack)
         for spec in args.proposers:
-            _timed(spec, instance)  # warm: the bundle, the kernel, the plan's static arrays
+            _timed(spec, instance, args.as_solver)  # warm: the bundle, the kernel, the plan's static arrays
             today, before, same = [], [], True
             for _ in range(args.repeats):
-                seconds, orders = _timed(spec, instance)
+                seconds, orders = _timed(spec, instance, args.as_solver)
                 today.append(seconds)
                 if reference is not None:
                     with reference():
-                        seconds, reference_orders = _timed(spec, instance)
+                        seconds, reference_orders = _timed(spec, instance, args.as_solver)
                     before.append(seconds)
                     same = same and reference_orders == orders
             row = [f"{family}-{args.agvs}", spec, f"{statistics.median(today):.2f}"]
@@ -121,7 +150,8 @@ def main() -> None:
     header = ["instance", "proposer", "today (s)"]
     if reference is not None:
         header += [f"{args.reference} (s)", "ratio", "same orders"]
-    print(f"\nmedian of {args.repeats}, warm, seed {args.seed}, window slack {args.window_slack:g}")
+    what = "solver rollouts" if args.as_solver else "warm-start proposals"
+    print(f"\n{what}, median of {args.repeats}, warm, seed {args.seed}, window slack {args.window_slack:g}")
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     for row in rows:

@@ -126,12 +126,31 @@ def test_vectorised_observations_equal_the_row_by_row_ones(family, agvs, seed):
             )
 
 
+@pytest.fixture(params=["python", "compiled"])
+def bounds_refresh(request, monkeypatch):
+    """Run a test with the finish bounds refreshed in Python and by the compiled kernel
+    (agv_rl.finish_bounds_jit), on instances of any size."""
+    from agv_rl import dispatch, finish_bounds_jit
+
+    if request.param == "compiled":
+        if finish_bounds_jit.kernel() is None:
+            pytest.skip("numba is not installed (pip install 'agv-rl[fast]') or AGV_RL_NO_JIT is set")
+        monkeypatch.setattr(dispatch, "COMPILED_BOUNDS_FROM_AGVS", 0)
+    else:
+        monkeypatch.setattr(finish_bounds_jit, "USE_COMPILED", False)
+    return request.param
+
+
 @pytest.mark.parametrize(("family", "agvs", "seed"), [*CASES, ("line", 120, 8)])
-def test_the_incremental_finish_bounds_equal_the_full_recurrence(family, agvs, seed):
+def test_the_incremental_finish_bounds_equal_the_full_recurrence(family, agvs, seed, bounds_refresh):
     instance = generate(family, agvs, seed, window_slack=1)
     twins = []
     for step, process in enumerate(_random_states(instance, seed)):
+        assert (process._bounds is not None) == (bounds_refresh == "compiled")
         assert process.finish_bounds == [reference_finish_bound(process, i) for i in range(agvs)]
+        assert process.lower_bound() == sum(
+            agv.cost * reference_finish_bound(process, agv.index) for agv in process.plan.agvs
+        )
         if step % 25 == 10 and not process.done:  # a twin keeping bounds goes its own way
             twins.append(process.clone())
     for twin in twins:
