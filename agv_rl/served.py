@@ -163,19 +163,23 @@ def _proposer(text: str, policy: ServedPolicy | None, field: str = "warm_start")
 # ----- the policy (or random choices) as the solver -------------------------------------------
 # the query options a policy rollout takes; the rest are CP-SAT's (or a warm start's)
 ROLLOUT_OPTIONS = frozenset({"solver", "time_limit", "seed", "samples"})
-SAMPLED = "solver ppo, ppo-alone (with any guard suffix) and rule:random (with any guard)"
+SAMPLED = (
+    "solver ppo, ppo-alone (with any guard suffix), rule:random and rule:weighted_shortest_sampled "
+    "(with any guard)"
+)
 
 
 def rollout_solver(solver: str, policy: ServedPolicy | None, samples_given: bool) -> str | None:
     """The proposer whose own rollout answers for ``solver``, or None for a solver proper:
     ``ppo``/``ppo-alone`` with any suffix (the loaded policy, as ``agv-rl solve --solver ppo``
-    rolls out the shipped one), and ``rule:random`` (any guard) when ``samples`` asks for the
-    best of several draws (without it a rule is the registered solver it always was)."""
-    from agv_rl.policies.guard import split_guard_suffix
+    rolls out the shipped one), and ``rule:random`` or ``rule:weighted_shortest_sampled`` (any
+    guard) when ``samples`` asks for the best of several draws (without it a rule is the
+    registered solver it always was)."""
+    from agv_rl.policies.rules import is_sampled_rule
 
     if names_policy(solver):
         return _proposer(solver, policy, "solver")
-    if samples_given and split_guard_suffix(solver)[0] == "rule:random":
+    if samples_given and is_sampled_rule(solver):
         return _proposer(solver, policy, "solver")
     return None
 

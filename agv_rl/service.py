@@ -28,7 +28,9 @@ FastAPI on uvicorn (``agv-rl serve``). Design choices, and why:
   rollout (the auto guard; ``ppo@lookguard``, ``ppo@raw``, ``ppo-alone`` and the other suffixes
   as on the command line), ``samples=K`` with the best of K, all within ``time_limit``, and its
   timetable validated like any solver's; ``solver=rule:random@GUARD&samples=K`` is its control,
-  the best of K random draws. A re-plan is always a solver's (``warm_start=ppo`` there).
+  the best of K random draws, and ``solver=rule:weighted_shortest_sampled@GUARD&samples=K`` the
+  stronger one, Smith's rule and K - 1 draws near it. A re-plan is always a solver's
+  (``warm_start=ppo`` there).
 * **Every registered solver.** A request's options go to a solver only if it takes them; an
   option it does not take is refused by name when the request gave it, and dropped when it is
   a service default (``time_limit``, ``workers``, the default warm start).
@@ -417,7 +419,8 @@ def create_app(settings: Settings | None = None, policy: "str | Path | ServedPol
         samples: int | None = fastapi.Query(
             None,
             description="solver=ppo (the loaded policy's own rollout, any guard suffix) or "
-            "rule:random@GUARD: the best of this many rollouts within time_limit (default 1)",
+            "rule:random@GUARD or rule:weighted_shortest_sampled@GUARD: the best of this many "
+            "rollouts within time_limit (default 1)",
         ),
     ) -> SolveOptions:
         named = {

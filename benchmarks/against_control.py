@@ -14,6 +14,12 @@ the instance options are :mod:`learning`'s held-out set, so for large fleets say
     python benchmarks/against_control.py --instances 0 --loop-instances 10 --loop-agvs 300 500
 
 ``--loop-instances`` adds :mod:`learning`'s held-out loop family (a layout no training saw).
+``--samples K`` reads each method's best of K rollouts (one greedy, K - 1 sampled, seed 0)
+against the control's best of ``--control-samples`` (default: K); a sampled policy's search
+control is Smith's rule as a distribution, whose greedy rollout is the rule's:
+
+    python benchmarks/against_control.py --instances 20 --loop-instances 10 --samples 8 \
+        --methods ppo --control rule:weighted_shortest_sampled@autoguard
 """
 
 from __future__ import annotations
@@ -31,10 +37,11 @@ from agv_rl.proposers import resolve, rollout_result
 CONTROL = "rule:weighted_shortest@autoguard"
 
 
-def objective_and_seconds(instance: Instance, method: str) -> tuple[float, float]:
-    """The method's validated greedy rollout: its objective (inf if it breaks a window) and seconds."""
+def objective_and_seconds(instance: Instance, method: str, samples: int = 1) -> tuple[float, float]:
+    """The method's validated best of ``samples`` rollouts (the greedy one alone by default): its
+    objective (inf if it breaks a window) and seconds."""
     start = time.perf_counter()
-    result = rollout_result(instance, method).checked()
+    result = rollout_result(instance, method, samples=samples).checked()
     seconds = time.perf_counter() - start
     return (result.objective if result.status == "feasible" else math.inf), seconds
 
@@ -54,7 +61,13 @@ def main() -> None:
     parser.add_argument("--control", default=CONTROL, help="what each method is read against (%(default)s)")
     parser.add_argument("--loop-instances", type=int, default=0, help="instances of the held-out loop family")
     parser.add_argument("--loop-agvs", type=int, nargs=2, default=(20, 100), metavar=("LOW", "HIGH"))
+    parser.add_argument("--samples", type=int, default=1, help="each method's best of K rollouts (1)")
+    parser.add_argument("--control-samples", type=int, help="the control's best of K (default: --samples)")
     args = parser.parse_args()
+    control_samples = args.samples if args.control_samples is None else args.control_samples
+    for option, value in (("--samples", args.samples), ("--control-samples", control_samples)):
+        if value < 1:
+            parser.error(f"{option}: must be at least 1 (got {value})")
     for name in [*args.methods, args.control]:
         try:
             resolve(name)
@@ -68,18 +81,19 @@ def main() -> None:
     if not instances:
         parser.error("--instances and --loop-instances are both 0: nothing to compare")
     for instance in instances:
-        control, took = objective_and_seconds(instance, args.control)
+        control, took = objective_and_seconds(instance, args.control, control_samples)
         seconds[args.control].append(took)
         line = [f"{instance.name}: control {control:.2f} ({took:.1f} s)"]
         for name in args.methods:
-            objective, took = objective_and_seconds(instance, name)
+            objective, took = objective_and_seconds(instance, name, args.samples)
             seconds[name].append(took)
             ratio = objective / control if math.isfinite(control) else (1.0 if objective == control else 0.0)
             ratios[name].append((instance.name.split("-")[0], ratio))
             line.append(f"{name} {objective:.2f} ({ratio:.4f}, {took:.1f} s)")
         print(" | ".join(line), flush=True)
     families = sorted({family for family, _ in next(iter(ratios.values()))})
-    print(f"\nagainst {args.control} (mean s {statistics.mean(seconds[args.control]):.1f}):")
+    sampled = f", best of {args.samples} against best of {control_samples}" if args.samples > 1 else ""
+    print(f"\nagainst {args.control} (mean s {statistics.mean(seconds[args.control]):.1f}{sampled}):")
     header = " | ".join(f"{family}: mean / median / better / worse" for family in families)
     print(f"| method | all: mean / median / better / worse | {header} | mean s |")
     print("|---|---|" + "---|" * len(families) + "---|")

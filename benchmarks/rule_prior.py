@@ -14,6 +14,14 @@ and 11,000,000 on) and from training's. ``--sizes`` instead takes fixed sizes, f
 ``--guard auto`` reads the strengths as ``ppo`` runs as a solver, under the auto guard
 (``@autoguard``, its look-aheads and all), against Smith's rule under the same guard.
 
+``--sampled K`` reads the strengths of Smith's rule as a distribution instead, without the
+network (``rule:weighted_shortest_sampled``, :class:`agv_rl.policies.rule_prior.SampledSmith`):
+its best of K rollouts (the rule's greedy one and K - 1 draws, seed 0) against the rule's greedy
+rollout under the same guard:
+
+    python benchmarks/rule_prior.py --guard auto --sampled 8 --instances 8 --agvs 20 200 \
+        --strengths 1 2 4 8                                     # how its strength 2 was chosen
+
 Reported per strength: the mean ratio of the guarded greedy rollout's objective to the rule's,
 the instances where it is better and worse, and the mean seconds of a rollout.
 """
@@ -30,8 +38,8 @@ from agv_rl.generators import generate
 from agv_rl.instance import Instance
 from agv_rl.policies import rollout
 from agv_rl.policies.policy_guard import guarded_rollout
-from agv_rl.policies.rule_prior import WithRulePrior
-from agv_rl.proposers import resolve, rollout_result
+from agv_rl.policies.rule_prior import SampledSmith, WithRulePrior
+from agv_rl.proposers import ProposerSpec, resolve, rollout_result
 
 TUNING_SEED = 30_000_000
 REFERENCE = "rule:weighted_shortest@rankguard"
@@ -66,7 +74,16 @@ def main() -> None:
         default="rank",
         help="the guard of every rollout: the ranked guard (default) or the auto guard, ppo's own",
     )
+    parser.add_argument(
+        "--sampled",
+        type=int,
+        default=0,
+        metavar="K",
+        help="read Smith's rule as a distribution, best of K, at each strength (no network)",
+    )
     args = parser.parse_args()
+    if args.sampled < 0:
+        parser.error(f"--sampled: must be 0 (the network with the prior) or more (got {args.sampled})")
     reference_name = REFERENCES[args.guard]
     network, max_agvs = resolve("ppo-alone")
     if args.sizes:
@@ -83,7 +100,12 @@ def main() -> None:
         for strength in args.strengths:
             policy = WithRulePrior(network, strength)
             started = time.perf_counter()
-            if args.guard == "auto":
+            if args.sampled:
+                spec = ProposerSpec.parse(f"rule:weighted_shortest_sampled@{args.guard}guard")
+                outcome = spec.best_rollout_of(
+                    SampledSmith(strength), instance, max_agvs=0, samples=args.sampled, seed=0
+                )
+            elif args.guard == "auto":
                 outcome = guarded_rollout(policy, instance, "auto", max_agvs=max_agvs)
             else:
                 outcome = rollout(policy, instance, max_agvs=max_agvs, guard=True, runner_ups=2)

@@ -190,7 +190,17 @@ def test_solve_cli_samples_random_choices_and_refuses_samples_for_other_rules(tm
         == rollout_result(load_instance("paper-12agv"), "rule:random@guard", samples=4).objective
     )
     assert main(["validate", "paper-12agv", str(out)]) == 0
+    smith = ["solve", "paper-12agv", "--solver", "rule:weighted_shortest_sampled@lookguard", "--samples", "4"]
+    assert main([*smith, "--out", str(out)]) == 0
+    assert (
+        json.loads(out.read_text())["objective"]
+        == rollout_result(
+            load_instance("paper-12agv"), "rule:weighted_shortest_sampled@lookguard", samples=4
+        ).objective
+    )
+    assert main(["validate", "paper-12agv", str(out)]) == 0
     capsys.readouterr()
     assert main(["solve", "paper-12agv", "--solver", "rule:fcfs", "--samples", "4"]) == 2
     error = capsys.readouterr().err
     assert "--samples" in error and "rule:random" in error and "(got 4)" in error
+    assert "rule:weighted_shortest_sampled" in error

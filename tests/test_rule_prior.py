@@ -9,7 +9,8 @@ from agv_rl.catalog import load_instance
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
 from agv_rl.generators import factory_instance, line_instance
-from agv_rl.policies.rule_prior import WithRulePrior, rule_prior
+from agv_rl.policies.base import rollout
+from agv_rl.policies.rule_prior import SampledSmith, WithRulePrior, rule_prior
 from agv_rl.policies.rules import WEIGHTED_SHORTEST
 from agv_rl.proposers import resolve, rollout_result
 
@@ -101,3 +102,41 @@ def test_a_policy_with_the_prior_copies_and_pickles(network):
     assert pickle.loads(pickle.dumps(WithRulePrior(object(), 3.0))).strength == 3.0
     with pytest.raises(AttributeError):
         object.__new__(WithRulePrior).policy  # noqa: B018 - the attribute read is the check
+
+
+# ----- Smith's rule as a distribution (rule:weighted_shortest_sampled) ------------------------
+def test_sampled_smith_never_waits_while_a_candidate_is_legal_and_prefers_the_lower_keys():
+    sampled = SampledSmith(4.0)
+    for observation in visited_observations(factory_instance(30, 3)):
+        mask = observation["action_mask"].astype(bool)
+        found = int(np.count_nonzero(observation["candidates"][:, 0]))
+        probabilities = sampled.probabilities(observation, mask)
+        assert probabilities.sum() == pytest.approx(1.0)
+        assert np.array_equal(probabilities > 0, mask & (np.arange(len(mask)) < found))
+        keys = WEIGHTED_SHORTEST.keys(observation["candidates"][:found])
+        order = np.argsort(keys, kind="stable")
+        assert np.all(np.diff(probabilities[order]) <= 1e-12)  # a lower key is never less likely
+        assert sampled.predict(observation)[0] == WEIGHTED_SHORTEST.predict(observation)[0]
+    only_wait = dict(observation)
+    mask = np.zeros_like(observation["action_mask"], dtype=bool)
+    mask[-1] = True
+    assert sampled.probabilities(only_wait, mask)[-1] == 1.0
+
+
+@pytest.mark.parametrize("guard", ["@rankguard", "@lookguard", "@autoguard"])
+def test_sampled_smiths_greedy_rollout_is_smiths_rule_and_its_samples_search(guard):
+    instance = factory_instance(30, 3)
+    rule = rollout_result(instance, f"rule:weighted_shortest{guard}").checked()
+    greedy = rollout_result(instance, f"rule:weighted_shortest_sampled{guard}").checked()
+    assert greedy.schedule.zone_orders == rule.schedule.zone_orders and greedy.objective == rule.objective
+    best_of_4 = rollout_result(instance, f"rule:weighted_shortest_sampled{guard}", samples=4).checked()
+    assert best_of_4.status == "feasible" and best_of_4.objective <= greedy.objective
+
+
+def test_sampled_smiths_draws_differ_from_its_greedy_rollout():
+    instance = factory_instance(30, 3)
+    greedy = rollout(SampledSmith(), instance).actions
+    rng = np.random.default_rng(0)
+    draws = [rollout(SampledSmith(), instance, rng=rng).actions for _ in range(3)]
+    assert any(draw != greedy for draw in draws)
+    assert rollout(SampledSmith(), instance, rng=np.random.default_rng(0)).actions == draws[0]  # seeded

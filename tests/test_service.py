@@ -658,6 +658,10 @@ def test_without_a_loaded_policy_the_policy_solver_is_refused_by_name():
         drawn = plain.post("/schedule", params={"solver": "rule:random@guard", "samples": 3}, json=PAPER7)
         assert drawn.status_code == 200, drawn.text  # random draws need no policy
         validated(drawn.json(), PAPER7)
+        params = {"solver": "rule:weighted_shortest_sampled@lookguard", "samples": 3}
+        smith = plain.post("/schedule", params=params, json=PAPER7)
+        assert smith.status_code == 200, smith.text  # nor do Smith's rule's
+        validated(smith.json(), PAPER7)
 
 
 def test_a_re_plan_refuses_the_policy_as_its_solver_and_samples(client, replan_body):

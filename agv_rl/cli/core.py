@@ -170,7 +170,7 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         metavar="K",
         help="policy rollouts: 1 = greedy (default), K = best of greedy and K-1 sampled "
-        "(rule:random: the best of K draws)",
+        "(rule:random: the best of K draws; rule:weighted_shortest_sampled: Smith's rule and K-1 draws)",
     )
     parser.add_argument(
         "--option",
@@ -235,7 +235,7 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
     from agv_rl.solvers import solve
 
     warm_flags = {"--mode": args.mode, "--fix-fraction": args.fix_fraction, "--samples": args.samples}
-    sampled_rule = args.samples is not None and _is_random_rule(args.solver)
+    sampled_rule = args.samples is not None and _is_sampled_rule(args.solver)
     if args.warm_start is None and (_is_policy_solver(args.solver) or sampled_rule):
         from agv_rl.cli.progress import share_bar
         from agv_rl.proposers import rollout_result
@@ -295,14 +295,18 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
     ).checked()
 
 
-SAMPLED_SOLVERS = "to --solver ppo (or ppo:BUNDLE, ppo-alone), to --solver rule:random, or with --warm-start"
+SAMPLED_SOLVERS = (
+    "to --solver ppo (or ppo:BUNDLE, ppo-alone), to --solver rule:random and "
+    "rule:weighted_shortest_sampled, or with --warm-start"
+)
 
 
-def _is_random_rule(solver: str) -> bool:
-    """``rule:random`` with or without a guard suffix: its best of ``--samples`` draws."""
-    from agv_rl.policies.guard import split_guard_suffix
+def _is_sampled_rule(solver: str) -> bool:
+    """``rule:random`` or ``rule:weighted_shortest_sampled``, any guard suffix: its best of
+    ``--samples`` draws."""
+    from agv_rl.policies.rules import is_sampled_rule
 
-    return split_guard_suffix(solver)[0] == "rule:random"
+    return is_sampled_rule(solver)
 
 
 def _is_policy_guarded_rule(solver: str) -> bool:

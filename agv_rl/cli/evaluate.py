@@ -73,7 +73,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=1,
         metavar="K",
         help="policy rollouts per proposal: 1 = greedy, K > 1 = best of greedy and K-1 sampled; "
-        "rule:random: the best of K draws (default: 1)",
+        "rule:random: the best of K draws; rule:weighted_shortest_sampled: Smith's rule and K-1 "
+        "draws near it (default: 1)",
     )
     parser.add_argument(
         "--deterministic-time",

@@ -71,6 +71,48 @@ class WithRulePrior:
         return most_probable(self, observation, action_masks), state
 
 
+# the strength of rule:weighted_shortest_sampled (see SampledSmith), chosen on 8 tuning instances
+# (seeds 30,000,000 on, 22 to 173 AGVs), best of 8 under the auto guard as a ratio to the rule's
+# greedy rollout under it: 0.9960, 0.9949, 0.9972 and 0.9964 for 1, 2, 4 and 8
+# (runs/tune_sampled.py of the twenty-seventh stop; better on 5, 6, 6 and 7 of 8)
+SAMPLED_STRENGTH = 2.0
+
+
+@dataclass(frozen=True)
+class SampledSmith:
+    """Smith's rule as a distribution, the search control of a sampled policy: each legal candidate
+    with probability in proportion to ``(best legal key / its key) ** strength`` (the prior above
+    without a network), never waiting while a candidate is legal.
+
+    Why. A best-of-K proposal of ``ppo`` draws its rollouts from the network's distribution, and
+    the controls it was measured against drew theirs uniformly (``rule:random``), a weak search.
+    This draws from the rule's own preferences: its greedy rollout is Smith's rule's (the first of
+    equal keys, as the rule takes; tests check the two rollouts are the same under the guards),
+    its draws stay near the rule's choices. ``rule:weighted_shortest_sampled`` names it."""
+
+    strength: float = SAMPLED_STRENGTH
+
+    def probabilities(self, observation: Any, mask: np.ndarray, **options: Any) -> np.ndarray:
+        legal = np.asarray(mask).astype(bool)
+        candidates = np.asarray(observation["candidates"])
+        found = int(np.count_nonzero(candidates[:, 0]))
+        moving = legal.copy()
+        moving[found:] = False  # the wait action and the padding rows
+        if not moving.any():  # only waiting is legal
+            return legal / legal.sum()
+        return masked_softmax(self.strength * rule_prior(candidates, moving), moving)
+
+    def predict(
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+        action_masks: np.ndarray | None = None,
+    ) -> tuple[Any, Any]:
+        return most_probable(self, observation, action_masks), state
+
+
 def rule_prior(candidates: np.ndarray, legal: np.ndarray) -> np.ndarray:
     """Per action (the candidates', then WAIT's): ``-log(key / best legal key)``, 0 for the
     rule's choice and for waiting, negative for the rest (``legal``: the actions that count)."""

@@ -20,7 +20,9 @@ first. Rules never wait.
 tests and as a floor, not as a rule. ``lookahead`` lets each candidate pass in turn, finishes
 first come, first served from there, and takes the best completion (the pilot method:
 :mod:`agv_rl.policies.lookahead`); it ranks by look-ahead, not by a feature, so it is not in the
-table above either.
+table above either. ``weighted_shortest_sampled`` is Smith's rule as a distribution: greedy, the
+rule itself; sampled (``--samples K``), draws near its choices
+(:class:`agv_rl.policies.rule_prior.SampledSmith`), the search control of a sampled policy.
 """
 
 from __future__ import annotations
@@ -183,6 +185,8 @@ class RandomPolicy:
 
 
 LOOKAHEAD = "lookahead"  # agv_rl.policies.lookahead: chooses by look-ahead, not by a feature
+SAMPLED_SMITH = "weighted_shortest_sampled"  # agv_rl.policies.rule_prior.SampledSmith
+RANDOM = "random"
 WEIGHTED_SHORTEST = RulePolicy("weighted_shortest", "time_left", per_cost=True)  # Smith's rule
 
 
@@ -205,6 +209,13 @@ def weighted_shortest_keys(candidates: np.ndarray) -> np.ndarray:
     return WEIGHTED_SHORTEST.keys(candidates)
 
 
+def is_sampled_rule(solver: str) -> bool:
+    """Whether ``solver`` (``rule:NAME``, any guard suffix) names a rule with draws of its own to
+    take the best of (``--samples K``): ``rule:random`` and ``rule:weighted_shortest_sampled``."""
+    rule = split_guard_suffix(solver)[0].partition("@")[0]
+    return rule in (f"rule:{RANDOM}", f"rule:{SAMPLED_SMITH}")
+
+
 def rule_names() -> list[str]:
     """The dispatching rules, in the order of the table above."""
     return list(_rules())
@@ -219,9 +230,13 @@ def make_policy(name: str, *, seed: int = 0) -> Policy:
         from agv_rl.policies.lookahead import LookaheadPolicy
 
         return LookaheadPolicy()
+    if key == SAMPLED_SMITH:
+        from agv_rl.policies.rule_prior import SampledSmith
+
+        return SampledSmith()
     rules = _rules()
     if key not in rules:
-        choices = ", ".join(f"rule:{rule}" for rule in [*rules, LOOKAHEAD, "random"])
+        choices = ", ".join(f"rule:{rule}" for rule in [*rules, LOOKAHEAD, SAMPLED_SMITH, "random"])
         raise InputError("solver", f"rule:{name}", f"unknown rule; choose from {choices}")
     return rules[key]
 
