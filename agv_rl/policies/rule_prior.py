@@ -73,8 +73,9 @@ class WithRulePrior:
 
 # the strength of rule:weighted_shortest_sampled (see SampledSmith), chosen on 8 tuning instances
 # (seeds 30,000,000 on, 22 to 173 AGVs), best of 8 under the auto guard as a ratio to the rule's
-# greedy rollout under it: 0.9960, 0.9949, 0.9972 and 0.9964 for 1, 2, 4 and 8
-# (runs/tune_sampled.py of the twenty-seventh stop; better on 5, 6, 6 and 7 of 8)
+# greedy rollout under it: 0.9960, 0.9949, 0.9972 and 0.9964 for 1, 2, 4 and 8, better on 5, 6,
+# 6 and 7 of 8 (``python benchmarks/rule_prior.py --guard auto --sampled 8 --instances 8 --agvs
+# 20 200 --strengths 1 2 4 8``)
 SAMPLED_STRENGTH = 2.0
 
 
