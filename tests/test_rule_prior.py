@@ -140,3 +140,12 @@ def test_sampled_smiths_draws_differ_from_its_greedy_rollout():
     draws = [rollout(SampledSmith(), instance, rng=rng).actions for _ in range(3)]
     assert any(draw != greedy for draw in draws)
     assert rollout(SampledSmith(), instance, rng=np.random.default_rng(0)).actions == draws[0]  # seeded
+
+
+def test_the_sampled_rules_are_told_apart_whatever_their_spelling_and_guard():
+    from agv_rl.policies.rules import is_sampled_rule
+
+    for name in ("rule:random", "rule:random@guard", "rule:Weighted-Shortest-Sampled@autoguard"):
+        assert is_sampled_rule(name), name
+    for name in ("rule:weighted_shortest", "rule:fcfs@lookguard", "ppo", "cpsat"):
+        assert not is_sampled_rule(name), name

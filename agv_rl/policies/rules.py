@@ -213,7 +213,14 @@ def is_sampled_rule(solver: str) -> bool:
     """Whether ``solver`` (``rule:NAME``, any guard suffix) names a rule with draws of its own to
     take the best of (``--samples K``): ``rule:random`` and ``rule:weighted_shortest_sampled``."""
     rule = split_guard_suffix(solver)[0].partition("@")[0]
-    return rule in (f"rule:{RANDOM}", f"rule:{SAMPLED_SMITH}")
+    if not rule.startswith("rule:"):
+        return False
+    return _rule_key(rule.removeprefix("rule:")) in (RANDOM, SAMPLED_SMITH)
+
+
+def _rule_key(name: str) -> str:
+    """A rule's name as :func:`make_policy` reads it (``least-slack`` and ``least_slack`` alike)."""
+    return name.strip().lower().replace("-", "_")
 
 
 def rule_names() -> list[str]:
@@ -223,8 +230,8 @@ def rule_names() -> list[str]:
 
 def make_policy(name: str, *, seed: int = 0) -> Policy:
     """A rule by name (``least-slack`` and ``least_slack`` alike), or ``random``."""
-    key = name.strip().lower().replace("-", "_")
-    if key == "random":
+    key = _rule_key(name)
+    if key == RANDOM:
         return RandomPolicy(seed)
     if key == LOOKAHEAD:
         from agv_rl.policies.lookahead import LookaheadPolicy
@@ -236,7 +243,7 @@ def make_policy(name: str, *, seed: int = 0) -> Policy:
         return SampledSmith()
     rules = _rules()
     if key not in rules:
-        choices = ", ".join(f"rule:{rule}" for rule in [*rules, LOOKAHEAD, SAMPLED_SMITH, "random"])
+        choices = ", ".join(f"rule:{rule}" for rule in [*rules, LOOKAHEAD, SAMPLED_SMITH, RANDOM])
         raise InputError("solver", f"rule:{name}", f"unknown rule; choose from {choices}")
     return rules[key]
 
