@@ -259,6 +259,22 @@ def most_probable(policy: Any, observation: Mapping[str, np.ndarray], action_mas
     return int(np.argmax(policy.probabilities(observation, np.asarray(mask).astype(bool))))
 
 
+class PredictsMostProbable:
+    """SB3's ``predict`` for a policy that offers ``probabilities(observation, mask)``: its most
+    probable action (:func:`most_probable`), whatever ``deterministic`` says (a sampled rollout
+    draws from ``probabilities`` itself)."""
+
+    def predict(
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+        action_masks: np.ndarray | None = None,
+    ) -> tuple[Any, Any]:
+        return most_probable(self, observation, action_masks), state
+
+
 def ranked_choices(
     policy: Policy,
     process: DispatchProcess,

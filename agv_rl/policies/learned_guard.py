@@ -30,7 +30,7 @@ import numpy as np
 import torch as th
 from torch import nn
 
-from agv_rl.policies.base import most_probable
+from agv_rl.policies.base import PredictsMostProbable
 from agv_rl.policies.network import _mlp
 
 
@@ -68,7 +68,7 @@ def stands(logits: np.ndarray, found: int, legal: np.ndarray, threshold: float) 
 
 
 @dataclass(frozen=True)
-class LearnedGuarded:
+class LearnedGuarded(PredictsMostProbable):
     """A PPO policy under its learned guard: the same protocol as the policy (``probabilities``
     and ``predict``), with the actions the head refuses masked out."""
 
@@ -86,13 +86,3 @@ class LearnedGuarded:
 
     def probabilities(self, observation: Any, mask: np.ndarray) -> np.ndarray:
         return self.policy.probabilities(observation, mask, learned_guard=True)
-
-    def predict(
-        self,
-        observation: Any,
-        state: Any = None,
-        episode_start: Any = None,
-        deterministic: bool = True,
-        action_masks: np.ndarray | None = None,
-    ) -> tuple[Any, Any]:
-        return most_probable(self, observation, action_masks), state

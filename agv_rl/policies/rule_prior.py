@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from agv_rl.policies.base import most_probable
+from agv_rl.policies.base import PredictsMostProbable
 from agv_rl.policies.ppo import masked_softmax
 from agv_rl.policies.rules import weighted_shortest_keys
 
@@ -37,7 +37,7 @@ RULE_PRIOR_STRENGTH = 4.0
 
 
 @dataclass(frozen=True)
-class WithRulePrior:
+class WithRulePrior(PredictsMostProbable):
     """A PPO policy (``probabilities``) with Smith's rule as a prior on its choices; every other
     attribute (``max_agvs``, ``metadata``, the learned guard) is the policy's own."""
 
@@ -60,16 +60,6 @@ class WithRulePrior:
             logits = np.log(found) + self.strength * rule_prior(observation["candidates"], legal)
         return masked_softmax(logits, legal)
 
-    def predict(
-        self,
-        observation: Any,
-        state: Any = None,
-        episode_start: Any = None,
-        deterministic: bool = True,
-        action_masks: np.ndarray | None = None,
-    ) -> tuple[Any, Any]:
-        return most_probable(self, observation, action_masks), state
-
 
 # the strength of rule:weighted_shortest_sampled (see SampledSmith), chosen on 8 tuning instances
 # (seeds 30,000,000 on, 22 to 173 AGVs), best of 8 under the auto guard as a ratio to the rule's
@@ -80,7 +70,7 @@ SAMPLED_STRENGTH = 2.0
 
 
 @dataclass(frozen=True)
-class SampledSmith:
+class SampledSmith(PredictsMostProbable):
     """Smith's rule as a distribution, the search control of a sampled policy: each legal candidate
     with probability in proportion to ``(best legal key / its key) ** strength`` (the prior above
     without a network), never waiting while a candidate is legal.
@@ -102,16 +92,6 @@ class SampledSmith:
         if not moving.any():  # only waiting is legal
             return legal / legal.sum()
         return masked_softmax(self.strength * rule_prior(candidates, moving), moving)
-
-    def predict(
-        self,
-        observation: Any,
-        state: Any = None,
-        episode_start: Any = None,
-        deterministic: bool = True,
-        action_masks: np.ndarray | None = None,
-    ) -> tuple[Any, Any]:
-        return most_probable(self, observation, action_masks), state
 
 
 def rule_prior(candidates: np.ndarray, legal: np.ndarray) -> np.ndarray:
