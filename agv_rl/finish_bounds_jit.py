@@ -5,7 +5,8 @@ after every passage (:meth:`agv_rl.dispatch.DispatchProcess._refresh_bounds`): t
 and those of the AGVs still to pass the zone it left. At 450 AGVs that is about 150 short
 recurrences a passage, 520,000 Python calls in one rollout of ``ppo`` on a line layout and as
 much of its time as the network's forward passes (cProfile, line-450: 1.8 s of 8.4 s profiled).
-Here the same recurrences run compiled, over array mirrors of what they read.
+Here the same recurrences run compiled, over array mirrors of what they read. cProfile
+overstated it: unprofiled, a rollout at 450 AGVs is about 8% faster (``docs/proposal-speed.md``).
 
 What it computes. Exactly :meth:`DispatchProcess._bound_finish` for the same AGVs after the same
 passage: the same resumption at the zone that changed, the same early stop where the recurrence
