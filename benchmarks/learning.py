@@ -27,7 +27,9 @@ policy's ranking is worth); the policy, every rule and random under the look-ahe
 (``@lookguard``: the ranked guard with ``rule:lookahead`` deciding where no try stands or FCFS's
 choice is wanted); with ``--samples`` K > 1, random choices with the same search, the best of K
 draws under the ranked and the look-ahead guard (``rule:random@rankguard best-of-K``,
-``rule:random@lookguard best-of-K``: not yardsticks, the controls of the policy's best-of-K); and
+``rule:random@lookguard best-of-K``), and Smith's rule with K - 1 draws near it under the auto
+guard (``rule:weighted_shortest_sampled@autoguard best-of-K``): not yardsticks, the controls of
+the policy's best-of-K; and
 the policy greedy under the guards that finish with the policy
 itself (``ppo@selfguard``, ``ppo@bestguard``: agv_rl/policies/policy_guard.py; greedy only,
 their look-aheads make best-of-K too slow here); and, for a bundle that carries a learned guard,
@@ -140,11 +142,14 @@ def policies(policy: str, samples: int) -> list[str]:
 
 
 def search_controls(samples: int) -> list[str]:
-    """Random choices with the policy's search budget: the best of ``samples`` draws under the
-    ranked and the look-ahead guard (not yardsticks: the controls of the policy's best-of-K)."""
+    """The policy's search budget for cheap choices: the best of ``samples`` random draws under the
+    ranked and the look-ahead guard, and of Smith's rule and ``samples - 1`` draws near it under
+    the auto guard (``rule:weighted_shortest_sampled``, the strongest; not yardsticks: the
+    controls of the policy's best-of-K)."""
     if samples <= 1:
         return []
-    return [f"rule:random{guard} best-of-{samples}" for guard in ("@rankguard", "@lookguard")]
+    random = [f"rule:random{guard} best-of-{samples}" for guard in ("@rankguard", "@lookguard")]
+    return [*random, f"rule:weighted_shortest_sampled@autoguard best-of-{samples}"]
 
 
 # Smith's rule, the strongest rule, under the policy's own default guard (the auto guard, its
@@ -404,7 +409,7 @@ def report(
                 print(f"{criterion(plain, name)}; beats all of them on {wins}/{len(plain)}")
         controls = [c for c in search_controls(args.samples) if c in methods]
         if controls:
-            print("\nThe same search budget for random choices (per instance, objective to the control's):")
+            print("\nThe same search budget for cheap choices (per instance, objective to the control's):")
         for control in controls:
             for name in (args.policy, f"{args.policy}@lookguard"):
                 print(head_to_head(rows, f"{name} best-of-{args.samples}", control))
