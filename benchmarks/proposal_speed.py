@@ -54,8 +54,9 @@ def _full_refresh(self: DispatchProcess, zone: str, moved: int) -> None:
 
 
 @contextmanager
-def _patched(owner: type, name: str, replacement: Callable[..., Any]) -> Iterator[None]:
-    """``owner.name`` replaced by ``replacement`` for the duration (the reference's code)."""
+def _patched(owner: Any, name: str, replacement: Any) -> Iterator[None]:
+    """``owner.name`` (a class's method, a module's switch) replaced by ``replacement`` for the
+    duration (the reference's code)."""
     today = getattr(owner, name)
     setattr(owner, name, replacement)
     try:
@@ -64,13 +65,8 @@ def _patched(owner: type, name: str, replacement: Callable[..., Any]) -> Iterato
         setattr(owner, name, today)
 
 
-@contextmanager
-def python_bounds() -> Iterator[None]:
-    finish_bounds_jit.USE_COMPILED = False
-    try:
-        yield
-    finally:
-        finish_bounds_jit.USE_COMPILED = True
+def python_bounds() -> Any:
+    return _patched(finish_bounds_jit, "USE_COMPILED", False)
 
 
 @contextmanager

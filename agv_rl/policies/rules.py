@@ -212,7 +212,7 @@ def weighted_shortest_keys(candidates: np.ndarray) -> np.ndarray:
 def is_sampled_rule(solver: str) -> bool:
     """Whether ``solver`` (``rule:NAME``, any guard suffix) names a rule with draws of its own to
     take the best of (``--samples K``): ``rule:random`` and ``rule:weighted_shortest_sampled``."""
-    rule = split_guard_suffix(solver)[0].partition("@")[0]
+    rule = solver.partition("@")[0]  # every guard suffix starts at its "@"
     if not rule.startswith("rule:"):
         return False
     return _rule_key(rule.removeprefix("rule:")) in (RANDOM, SAMPLED_SMITH)
