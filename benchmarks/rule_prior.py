@@ -22,7 +22,8 @@ rollout under the same guard:
     python benchmarks/rule_prior.py --guard auto --sampled 8 --instances 8 --agvs 20 200 \
         --strengths 1 2 4 8                                     # how its strength 2 was chosen
 
-Reported per strength: the mean ratio of the guarded greedy rollout's objective to the rule's,
+Reported per strength: the mean ratio of the guarded greedy rollout's objective (with
+``--sampled``, the best of K) to the rule's,
 the instances where it is better and worse, and the mean seconds of a rollout.
 """
 
