@@ -103,7 +103,7 @@ def test_resume_continues_from_a_checkpoint(tiny_bundle, tmp_path):
         ({"evaluation": {"generated_agvs": [5]}}, "evaluation.generated_agvs"),
         ({"window_penalty": -1.0}, "window_penalty"),
         ({"guard": "yes"}, "guard"),
-        ({"ppo": {"pooling": "attention"}}, "ppo.pooling"),
+        ({"ppo": {"pooling": "sum"}}, "ppo.pooling"),
         ({"imitation": {"expert": "oracle"}}, "imitation.expert"),
         ({"imitation": {"expert": "rollout"}}, "imitation.expert"),  # no init_bundle to roll out
         ({"imitation": {"expert_samples": 0}}, "imitation.expert_samples"),

@@ -41,7 +41,9 @@ class PpoSettings:
     hidden: int = 64  # width of the candidate scorer (see agv_rl/policies/network.py)
     value_hidden: int = 64
     critic_globals: bool = False  # the critic reads the global features too (network.py)
-    pooling: str = "mean"  # "mean_max": the context also holds maxima over the AGVs and candidates
+    # "mean_max": the context also holds maxima over the AGVs and candidates; "attention": each
+    # candidate's score is corrected by attention to the other candidates and the AGVs
+    pooling: str = "mean"
 
 
 @dataclass(frozen=True)

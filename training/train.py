@@ -446,6 +446,7 @@ def start_from_bundle(model: MaskablePPO, path: str) -> None:
     missing, unexpected = model.policy.load_state_dict(actor, strict=False)
     # pi_/vf_features_extractor are the shared features_extractor under other names
     allowed = ("mlp_extractor.value_net", "value_net", "pi_features_extractor", "vf_features_extractor")
-    allowed += ("features_extractor.candidate_embedding",)  # new in a widened network
+    # new in a widened network (mean_max), or in one that attends (attention)
+    allowed += ("features_extractor.candidate_embedding", "features_extractor.attention")
     if unexpected or any(not k.startswith(allowed) for k in missing):
         raise ValueError(f"{path}: not this network's actor (missing {missing}, unexpected {unexpected})")

@@ -21,6 +21,15 @@ AGV into the many. ``mean_max`` appends to the context the elementwise maximum o
 embeddings and of a candidate embedding, so that every candidate's score can read the tightest
 AGV and the other candidates. The extra columns come last, so a ``mean`` network's weights are
 a prefix of a ``mean_max`` one's: :func:`widened` starts the wider network as the same policy.
+
+Why ``pooling = "attention"``. Every candidate is scored on its own row and a summary shared by
+all, so what one candidate's passing does to another (the one it would hold past its window, the
+one that blocks it at the next zone) reaches its score only through hand-made columns such as
+``delay_to_others``. With ``attention`` each candidate also attends to the other candidates and
+to the AGVs (:class:`CandidateAttention`), and what it reads there adds a correction to its score.
+The correction's last layer starts at zero, so a ``mean`` network's weights start an
+``attention`` one as the same policy (the context is the same; the new tensors keep their
+initialisation).
 """
 
 from __future__ import annotations
@@ -40,7 +49,7 @@ def _mlp(inputs: int, hidden: int, outputs: int) -> nn.Sequential:
     )
 
 
-POOLINGS = ("mean", "mean_max")
+POOLINGS = ("mean", "mean_max", "attention")
 
 
 def context_size(hidden: int, global_features: int, pooling: str = "mean") -> int:
@@ -67,6 +76,8 @@ class CandidateSetEncoder(BaseFeaturesExtractor):
         self.agv_net = _mlp(agv_features, hidden, hidden)
         if pooling == "mean_max":
             self.candidate_embedding = _mlp(candidate_features, hidden, hidden)
+        if pooling == "attention":
+            self.attention = CandidateAttention(candidate_features + self.context_dim, hidden)
         self.candidate_net = _mlp(candidate_features + self.context_dim, hidden, 1)
         self.wait_net = _mlp(self.context_dim, hidden, 1)
 
@@ -85,9 +96,61 @@ class CandidateSetEncoder(BaseFeaturesExtractor):
             ]
         context = th.cat(parts, dim=-1)
         expanded = context.unsqueeze(1).expand(-1, candidates.shape[1], -1)
-        scores = self.candidate_net(th.cat([candidates, expanded], dim=-1)).squeeze(-1)
+        scored = th.cat([candidates, expanded], dim=-1)
+        scores = self.candidate_net(scored).squeeze(-1)
+        if self.pooling == "attention":
+            corrections = self.attention(scored, candidates[..., 0] > 0, raw_embedded, present[..., 0] > 0)
+            scores = scores + corrections
         wait = self.wait_net(context)
         return th.cat([scores, wait, context], dim=-1)
+
+
+class CandidateAttention(nn.Module):
+    """A correction to every candidate's score from what it reads in the other candidates and in
+    the AGVs: one layer of self-attention among the candidates and one of attention from each
+    candidate to the AGV embeddings, both over the present rows only. Zero at initialisation
+    (its last layer's weights and bias are zero), whatever the inputs."""
+
+    def __init__(self, inputs: int, hidden: int, heads: int = 4) -> None:
+        super().__init__()
+        self.embedding = _mlp(inputs, hidden, hidden)
+        self.among_candidates = nn.MultiheadAttention(hidden, heads, batch_first=True)
+        self.to_agvs = nn.MultiheadAttention(hidden, heads, batch_first=True)
+        self.correction = _mlp(3 * hidden, hidden, 1)
+        self.start_at_zero()
+
+    def start_at_zero(self) -> None:
+        """Zero the last layer, so that the correction is zero (SB3's orthogonal initialisation of
+        the features extractor undoes it: the policy calls this again after its own)."""
+        last = self.correction[-1]
+        nn.init.zeros_(last.weight)
+        nn.init.zeros_(last.bias)
+
+    def forward(
+        self, scored: th.Tensor, candidate_present: th.Tensor, agvs: th.Tensor, agv_present: th.Tensor
+    ) -> th.Tensor:
+        """``scored``: each candidate's row and the context (batch, rows, inputs); ``agvs``: the
+        AGV embeddings (batch, agv rows, hidden); the masks say which rows are real. Returns
+        (batch, rows)."""
+        embedded = self.embedding(scored)
+        among, _ = self.among_candidates(
+            embedded, embedded, embedded, key_padding_mask=_padding(candidate_present), need_weights=False
+        )
+        to_agvs, _ = self.to_agvs(
+            embedded, agvs, agvs, key_padding_mask=_padding(agv_present), need_weights=False
+        )
+        return self.correction(th.cat([embedded, among, to_agvs], dim=-1)).squeeze(-1)
+
+
+def _padding(present: th.Tensor) -> th.Tensor:
+    """The key padding mask of rows not present; a batch entry with none present keeps its first
+    row, so that its softmax has something to weigh (its scores are masked out anyway)."""
+    padding = ~present
+    none = padding.all(dim=1)
+    if bool(none.any()):
+        padding = padding.clone()
+        padding[none, 0] = False
+    return padding
 
 
 def _masked_max(embedded: th.Tensor, present: th.Tensor) -> th.Tensor:
@@ -173,6 +236,8 @@ class CandidateScoringPolicy(MaskableMultiInputActorCriticPolicy):
     def _build(self, lr_schedule: Any) -> None:
         super()._build(lr_schedule)
         self.action_net = nn.Identity()  # the scores are the logits
+        if self.pooling == "attention":  # after SB3's orthogonal initialisation
+            self.features_extractor.attention.start_at_zero()
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
