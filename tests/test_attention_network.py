@@ -72,3 +72,37 @@ def test_the_correction_sees_the_other_candidates_but_not_the_padding():
     assert not torch.allclose(attention(moved, present, agvs, agv_present)[0, :2], base[0, :2])
     # a row with nothing present is still a number (its scores are masked out by the caller)
     assert torch.isfinite(attention(scored, torch.zeros(1, 4, dtype=torch.bool), agvs, agv_present)).all()
+
+
+def test_cloning_the_attention_alone_leaves_every_other_weight_as_it_was():
+    from types import SimpleNamespace
+
+    from gymnasium import spaces
+
+    from agv_rl.encoding import Encoder
+    from agv_rl.policies.network import CandidateScoringPolicy
+    from training.imitation import Demonstrations, clone
+    from training.train import _cloned_parameters
+
+    torch.manual_seed(0)
+    encoder = Encoder(30)
+    policy = CandidateScoringPolicy(
+        encoder.observation_space(), spaces.Discrete(encoder.actions), lambda _: 1e-3, pooling="attention"
+    )
+    walk = list(
+        random_walk_observations(generate("line", 30, 1, window_slack=1.0), SimpleNamespace(max_agvs=30), 30)
+    )
+    observations = {key: np.stack([o[key] for o in walk]).astype(np.float32) for key in walk[0]}
+    masks = observations["action_mask"].astype(bool)
+    best = np.zeros_like(masks)
+    best[np.arange(len(walk)), masks.shape[1] - 1 - np.argmax(masks[:, ::-1], axis=1)] = (
+        True  # the last legal
+    )
+    data = Demonstrations(observations, np.argmax(best, axis=1), 1, best_sets=best)
+    before = {name: value.clone() for name, value in policy.state_dict().items()}
+    with _cloned_parameters(SimpleNamespace(policy=policy), "attention"):
+        clone(policy, data, epochs=2, batch_size=16, seed=0, log=None)
+    after = policy.state_dict()
+    moved = {name for name in before if not torch.equal(before[name], after[name])}
+    assert moved and all(".attention." in name for name in moved)
+    assert all(p.requires_grad for p in policy.parameters())  # every parameter trains again after

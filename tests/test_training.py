@@ -104,6 +104,8 @@ def test_resume_continues_from_a_checkpoint(tiny_bundle, tmp_path):
         ({"window_penalty": -1.0}, "window_penalty"),
         ({"guard": "yes"}, "guard"),
         ({"ppo": {"pooling": "sum"}}, "ppo.pooling"),
+        ({"imitation": {"trained": "head"}}, "imitation.trained"),
+        ({"imitation": {"trained": "attention"}}, "imitation.trained"),  # a network without attention
         ({"imitation": {"expert": "oracle"}}, "imitation.expert"),
         ({"imitation": {"expert": "rollout"}}, "imitation.expert"),  # no init_bundle to roll out
         ({"imitation": {"expert_samples": 0}}, "imitation.expert_samples"),

@@ -61,6 +61,9 @@ EXPERTS = ("cpsat", "rollout", "guard_dagger", "look_ahead_values")
 # what a DAgger state is cloned towards (training/dagger.py): "guard", the guarded policy's one
 # action; "standing", every legal action the guard would let stand, weighted by the network
 DAGGER_TARGETS = ("guard", "standing")
+# what cloning trains: every actor parameter, or only an attention network's correction
+# (agv_rl/policies/network.py CandidateAttention), so the start's scores stay as they were
+CLONED_PARAMETERS = ("all", "attention")
 # what expert "rollout"'s (and "look_ahead_values"') rollouts run under
 EXPERT_GUARDS = ("guard", "lookguard", "autoguard", "fullguard")
 
@@ -121,6 +124,7 @@ class ImitationSettings:
     # for every AGV and counts divided by its AGVs, as the bundle reads it at inference
     # (Encoder.for_instance), so the network is taught on the fleet sizes it will serve
     dagger_stages: tuple[Stage, ...] = ()
+    trained: str = "all"  # one of CLONED_PARAMETERS; "attention" needs ppo.pooling = "attention"
 
 
 @dataclass(frozen=True)
@@ -301,6 +305,11 @@ def _check(config: TrainingConfig) -> None:
 
     if config.ppo.pooling not in POOLINGS:
         raise InputError("ppo.pooling", config.ppo.pooling, f"must be one of {', '.join(POOLINGS)}")
+    trained = config.imitation.trained
+    if trained not in CLONED_PARAMETERS:
+        raise InputError("imitation.trained", trained, f"must be one of {', '.join(CLONED_PARAMETERS)}")
+    if trained == "attention" and config.ppo.pooling != "attention":
+        raise InputError("imitation.trained", trained, 'needs ppo.pooling = "attention"')
 
 
 def _check_stage(stage: Stage, where: str, most: int, most_text: str) -> None:

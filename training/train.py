@@ -22,10 +22,11 @@ update, in ``evaluations.json`` and in the bundle's evaluation metadata.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -83,13 +84,14 @@ def imitate(
         return
 
     data = collect(config)
-    losses = clone(
-        model.policy,
-        data,
-        epochs=config.imitation.epochs,
-        batch_size=config.imitation.batch_size,
-        seed=config.seed,
-    )
+    with _cloned_parameters(model, config.imitation.trained):
+        losses = clone(
+            model.policy,
+            data,
+            epochs=config.imitation.epochs,
+            batch_size=config.imitation.batch_size,
+            seed=config.seed,
+        )
     keeper.model = model
     scores = keeper.evaluate()
     groups = data if isinstance(data, list) else [data]  # one per row count
@@ -418,6 +420,24 @@ def _chunks(now: int, until: int, warmup: int) -> list[tuple[int, bool]]:
     if now < until:
         pieces.append((until, False))
     return pieces
+
+
+@contextlib.contextmanager
+def _cloned_parameters(model: MaskablePPO, trained: str) -> Iterator[None]:
+    """Only the attention correction trains inside (``imitation.trained = "attention"``; Adam
+    leaves a parameter without a gradient as it is), every parameter again after."""
+    if trained == "all":
+        yield
+        return
+    attention = {id(p) for p in model.policy.features_extractor.attention.parameters()}
+    frozen = [p for p in model.policy.parameters() if id(p) not in attention and p.requires_grad]
+    for parameter in frozen:
+        parameter.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for parameter in frozen:
+            parameter.requires_grad_(True)
 
 
 def _freeze_actor(model: MaskablePPO, frozen: bool) -> None:
