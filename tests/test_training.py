@@ -80,6 +80,27 @@ def test_non_bundles_are_refused(tmp_path):
         load_bundle(tmp_path / "missing.safetensors")
 
 
+def test_a_checkpoint_is_written_as_a_bundle_that_reads_as_ppo(tiny_bundle, tmp_path, capsys):
+    from training.checkpoint_bundle import main
+
+    checkpoint = sorted((tiny_bundle.parent / "checkpoints").glob("*.zip"))[0]
+    out = tmp_path / "checkpoint.safetensors"
+    assert main(["training/configs/tiny.toml", str(checkpoint), str(out)]) == 0
+    metadata = read_metadata(out)
+    steps = int(checkpoint.stem.split("_")[1])
+    assert metadata["training_steps"] == steps and metadata["config"]["name"] == "tiny"
+    result = rollout_result(load_instance("paper-7agv"), f"ppo:{out}@guard").checked()
+    assert result.status == "feasible"
+    for argv in (
+        ["training/configs/tiny.toml", str(tmp_path / "missing.zip"), str(out)],
+        ["training/configs/tiny.toml", str(out), str(tmp_path / "again.safetensors")],  # not a zip
+    ):
+        with pytest.raises(SystemExit) as exited:
+            main(argv)
+        assert exited.value.code == 2
+    assert "no such file" in capsys.readouterr().err
+
+
 def test_resume_continues_from_a_checkpoint(tiny_bundle, tmp_path):
     checkpoint = sorted((tiny_bundle.parent / "checkpoints").glob("*.zip"))[-1]
     config = dataclasses.replace(
