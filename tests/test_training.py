@@ -112,6 +112,12 @@ def test_resume_continues_from_a_checkpoint(tiny_bundle, tmp_path):
     assert read_metadata(bundle)["training_steps"] > 0
 
 
+ATTENTION_DAGGER = {
+    "ppo": {"pooling": "attention"},
+    "imitation": {"trained": "attention", "expert": "guard_dagger"},
+}
+
+
 @pytest.mark.parametrize(
     ("data", "field"),
     [
@@ -127,6 +133,7 @@ def test_resume_continues_from_a_checkpoint(tiny_bundle, tmp_path):
         ({"ppo": {"pooling": "sum"}}, "ppo.pooling"),
         ({"imitation": {"trained": "head"}}, "imitation.trained"),
         ({"imitation": {"trained": "attention"}}, "imitation.trained"),  # a network without attention
+        (ATTENTION_DAGGER, "imitation.trained"),  # DAgger's rounds clone every weight
         ({"imitation": {"expert": "oracle"}}, "imitation.expert"),
         ({"imitation": {"expert": "rollout"}}, "imitation.expert"),  # no init_bundle to roll out
         ({"imitation": {"expert_samples": 0}}, "imitation.expert_samples"),

@@ -310,6 +310,8 @@ def _check(config: TrainingConfig) -> None:
         raise InputError("imitation.trained", trained, f"must be one of {', '.join(CLONED_PARAMETERS)}")
     if trained == "attention" and config.ppo.pooling != "attention":
         raise InputError("imitation.trained", trained, 'needs ppo.pooling = "attention"')
+    if trained != "all" and config.imitation.expert == "guard_dagger":  # its rounds clone every weight
+        raise InputError("imitation.trained", trained, 'is for cloning, not for expert "guard_dagger"')
 
 
 def _check_stage(stage: Stage, where: str, most: int, most_text: str) -> None:
