@@ -20,6 +20,9 @@ control is Smith's rule as a distribution, whose greedy rollout is the rule's:
 
     python benchmarks/against_control.py --instances 20 --loop-instances 10 --samples 8 \
         --methods ppo --control rule:weighted_shortest_sampled@autoguard
+
+``--skip N`` leaves out the first N of the generated instances, so a long read goes in parts
+(``--instances 50 --skip 20``: the last 30 of the 50, the same instances as in the whole set).
 """
 
 from __future__ import annotations
@@ -63,11 +66,16 @@ def main() -> None:
     parser.add_argument("--loop-agvs", type=int, nargs=2, default=(20, 100), metavar=("LOW", "HIGH"))
     parser.add_argument("--samples", type=int, default=1, help="each method's best of K rollouts (1)")
     parser.add_argument("--control-samples", type=int, help="the control's best of K (default: --samples)")
+    parser.add_argument(
+        "--skip", type=int, default=0, help="leave out the first N generated instances (a set read in parts)"
+    )
     args = parser.parse_args()
     control_samples = args.samples if args.control_samples is None else args.control_samples
     for option, value in (("--samples", args.samples), ("--control-samples", control_samples)):
         if value < 1:
             parser.error(f"{option}: must be at least 1 (got {value})")
+    if not 0 <= args.skip <= args.instances:
+        parser.error(f"--skip: must be from 0 to --instances ({args.instances}) (got {args.skip})")
     for name in [*args.methods, args.control]:
         try:
             resolve(name)
@@ -75,7 +83,8 @@ def main() -> None:
             parser.error(f"{name!r}: {error}")
     ratios: dict[str, list[tuple[str, float]]] = {name: [] for name in args.methods}
     seconds: dict[str, list[float]] = {name: [] for name in [args.control, *args.methods]}
-    instances = chosen_generated(args) if args.instances else []
+    # the same instances as the whole set's, the first --skip of them left out
+    instances = chosen_generated(args)[args.skip :] if args.instances else []
     if args.loop_instances:
         instances += loop_instances(args.loop_instances, tuple(args.loop_agvs), args.window_slack, args.seed)
     if not instances:
