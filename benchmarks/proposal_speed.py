@@ -16,6 +16,8 @@ reference (``--reference``):
 * ``all-candidate-rows``: the policy scores every candidate row of the observation (one per
   AGV, padding included), as before it scored only the real candidates
   (:meth:`agv_rl.policies.ppo.PpoPolicy.probabilities`);
+* ``torch-scores``: the policy's network runs in torch, as before it ran in numpy
+  (:mod:`agv_rl.policies.numpy_scorer`);
 * ``none``: no reference; today's code alone.
 
     python benchmarks/proposal_speed.py                         # factory and line-200, seed 7
@@ -23,6 +25,8 @@ reference (``--reference``):
     python benchmarks/proposal_speed.py --reference all-candidate-rows --proposers ppo ppo@guard
     python benchmarks/proposal_speed.py --reference python-bounds --as-solver --agvs 450 \
         --proposers ppo ppo@lookguard --repeats 3
+    python benchmarks/proposal_speed.py --reference torch-scores --as-solver --samples 8 --agvs 100 \
+        --proposers ppo rule:weighted_shortest_sampled@autoguard --repeats 3
 """
 
 from __future__ import annotations
@@ -41,7 +45,7 @@ from agv_rl import finish_bounds_jit
 from agv_rl.dispatch import DispatchProcess, reference_finish_bound
 from agv_rl.generators import generate
 from agv_rl.policies.ppo import PpoPolicy, masked_softmax
-from agv_rl.proposers import propose
+from agv_rl.proposers import ProposerSpec, propose, resolve
 
 PROPOSERS = ["ppo", "ppo@guard", "rule:least_slack@guard"]
 
@@ -89,16 +93,27 @@ def all_candidate_rows() -> Any:
     return _patched(PpoPolicy, "probabilities", _all_rows_probabilities)
 
 
+def torch_scores() -> Any:
+    return _patched(PpoPolicy, "numpy_scorer", lambda self: None)
+
+
 REFERENCES: dict[str, Callable[[], Any]] = {
     "python-bounds": python_bounds,
     "full-bounds": full_bounds,
     "all-candidate-rows": all_candidate_rows,
+    "torch-scores": torch_scores,
 }
 
 
-def _timed(spec: str, instance: Any, as_solver: bool) -> tuple[float, str]:
+def _timed(spec: str, instance: Any, as_solver: bool, samples: int = 1) -> tuple[float, str]:
     began = time.perf_counter()
-    if as_solver:
+    if as_solver and samples > 1:
+        policy, max_agvs = resolve(spec)
+        best = ProposerSpec.parse(spec).best_rollout_of(
+            policy, instance, max_agvs=max_agvs or 0, samples=samples, seed=0
+        )
+        orders = best.schedule.zone_orders
+    elif as_solver:
         orders = guarded(spec, instance).schedule.zone_orders
     else:
         orders = propose(spec, instance).zone_orders
@@ -121,20 +136,29 @@ def main() -> None:
         action="store_true",
         help="time the rollout agv-rl solve --solver SPEC makes, not the warm start's proposal",
     )
+    parser.add_argument(
+        "--samples",
+        type=int,
+        default=1,
+        help="with --as-solver: the best of this many rollouts, as agv-rl solve --samples K (1)",
+    )
     args = parser.parse_args()
+    if args.samples < 1 or (args.samples > 1 and not args.as_solver):
+        parser.error(f"--samples {args.samples}: must be >= 1, and above 1 only with --as-solver")
     reference = REFERENCES.get(args.reference)
     rows = []
     for family in args.families:
         instance = generate(family, args.agvs, args.seed, window_slack=args.window_slack)
         for spec in args.proposers:
-            _timed(spec, instance, args.as_solver)  # warm: the bundle, the kernel, the plan's static arrays
+            # warm: the bundle, the kernel, the plan's static arrays
+            _timed(spec, instance, args.as_solver, args.samples)
             today, before, same = [], [], True
             for _ in range(args.repeats):
-                seconds, orders = _timed(spec, instance, args.as_solver)
+                seconds, orders = _timed(spec, instance, args.as_solver, args.samples)
                 today.append(seconds)
                 if reference is not None:
                     with reference():
-                        seconds, reference_orders = _timed(spec, instance, args.as_solver)
+                        seconds, reference_orders = _timed(spec, instance, args.as_solver, args.samples)
                     before.append(seconds)
                     same = same and reference_orders == orders
             row = [f"{family}-{args.agvs}", spec, f"{statistics.median(today):.2f}"]
@@ -147,6 +171,8 @@ def main() -> None:
     if reference is not None:
         header += [f"{args.reference} (s)", "ratio", "same orders"]
     what = "solver rollouts" if args.as_solver else "warm-start proposals"
+    if args.samples > 1:
+        what = f"best of {args.samples} {what}"
     print(f"\n{what}, median of {args.repeats}, warm, seed {args.seed}, window slack {args.window_slack:g}")
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -137,6 +137,12 @@ class PpoPolicy:
     # how much more likely FCFS's choice (action 0) is made than the network says: a raw actor's
     # prior (:func:`save_raw_actor`), 1 elsewhere
     first_come_weight: float = 1.0
+    # numpy_scorer()'s cache: the scorer, the weight versions and the network it was built from,
+    # and the network's parameters
+    _scorer: Any = field(default=None, init=False, repr=False, compare=False)
+    _scorer_key: Any = field(default=None, init=False, repr=False, compare=False)
+    _scorer_of: Any = field(default=None, init=False, repr=False, compare=False)
+    _scored_parameters: Any = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def max_agvs(self) -> int:
@@ -173,17 +179,41 @@ class PpoPolicy:
         if learned_guard:
             self.require_learned_guard()
         legal = mask.astype(bool)
-        with _torch().inference_mode():
-            candidates, features, found = self._features(observation)
-            scores = self.network.mlp_extractor.forward_actor(features).numpy().reshape(-1)
-            if learned_guard:
-                legal = self._learned_stands(candidates, features, found, legal)
+        scorer = None if learned_guard else self.numpy_scorer()
+        if scorer is not None:
+            found = int(np.count_nonzero(observation["candidates"][:, 0]))
+            scores = scorer.scores(
+                observation["agvs"], observation["candidates"][:found], observation["globals"]
+            )
+        else:
+            with _torch().inference_mode():
+                candidates, features, found = self._features(observation)
+                scores = self.network.mlp_extractor.forward_actor(features).numpy().reshape(-1)
+                if learned_guard:
+                    legal = self._learned_stands(candidates, features, found, legal)
         logits = np.full(legal.shape, -np.inf, dtype=scores.dtype)
         logits[:found] = scores[:found]
         logits[-1] = scores[found]  # the wait score follows the candidates'
         if self.first_come_weight != 1.0 and legal[0]:
             logits[0] += np.log(self.first_come_weight)
         return masked_softmax(logits, legal)
+
+    def numpy_scorer(self) -> Any:
+        """The network's scorer in numpy (:mod:`agv_rl.policies.numpy_scorer`), rebuilt whenever
+        the network or its weights changed since the last call (a training loop may step them,
+        or swap the network); None for a pooling it does not cover (torch runs instead)."""
+        network = self.network
+        parameters = self._scored_parameters
+        if parameters is None or parameters[0] is not network:
+            parameters = (network, tuple(network.pi_features_extractor.parameters()))
+            self._scored_parameters = parameters
+        # every in-place change of a tensor (an optimizer step, load_state_dict) bumps _version
+        versions = tuple(tensor._version for tensor in parameters[1])
+        if self._scorer_key != versions or self._scorer_of is not network:
+            from agv_rl.policies.numpy_scorer import NumpyScorer
+
+            self._scorer, self._scorer_key, self._scorer_of = NumpyScorer.of(network), versions, network
+        return self._scorer
 
     def context(self, observation: Mapping[str, np.ndarray]) -> np.ndarray:
         """What the candidate scorer (and the learned guard) reads besides each candidate's row:
