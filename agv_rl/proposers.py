@@ -127,6 +127,7 @@ class ProposerSpec:
         seed: int,
         stop_at: float | None = None,
         progress: Progress | None = None,
+        each: Callable[[Rollout], None] | None = None,
     ) -> Rollout:
         """:func:`best_rollout` of ``policy`` under the guard this name gives (for a policy that
         :func:`resolve` does not build, e.g. a bundle with another prior strength)."""
@@ -142,6 +143,7 @@ class ProposerSpec:
             stop_at=stop_at,
             look_ahead=self.look_ahead,
             progress=progress,
+            each=each,
         )
 
 
@@ -196,6 +198,7 @@ def best_rollout(
     stop_at: float | None = None,
     look_ahead: bool = False,
     progress: Progress | None = None,
+    each: Callable[[Rollout], None] | None = None,
 ) -> Rollout:
     """The greedy rollout, or the best of it and ``samples - 1`` seeded sampled ones (for
     ``rule:random``, which has no greedy rollout, the best of ``samples`` draws); with
@@ -204,7 +207,8 @@ def best_rollout(
     the rollout running then is finished first come, first served (under a policy guard, by its
     standing completion) and no more samples start. ``progress``: called with the share of the
     ``samples`` rollouts done (within a policy guard's rollout after each decision, else after
-    each rollout)."""
+    each rollout). ``each``: called with every rollout as it finishes, in order (the best of the
+    first k is then the best of k: a search's curve, ``benchmarks/search_curves.py``)."""
     limit = max_agvs or None
     sampler = hasattr(policy, "probabilities")
     runs = samples if sampler or getattr(policy, "samples_itself", False) else 1
@@ -231,6 +235,8 @@ def best_rollout(
         )
 
     rollouts = [one(None, 0)]
+    if each is not None:
+        each(rollouts[0])
     rng = np.random.default_rng(seed)
     for index in range(1, runs):  # rule:random's next draws need no rng of ours
         if progress is not None:
@@ -238,6 +244,8 @@ def best_rollout(
         if out_of_time(stop_at):
             break
         rollouts.append(one(rng if sampler else None, index))
+        if each is not None:
+            each(rollouts[-1])
     if progress is not None:
         progress(1.0)
     return min(rollouts, key=lambda r: r.score)

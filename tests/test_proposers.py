@@ -181,6 +181,23 @@ def test_random_choices_sampled_are_the_best_of_that_many_draws():
     assert rollout_result(instance, "rule:weighted_shortest@guard", samples=6).objective == once
 
 
+def test_each_rollout_of_a_best_of_k_is_seen_in_order_and_the_best_of_the_first_k_is_its_best_of_k():
+    from agv_rl.proposers import ProposerSpec, resolve
+
+    instance = load_instance("paper-21agv")
+    spec = "rule:weighted_shortest_sampled@autoguard"
+    policy, max_agvs = resolve(spec)
+    seen = []
+    best = ProposerSpec.parse(spec).best_rollout_of(
+        policy, instance, max_agvs=max_agvs or 0, samples=5, seed=0, each=seen.append
+    )
+    assert len(seen) == 5 and len({r.objective for r in seen}) > 1
+    assert best.objective == min(r.objective for r in seen)
+    for k in (1, 3):  # a shorter search is the same search's first k rollouts
+        shorter = rollout_result(instance, spec, samples=k).objective
+        assert shorter == min(r.objective for r in seen[:k])
+
+
 def test_solve_cli_samples_random_choices_and_refuses_samples_for_other_rules(tmp_path, capsys):
     out = tmp_path / "s.json"
     args = ["solve", "paper-12agv", "--solver", "rule:random@guard", "--samples", "4", "--out", str(out)]
