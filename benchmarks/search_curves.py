@@ -28,6 +28,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from against_control import summary
 from learning import add_generated_arguments, chosen_generated, loop_instances
 
 from agv_rl.instance import Instance
@@ -82,14 +83,6 @@ def ratio(objective: float, control: float) -> float:
     if math.isfinite(control):
         return objective / control
     return 1.0 if objective == control else 0.0
-
-
-def summary(ratios: Sequence[float]) -> str:
-    finite = [r for r in ratios if math.isfinite(r)]
-    mean = statistics.mean(finite) if len(finite) == len(ratios) else math.inf
-    better = sum(r < 1 - 1e-9 for r in ratios)
-    worse = sum(r > 1 + 1e-9 for r in ratios)
-    return f"{mean:.4f} / {better} / {worse}"
 
 
 def main() -> None:
@@ -160,8 +153,8 @@ def _compare(name: str, instances: Sequence[Instance], args: argparse.Namespace)
         )
     print(f"\n{args.method} against {args.control}, {len(instances)} {name} instances")
     print(
-        "| method's rollouts k | same time: mean / better / worse | control's rollouts in that time (mean) "
-        "| same rollouts: mean / better / worse |"
+        "| method's rollouts k | same time: mean / median / better / worse "
+        "| control's rollouts in that time (mean) | same rollouts: mean / median / better / worse |"
     )
     print("|---:|---|---:|---|")
     for k in same_time:
