@@ -39,7 +39,6 @@ from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
-from guard_speed import guarded
 
 from agv_rl import finish_bounds_jit
 from agv_rl.dispatch import DispatchProcess, reference_finish_bound
@@ -107,14 +106,12 @@ REFERENCES: dict[str, Callable[[], Any]] = {
 
 def _timed(spec: str, instance: Any, as_solver: bool, samples: int = 1) -> tuple[float, str]:
     began = time.perf_counter()
-    if as_solver and samples > 1:
+    if as_solver:  # with samples=1 the greedy rollout alone, as agv-rl solve --solver SPEC makes
         policy, max_agvs = resolve(spec)
         best = ProposerSpec.parse(spec).best_rollout_of(
             policy, instance, max_agvs=max_agvs or 0, samples=samples, seed=0
         )
         orders = best.schedule.zone_orders
-    elif as_solver:
-        orders = guarded(spec, instance).schedule.zone_orders
     else:
         orders = propose(spec, instance).zone_orders
     return time.perf_counter() - began, repr(sorted(orders.items()))

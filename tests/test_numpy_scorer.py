@@ -68,7 +68,7 @@ def test_the_scorer_follows_weights_that_change_and_networks_that_are_swapped(mo
     _assert_same(stepped, _torch_probabilities(policy, observations, monkeypatch))
     # a copy of the policy with another network (training/shared_baseline.py does this)
     swapped = dataclasses.replace(policy, network=load_bundle().network)
-    swapped._scorer, swapped._scorer_of = policy._scorer, policy._scorer_of  # a copy keeps the cache
+    swapped._scored_parameters, swapped._scorer = policy._scored_parameters, policy._scorer  # as copy.copy
     _assert_same(_numpy_probabilities(swapped, observations), before)
 
 

@@ -137,12 +137,10 @@ class PpoPolicy:
     # how much more likely FCFS's choice (action 0) is made than the network says: a raw actor's
     # prior (:func:`save_raw_actor`), 1 elsewhere
     first_come_weight: float = 1.0
-    # numpy_scorer()'s cache: the scorer, the weight versions and the network it was built from,
-    # and the network's parameters
-    _scorer: Any = field(default=None, init=False, repr=False, compare=False)
-    _scorer_key: Any = field(default=None, init=False, repr=False, compare=False)
-    _scorer_of: Any = field(default=None, init=False, repr=False, compare=False)
+    # numpy_scorer()'s cache: (the network, its scorer's parameters), and (their versions, the
+    # scorer built from them)
     _scored_parameters: Any = field(default=None, init=False, repr=False, compare=False)
+    _scorer: Any = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def max_agvs(self) -> int:
@@ -181,7 +179,7 @@ class PpoPolicy:
         legal = mask.astype(bool)
         scorer = None if learned_guard else self.numpy_scorer()
         if scorer is not None:
-            found = int(np.count_nonzero(observation["candidates"][:, 0]))
+            found = _candidate_count(observation)
             scores = scorer.scores(
                 observation["agvs"], observation["candidates"][:found], observation["globals"]
             )
@@ -203,17 +201,16 @@ class PpoPolicy:
         the network or its weights changed since the last call (a training loop may step them,
         or swap the network); None for a pooling it does not cover (torch runs instead)."""
         network = self.network
-        parameters = self._scored_parameters
-        if parameters is None or parameters[0] is not network:
-            parameters = (network, tuple(network.pi_features_extractor.parameters()))
-            self._scored_parameters = parameters
+        if self._scored_parameters is None or self._scored_parameters[0] is not network:
+            self._scored_parameters = (network, tuple(network.pi_features_extractor.parameters()))
+            self._scorer = None
         # every in-place change of a tensor (an optimizer step, load_state_dict) bumps _version
-        versions = tuple(tensor._version for tensor in parameters[1])
-        if self._scorer_key != versions or self._scorer_of is not network:
+        versions = tuple(tensor._version for tensor in self._scored_parameters[1])
+        if self._scorer is None or self._scorer[0] != versions:
             from agv_rl.policies.numpy_scorer import NumpyScorer
 
-            self._scorer, self._scorer_key, self._scorer_of = NumpyScorer.of(network), versions, network
-        return self._scorer
+            self._scorer = (versions, NumpyScorer.of(network))
+        return self._scorer[1]
 
     def context(self, observation: Mapping[str, np.ndarray]) -> np.ndarray:
         """What the candidate scorer (and the learned guard) reads besides each candidate's row:
@@ -236,7 +233,7 @@ class PpoPolicy:
         # network scores each row on its own (network.py): the padding rows below them are masked
         # out whatever their score, so only the real candidates go through it (at 200 AGVs, a
         # handful of 200 rows). A guard may mask some candidates too; they are scored all the same.
-        found = int(np.count_nonzero(observation["candidates"][:, 0]))
+        found = _candidate_count(observation)
         inputs = dict(observation, candidates=observation["candidates"][:found])
         # straight to the features extractor: SB3's preprocessing only casts these float32
         # tables to float32, and the extractor does not read the action mask
@@ -251,6 +248,11 @@ class PpoPolicy:
 
         logits = self.learned_guard(candidates, self._context_of(features)).numpy().reshape(-1)
         return stands(logits, found, legal, self.learned_guard_threshold)
+
+
+def _candidate_count(observation: Mapping[str, np.ndarray]) -> int:
+    """How many real candidates an observation has: its first rows, column 0 "present"."""
+    return int(np.count_nonzero(observation["candidates"][:, 0]))
 
 
 def masked_softmax(logits: np.ndarray, legal: np.ndarray) -> np.ndarray:
