@@ -4,7 +4,9 @@
 one, guarded with Smith's rule as a prior on the network's choices (``rule:weighted_shortest``,
 :mod:`agv_rl.policies.rule_prior`); ``ppo-alone`` and ``ppo-alone:PATH`` the network alone. A
 PPO proposal is the greedy rollout (``samples=1``) or the best of one greedy and ``samples - 1``
-sampled rollouts (seeded). Each order pair carries a confidence: for a pair the
+sampled rollouts (seeded); ``ppo-race`` and ``ppo-race:PATH`` share the ``samples`` between the
+policy's search (as ``ppo``'s) and Smith's rule's (``rule:weighted_shortest_sampled``), racing
+them (:mod:`agv_rl.race`). Each order pair carries a confidence: for a pair the
 policy decided (the earlier AGV was chosen while the later one was a candidate too), the
 probability the policy gave that choice; for a pair that no decision contested, 1.
 
@@ -41,9 +43,9 @@ baselines).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, replace
-from functools import cache
+from functools import cache, partial
 from itertools import combinations
 from typing import Any
 
@@ -58,6 +60,7 @@ from agv_rl.policies.policy_guard import SUFFIXES as POLICY_GUARD_SUFFIXES
 from agv_rl.policies.policy_guard import guarded_rollout
 from agv_rl.policies.rule_prior import WithRulePrior
 from agv_rl.policies.rules import make_policy
+from agv_rl.race import Race, raced_best
 from agv_rl.result import Result
 from agv_rl.warmstart import Proposal
 
@@ -87,7 +90,7 @@ def split_suffix(name: str) -> tuple[str, bool | None, str | None]:
 class ProposerSpec:
     """A parsed proposer name: the policy it names and whether it runs guarded."""
 
-    source: str  # rule:NAME, ppo, ppo:PATH, ppo-alone or ppo-alone:PATH
+    source: str  # rule:NAME, ppo, ppo-alone or ppo-race, each of the three also :PATH
     guard: bool
     # "self", "best" or "auto": agv_rl.policies.policy_guard's guards; "learned": the bundle's
     # learned guard
@@ -110,6 +113,10 @@ class ProposerSpec:
                 make_policy(source.removeprefix("rule:"))
             except InputError as error:
                 raise InputError("warm_start", spec, error.problem) from None
+        if policy_guard == "learned" and is_race(source):
+            raise InputError(
+                "warm_start", spec, "@learnedguard takes ppo or ppo-alone; Smith's rule has no learned guard"
+            )
         runner_ups = 0 if policy_guard is not None else split_guard_suffix(spec)[2]
         if guard is None:  # no suffix: a rule is the classic rule, a policy runs as it is meant to
             if source.startswith("rule:"):
@@ -150,7 +157,8 @@ class ProposerSpec:
 def _unknown(source: str) -> str:
     """Why ``source`` names no policy: an unknown suffix by name, else the forms that do."""
     forms = (
-        "must be rule:NAME, ppo, ppo:PATH, ppo-alone or ppo-alone:PATH, optionally with @guard, "
+        "must be rule:NAME, ppo, ppo:PATH, ppo-alone, ppo-alone:PATH, ppo-race or ppo-race:PATH, "
+        "optionally with @guard, "
         "@rankguard, @lookguard or @raw (ppo also @selfguard, @bestguard, @autoguard, @fullguard or "
         "@learnedguard)"
     )
@@ -172,12 +180,15 @@ def _names_a_policy(source: str) -> bool:
 
 
 ALONE = "ppo-alone"  # the network alone, without the rule prior (agv_rl.policies.rule_prior)
+# the policy's search raced against Smith's rule's (agv_rl.race), the policy with the rule prior
+RACE = "ppo-race"
 
 
 def bundle_source(source: str) -> tuple[str | None, bool] | None:
     """``(bundle path or None for the shipped one, with the rule prior)`` for ``ppo``,
-    ``ppo:PATH``, ``ppo-alone`` and ``ppo-alone:PATH``; None for anything else."""
-    for head, prior in ((ALONE, False), ("ppo", True)):
+    ``ppo:PATH``, ``ppo-alone``, ``ppo-alone:PATH``, ``ppo-race`` and ``ppo-race:PATH``; None for
+    anything else."""
+    for head, prior in ((ALONE, False), (RACE, True), ("ppo", True)):
         if source == head:
             return None, prior
         if source.startswith(head + ":"):
@@ -208,33 +219,27 @@ def best_rollout(
     standing completion) and no more samples start. ``progress``: called with the share of the
     ``samples`` rollouts done (within a policy guard's rollout after each decision, else after
     each rollout). ``each``: called with every rollout as it finishes, in order (the best of the
-    first k is then the best of k: a search's curve, ``benchmarks/search_curves.py``)."""
-    limit = max_agvs or None
+    first k is then the best of k: a search's curve, ``benchmarks/search_curves.py``). A
+    :class:`agv_rl.race.Race` (``ppo-race``) shares the ``samples`` between its two searches,
+    each as it would run alone (:func:`agv_rl.race.raced_best`)."""
+    one = partial(
+        _one_rollout,
+        instance=instance,
+        limit=max_agvs or None,
+        guard=guard,
+        policy_guard=policy_guard,
+        runner_ups=runner_ups,
+        stop_at=stop_at,
+        look_ahead=look_ahead,
+    )
+    if isinstance(policy, Race):
+        streams = [_rollouts(runner, one, seed) for runner in policy.runners]
+        return raced_best(
+            streams, samples, out_of_time=lambda: out_of_time(stop_at), progress=progress, each=each
+        )
     sampler = hasattr(policy, "probabilities")
     runs = samples if sampler or getattr(policy, "samples_itself", False) else 1
-
-    def one(rng: np.random.Generator | None, index: int) -> Rollout:
-        if policy_guard == "learned":
-            from agv_rl.policies.learned_guard import LearnedGuarded
-
-            return rollout(LearnedGuarded(policy), instance, max_agvs=limit, rng=rng, stop_at=stop_at)
-        if policy_guard is not None:
-            within = None if progress is None else _share_of(progress, index, runs)
-            return guarded_rollout(
-                policy, instance, policy_guard, max_agvs=limit, rng=rng, stop_at=stop_at, progress=within
-            )
-        return rollout(
-            policy,
-            instance,
-            max_agvs=limit,
-            rng=rng,
-            guard=guard,
-            runner_ups=runner_ups,
-            stop_at=stop_at,
-            look_ahead=look_ahead,
-        )
-
-    rollouts = [one(None, 0)]
+    rollouts = [one(policy, None, progress=None if progress is None else _share_of(progress, 0, runs))]
     if each is not None:
         each(rollouts[0])
     rng = np.random.default_rng(seed)
@@ -243,12 +248,56 @@ def best_rollout(
             progress(index / runs)
         if out_of_time(stop_at):
             break
-        rollouts.append(one(rng if sampler else None, index))
+        within = None if progress is None else _share_of(progress, index, runs)
+        rollouts.append(one(policy, rng if sampler else None, progress=within))
         if each is not None:
             each(rollouts[-1])
     if progress is not None:
         progress(1.0)
     return min(rollouts, key=lambda r: r.score)
+
+
+def _one_rollout(
+    policy: Policy,
+    rng: np.random.Generator | None,
+    *,
+    instance: Instance,
+    limit: int | None,
+    guard: bool,
+    policy_guard: str | None,
+    runner_ups: int,
+    stop_at: float | None,
+    look_ahead: bool,
+    progress: Progress | None = None,
+) -> Rollout:
+    """One rollout of ``policy`` under the named guard, greedy or sampled with ``rng``."""
+    if policy_guard == "learned":
+        from agv_rl.policies.learned_guard import LearnedGuarded
+
+        return rollout(LearnedGuarded(policy), instance, max_agvs=limit, rng=rng, stop_at=stop_at)
+    if policy_guard is not None:
+        return guarded_rollout(
+            policy, instance, policy_guard, max_agvs=limit, rng=rng, stop_at=stop_at, progress=progress
+        )
+    return rollout(
+        policy,
+        instance,
+        max_agvs=limit,
+        rng=rng,
+        guard=guard,
+        runner_ups=runner_ups,
+        stop_at=stop_at,
+        look_ahead=look_ahead,
+    )
+
+
+def _rollouts(policy: Policy, one: Callable[..., Rollout], seed: int) -> Iterator[Rollout]:
+    """``policy``'s rollouts as :func:`best_rollout` makes them alone: the greedy one, then sampled
+    ones from one generator seeded with ``seed``, as many as are asked for."""
+    yield one(policy, None)
+    rng = np.random.default_rng(seed)
+    while True:
+        yield one(policy, rng)
 
 
 def _share_of(progress: Progress, index: int, runs: int) -> Progress:
@@ -288,11 +337,26 @@ def resolve(spec: str, *, seed: int = 0) -> tuple[Policy, int]:
         return make_policy(source.removeprefix("rule:"), seed=seed), 0
     path, prior = bundle_source(source) or (None, True)
     policy = _ppo(path)
+    read = _as_read(policy, parsed, prior)
+    if is_race(source):  # the rule's own search beside it, under the same guard
+        from agv_rl.policies.rule_prior import SampledSmith
+
+        return Race((read, SampledSmith())), policy.max_agvs
+    return read, policy.max_agvs
+
+
+def _as_read(policy: Any, parsed: ProposerSpec, prior: bool) -> Policy:
+    """The loaded bundle as ``parsed`` reads it: with the rule prior, its raw actor, or alone."""
     if prior and parsed.guard and parsed.policy_guard != "learned":
-        return WithRulePrior(policy), policy.max_agvs
+        return WithRulePrior(policy)
     if not parsed.guard and parsed.policy_guard is None and policy.raw_actor is not None:
-        return policy.raw_actor, policy.max_agvs
-    return policy, policy.max_agvs
+        return policy.raw_actor
+    return policy
+
+
+def is_race(source: str) -> bool:
+    """Whether ``source`` (no suffix) names the raced search: ``ppo-race`` or ``ppo-race:PATH``."""
+    return source == RACE or source.startswith(RACE + ":")
 
 
 FALLBACK = "rule:fcfs"  # the quickest proposer: 0.1 s at 200 AGVs, 0.45 s at 500

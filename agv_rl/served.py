@@ -122,13 +122,13 @@ def warm_start_of(
 
 def _proposer(text: str, policy: ServedPolicy | None, field: str = "warm_start") -> str:
     """A requested proposer: ``ppo`` (the loaded policy), ``ppo-alone`` (its network without the
-    rule prior) or ``rule:NAME``, with a guard suffix; ``field``: the query option that named it,
-    which every refusal names."""
-    from agv_rl.proposers import ALONE, ProposerSpec, resolve, split_suffix
+    rule prior), ``ppo-race`` (its search raced against Smith's rule's) or ``rule:NAME``, with a
+    guard suffix; ``field``: the query option that named it, which every refusal names."""
+    from agv_rl.proposers import ALONE, RACE, ProposerSpec, resolve, split_suffix
 
     choices = (
-        "ppo, ppo-alone, rule:NAME or none (all take @guard, @rankguard, @lookguard, @raw, "
-        "@autoguard, @fullguard, @selfguard or @bestguard; ppo also @learnedguard)"
+        "ppo, ppo-alone, ppo-race, rule:NAME or none (all take @guard, @rankguard, @lookguard, @raw, "
+        "@autoguard, @fullguard, @selfguard or @bestguard; ppo and ppo-alone also @learnedguard)"
     )
     try:
         ProposerSpec.parse(text)
@@ -136,22 +136,24 @@ def _proposer(text: str, policy: ServedPolicy | None, field: str = "warm_start")
         problem = error.problem if text.startswith("rule:") else f"must be {choices}"
         raise HttpError(422, f"{field}: {problem} (got {text!r})", field) from None
     base = split_suffix(text)[0]
-    if base.startswith(("ppo:", f"{ALONE}:")):  # a client must not make the server open files by name
+    # a client must not make the server open files by name
+    if base.startswith(("ppo:", f"{ALONE}:", f"{RACE}:")):
         raise HttpError(
             422,
             f"{field}: a bundle path is not taken over HTTP; ppo is the policy the service "
             "loaded (agv-rl serve --policy)",
             field,
         )
-    if base in ("ppo", ALONE):
+    if base in ("ppo", ALONE, RACE):
         if policy is None:
             raise HttpError(
                 422,
                 f"{field}: no policy is loaded (start the service with --policy bundled or a bundle path)",
                 field,
             )
-        # the loaded bundle, read as asked: with the rule prior (ppo) or without it (ppo-alone)
-        spec = policy.spec if base == "ppo" else ALONE + policy.spec.removeprefix("ppo")
+        # the loaded bundle, read as asked: with the rule prior (ppo), without it (ppo-alone), or
+        # with it and raced against Smith's rule's search (ppo-race)
+        spec = base + policy.spec.removeprefix("ppo")
         return spec + text.removeprefix(base)
     try:
         resolve(text)  # an unknown rule is refused now, by name
@@ -164,7 +166,7 @@ def _proposer(text: str, policy: ServedPolicy | None, field: str = "warm_start")
 # the query options a policy rollout takes; the rest are CP-SAT's (or a warm start's)
 ROLLOUT_OPTIONS = frozenset({"solver", "time_limit", "seed", "samples"})
 SAMPLED = (
-    "solver ppo, ppo-alone (with any guard suffix), rule:random and rule:weighted_shortest_sampled "
+    "solver ppo, ppo-alone, ppo-race (with any guard suffix), rule:random and rule:weighted_shortest_sampled "
     "(with any guard)"
 )
 

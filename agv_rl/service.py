@@ -26,7 +26,8 @@ FastAPI on uvicorn (``agv-rl serve``). Design choices, and why:
   (:mod:`agv_rl.replan`) is CP-SAT's hint; ``warm_start=none`` re-plans cold.
 * **The policy is a solver too.** ``/schedule?solver=ppo`` answers with the loaded policy's own
   rollout (the auto guard; ``ppo@lookguard``, ``ppo@raw``, ``ppo-alone`` and the other suffixes
-  as on the command line), ``samples=K`` with the best of K, all within ``time_limit``, and its
+  as on the command line), ``samples=K`` with the best of K (``solver=ppo-race``: the K shared
+  with Smith's rule's search, :mod:`agv_rl.race`), all within ``time_limit``, and its
   timetable validated like any solver's; ``solver=rule:random@GUARD&samples=K`` is its control,
   the best of K random draws, and ``solver=rule:weighted_shortest_sampled@GUARD&samples=K`` the
   stronger one, Smith's rule and K - 1 draws near it. A re-plan is always a solver's

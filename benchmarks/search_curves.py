@@ -22,11 +22,13 @@ Smith's rule as a distribution under the same auto guard.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import statistics
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TextIO
 
 from against_control import summary
 from learning import add_generated_arguments, chosen_generated, loop_instances
@@ -79,6 +81,19 @@ def search(spec: str, instance: Instance, samples: int) -> Curve:
     return Curve(tuple(objectives), tuple(seconds))
 
 
+def _save(out: TextIO, name: str, instance: Instance, curves: dict[str, Curve]) -> None:
+    """One JSON line: the set, the instance, and each search's rollouts (inf as null)."""
+    searches = {
+        spec: {
+            "objectives": [value if math.isfinite(value) else None for value in curve.objectives],
+            "seconds": list(curve.seconds),
+        }
+        for spec, curve in curves.items()
+    }
+    out.write(json.dumps({"set": name, "instance": instance.name, "searches": searches}) + "\n")
+    out.flush()
+
+
 def ratio(objective: float, control: float) -> float:
     if math.isfinite(control):
         return objective / control
@@ -101,6 +116,12 @@ def main() -> None:
     )
     parser.add_argument("--loop-instances", type=int, default=0, help="instances of the held-out loop family")
     parser.add_argument("--loop-agvs", type=int, nargs=2, default=(20, 100), metavar=("LOW", "HIGH"))
+    parser.add_argument(
+        "--save",
+        type=argparse.FileType("w"),
+        help="write every rollout's objective and seconds here, one JSON line per instance "
+        "(benchmarks/portfolio.py reads it)",
+    )
     args = parser.parse_args()
     for option, value in (("--samples", args.samples), ("--control-samples", args.control_samples)):
         if value < 1:
@@ -145,6 +166,8 @@ def _compare(name: str, instances: Sequence[Instance], args: argparse.Namespace)
         for k in same_count:
             same_count[k].append(ratio(method.best_of(k), control.best_of(k)))
         short += control.within(sum(method.seconds)) == args.control_samples
+        if args.save is not None:
+            _save(args.save, name, instance, {args.method: method, args.control: control})
         print(
             f"{instance.name}: {args.method} best of {args.samples} {method.best_of(args.samples):.2f} "
             f"({sum(method.seconds):.1f} s) | {args.control} best of {fitted[args.samples][-1]} in that time "

@@ -177,7 +177,7 @@ def test_warm_start_none_solves_cold(client):
     ("params", "field", "says"),
     [
         ({"warm_start": "rule:no-such"}, "warm_start", "unknown rule"),
-        ({"warm_start": "dqn"}, "warm_start", "ppo, ppo-alone, rule:NAME or none"),
+        ({"warm_start": "dqn"}, "warm_start", "ppo, ppo-alone, ppo-race, rule:NAME or none"),
         ({"warm_start": "ppo:/etc/passwd"}, "warm_start", "not taken over HTTP"),
         ({"warm_start": "ppo-alone:/etc/passwd@raw"}, "warm_start", "not taken over HTTP"),
         ({"mode": "sometimes"}, "mode", "hint, fix"),
@@ -293,7 +293,7 @@ def test_reschedule_warm_start_none_is_cold(client, replan_body):
     ("params", "field", "says"),
     [
         ({"warm_start": "rule:no-such"}, "warm_start", "unknown rule"),
-        ({"warm_start": "dqn"}, "warm_start", "ppo, ppo-alone, rule:NAME or none"),
+        ({"warm_start": "dqn"}, "warm_start", "ppo, ppo-alone, ppo-race, rule:NAME or none"),
         ({"warm_start": "ppo:/etc/passwd"}, "warm_start", "not taken over HTTP"),
         ({"warm_start": "ppo-alone:/etc/passwd@raw"}, "warm_start", "not taken over HTTP"),
         ({"mode": "sometimes"}, "mode", "hint, fix, lns"),
@@ -598,7 +598,9 @@ def test_the_policy_guards_warm_start_with_the_loaded_policy(client):
 
 
 @needs_rl
-@pytest.mark.parametrize("solver", ["ppo", "ppo@lookguard", "ppo-alone@rankguard", "ppo@raw"])
+@pytest.mark.parametrize(
+    "solver", ["ppo", "ppo@lookguard", "ppo-alone@rankguard", "ppo@raw", "ppo-race@rankguard"]
+)
 def test_the_loaded_policy_answers_as_a_solver_of_its_own_as_the_cli_rolls_it_out(client, solver):
     from agv_rl.proposers import rollout_result
 
@@ -634,7 +636,8 @@ def test_samples_take_the_best_of_several_rollouts_of_the_policy_and_of_random_c
     ("params", "field", "says"),
     [
         ({"solver": "ppo:/etc/passwd"}, "solver", "not taken over HTTP"),
-        ({"solver": "ppo@nowhere"}, "solver", "ppo, ppo-alone, rule:NAME"),
+        ({"solver": "ppo@nowhere"}, "solver", "ppo, ppo-alone, ppo-race, rule:NAME"),
+        ({"solver": "ppo-race:/etc/passwd"}, "solver", "not taken over HTTP"),
         ({"solver": "ppo", "workers": 2}, "workers", "not an option of solver ppo"),
         ({"solver": "ppo", "mode": "fix"}, "mode", "not an option of solver ppo"),
         ({"solver": "ppo", "warm_start": "rule:fcfs"}, "warm_start", "not an option of solver ppo"),

@@ -100,7 +100,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         "guard looking ahead from every legal action up to 100 AGVs (several times slower, "
         "better), @selfguard/@bestguard for a guard that finishes with the policy itself, "
         "@learnedguard for the bundle's learned guard; --samples K for the best of K; guarded, it "
-        "reads Smith's rule as a prior, ppo-alone / ppo-alone:BUNDLE the network alone), or another "
+        "reads Smith's rule as a prior, ppo-alone / ppo-alone:BUNDLE the network alone, ppo-race / "
+        "ppo-race:BUNDLE its search raced against Smith's rule's, the K shared), or another "
         "registered solver",
     )
     parser.add_argument(
@@ -140,7 +141,8 @@ def _register_solve(subparsers: argparse._SubParsersAction) -> None:
         metavar="PROPOSER",
         default=None,
         help="warm-start the solver with an ordering: ppo (the shipped policy; guarded, with Smith's "
-        "rule as a prior), ppo-alone (the network alone), ppo:BUNDLE, rule:NAME; "
+        "rule as a prior), ppo-alone (the network alone), ppo-race (with --samples: its search raced "
+        "against Smith's rule's), ppo:BUNDLE, rule:NAME; "
         "suffix @rankguard, @guard or @raw to run it under the ranked guard, the first-come guard "
         "or none (ppo@raw: the bundle's raw actor, if it carries one; default: ppo under the ranked "
         "guard, rules raw); ppo also takes @autoguard (the better of the look-ahead and the "
@@ -296,7 +298,7 @@ def _run_solve(instance: Any, args: argparse.Namespace, options: dict[str, Any])
 
 
 SAMPLED_SOLVERS = (
-    "to --solver ppo (or ppo:BUNDLE, ppo-alone), to --solver rule:random and "
+    "to --solver ppo (or ppo:BUNDLE, ppo-alone, ppo-race), to --solver rule:random and "
     "rule:weighted_shortest_sampled, or with --warm-start"
 )
 
@@ -318,7 +320,7 @@ def _is_policy_guarded_rule(solver: str) -> bool:
 
 
 def _is_policy_solver(solver: str) -> bool:
-    """``ppo``, ``ppo:BUNDLE``, ``ppo-alone`` or ``ppo-alone:BUNDLE``, with or without a guard
+    """``ppo``, ``ppo-alone``, ``ppo-race`` (each also ``:BUNDLE``), with or without a guard
     suffix (``@raw``, ``@autoguard``, ...): the policy's rollout as the solver."""
     from agv_rl.proposers import ProposerSpec, bundle_source, split_suffix
 

@@ -31,7 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=DEFAULT_METHODS,
         help="comma-separated methods: cold, PROPOSER (its rollout alone), PROPOSER+hint, PROPOSER+fix, "
         "SOLVER or SOLVER+PROPOSER; a PROPOSER is ppo, ppo:BUNDLE, ppo-alone (the network without the "
-        "rule prior) or rule:NAME, suffixed @guard or @raw "
+        "rule prior), ppo-race (its search raced against Smith's rule's) or rule:NAME, suffixed "
+        "@guard or @raw "
         "to choose the first-come guard (ppo runs guarded and rules raw unless told; ppo also "
         "takes @rankguard, @autoguard, @fullguard, @selfguard, @bestguard or @learnedguard; unsuffixed, the "
         "method ppo is ppo@autoguard and ppo+hint hints from ppo@rankguard) "
