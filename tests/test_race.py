@@ -150,4 +150,8 @@ def test_the_cli_solves_with_a_race_and_its_timetable_validates(tmp_path, capsys
     capsys.readouterr()
     assert main(["solve", "paper-12agv", "--solver", "ppo-race@learnedguard"]) == 2
     error = capsys.readouterr().err.strip()
-    assert len(error.splitlines()) == 1 and "learned guard" in error
+    assert (
+        len(error.splitlines()) == 1
+        and error.startswith("agv-rl: error: solver:")
+        and "learned guard" in error
+    )

@@ -324,14 +324,13 @@ def _is_policy_solver(solver: str) -> bool:
     suffix (``@raw``, ``@autoguard``, ...): the policy's rollout as the solver."""
     from agv_rl.proposers import ProposerSpec, bundle_source, split_suffix
 
-    if bundle_source(split_suffix(solver)[0]) is not None:
-        return True
-    if bundle_source(solver.partition("@")[0]) is not None:  # a policy with a suffix that is not one
-        try:
+    named = bundle_source(split_suffix(solver)[0]) is not None
+    if named or bundle_source(solver.partition("@")[0]) is not None:  # or a suffix that is not one
+        try:  # a suffix this policy does not take (ppo-race@learnedguard) is the solver's fault
             ProposerSpec.parse(solver)
         except InputError as error:
             raise InputError("solver", solver, error.problem) from None
-    return False
+    return named
 
 
 def print_summary(result: Result, instance: Instance) -> None:
