@@ -26,7 +26,7 @@ needs_rl = pytest.mark.skipif(not RL, reason="needs the rl extra (torch, safeten
 
 @dataclass(frozen=True)
 class Fake:
-    """A stand-in rollout: a stream's name, its index in the stream and a score."""
+    """A stand-in rollout: the stream that made it, its index there, and its objective."""
 
     stream: int
     index: int

@@ -617,7 +617,7 @@ def test_samples_take_the_best_of_several_rollouts_of_the_policy_and_of_random_c
     from agv_rl.proposers import rollout_result
 
     instance = load_instance("paper-15agv")
-    for solver in ("ppo@lookguard", "rule:random@lookguard"):
+    for solver in ("ppo@lookguard", "rule:random@lookguard", "ppo-race@lookguard"):
         answers = {
             k: client.post(
                 "/schedule", params={"solver": solver, "samples": k, "seed": 3}, json=instance.to_dict()
