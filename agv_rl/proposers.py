@@ -46,7 +46,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, replace
 from functools import cache, partial
-from itertools import combinations
+from itertools import combinations, count
 from typing import Any
 
 import numpy as np
@@ -237,21 +237,19 @@ def best_rollout(
         return raced_best(
             streams, samples, out_of_time=lambda: out_of_time(stop_at), progress=progress, each=each
         )
-    sampler = hasattr(policy, "probabilities")
-    runs = samples if sampler or getattr(policy, "samples_itself", False) else 1
-    rollouts = [one(policy, None, progress=None if progress is None else _share_of(progress, 0, runs))]
-    if each is not None:
-        each(rollouts[0])
-    rng = np.random.default_rng(seed)
-    for index in range(1, runs):  # rule:random's next draws need no rng of ours
+    sampled = hasattr(policy, "probabilities") or getattr(policy, "samples_itself", False)
+    runs = samples if sampled else 1
+    rollouts: list[Rollout] = []
+    for done in _rollouts(policy, one, seed, runs=runs, progress=progress):
+        rollouts.append(done)
+        if each is not None:
+            each(done)
+        if len(rollouts) == runs:
+            break
         if progress is not None:
-            progress(index / runs)
+            progress(len(rollouts) / runs)
         if out_of_time(stop_at):
             break
-        within = None if progress is None else _share_of(progress, index, runs)
-        rollouts.append(one(policy, rng if sampler else None, progress=within))
-        if each is not None:
-            each(rollouts[-1])
     if progress is not None:
         progress(1.0)
     return min(rollouts, key=lambda r: r.score)
@@ -291,13 +289,18 @@ def _one_rollout(
     )
 
 
-def _rollouts(policy: Policy, one: Callable[..., Rollout], seed: int) -> Iterator[Rollout]:
-    """``policy``'s rollouts as :func:`best_rollout` makes them alone: the greedy one, then sampled
-    ones from one generator seeded with ``seed``, as many as are asked for."""
-    yield one(policy, None)
+def _rollouts(
+    policy: Policy, one: Callable[..., Rollout], seed: int, *, runs: int = 1, progress: Progress | None = None
+) -> Iterator[Rollout]:
+    """``policy``'s rollouts as a search makes them, alone or in a race: the greedy one, then
+    sampled ones from one generator seeded with ``seed`` (``rule:random``'s next draws need no
+    generator of ours), as many as are asked for; ``progress``: rollout k's own share of ``runs``
+    is mapped onto it (:func:`_share_of`)."""
+    sampler = hasattr(policy, "probabilities")
     rng = np.random.default_rng(seed)
-    while True:
-        yield one(policy, rng)
+    for index in count():
+        within = None if progress is None else _share_of(progress, index, runs)
+        yield one(policy, rng if sampler and index else None, progress=within)
 
 
 def _share_of(progress: Progress, index: int, runs: int) -> Progress:
