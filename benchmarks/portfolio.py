@@ -31,19 +31,11 @@ import json
 import math
 import statistics
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 from against_control import summary
+from search_curves import Curve, ratio
 
 SCHEDULES = ("method", "control", "alternate", "greedy+control", "race")
-
-
-@dataclass(frozen=True)
-class Recorded:
-    """One search's recorded rollouts on one instance, in order."""
-
-    objectives: tuple[float, ...]  # inf: a rollout that broke a window
-    seconds: tuple[float, ...]
 
 
 # which search the next rollout comes from (0: the method's, 1: the control's), given the rollouts
@@ -77,7 +69,7 @@ CHOOSERS: dict[str, Chooser] = {
 }
 
 
-def best_within(searches: Sequence[Recorded], choose: Chooser, budget: float) -> tuple[float, list[int]]:
+def best_within(searches: Sequence[Curve], choose: Chooser, budget: float) -> tuple[float, list[int]]:
     """The best objective a schedule reaches within ``budget`` seconds (at least its first
     rollout), and how many rollouts it took from each search."""
     taken, best, spent = [0, 0], [math.inf, math.inf], 0.0
@@ -100,20 +92,15 @@ class RecordTooShort(Exception):
     """A schedule wanted more rollouts of one search than were recorded."""
 
 
-def _ratio(objective: float, control: float) -> float:
-    if math.isfinite(control):
-        return objective / control
-    return 1.0 if objective == control else 0.0
-
-
 def read(path: str) -> list[dict]:
     with open(path) as lines:
         return [json.loads(line) for line in lines if line.strip()]
 
 
-def _recorded(search: dict) -> Recorded:
+def _recorded(search: dict) -> Curve:
+    """One search's rollouts as ``search_curves.py --save`` wrote them (a broken window as null)."""
     objectives = tuple(math.inf if value is None else value for value in search["objectives"])
-    return Recorded(objectives, tuple(search["seconds"]))
+    return Curve(objectives, tuple(search["seconds"]))
 
 
 def main() -> None:
@@ -161,7 +148,7 @@ def _table(name: str, rows: list[dict], args: argparse.Namespace) -> None:
             skipped.append(f"{row['instance']} ({which})")
             continue
         for schedule, (best, taken) in found.items():
-            ratios[schedule].append(_ratio(best, reference))
+            ratios[schedule].append(ratio(best, reference))
             shares[schedule].append(taken[0] / sum(taken))
         families.append(row["instance"].split("-")[0])
     read_count = len(rows) - len(skipped)

@@ -115,10 +115,11 @@ def _portfolio_race(alone: list[list], seconds: float) -> tuple[float, int]:
     ``seconds``, and the search that made most of its rollouts."""
     sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
     try:
-        from portfolio import CHOOSERS, Recorded, best_within
+        from portfolio import CHOOSERS, best_within
+        from search_curves import Curve
     finally:
         sys.path.pop(0)
-    records = [Recorded(tuple(r.objective for r in runs), tuple(r.seconds for r in runs)) for runs in alone]
+    records = [Curve(tuple(r.objective for r in runs), tuple(r.seconds for r in runs)) for runs in alone]
     found, taken = best_within(records, CHOOSERS["race"], seconds)
     return found, int(taken[1] > taken[0])
 
