@@ -48,6 +48,15 @@ class ServedPolicy:
     learned_guard: bool = False  # the bundle carries a learned guard: ppo@learnedguard works
     raw_actor: bool = False  # the bundle carries a raw actor: what ppo@raw runs (agv_rl/policies/ppo.py)
 
+    def reads(self, spec: str) -> bool:
+        """Whether the proposer ``spec`` reads this bundle: ``ppo``, ``ppo-alone`` or ``ppo-race``
+        (with its path when it was loaded from one), any suffix."""
+        from agv_rl.proposers import bundle_source, split_suffix
+
+        named = bundle_source(split_suffix(spec)[0])
+        loaded = bundle_source(self.spec)
+        return named is not None and loaded is not None and named[0] == loaded[0]
+
     def describe(self) -> dict[str, Any]:
         from agv_rl.policies.rule_prior import RULE_PRIOR_STRENGTH
 
@@ -201,7 +210,7 @@ def _rolled_out(instance: Instance, spec: str, options: SolveOptions, policy: Se
     result = rollout_result(
         instance, spec, seed=options.seed or 0, samples=options.samples or 1, time_budget=options.time_limit
     ).checked()
-    if policy is not None and spec.startswith(policy.spec):
+    if policy is not None and policy.reads(spec):
         result = result.with_info(policy=policy.name, policy_sha256=policy.sha256)
     return result
 

@@ -672,3 +672,18 @@ def test_a_re_plan_refuses_the_policy_as_its_solver_and_samples(client, replan_b
         answer = client.post("/reschedule", params=params, json=replan_body)
         assert answer.status_code == 422, answer.text
         assert answer.json()["field"] == field
+
+
+def test_a_served_policy_knows_the_proposers_that_read_it_whether_bundled_or_loaded_from_a_path():
+    from agv_rl.served import ServedPolicy
+
+    fields = {"name": "n", "path": "/b/p.safetensors", "format": "f", "training_steps": 0, "max_agvs": 64}
+    bundled = ServedPolicy(spec="ppo", sha256="0", **fields)
+    for spec in ("ppo", "ppo@raw", "ppo-alone@rankguard", "ppo-race", "ppo-race@lookguard"):
+        assert bundled.reads(spec), spec
+    from_path = ServedPolicy(spec="ppo:/b/p.safetensors", sha256="0", **fields)
+    for spec in ("ppo:/b/p.safetensors", "ppo-alone:/b/p.safetensors@raw", "ppo-race:/b/p.safetensors"):
+        assert from_path.reads(spec), spec
+    for spec in ("ppo", "ppo-race", "ppo:/other.safetensors", "rule:random@guard", "rule:fcfs"):
+        assert not from_path.reads(spec), spec
+    assert not bundled.reads("rule:weighted_shortest_sampled@autoguard")
