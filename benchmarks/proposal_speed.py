@@ -18,6 +18,8 @@ reference (``--reference``):
   (:meth:`agv_rl.policies.ppo.PpoPolicy.probabilities`);
 * ``torch-scores``: the policy's network runs in torch, as before it ran in numpy
   (:mod:`agv_rl.policies.numpy_scorer`);
+* ``blas-threads``: BLAS (the numpy scorer's products) runs on as many threads as there are CPUs,
+  as before loading a bundle limited it to one (:mod:`agv_rl.policies.blas`);
 * ``none``: no reference; today's code alone.
 
     python benchmarks/proposal_speed.py                         # factory and line-200, seed 7
@@ -25,6 +27,8 @@ reference (``--reference``):
     python benchmarks/proposal_speed.py --reference all-candidate-rows --proposers ppo ppo@guard
     python benchmarks/proposal_speed.py --reference python-bounds --as-solver --agvs 450 \
         --proposers ppo ppo@lookguard --repeats 3
+    python benchmarks/proposal_speed.py --reference blas-threads --as-solver --agvs 150 \
+        --proposers ppo rule:weighted_shortest_sampled@autoguard --repeats 5
     python benchmarks/proposal_speed.py --reference torch-scores --as-solver --samples 8 --agvs 100 \
         --proposers ppo rule:weighted_shortest_sampled@autoguard --repeats 3
 """
@@ -32,6 +36,7 @@ reference (``--reference``):
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 from collections.abc import Callable, Iterator
@@ -96,11 +101,20 @@ def torch_scores() -> Any:
     return _patched(PpoPolicy, "numpy_scorer", lambda self: None)
 
 
+@contextmanager
+def blas_threads() -> Iterator[None]:
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=len(os.sched_getaffinity(0)), user_api="blas"):
+        yield
+
+
 REFERENCES: dict[str, Callable[[], Any]] = {
     "python-bounds": python_bounds,
     "full-bounds": full_bounds,
     "all-candidate-rows": all_candidate_rows,
     "torch-scores": torch_scores,
+    "blas-threads": blas_threads,
 }
 
 

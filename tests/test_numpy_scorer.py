@@ -98,3 +98,13 @@ def test_alike_candidates_tie_exactly_so_the_first_in_action_order_wins():
     probabilities = policy.probabilities(alike, alike["action_mask"])
     assert len(set(probabilities[:found].tolist())) == 1
     assert int(np.argmax(probabilities[:found])) == 0
+
+
+def test_loading_a_bundle_limits_blas_to_one_thread():
+    # the scorer's products must not leave BLAS threads spinning on the look-aheads' cores
+    # (agv_rl/policies/blas.py)
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    threadpoolctl.threadpool_limits(limits=2, user_api="blas")
+    load_bundle()
+    found = [pool["num_threads"] for pool in threadpoolctl.threadpool_info() if pool["user_api"] == "blas"]
+    assert found and set(found) == {1}

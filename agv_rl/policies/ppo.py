@@ -21,6 +21,7 @@ import numpy as np
 
 from agv_rl.encoding import AGV_FEATURES, CANDIDATE_FEATURES, GLOBAL_FEATURES, Encoder
 from agv_rl.errors import AgvRlError, InputError, MissingDependency
+from agv_rl.policies.blas import limit_blas_threads
 
 BUNDLE_FORMAT = "agv-rl-policy/1"
 ENV_ID = "agv_rl/ZoneOrder-v0"
@@ -274,6 +275,7 @@ def load_bundle(path: str | Path | None = None) -> PpoPolicy:
     tensors, _ = _bundle_tensors(target, prefix=None)
     _load_tensors(network, tensors, target)
     torch.set_num_threads(1)  # tiny networks: more threads only add contention
+    limit_blas_threads(1)  # and the numpy scorer's products take no look-ahead's core (blas.py)
     head, threshold = _learned_guard(metadata, target, network)
     raw_actor = _raw_actor(metadata, target)
     return PpoPolicy(network, metadata, str(target), head, threshold, raw_actor)
