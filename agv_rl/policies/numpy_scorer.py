@@ -12,6 +12,7 @@ scores for the ``mean`` and ``mean_max`` poolings, from the same float32 weights
 rows only (the padding rows pool to nothing there too). Sums run in another order than torch's,
 so scores agree to float32 rounding, not bit for bit (tests/test_numpy_scorer.py compares them).
 ``attention`` networks, and everything that reads the context (the learned guard), stay on torch.
+Its products run on one BLAS thread (:mod:`agv_rl.policies.blas` says why).
 """
 
 from __future__ import annotations
