@@ -18,6 +18,9 @@ reference (``--reference``):
   (:meth:`agv_rl.policies.ppo.PpoPolicy.probabilities`);
 * ``torch-scores``: the policy's network runs in torch, as before it ran in numpy
   (:mod:`agv_rl.policies.numpy_scorer`);
+* ``every-layer-per-agv``: the numpy scorer takes every AGV's row through all three layers of the
+  AGV network and then averages, as before it averaged before the last, linear layer
+  (:meth:`agv_rl.policies.numpy_scorer.Mlp.mean`; the choices may differ by float32 rounding);
 * ``blas-threads``: BLAS (the numpy scorer's products) runs on as many threads as there are CPUs,
   as before loading a bundle limited it to one (:mod:`agv_rl.policies.blas`);
 * ``none``: no reference; today's code alone.
@@ -48,6 +51,7 @@ import numpy as np
 from agv_rl import finish_bounds_jit
 from agv_rl.dispatch import DispatchProcess, reference_finish_bound
 from agv_rl.generators import generate
+from agv_rl.policies.numpy_scorer import Mlp
 from agv_rl.policies.ppo import PpoPolicy, masked_softmax
 from agv_rl.proposers import ProposerSpec, propose, resolve
 
@@ -101,6 +105,14 @@ def torch_scores() -> Any:
     return _patched(PpoPolicy, "numpy_scorer", lambda self: None)
 
 
+def _mean_after_every_layer(self: Mlp, rows: np.ndarray) -> np.ndarray:
+    return self(rows).sum(axis=0) / np.float32(max(len(rows), 1))
+
+
+def every_layer_per_agv() -> Any:
+    return _patched(Mlp, "mean", _mean_after_every_layer)
+
+
 @contextmanager
 def blas_threads() -> Iterator[None]:
     from threadpoolctl import threadpool_limits
@@ -114,6 +126,7 @@ REFERENCES: dict[str, Callable[[], Any]] = {
     "full-bounds": full_bounds,
     "all-candidate-rows": all_candidate_rows,
     "torch-scores": torch_scores,
+    "every-layer-per-agv": every_layer_per_agv,
     "blas-threads": blas_threads,
 }
 

@@ -108,3 +108,14 @@ def test_loading_a_bundle_limits_blas_to_one_thread():
     load_bundle()
     found = [pool["num_threads"] for pool in threadpoolctl.threadpool_info() if pool["user_api"] == "blas"]
     assert found and set(found) == {1}
+
+
+def test_the_agv_networks_mean_is_the_mean_of_its_outputs():
+    # Mlp.mean applies the last (linear) layer once, to the mean of its inputs
+    from agv_rl.policies.numpy_scorer import Mlp
+
+    agv_net = Mlp.of(load_bundle().network.pi_features_extractor.agv_net)
+    rows = np.random.default_rng(5).normal(size=(150, agv_net.layers[0][0].shape[0])).astype(np.float32)
+    np.testing.assert_allclose(agv_net.mean(rows), agv_net(rows).mean(axis=0), atol=1e-5)
+    assert agv_net.mean(rows).dtype == np.float32
+    assert not agv_net.mean(rows[:0]).any()  # no rows pool to 0, as in the network

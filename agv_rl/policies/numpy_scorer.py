@@ -58,6 +58,17 @@ class Mlp:
                 rows = np.tanh(rows)
         return rows
 
+    def mean(self, rows: np.ndarray) -> np.ndarray:
+        """The mean output over ``rows`` (0 for none), the last layer applied once, to the mean of
+        its inputs: it is linear, so that is the same up to float32 rounding, and at 150 AGVs it
+        saves a third of the products (a 150 x 64 by 64 x 64 one at every decision)."""
+        *hidden, (weight, bias) = self.layers
+        if len(rows) == 0:
+            return np.zeros(len(bias), dtype=np.float32)
+        for layer_weight, layer_bias in hidden:
+            rows = np.tanh(rows @ layer_weight + layer_bias)
+        return (rows.sum(axis=0) / np.float32(len(rows))) @ weight + bias
+
 
 @dataclass(frozen=True)
 class NumpyScorer:
@@ -87,11 +98,12 @@ class NumpyScorer:
         """The scores of ``candidates`` (the real candidates' rows) and then the wait score, as
         the network's actor output is for those rows (float32)."""
         present = agvs[: int(np.count_nonzero(agvs[:, 0]))]  # the AGVs' rows come first
-        embedded = self.agv_net(present)
-        pooled = embedded.sum(axis=0) / np.float32(max(len(present), 1))
-        parts = [pooled, globals_]
-        if self.candidate_embedding is not None:
-            parts += [_row_max(embedded), _row_max(self.candidate_embedding(candidates))]
+        if self.candidate_embedding is None:
+            parts = [self.agv_net.mean(present), globals_]
+        else:
+            embedded = self.agv_net(present)
+            pooled = embedded.sum(axis=0) / np.float32(max(len(present), 1))
+            parts = [pooled, globals_, _row_max(embedded), _row_max(self.candidate_embedding(candidates))]
         context = np.concatenate(parts).astype(np.float32, copy=False)
         # identical rows (AGVs alike at this decision) are scored once, so that they tie exactly
         # and the first in action order wins: a matrix product may round a row differently by
