@@ -19,6 +19,13 @@ number of AGVs and seed always give the same instance.
   with a weight of 1, 2 or 3. Single-track spurs make AGVs meet head-on at the stations, which
   neither the line nor the factory family does much; the family is kept out of training so
   that the benchmarks have a layout family the policy never saw.
+* ``aisles``: a warehouse. Parallel aisles, each a single track through one or two pick zones,
+  join a top and a bottom cross-aisle of two-way lanes. Every AGV drives the quickest path
+  between two distinct stations (the pick zones and the four corners of the cross-aisles),
+  released uniformly in ``0 .. N`` with a weight of 1, 2 or 3. AGVs meet head-on inside the
+  aisles, as on the loop's spurs, but the aisles are also through-routes between the
+  cross-aisles, which the spurs are not: a second layout with single tracks, for training on
+  more than the two families above while the loop stays held out.
 
 Windows (``window_slack``). By default one window ``d_max`` serves every AGV, sized so that
 first come, first served (FCFS) just keeps it (below): such instances favour FCFS, since
@@ -61,7 +68,7 @@ from agv_rl.errors import InputError
 from agv_rl.instance import Agv, AgvId, Instance, Lane
 from agv_rl.timetable import earliest_timetable
 
-FAMILIES = ("line", "factory", "loop")
+FAMILIES = ("line", "factory", "loop", "aisles")
 BASE_D_MAX = 40  # the paper's window for every case of 6 AGVs or more
 D_MAX_STEP = 10  # an enlarged window is rounded up to a multiple of this, like the paper's 10 and 40
 ZONE_TIME = 2  # the paper's tau_zone
@@ -100,7 +107,12 @@ def generate(
         isinstance(window_slack, bool) or not isinstance(window_slack, int | float) or not window_slack >= 0
     ):
         raise InputError("window_slack", window_slack, "must be a number >= 0")
-    build = {"line": line_instance, "factory": factory_instance, "loop": loop_instance}[family]
+    build = {
+        "line": line_instance,
+        "factory": factory_instance,
+        "loop": loop_instance,
+        "aisles": aisles_instance,
+    }[family]
     instance = build(agvs, seed, **options)  # type: ignore[operator]
     if window_slack is None:
         return instance
@@ -344,6 +356,66 @@ def _loop_lanes(rng: np.random.Generator, layout: LoopLayout) -> tuple[list[Lane
             lanes.append(Lane(previous, zone, draw(layout.spur_lengths), draw(layout.headways), True))
             previous = zone
         stations.append(previous)
+    return lanes, stations
+
+
+# ----- a warehouse of single-track aisles ------------------------------------------------------
+@dataclass(frozen=True)
+class AislesLayout:
+    """Shape parameters of the aisles family."""
+
+    aisles: tuple[int, int] = (4, 6)  # parallel aisles, inclusive range
+    picks: tuple[int, int] = (1, 2)  # pick zones inside each aisle, inclusive range
+    cross_lengths: tuple[int, int] = (2, 4)  # between neighbouring aisle ends
+    aisle_lengths: tuple[int, int] = (1, 3)  # the single tracks inside an aisle
+    headways: tuple[int, int] = (1, 2)
+    weights: tuple[float, ...] = (1, 2, 3)
+
+
+def aisles_instance(agvs: int, seed: int, layout: AislesLayout | None = None) -> Instance:
+    layout = layout or AislesLayout()
+    rng = np.random.default_rng(seed)
+    lanes, stations = _aisle_lanes(rng, layout)
+    neighbours = _neighbours(lanes)
+    fleet = _fleet_on_quickest_paths(rng, agvs, stations, neighbours, layout.weights)
+    aisles = sum(1 for lane in lanes if lane.single_track and lane.from_zone.startswith("t"))
+    draft = Instance(
+        name=f"aisles-{agvs}agv-seed{seed}",
+        description=(
+            f"a warehouse of {aisles} single-track aisles between two cross-aisles, "
+            f"{len(stations)} stations and {agvs} AGVs on quickest paths (seed {seed})"
+        ),
+        source="agv_rl.generators.aisles_instance",
+        d_max=BASE_D_MAX,
+        zone_time=ZONE_TIME,
+        lanes=tuple(lanes),
+        agvs=tuple(fleet),
+    )
+    return feasible(draft)
+
+
+def _aisle_lanes(rng: np.random.Generator, layout: AislesLayout) -> tuple[list[Lane], list[str]]:
+    """The cross-aisles' two-way lanes (zones ``t0 ..`` on top, ``b0 ..`` below), each aisle's
+    single tracks from ``tK`` through its pick zones ``aK.J`` to ``bK``; the stations."""
+
+    def draw(bounds: tuple[int, int]) -> int:
+        return int(rng.integers(bounds[0], bounds[1] + 1))
+
+    count = max(2, draw(layout.aisles))
+    lanes = [
+        Lane(f"{side}{k}", f"{side}{k + 1}", draw(layout.cross_lengths), draw(layout.headways), False)
+        for side in ("t", "b")
+        for k in range(count - 1)
+    ]
+    stations = ["t0", f"t{count - 1}", "b0", f"b{count - 1}"]
+    for k in range(count):
+        previous = f"t{k}"
+        for depth in range(max(1, draw(layout.picks))):
+            zone = f"a{k}.{depth}"
+            lanes.append(Lane(previous, zone, draw(layout.aisle_lengths), draw(layout.headways), True))
+            stations.append(zone)
+            previous = zone
+        lanes.append(Lane(previous, f"b{k}", draw(layout.aisle_lengths), draw(layout.headways), True))
     return lanes, stations
 
 

@@ -14,9 +14,11 @@ from agv_rl.cli import main
 from agv_rl.errors import InputError
 from agv_rl.generators import (
     BASE_D_MAX,
+    AislesLayout,
     FactoryLayout,
     Generator,
     LoopLayout,
+    aisles_instance,
     factory_instance,
     generate,
     loop_instance,
@@ -26,7 +28,7 @@ from agv_rl.instance import Instance
 from agv_rl.policies import solve_with_rule
 
 
-@pytest.mark.parametrize("family", ["line", "factory", "loop"])
+@pytest.mark.parametrize("family", ["line", "factory", "loop", "aisles"])
 def test_same_seed_same_instance_other_seed_other_instance(family):
     first, again, other = generate(family, 20, 5), generate(family, 20, 5), generate(family, 20, 6)
     assert first.to_json() == again.to_json()
@@ -163,7 +165,48 @@ def test_small_loops_still_have_two_stations():
     assert solve_with_rule(inst, "fcfs").status == "feasible"
 
 
-@pytest.mark.parametrize("family", ["line", "factory", "loop"])
+def test_aisles_are_single_tracks_between_two_way_cross_aisles_and_routes_are_quickest():
+    through = 0
+    for seed in range(4):
+        inst = generate("aisles", 40, seed)
+        cross = [lane for lane in inst.lanes if not lane.single_track]
+        assert cross and all(
+            lane.from_zone[0] == lane.to_zone[0] and lane.from_zone[0] in "tb" for lane in cross
+        )
+        picks = {z for lane in inst.lanes for z in (lane.from_zone, lane.to_zone) if z[0] == "a"}
+        aisles = {zone.split(".")[0] for zone in picks}
+        assert 4 <= len(aisles) <= 6  # AislesLayout().aisles
+        for lane in inst.lanes:  # every lane that touches a pick zone is a single track
+            assert lane.single_track == ("a" in (lane.from_zone[0], lane.to_zone[0]))
+        for agv in inst.agvs:
+            assert agv.route[0] != agv.route[-1] and len(set(agv.route)) == len(agv.route)
+            assert route_cost(inst, agv.route) == brute_force_quickest(inst, agv.route[0], agv.route[-1])
+            # a route that enters an aisle from one cross-aisle and leaves by the other
+            through += any(a[0] in "tb" and b[0] in "tb" and a[0] != b[0] for a, b in _cross_ends(agv.route))
+        assert solve_with_rule(inst, "fcfs").status == "feasible"
+    assert through > 0  # the aisles are through-routes, not only dead ends as the loop's spurs
+
+
+def _cross_ends(route: tuple[str, ...]) -> list[tuple[str, str]]:
+    """The cross-aisle zones on either side of each run of pick zones in ``route``."""
+    ends, last = [], None
+    for zone in route:
+        if zone[0] in "tb":
+            if last is not None and last[1]:
+                ends.append((last[0], zone))
+            last = (zone, False)
+        elif last is not None:
+            last = (last[0], True)
+    return ends
+
+
+def test_small_warehouses_still_have_two_aisles():
+    inst = aisles_instance(8, 3, AislesLayout(aisles=(1, 1), picks=(0, 0)))
+    assert sum(lane.single_track for lane in inst.lanes) == 4  # two aisles of one pick zone each
+    assert solve_with_rule(inst, "fcfs").status == "feasible"
+
+
+@pytest.mark.parametrize("family", ["line", "factory", "loop", "aisles"])
 def test_window_slack_gives_own_windows_that_fcfs_need_not_just_fit(family):
     plain, slack = generate(family, 40, 3), generate(family, 40, 3, window_slack=1.0)
     assert [a.route for a in plain.agvs] == [a.route for a in slack.agvs]

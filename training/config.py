@@ -20,7 +20,7 @@ from agv_rl.generators import FAMILIES, Generator
 class Stage:
     """One curriculum stage: generated instances of one family and size range."""
 
-    family: str = "line"  # "line" (the paper's 7-zone line), "factory" (random layouts) or "loop"
+    family: str = "line"  # "line" (the paper's 7-zone line), "factory" (random layouts), "loop" or "aisles"
     min_agvs: int = 2
     max_agvs: int = 8
     share: float = 1.0  # share of the training steps spent in this stage (of episodes if mixed)

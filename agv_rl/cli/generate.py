@@ -13,7 +13,8 @@ from agv_rl.generators import FAMILIES, generate
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "generate",
-        help="generate a feasible instance (the paper's line, a random factory or a loop with spurs)",
+        help="generate a feasible instance (the paper's line, a random factory, a loop with spurs "
+        "or a warehouse of aisles)",
         description="Generate an agv-instance/1 file. The same family, size and seed always give "
         "the same instance; d_max is enlarged when needed so that a feasible timetable exists.",
     )
