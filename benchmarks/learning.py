@@ -75,6 +75,8 @@ from agv_rl.proposers import rollout_result
 
 HELD_OUT_SEED = 10_000_000
 LOOP_SEED = 11_000_000
+AISLES_SEED = 11_500_000  # held-out aisles instances (training draws its own seeds: training/)
+FAMILY_SEEDS = {"loop": LOOP_SEED, "aisles": AISLES_SEED}
 BEST_KNOWN = {"paper-12agv": 9.175, "paper-15agv": 10.975, "paper-21agv": 17.55}  # README (CP-SAT)
 
 
@@ -114,12 +116,21 @@ def chosen_generated(args: argparse.Namespace) -> list[Instance]:
     )
 
 
-def loop_instances(count: int, agvs: tuple[int, int], slack: float, seed: int) -> list[Instance]:
+def family_instances(
+    family: str, count: int, agvs: tuple[int, int], slack: float, seed: int
+) -> list[Instance]:
+    """``count`` held-out instances of ``family`` (one of :data:`FAMILY_SEEDS`), sizes drawn by
+    ``seed``, instance seeds from the family's own first seed on."""
     rng = np.random.default_rng([seed, 1])
+    first = FAMILY_SEEDS[family]
     return [
-        generate("loop", int(rng.integers(agvs[0], agvs[1] + 1)), LOOP_SEED + i, window_slack=slack)
+        generate(family, int(rng.integers(agvs[0], agvs[1] + 1)), first + i, window_slack=slack)
         for i in range(count)
     ]
+
+
+def loop_instances(count: int, agvs: tuple[int, int], slack: float, seed: int) -> list[Instance]:
+    return family_instances("loop", count, agvs, slack, seed)
 
 
 def heuristics(ranked: bool = True) -> list[str]:

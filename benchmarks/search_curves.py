@@ -14,6 +14,7 @@ instances and less on others.
     python benchmarks/search_curves.py --instances 30 --first-seed 13000000 --seed 7 \\
         --method ppo:runs/x/policy.safetensors
     python benchmarks/search_curves.py --instances 0 --loop-instances 10
+    python benchmarks/search_curves.py --instances 0 --aisles-instances 10
 
 The default instances are :mod:`learning`'s held-out set; the default pair is ``ppo`` against
 Smith's rule as a distribution under the same auto guard.
@@ -31,7 +32,7 @@ from dataclasses import dataclass
 from typing import TextIO
 
 from against_control import summary
-from learning import add_generated_arguments, chosen_generated, loop_instances
+from learning import add_generated_arguments, chosen_generated, family_instances
 
 from agv_rl.instance import Instance
 from agv_rl.policies.base import Rollout
@@ -117,6 +118,14 @@ def main() -> None:
     parser.add_argument("--loop-instances", type=int, default=0, help="instances of the held-out loop family")
     parser.add_argument("--loop-agvs", type=int, nargs=2, default=(20, 100), metavar=("LOW", "HIGH"))
     parser.add_argument(
+        "--aisles-instances",
+        type=int,
+        default=0,
+        help="held-out instances of the aisles family (seeds of their own; trained on since "
+        "training/configs/look-ahead-values-aisles.toml, never by the shipped bundle)",
+    )
+    parser.add_argument("--aisles-agvs", type=int, nargs=2, default=(20, 100), metavar=("LOW", "HIGH"))
+    parser.add_argument(
         "--save",
         type=argparse.FileType("w"),
         help="write every rollout's objective and seconds here, one JSON line per instance "
@@ -132,12 +141,13 @@ def main() -> None:
         except Exception as error:  # an unknown name, a missing bundle: one line, exit 2
             parser.error(f"{name!r}: {error}")
     sets = {"generated": chosen_generated(args) if args.instances else []}
-    if args.loop_instances:
-        sets["loop"] = loop_instances(
-            args.loop_instances, tuple(args.loop_agvs), args.window_slack, args.seed
-        )
+    for family in ("loop", "aisles"):
+        count = getattr(args, f"{family}_instances")
+        if count:
+            agvs = tuple(getattr(args, f"{family}_agvs"))
+            sets[family] = family_instances(family, count, agvs, args.window_slack, args.seed)
     if not any(sets.values()):
-        parser.error("--instances and --loop-instances are both 0: nothing to compare")
+        parser.error("--instances, --loop-instances and --aisles-instances are all 0: nothing to compare")
     first = next(instances[0] for instances in sets.values() if instances)
     for spec in (args.method, args.control):  # warm: compiled kernels, the plan's static arrays
         search(spec, first, 1)

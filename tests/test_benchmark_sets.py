@@ -1,0 +1,27 @@
+"""The benchmarks' held-out sets: each family draws instances from seeds of its own."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+try:
+    from learning import AISLES_SEED, LOOP_SEED, family_instances, loop_instances
+finally:
+    sys.path.pop(0)
+
+
+def test_held_out_families_draw_seeds_of_their_own_and_the_loop_set_is_unchanged():
+    aisles = family_instances("aisles", 3, (20, 30), 1.0, 0)
+    assert [inst.name.split("-")[2] for inst in aisles] == [f"seed{AISLES_SEED + i}" for i in range(3)]
+    assert all(inst.name.startswith("aisles-") and 20 <= len(inst.agvs) <= 30 for inst in aisles)
+    loops = loop_instances(2, (20, 30), 1.0, 0)
+    assert loops == family_instances("loop", 2, (20, 30), 1.0, 0)
+    assert [inst.name.split("-")[2] for inst in loops] == [f"seed{LOOP_SEED + i}" for i in range(2)]
+    # the same sizes for either family: both are drawn by the same seeded generator
+    assert [len(inst.agvs) for inst in loops] == [len(inst.agvs) for inst in aisles[:2]]
+    with pytest.raises(KeyError):
+        family_instances("factory", 1, (20, 30), 1.0, 0)  # its held-out set is learning.py's generated one
