@@ -186,6 +186,19 @@ def test_the_behaviour_cloned_start_is_the_raw_config_under_the_guard_with_gener
     assert start["training_steps"] == 0 and config_from_dict(start["config"]) == cloned  # new keys: defaults
 
 
+def test_the_three_family_clone_saw_the_aisles_and_never_the_held_out_loop():
+    from agv_rl.generators import generate
+
+    path = "training/starts/zone-order-look-ahead-values-aisles.safetensors"
+    start = read_metadata(Path(path))
+    config = load_config("training/configs/look-ahead-values-aisles.toml")
+    assert config_from_dict(start["config"]) == config  # written from this config's checkpoint
+    stages = (*config.curriculum, *config.imitation.dagger_stages)
+    assert {stage.family for stage in stages} == {"line", "factory", "aisles"}
+    result = rollout_result(generate("aisles", 30, 11_500_000, window_slack=1), f"ppo:{path}").checked()
+    assert result.status == "feasible"
+
+
 def test_validation_yardsticks_are_matched_by_content(tmp_path):
     from training.train import validation_instances
 
