@@ -1,4 +1,5 @@
-"""Seeded instance generators: the paper's line with N AGVs, and random factory layouts.
+"""Seeded instance generators: the paper's line with N AGVs, random factory layouts, a loop with
+spurs and a warehouse of aisles.
 
 Generators only make data; the dynamics live in :mod:`agv_rl.dispatch`. The same family,
 number of AGVs and seed always give the same instance.
