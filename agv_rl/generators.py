@@ -60,6 +60,7 @@ import heapq
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 
@@ -181,21 +182,39 @@ def factory_instance(agvs: int, seed: int, layout: FactoryLayout | None = None) 
     zones = [f"z{k}" for k in range(layout.rows * layout.columns)]
     lanes = _factory_lanes(rng, layout, zones)
     ports = _ports(rng, layout, zones)
-    neighbours = _neighbours(lanes)
-    fleet = _fleet_on_quickest_paths(rng, agvs, ports, neighbours, layout.weights)
+    layout_text = f"random {layout.rows}x{layout.columns} factory layout with {len(ports)} ports"
+    return _between_ends(rng, "factory", agvs, seed, lanes, ports, layout.weights, layout_text)
+
+
+def _between_ends(
+    rng: np.random.Generator,
+    family: str,
+    agvs: int,
+    seed: int,
+    lanes: Sequence[Lane],
+    ends: Sequence[str],
+    weights: Sequence[float],
+    layout_text: str,
+) -> Instance:
+    """The feasible instance of ``family`` on ``lanes`` whose AGVs drive between ``ends``
+    (:func:`_fleet_on_quickest_paths`, drawn by ``rng`` after the layout); ``layout_text``
+    begins its description."""
+    fleet = _fleet_on_quickest_paths(rng, agvs, ends, _neighbours(lanes), weights)
     draft = Instance(
-        name=f"factory-{agvs}agv-seed{seed}",
-        description=(
-            f"random {layout.rows}x{layout.columns} factory layout with {len(ports)} ports and "
-            f"{agvs} AGVs on quickest paths (seed {seed})"
-        ),
-        source="agv_rl.generators.factory_instance",
+        name=f"{family}-{agvs}agv-seed{seed}",
+        description=f"{layout_text} and {agvs} AGVs on quickest paths (seed {seed})",
+        source=f"agv_rl.generators.{family}_instance",
         d_max=BASE_D_MAX,
         zone_time=ZONE_TIME,
         lanes=tuple(lanes),
         agvs=tuple(fleet),
     )
     return feasible(draft)
+
+
+def _draw(rng: np.random.Generator, bounds: tuple[int, int]) -> int:
+    """A whole number in ``bounds``, both ends included."""
+    return int(rng.integers(bounds[0], bounds[1] + 1))
 
 
 def _fleet_on_quickest_paths(
@@ -320,29 +339,13 @@ def loop_instance(agvs: int, seed: int, layout: LoopLayout | None = None) -> Ins
     layout = layout or LoopLayout()
     rng = np.random.default_rng(seed)
     lanes, stations = _loop_lanes(rng, layout)
-    neighbours = _neighbours(lanes)
-    fleet = _fleet_on_quickest_paths(rng, agvs, stations, neighbours, layout.weights)
-    draft = Instance(
-        name=f"loop-{agvs}agv-seed{seed}",
-        description=(
-            f"a ring of {layout.ring} zones with {len(stations)} single-track spurs to stations and "
-            f"{agvs} AGVs on quickest paths (seed {seed})"
-        ),
-        source="agv_rl.generators.loop_instance",
-        d_max=BASE_D_MAX,
-        zone_time=ZONE_TIME,
-        lanes=tuple(lanes),
-        agvs=tuple(fleet),
-    )
-    return feasible(draft)
+    layout_text = f"a ring of {layout.ring} zones with {len(stations)} single-track spurs to stations"
+    return _between_ends(rng, "loop", agvs, seed, lanes, stations, layout.weights, layout_text)
 
 
 def _loop_lanes(rng: np.random.Generator, layout: LoopLayout) -> tuple[list[Lane], list[str]]:
     """The ring's two-way lanes and each spur's single tracks; the stations at the spur ends."""
-
-    def draw(bounds: tuple[int, int]) -> int:
-        return int(rng.integers(bounds[0], bounds[1] + 1))
-
+    draw = partial(_draw, rng)
     ring = [f"r{k}" for k in range(layout.ring)]
     lanes = [
         Lane(ring[k], ring[(k + 1) % layout.ring], draw(layout.ring_lengths), draw(layout.headways), False)
@@ -377,31 +380,17 @@ def aisles_instance(agvs: int, seed: int, layout: AislesLayout | None = None) ->
     layout = layout or AislesLayout()
     rng = np.random.default_rng(seed)
     lanes, stations = _aisle_lanes(rng, layout)
-    neighbours = _neighbours(lanes)
-    fleet = _fleet_on_quickest_paths(rng, agvs, stations, neighbours, layout.weights)
     aisles = sum(1 for lane in lanes if lane.single_track and lane.from_zone.startswith("t"))
-    draft = Instance(
-        name=f"aisles-{agvs}agv-seed{seed}",
-        description=(
-            f"a warehouse of {aisles} single-track aisles between two cross-aisles, "
-            f"{len(stations)} stations and {agvs} AGVs on quickest paths (seed {seed})"
-        ),
-        source="agv_rl.generators.aisles_instance",
-        d_max=BASE_D_MAX,
-        zone_time=ZONE_TIME,
-        lanes=tuple(lanes),
-        agvs=tuple(fleet),
+    layout_text = (
+        f"a warehouse of {aisles} single-track aisles between two cross-aisles, {len(stations)} stations"
     )
-    return feasible(draft)
+    return _between_ends(rng, "aisles", agvs, seed, lanes, stations, layout.weights, layout_text)
 
 
 def _aisle_lanes(rng: np.random.Generator, layout: AislesLayout) -> tuple[list[Lane], list[str]]:
     """The cross-aisles' two-way lanes (zones ``t0 ..`` on top, ``b0 ..`` below), each aisle's
     single tracks from ``tK`` through its pick zones ``aK.J`` to ``bK``; the stations."""
-
-    def draw(bounds: tuple[int, int]) -> int:
-        return int(rng.integers(bounds[0], bounds[1] + 1))
-
+    draw = partial(_draw, rng)
     count = max(2, draw(layout.aisles))
     lanes = [
         Lane(f"{side}{k}", f"{side}{k + 1}", draw(layout.cross_lengths), draw(layout.headways), False)
