@@ -18,10 +18,13 @@ def test_held_out_families_draw_seeds_of_their_own_and_the_loop_set_is_unchanged
     aisles = family_instances("aisles", 3, (20, 30), 1.0, 0)
     assert [inst.name.split("-")[2] for inst in aisles] == [f"seed{AISLES_SEED + i}" for i in range(3)]
     assert all(inst.name.startswith("aisles-") and 20 <= len(inst.agvs) <= 30 for inst in aisles)
-    loops = loop_instances(2, (20, 30), 1.0, 0)
-    assert loops == family_instances("loop", 2, (20, 30), 1.0, 0)
-    assert [inst.name.split("-")[2] for inst in loops] == [f"seed{LOOP_SEED + i}" for i in range(2)]
+    # the loop set every earlier stop read: the same instances (the first three, by name)
+    loops = loop_instances(3, (20, 100), 1.0, 0)
+    assert [inst.name for inst in loops] == [
+        f"loop-{agvs}agv-seed{LOOP_SEED + i}-slack1" for i, agvs in enumerate((62, 92, 100))
+    ]
+    assert loops == family_instances("loop", 3, (20, 100), 1.0, 0)
     # the same sizes for either family: both are drawn by the same seeded generator
-    assert [len(inst.agvs) for inst in loops] == [len(inst.agvs) for inst in aisles[:2]]
+    assert [len(inst.agvs) for inst in family_instances("aisles", 3, (20, 100), 1.0, 0)] == [62, 92, 100]
     with pytest.raises(KeyError):
         family_instances("factory", 1, (20, 30), 1.0, 0)  # its held-out set is learning.py's generated one
