@@ -259,14 +259,12 @@ def _factory_lanes(rng: np.random.Generator, layout: FactoryLayout, zones: Seque
             chosen.append((a, b))
         elif rng.random() < layout.extra_edge_share:
             chosen.append((a, b))
-    low_length, high_length = layout.lengths
-    low_headway, high_headway = layout.headways
     return [
         Lane(
             from_zone=zones[a],
             to_zone=zones[b],
-            length=int(rng.integers(low_length, high_length + 1)),
-            headway=int(rng.integers(low_headway, high_headway + 1)),
+            length=_draw(rng, layout.lengths),
+            headway=_draw(rng, layout.headways),
             single_track=bool(rng.random() < layout.single_track_share),
         )
         for a, b in sorted(chosen)
