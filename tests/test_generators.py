@@ -181,23 +181,10 @@ def test_aisles_are_single_tracks_between_two_way_cross_aisles_and_routes_are_qu
         for agv in inst.agvs:
             assert agv.route[0] != agv.route[-1] and len(set(agv.route)) == len(agv.route)
             assert route_cost(inst, agv.route) == brute_force_quickest(inst, agv.route[0], agv.route[-1])
-            # a route that enters an aisle from one cross-aisle and leaves by the other
-            through += any(a[0] in "tb" and b[0] in "tb" and a[0] != b[0] for a, b in _cross_ends(agv.route))
+            # only aisles join the two cross-aisles: a route that reaches both drove through one
+            through += {"t", "b"} <= {zone[0] for zone in agv.route}
         assert solve_with_rule(inst, "fcfs").status == "feasible"
     assert through > 0  # the aisles are through-routes, not only dead ends as the loop's spurs
-
-
-def _cross_ends(route: tuple[str, ...]) -> list[tuple[str, str]]:
-    """The cross-aisle zones on either side of each run of pick zones in ``route``."""
-    ends, last = [], None
-    for zone in route:
-        if zone[0] in "tb":
-            if last is not None and last[1]:
-                ends.append((last[0], zone))
-            last = (zone, False)
-        elif last is not None:
-            last = (last[0], True)
-    return ends
 
 
 def test_small_warehouses_still_have_two_aisles():
