@@ -348,6 +348,14 @@ def resolve(spec: str, *, seed: int = 0) -> tuple[Policy, int]:
     return read, policy.max_agvs
 
 
+def read_as(policy: Any, spec: str) -> tuple[Policy, ProposerSpec]:
+    """``policy`` (a loaded bundle, or the network being trained) read as the PPO proposer
+    ``spec`` reads its own bundle, and the parsed name, whose ``best_rollout_of`` searches it."""
+    parsed = ProposerSpec.parse(spec)
+    _, prior = bundle_source(parsed.source) or (None, True)
+    return _as_read(policy, parsed, prior), parsed
+
+
 def _as_read(policy: Any, parsed: ProposerSpec, prior: bool) -> Policy:
     """The loaded bundle as ``parsed`` reads it: with the rule prior, its raw actor, or alone."""
     if prior and parsed.guard and parsed.policy_guard != "learned":

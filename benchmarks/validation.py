@@ -16,7 +16,7 @@ import dataclasses
 
 from agv_rl.policies.ppo import load_bundle
 from training.config import load_config
-from training.train import score_policy, validation_instances
+from training.train import raw_config, score_policy, validation_instances
 
 
 def main() -> None:
@@ -26,7 +26,7 @@ def main() -> None:
     args = parser.parse_args()
     config = load_config(args.config)
     validation = validation_instances(config)
-    raw = dataclasses.replace(config, guard=False)
+    raw = raw_config(config)
     for path in args.bundles:
         model = dataclasses.make_dataclass("View", ["policy"])(load_bundle(path).network)
         guarded = score_policy(model, config, 0, validation).mean_ratio

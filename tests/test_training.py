@@ -142,6 +142,12 @@ ATTENTION_DAGGER = {
         ({"imitation": {"dagger_target": "fcfs"}}, "imitation.dagger_target"),
         ({"imitation": {"dagger_stages": [{"family": "maze"}]}}, "imitation.dagger_stages[0].family"),
         ({"imitation": {"dagger_stages": [{"max_agvs": 501}]}}, "imitation.dagger_stages[0].max_agvs"),
+        ({"evaluation": {"samples": 0}}, "evaluation.samples"),
+        ({"evaluation": {"samples": 8}}, "evaluation.samples"),  # a sampled read names its proposer
+        ({"evaluation": {"proposer": "rule:fcfs@guard"}}, "evaluation.proposer"),  # not the network
+        ({"evaluation": {"proposer": "ppo:other.safetensors"}}, "evaluation.proposer"),  # another one
+        ({"evaluation": {"proposer": "ppo@learnedguard"}}, "evaluation.proposer"),  # no head in training
+        ({"evaluation": {"proposer": "ppo@nowhere"}}, "evaluation.proposer"),
     ],
 )
 def test_bad_configs_name_the_field(data, field):
@@ -238,6 +244,32 @@ def test_the_shipped_bundle_is_ppo_after_dagger_and_beats_its_start_on_validatio
         return score_policy(model, config, 0, validation).mean_ratio
 
     assert score("agv_rl/data/policies/zone-order-ppo.safetensors") < score(config.init_bundle)
+
+
+def test_validation_through_a_proposer_reads_the_network_as_that_proposer_reads_a_bundle():
+    """``evaluation.proposer`` scores the network exactly as ``rollout_result`` with that name
+    scores the same bundle: the prior, the guard and the best of ``samples``."""
+    from agv_rl.generators import generate
+    from training.train import score_policy
+
+    instance = generate("factory", 24, 3, window_slack=1.0)
+    fcfs = rollout_result(instance, "rule:fcfs").objective
+    model = dataclasses.make_dataclass("View", ["policy"])(load_bundle(None).network)
+    for proposer, samples in (("ppo@autoguard", 3), ("ppo-alone@lookguard", 1)):
+        config = config_from_dict({"evaluation": {"proposer": proposer, "samples": samples}})
+        scores = score_policy(model, config, 0, [(instance, fcfs)])
+        expected = rollout_result(instance, proposer, samples=samples).checked()
+        assert scores.objectives[instance.name] == pytest.approx(expected.objective)
+        assert scores.ratios[instance.name] == pytest.approx(expected.objective / fcfs)
+
+
+def test_the_raw_validation_read_drops_the_guard_and_the_proposer():
+    from training.train import raw_config
+
+    config = config_from_dict({"guard": True, "evaluation": {"proposer": "ppo@autoguard", "samples": 8}})
+    raw = raw_config(config)
+    assert not raw.guard and raw.evaluation.proposer == "" and raw.evaluation.samples == 1
+    assert raw.evaluation.generated == config.evaluation.generated
 
 
 @pytest.mark.slow  # two expert rollouts in worker processes (torch loads in each)

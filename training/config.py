@@ -54,6 +54,12 @@ class EvaluationSettings:
     # scored against FCFS on the same instance: they judge keeping tight windows
     generated: int = 0
     generated_agvs: tuple[int, ...] = (20, 40)  # inclusive size range
+    # how validation reads the network: "" = greedy under the training env's guard (``guard``,
+    # ``look_ahead``), no prior; or a PPO proposer name ("ppo@autoguard", ...), read as
+    # agv_rl.proposers reads a bundle (Smith's rule as the prior unless "ppo-alone"), best of
+    # ``samples`` rollouts (the greedy one first) as ``--samples`` searches
+    proposer: str = ""
+    samples: int = 1
 
 
 # who labels the imitation data (training/imitation.py, training/look_ahead_values.py)
@@ -218,6 +224,23 @@ def _value(hint: Any, value: Any, where: str) -> Any:
     raise InputError(where, value, f"must be of type {getattr(hint, '__name__', hint)}")
 
 
+def _check_validation_proposer(name: str) -> None:
+    """``name`` must read the network being trained: ppo or ppo-alone with a suffix, no path."""
+    from agv_rl.proposers import ProposerSpec
+
+    try:
+        parsed = ProposerSpec.parse(name)
+    except InputError as error:
+        raise InputError("evaluation.proposer", name, error.problem) from None
+    if parsed.source not in ("ppo", "ppo-alone") or parsed.policy_guard == "learned":
+        raise InputError(
+            "evaluation.proposer",
+            name,
+            "must read the network being trained: ppo or ppo-alone, optionally with a guard suffix "
+            "other than @learnedguard",
+        )
+
+
 def _check(config: TrainingConfig) -> None:
     positive = {
         "total_timesteps": config.total_timesteps,
@@ -291,6 +314,12 @@ def _check(config: TrainingConfig) -> None:
             list(evaluation.generated_agvs),
             f"must be [low, high] with 1 <= low <= high <= max_agvs ({config.max_agvs})",
         )
+    if evaluation.samples < 1:
+        raise InputError("evaluation.samples", evaluation.samples, "must be at least 1")
+    if evaluation.proposer:
+        _check_validation_proposer(evaluation.proposer)
+    elif evaluation.samples > 1:
+        raise InputError("evaluation.samples", evaluation.samples, "needs evaluation.proposer")
     if config.reward not in ("objective", "fcfs_gain"):
         raise InputError("reward", config.reward, "must be 'objective' or 'fcfs_gain'")
     if config.critic_warmup_steps < 0:

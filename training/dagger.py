@@ -30,7 +30,6 @@ among the choices that stand, the ranked guard's material, is kept.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -311,10 +310,9 @@ def round_stats(rollouts: list[LabelledRollout]) -> dict[str, Any]:
 
 def raw_windows_kept(model: Any, config: TrainingConfig, validation: list) -> int:
     """On how many validation instances the raw greedy network keeps every window."""
-    from training.train import score_policy
+    from training.train import raw_config, score_policy
 
-    raw = dataclasses.replace(config, guard=False)
-    scores = score_policy(model, raw, model.num_timesteps, validation)
+    scores = score_policy(model, raw_config(config), model.num_timesteps, validation)
     return sum(ratio is not None for ratio in scores.ratios.values())
 
 

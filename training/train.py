@@ -23,6 +23,7 @@ update, in ``evaluations.json`` and in the bundle's evaluation metadata.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import itertools
 import json
 import time
@@ -41,9 +42,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 from agv_rl.catalog import load_instance, published_objective
 from agv_rl.generators import Generator
 from agv_rl.instance import Instance
+from agv_rl.policies.base import Rollout
 from agv_rl.policies.network import CandidateScoringPolicy
 from agv_rl.policies.ppo import PpoPolicy, save_bundle
-from agv_rl.proposers import best_rollout, rollout_result
+from agv_rl.proposers import best_rollout, read_as, rollout_result
 from envs.zone_order import ZoneOrderEnv
 from training.config import TrainingConfig, stage_generator
 
@@ -146,20 +148,36 @@ def score_policy(
     view = PpoPolicy(model.policy, {"max_agvs": config.max_agvs}, "(training)")
     scores = EvaluationScores(steps)
     for instance, target in validation:
-        outcome = best_rollout(
-            view,
-            instance,
-            max_agvs=config.max_agvs,
-            samples=1,
-            seed=0,
-            guard=config.guard,
-            look_ahead=config.look_ahead,
-        )
+        outcome = _validation_rollout(view, config, instance)
         feasible = outcome.window_excess == 0 and not outcome.schedule.violations()
         objective = outcome.schedule.objective if feasible else None
         scores.objectives[instance.name] = objective
         scores.ratios[instance.name] = None if objective is None or not target else objective / target
     return scores
+
+
+def _validation_rollout(view: PpoPolicy, config: TrainingConfig, instance: Instance) -> Rollout:
+    """The greedy rollout under the env's guard, or the search ``evaluation.proposer`` names."""
+    if config.evaluation.proposer:
+        read, parsed = read_as(view, config.evaluation.proposer)
+        return parsed.best_rollout_of(
+            read, instance, max_agvs=config.max_agvs, samples=config.evaluation.samples, seed=0
+        )
+    return best_rollout(
+        view,
+        instance,
+        max_agvs=config.max_agvs,
+        samples=1,
+        seed=0,
+        guard=config.guard,
+        look_ahead=config.look_ahead,
+    )
+
+
+def raw_config(config: TrainingConfig) -> TrainingConfig:
+    """``config`` with validation reading the raw greedy network: no guard, no proposer."""
+    evaluation = dataclasses.replace(config.evaluation, proposer="", samples=1)
+    return dataclasses.replace(config, guard=False, evaluation=evaluation)
 
 
 # called after every held-out evaluation, e.g. by a Ray Tune trial (training/sweep.py)
@@ -184,18 +202,28 @@ class EvaluateAndKeepBest(BaseCallback):
         self.best: EvaluationScores | None = None
         self.validation: list[tuple[Instance, float | None]] | None = None
         self.next_at = config.evaluation.every_steps
+        self.scored_at: int | None = None  # the step count of the last evaluation
 
     def _on_step(self) -> bool:
         if self.num_timesteps >= self.next_at:
             every = self.config.evaluation.every_steps  # the next multiple, also after a resume
             self.next_at = (self.num_timesteps // every + 1) * every
-            self.evaluate()
+            # while the actor is frozen its scores are the last ones (a sampled read costs
+            # minutes: 90 s for best of 8 on 16 instances)
+            if self.scored_at is None or self.num_timesteps > self.config.critic_warmup_steps:
+                self.evaluate()
         return True
+
+    def evaluate_unless_scored(self) -> None:
+        """The final policy competes too, unless it was just scored at this step count."""
+        if self.scored_at != self.model.num_timesteps:
+            self.evaluate()
 
     def evaluate(self) -> EvaluationScores:
         if self.validation is None:  # built once: FCFS yardsticks cost a rollout each
             self.validation = validation_instances(self.config)
         scores = score_policy(self.model, self.config, self.num_timesteps, self.validation)
+        self.scored_at = self.num_timesteps
         entry = scores.to_dict()
         entry["actor_steps"] = max(0, self.num_timesteps - self.config.critic_warmup_steps)
         self.log.append(entry)
@@ -394,7 +422,7 @@ def train(
     if model is None:  # load_config refuses an empty curriculum; this guards direct callers
         raise ValueError("the curriculum has no stage")
     keeper.model = model
-    keeper.evaluate()  # the final policy competes too
+    keeper.evaluate_unless_scored()
     summary = variance.summary()
     (output / "evaluations.json").write_text(
         json.dumps(
