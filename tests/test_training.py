@@ -263,6 +263,50 @@ def test_validation_through_a_proposer_reads_the_network_as_that_proposer_reads_
         assert scores.ratios[instance.name] == pytest.approx(expected.objective / fcfs)
 
 
+def test_ppo_with_the_rule_prior_samples_what_ppo_reads_its_bundle_with(tmp_path):
+    """``ppo.rule_prior``: PPO's rollouts and updates (``evaluate_actions``) draw from the network
+    with Smith's prior, exactly as ``WithRulePrior`` reads the network at inference, while SB3's
+    ``predict`` path (``get_distribution``) and the numpy scorer read the network alone."""
+    import numpy as np
+    import torch
+    from stable_baselines3.common.utils import obs_as_tensor
+
+    from agv_rl.generators import generate
+    from agv_rl.policies.ppo import PpoPolicy
+    from agv_rl.policies.rule_prior import WithRulePrior
+    from envs.zone_order import ZoneOrderEnv
+    from training.config import stage_generator
+    from training.train import new_model, stage_env
+
+    base = load_config("training/configs/tiny.toml")
+    config = dataclasses.replace(base, ppo=dataclasses.replace(base.ppo, rule_prior=True))
+    model = new_model(config, stage_env(config, stage_generator(config.curriculum[0]), 0), tmp_path)
+    assert model.policy.rule_prior == 4.0  # RULE_PRIOR_STRENGTH, as ppo reads a bundle
+    view = PpoPolicy(model.policy, {"max_agvs": config.max_agvs}, "(training)")
+    env = ZoneOrderEnv(generate("factory", 14, 2, window_slack=1.0), max_agvs=config.max_agvs)
+    observation, _ = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    apart = 0
+    for _ in range(12):
+        mask = env.action_masks()
+        actions = np.flatnonzero(mask)
+        batch = obs_as_tensor(
+            {k: np.repeat(v[None], len(actions), axis=0) for k, v in observation.items()}, "cpu"
+        )
+        masks = np.repeat(mask[None], len(actions), axis=0)
+        with torch.no_grad():
+            _, log_prob, _ = model.policy.evaluate_actions(
+                batch, torch.as_tensor(actions), action_masks=masks
+            )
+            alone = model.policy.get_distribution(batch, action_masks=masks).distribution.probs[0].numpy()
+        with_prior = WithRulePrior(view).probabilities(observation, mask)
+        assert np.allclose(np.exp(log_prob.numpy()), with_prior[actions], atol=1e-5)
+        assert np.allclose(alone[actions], view.probabilities(observation, mask)[actions], atol=1e-5)
+        apart += not np.allclose(with_prior, view.probabilities(observation, mask), atol=1e-3)
+        observation, *_ = env.step(int(rng.choice(actions)))
+    assert apart > 0  # the prior changed what PPO samples from
+
+
 def test_the_raw_validation_read_drops_the_guard_and_the_proposer():
     from training.train import raw_config
 

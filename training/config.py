@@ -44,6 +44,11 @@ class PpoSettings:
     # "mean_max": the context also holds maxima over the AGVs and candidates; "attention": each
     # candidate's score is corrected by attention to the other candidates and the AGVs
     pooling: str = "mean"
+    # PPO samples its rollouts, and takes its updates' log-probabilities, from the network with
+    # Smith's rule's prior at the strength ``ppo`` reads a bundle with (RULE_PRIOR_STRENGTH): the
+    # distribution the shipped search draws from, not the network alone. The bundle is the
+    # network alone, as always.
+    rule_prior: bool = False
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,7 @@ from agv_rl.instance import Instance
 from agv_rl.policies.base import Rollout
 from agv_rl.policies.network import CandidateScoringPolicy
 from agv_rl.policies.ppo import PpoPolicy, save_bundle
+from agv_rl.policies.rule_prior import RULE_PRIOR_STRENGTH
 from agv_rl.proposers import best_rollout, read_as, rollout_result
 from envs.zone_order import ZoneOrderEnv
 from training.config import TrainingConfig, stage_generator
@@ -356,7 +357,7 @@ def new_model(config: TrainingConfig, env: Any, output: Path) -> MaskablePPO:
         ent_coef=ppo.ent_coef,
         vf_coef=ppo.vf_coef,
         seed=config.seed,
-        policy_kwargs=network(config),
+        policy_kwargs={**network(config), "rule_prior": RULE_PRIOR_STRENGTH if ppo.rule_prior else 0.0},
         tensorboard_log=str(output / "tensorboard"),
         verbose=0,
     )

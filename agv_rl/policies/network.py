@@ -216,8 +216,10 @@ class CandidateScoringPolicy(MaskableMultiInputActorCriticPolicy):
         value_hidden: int = 64,
         critic_globals: bool = False,
         pooling: str = "mean",
+        rule_prior: float = 0.0,
         **kwargs: Any,
     ) -> None:
+        self.rule_prior = rule_prior
         self.hidden = hidden
         self.value_hidden = value_hidden
         self.critic_globals = critic_globals
@@ -240,6 +242,27 @@ class CandidateScoringPolicy(MaskableMultiInputActorCriticPolicy):
             self.features_extractor.attention.start_at_zero()
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
+    def extract_features(self, obs: Any, features_extractor: Any = None) -> Any:
+        """The features; with ``rule_prior`` (a strength), Smith's rule's prior added to the
+        actor's logits. Only PPO's rollouts (``forward``) and updates (``evaluate_actions``) come
+        here: SB3's ``predict`` and the numpy scorer read the network alone, and ``ppo`` reads a
+        bundle with the prior of that strength added (``WithRulePrior``), so what PPO samples
+        from is what inference samples from."""
+        features = super().extract_features(obs, features_extractor)
+        if not self.rule_prior:
+            return features
+        if self.share_features_extractor:
+            return self._with_rule_prior(features, obs)
+        actor, critic = features
+        return self._with_rule_prior(actor, obs), critic
+
+    def _with_rule_prior(self, features: th.Tensor, obs: Any) -> th.Tensor:
+        from agv_rl.policies.rule_prior import rule_prior_tensor
+
+        prior = rule_prior_tensor(obs["candidates"], obs["action_mask"]).to(features.dtype)
+        actions = prior.shape[-1]  # the logits come first, the context after (CandidateSetEncoder)
+        return th.cat([features[..., :actions] + self.rule_prior * prior, features[..., actions:]], dim=-1)
+
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
@@ -247,6 +270,7 @@ class CandidateScoringPolicy(MaskableMultiInputActorCriticPolicy):
             value_hidden=self.value_hidden,
             critic_globals=self.critic_globals,
             pooling=self.pooling,
+            rule_prior=self.rule_prior,  # a checkpoint resumes sampling as it did
         )
         data.pop("features_extractor_class", None)
         data.pop("features_extractor_kwargs", None)
