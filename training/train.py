@@ -4,8 +4,10 @@
     agv-rl train --config training/configs/bundled.toml
 
 The curriculum's stages run one after another on generated instances. Every
-``evaluation.every_steps`` the greedy policy (under the first-come guard when ``guard`` is set)
-is rolled out on the validation instances of ``[evaluation]`` and scored by its objective:
+``evaluation.every_steps`` the greedy policy (under the first-come guard when ``guard`` is set;
+or the search ``evaluation.proposer`` names, best of ``evaluation.samples``, read as that proposer
+reads a bundle) is rolled out on the validation instances of ``[evaluation]`` and scored by its
+objective (not while the actor is frozen: its scores are the last ones):
 against the paper's CPLEX objective for named paper instances, against FCFS for generated ones
 (their own seeds). The best policy so far, the behaviour-cloned one included, is kept as the
 bundle. The shipped config validates on generated instances only, so that the paper instances
@@ -16,6 +18,8 @@ they never ship) and TensorBoard logs go to ``output_dir``.
 instead of cloning again; its score is the first entry of the log, the one PPO must beat.
 Its critic is dropped, and for ``critic_warmup_steps`` only the critic learns (the actor's
 weights are frozen), so that the first policy updates see advantages from a fitted critic.
+With ``ppo.rule_prior`` PPO samples from, and updates, the network with Smith's rule's prior
+added, the distribution ``ppo`` draws from at inference (agv_rl/policies/network.py).
 The critic's explained variance (SB3's ``train/explained_variance``) is recorded after every
 update, in ``evaluations.json`` and in the bundle's evaluation metadata.
 """
