@@ -13,7 +13,8 @@ the instance options are :mod:`learning`'s held-out set, so for large fleets say
         --methods ppo:runs/x/policy.safetensors --control ppo
     python benchmarks/against_control.py --instances 0 --loop-instances 10 --loop-agvs 300 500
 
-``--loop-instances`` adds :mod:`learning`'s held-out loop family (a layout no training saw).
+``--loop-instances`` adds :mod:`learning`'s held-out loop family (a layout no training saw),
+``--aisles-instances`` its held-out aisles set.
 ``--samples K`` reads each method's best of K rollouts (one greedy, K - 1 sampled, seed 0)
 against the control's best of ``--control-samples`` (default: K); a sampled policy's search
 control is Smith's rule as a distribution, whose greedy rollout is the rule's:
@@ -32,7 +33,7 @@ import math
 import statistics
 import time
 
-from learning import add_generated_arguments, chosen_generated, loop_instances
+from learning import add_family_arguments, add_generated_arguments, chosen_families, chosen_generated
 
 from agv_rl.instance import Instance
 from agv_rl.proposers import resolve, rollout_result
@@ -62,8 +63,7 @@ def main() -> None:
     add_generated_arguments(parser)
     parser.add_argument("--methods", nargs="+", default=["ppo"], help="proposer names (default: %(default)s)")
     parser.add_argument("--control", default=CONTROL, help="what each method is read against (%(default)s)")
-    parser.add_argument("--loop-instances", type=int, default=0, help="instances of the held-out loop family")
-    parser.add_argument("--loop-agvs", type=int, nargs=2, default=(20, 100), metavar=("LOW", "HIGH"))
+    add_family_arguments(parser)
     parser.add_argument("--samples", type=int, default=1, help="each method's best of K rollouts (1)")
     parser.add_argument("--control-samples", type=int, help="the control's best of K (default: --samples)")
     parser.add_argument(
@@ -85,10 +85,9 @@ def main() -> None:
     seconds: dict[str, list[float]] = {name: [] for name in [args.control, *args.methods]}
     # the same instances as the whole set's, the first --skip of them left out
     instances = chosen_generated(args)[args.skip :] if args.instances else []
-    if args.loop_instances:
-        instances += loop_instances(args.loop_instances, tuple(args.loop_agvs), args.window_slack, args.seed)
+    instances += [instance for family in chosen_families(args).values() for instance in family]
     if not instances:
-        parser.error("--instances and --loop-instances are both 0: nothing to compare")
+        parser.error("--instances, --loop-instances and --aisles-instances are all 0: nothing to compare")
     for instance in instances:
         control, took = objective_and_seconds(instance, args.control, control_samples)
         seconds[args.control].append(took)

@@ -32,7 +32,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from learning import add_generated_arguments, chosen_generated, loop_instances
+from learning import add_family_arguments, add_generated_arguments, chosen_families, chosen_generated
 
 from agv_rl.dispatch import DispatchProcess
 from agv_rl.encoding import Encoder
@@ -146,8 +146,7 @@ def report(title: str, scores: dict[str, Score], counts: dict[str, int]) -> None
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_generated_arguments(parser)
-    parser.add_argument("--loop-instances", type=int, default=0, help="instances of the held-out loop family")
-    parser.add_argument("--loop-agvs", type=int, nargs=2, default=(20, 100), metavar=("LOW", "HIGH"))
+    add_family_arguments(parser)
     parser.add_argument(
         "--methods", nargs="+", default=list(METHODS), help="proposer names (default: %(default)s)"
     )
@@ -167,9 +166,10 @@ def main() -> None:
     groups = []
     if args.instances:
         groups.append((f"generated ({args.instances})", chosen_generated(args)))
-    if args.loop_instances:
-        loops = loop_instances(args.loop_instances, tuple(args.loop_agvs), args.window_slack, args.seed)
-        groups.append((f"loop ({args.loop_instances})", loops))
+    families = chosen_families(args).items()
+    groups += [(f"{family} ({len(found)})", found) for family, found in families if found]
+    if not groups:
+        parser.error("--instances, --loop-instances and --aisles-instances are all 0: nothing to judge")
     for title, instances in groups:
         scores, counts = judge(instances, args.methods, args.states, args.finishers, args.every)
         report(title, scores, counts)

@@ -10,6 +10,9 @@ validation from 20_000_000 on; these start at 10_000_000):
   windows not tuned to FCFS (``window_slack``, agv_rl/generators.py).
 * ``held-out family``: the loop family (ring with single-track spurs), which no training
   config draws from, with the same windows.
+* ``aisles family`` (``--aisles-instances``, none by default): held-out seeds of the warehouse
+  family, which the shipped bundle never saw and training/configs/look-ahead-values-aisles.toml
+  and its successors trained on.
 
 Methods: the policy greedy and best-of-K, raw (``ppo@raw``), under the first-come guard
 (``ppo@guard``), under the ranked guard (``ppo@rankguard``: an overruled choice is followed by
@@ -129,8 +132,35 @@ def family_instances(
     ]
 
 
-def loop_instances(count: int, agvs: tuple[int, int], slack: float, seed: int) -> list[Instance]:
-    return family_instances("loop", count, agvs, slack, seed)
+# what each family's --FAMILY-instances option reads (FAMILY_SEEDS' families)
+FAMILY_HELP = {
+    "loop": "instances of the held-out loop family (a layout no training saw)",
+    "aisles": "held-out instances of the aisles family (seeds of their own; trained on since "
+    "training/configs/look-ahead-values-aisles.toml, never by the shipped bundle)",
+}
+
+
+def add_family_arguments(parser: argparse.ArgumentParser, *, loop_instances: int = 0) -> None:
+    """``--loop-instances``/``--loop-agvs`` and ``--aisles-instances``/``--aisles-agvs``: the
+    held-out families' sets (``--window-slack`` and ``--seed`` are :func:`add_generated_arguments`')."""
+    for family, text in FAMILY_HELP.items():
+        default = loop_instances if family == "loop" else 0
+        parser.add_argument(f"--{family}-instances", type=int, default=default, help=f"{text} ({default})")
+        parser.add_argument(f"--{family}-agvs", type=int, nargs=2, default=(20, 100), metavar=("LOW", "HIGH"))
+
+
+def chosen_families(args: argparse.Namespace) -> dict[str, list[Instance]]:
+    """Each family of :func:`add_family_arguments` with the instances its options pick ([] for 0)."""
+    return {
+        family: family_instances(
+            family,
+            getattr(args, f"{family}_instances"),
+            tuple(getattr(args, f"{family}_agvs")),
+            args.window_slack,
+            args.seed,
+        )
+        for family in FAMILY_HELP
+    }
 
 
 def heuristics(ranked: bool = True) -> list[str]:
@@ -256,9 +286,8 @@ def criterion(rows: list[dict], policy: str) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    add_generated_arguments(parser)  # --window-slack is the loop instances' too
-    parser.add_argument("--loop-instances", type=int, default=10, help="held-out family instances")
-    parser.add_argument("--loop-agvs", type=int, nargs=2, default=(20, 100), metavar=("LOW", "HIGH"))
+    add_generated_arguments(parser)  # --window-slack is the held-out families' too
+    add_family_arguments(parser, loop_instances=10)
     parser.add_argument("--samples", type=int, default=8, help="K of the best-of-K policy rollouts")
     parser.add_argument(
         "--policy",
@@ -348,12 +377,12 @@ def main() -> None:
 
 
 def instance_groups(args: argparse.Namespace) -> dict[str, list[Instance]]:
+    families = chosen_families(args)
     return {
         "paper": [] if args.no_paper else [load_instance(n) for n in BEST_KNOWN],
         "generated": chosen_generated(args),
-        "held-out family (loop)": loop_instances(
-            args.loop_instances, tuple(args.loop_agvs), args.window_slack, args.seed
-        ),
+        "held-out family (loop)": families["loop"],
+        "aisles family": families["aisles"],  # held out for the shipped bundle, not for every network
     }
 
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from typing import TextIO
 
 from against_control import summary
-from learning import add_generated_arguments, chosen_generated, family_instances
+from learning import add_family_arguments, add_generated_arguments, chosen_families, chosen_generated
 
 from agv_rl.instance import Instance
 from agv_rl.policies.base import Rollout
@@ -115,16 +115,7 @@ def main() -> None:
         default=12,
         help="the control's rollouts, enough to match (%(default)s)",
     )
-    parser.add_argument("--loop-instances", type=int, default=0, help="instances of the held-out loop family")
-    parser.add_argument("--loop-agvs", type=int, nargs=2, default=(20, 100), metavar=("LOW", "HIGH"))
-    parser.add_argument(
-        "--aisles-instances",
-        type=int,
-        default=0,
-        help="held-out instances of the aisles family (seeds of their own; trained on since "
-        "training/configs/look-ahead-values-aisles.toml, never by the shipped bundle)",
-    )
-    parser.add_argument("--aisles-agvs", type=int, nargs=2, default=(20, 100), metavar=("LOW", "HIGH"))
+    add_family_arguments(parser)
     parser.add_argument(
         "--save",
         type=argparse.FileType("w"),
@@ -140,12 +131,7 @@ def main() -> None:
             resolve(name)
         except Exception as error:  # an unknown name, a missing bundle: one line, exit 2
             parser.error(f"{name!r}: {error}")
-    sets = {"generated": chosen_generated(args) if args.instances else []}
-    for family in ("loop", "aisles"):
-        count = getattr(args, f"{family}_instances")
-        if count:
-            agvs = tuple(getattr(args, f"{family}_agvs"))
-            sets[family] = family_instances(family, count, agvs, args.window_slack, args.seed)
+    sets = {"generated": chosen_generated(args) if args.instances else [], **chosen_families(args)}
     if not any(sets.values()):
         parser.error("--instances, --loop-instances and --aisles-instances are all 0: nothing to compare")
     first = next(instances[0] for instances in sets.values() if instances)
