@@ -276,11 +276,12 @@ def criterion(rows: list[dict], policy: str) -> str:
     if not pairs:
         return "no instance where both are feasible"
     mine, theirs = (statistics.mean(p) for p in zip(*pairs, strict=True))
-    closed = 1 - mine / theirs if theirs > 0 else float("nan")
     verdict = "met" if mine <= theirs / 2 else "not met"
+    # where the best guarded heuristic is the best known there is no gap to close a share of
+    closes = f"closes {100 * (1 - mine / theirs):.0f}% of the gap" if theirs > 0 else "no gap to close"
     return (
         f"{policy}: mean gap to best known {100 * mine:+.2f}%, best guarded heuristic {100 * theirs:+.2f}% "
-        f"-> closes {100 * closed:.0f}% of the gap (half needed: {verdict}; {len(pairs)} instances)"
+        f"-> {closes} (half needed: {verdict}; {len(pairs)} instances)"
     )
 
 

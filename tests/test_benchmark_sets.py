@@ -10,7 +10,14 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
 try:
-    from learning import AISLES_SEED, LOOP_SEED, add_family_arguments, chosen_families, family_instances
+    from learning import (
+        AISLES_SEED,
+        LOOP_SEED,
+        add_family_arguments,
+        chosen_families,
+        criterion,
+        family_instances,
+    )
 finally:
     sys.path.pop(0)
 
@@ -41,3 +48,11 @@ def test_the_family_options_pick_each_familys_set_and_default_to_none_but_the_lo
         parser.parse_args(["--loop-instances", "0", "--aisles-instances", "2", "--aisles-agvs", "20", "30"])
     )
     assert families["loop"] == [] and families["aisles"] == family_instances("aisles", 2, (20, 30), 1.0, 0)
+
+
+def test_the_gap_criterion_reads_the_share_closed_and_says_when_there_is_no_gap():
+    row = {"objectives": {"ppo": 10.2}, "best_guarded": 10.4, "best_known": 10.0}
+    assert "closes 50% of the gap (half needed: met; 1 instances)" in criterion([row], "ppo")
+    assert "not met" in criterion([dict(row, objectives={"ppo": 10.3})], "ppo")
+    tied = {"objectives": {"ppo": 10.0}, "best_guarded": 10.0, "best_known": 10.0}
+    assert "no gap to close (half needed: met" in criterion([tied], "ppo")
