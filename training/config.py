@@ -230,7 +230,7 @@ def _value(hint: Any, value: Any, where: str) -> Any:
 
 
 def _check_validation_proposer(name: str) -> None:
-    """``name`` must read the network being trained: ppo or ppo-alone with a suffix, no path."""
+    """``name`` must read the network being trained: ppo or ppo-alone (a guard suffix or none), no path."""
     from agv_rl.proposers import ProposerSpec
 
     try:
