@@ -32,24 +32,18 @@ def visited_observations(instance, count=40):
     return found
 
 
-def test_the_torch_prior_is_the_numpy_one_on_every_visited_state_one_by_one_and_batched():
-    import torch
-
-    from agv_rl.policies.rule_prior import rule_prior_tensor
+def test_the_batched_prior_is_the_one_by_one_prior_on_every_visited_state():
+    from agv_rl.policies.rule_prior import rule_prior_batch
 
     observations = visited_observations(factory_instance(18, 4)) + visited_observations(line_instance(15, 2))
     expected = np.stack([rule_prior(o["candidates"], o["action_mask"].astype(bool)) for o in observations])
-    batched = rule_prior_tensor(
-        torch.as_tensor(np.stack([o["candidates"] for o in observations])),
-        torch.as_tensor(np.stack([o["action_mask"] for o in observations])),
-    ).numpy()
+    batched = rule_prior_batch(
+        np.stack([o["candidates"] for o in observations]), np.stack([o["action_mask"] for o in observations])
+    )
     assert batched.shape == expected.shape and np.allclose(batched, expected)
     assert (expected < -0.1).sum() > len(observations) // 2  # it does down-weight candidates
-    single = rule_prior_tensor(
-        torch.as_tensor(observations[3]["candidates"][None]),
-        torch.as_tensor(observations[3]["action_mask"][None]),
-    )
-    assert np.allclose(single.numpy()[0], expected[3])
+    single = rule_prior_batch(observations[3]["candidates"][None], observations[3]["action_mask"][None])
+    assert np.allclose(single[0], expected[3])
 
 
 def test_strength_zero_is_the_network_and_any_strength_keeps_the_legal_actions(network):

@@ -257,9 +257,10 @@ class CandidateScoringPolicy(MaskableMultiInputActorCriticPolicy):
         return self._with_rule_prior(actor, obs), critic
 
     def _with_rule_prior(self, features: th.Tensor, obs: Any) -> th.Tensor:
-        from agv_rl.policies.rule_prior import rule_prior_tensor
+        from agv_rl.policies.rule_prior import rule_prior_batch
 
-        prior = rule_prior_tensor(obs["candidates"], obs["action_mask"]).to(features.dtype)
+        found = rule_prior_batch(obs["candidates"].cpu().numpy(), obs["action_mask"].cpu().numpy())
+        prior = th.as_tensor(found, dtype=features.dtype, device=features.device)
         actions = prior.shape[-1]  # the logits come first, the context after (CandidateSetEncoder)
         return th.cat([features[..., :actions] + self.rule_prior * prior, features[..., actions:]], dim=-1)
 

@@ -94,29 +94,16 @@ class SampledSmith(PredictsMostProbable):
         return masked_softmax(self.strength * rule_prior(candidates, moving), moving)
 
 
-def rule_prior_tensor(candidates: Any, mask: Any) -> Any:
-    """:func:`rule_prior` of a batch in torch (``candidates`` (batch, rows, features), ``mask``
-    (batch, rows + 1)), in float64 as the numpy one: PPO's rollouts and updates sample from the
-    network with the prior (``ppo.rule_prior``, :class:`agv_rl.policies.network.CandidateScoringPolicy`)."""
-    import torch as th
-
-    from agv_rl.encoding import CANDIDATE_FEATURES
-
-    rows = candidates.to(th.float64)
-
-    def column(name: str) -> Any:
-        return rows[..., CANDIDATE_FEATURES.index(name)]
-
-    # Smith's key as WEIGHTED_SHORTEST.keys reads it: time left (the wait to arrive counts) per cost
-    keys = (th.clamp(column("arrival"), min=0.0) + column("remaining_time")) / th.clamp(
-        column("cost"), min=float(np.finfo(np.float32).tiny)
-    )
-    logs = th.log(th.clamp(keys, min=float(np.finfo(np.float64).tiny)))
-    present = rows[..., 0] != 0
-    contested = present & (mask[..., : rows.shape[-2]] > 0)
-    best = th.where(contested, logs, th.full_like(logs, np.inf)).amin(dim=-1, keepdim=True)
-    prior = th.where(present & th.isfinite(best), best - logs, th.zeros_like(logs))
-    return th.cat([prior, th.zeros_like(prior[..., :1])], dim=-1)  # waiting: 0
+def rule_prior_batch(candidates: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """:func:`rule_prior` of a batch (``candidates`` (batch, rows, features), ``mask`` (batch,
+    rows + 1)), Smith's keys read as the rule reads them: PPO's rollouts and updates sample from
+    the network with the prior (``ppo.rule_prior``, ``CandidateScoringPolicy.extract_features``)."""
+    logs = np.log(np.maximum(weighted_shortest_keys(candidates), np.finfo(np.float64).tiny))
+    present = candidates[..., 0] != 0
+    contested = present & (mask[..., : candidates.shape[-2]] > 0)
+    best = logs.min(axis=-1, where=contested, initial=np.inf, keepdims=True)
+    prior = np.where(present & np.isfinite(best), best - logs, 0.0)
+    return np.concatenate([prior, np.zeros_like(prior[..., :1])], axis=-1)  # waiting: 0
 
 
 def rule_prior(candidates: np.ndarray, legal: np.ndarray) -> np.ndarray:
